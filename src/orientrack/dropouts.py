@@ -1,0 +1,136 @@
+"""Gyro dropouts: stretches where the gyro output is locked or saturated while the body moves.
+
+On the ECE276A rig the gyros sometimes lock at their nominal zero-rate level (raw counts within ±1 of
+[383, 384, 382], the 1.23 V level, about 9 counts away from the real zero-rate level) for 1.3-2.9 s while the
+body keeps turning (dataset README, "known glitch"). A locked output is flatter than the gyro's own noise
+(static noise is about 0.6 counts rms, a peak-to-peak of 3 counts over a second), and the accelerometer keeps
+changing. Samples inside a dropout carry no rate information; the solvers drop their gyro residuals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+from orientrack.data import RawImu
+from orientrack.errors import OrientrackError
+
+Array = NDArray[np.float64]
+
+
+def _runs(flag: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """[start, end) index ranges of the True runs of a 1-D bool array."""
+    d = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+def _flat_windows(x: Array, n_window: int, band_counts: float) -> NDArray[np.bool_]:
+    """Samples covered by some window of n_window samples in which every axis spans at most band_counts.
+
+    x: (N, 3) counts. Returns (N,) bool.
+    """
+    n = x.shape[0]
+    if n < n_window:
+        return np.zeros(n, dtype=bool)
+    # Window [i, i + n_window): origin shifts the centred filters so index i holds that window's extreme.
+    origin = -(n_window // 2)
+    hi = maximum_filter1d(x, size=n_window, axis=0, origin=origin, mode="nearest")
+    lo = minimum_filter1d(x, size=n_window, axis=0, origin=origin, mode="nearest")
+    start_ok = np.all(hi - lo <= band_counts, axis=1)
+    start_ok[n - n_window + 1 :] = False
+    # Dilate each good window start over its n_window samples.
+    c = np.cumsum(np.concatenate([[0], start_ok.astype(np.int64)]))
+    idx = np.arange(n)
+    lo_i = np.clip(idx - n_window + 1, 0, n)
+    return (c[idx + 1] - c[lo_i]) > 0
+
+
+def detect_gyro_dropouts(
+    raw: RawImu,
+    *,
+    min_duration_s: float = 0.5,
+    band_counts: float = 2.0,
+    acc_motion_std_counts: float = 2.0,
+    saturation_counts: tuple[float, float] = (0.0, 1023.0),
+    min_saturation_s: float = 0.0,
+) -> list[tuple[int, int]]:
+    """Find [start, end) sample ranges where the gyro output is locked or saturated.
+
+    A lock is a stretch of at least ``min_duration_s`` in which every gyro axis stays within a band of
+    ``band_counts`` counts (±1 count by default) WHILE the accelerometer shows motion: the standard
+    deviation of some accelerometer axis over the stretch exceeds ``acc_motion_std_counts`` (static
+    accelerometer noise is at most 0.8 counts on flat-gyro stretches at rest, the ECE276A lock-ups show 4-24
+    counts). A resting body (the static interval at the start) has a flat gyro too, but a still
+    accelerometer, so it is never flagged. Saturation is any gyro axis at or beyond ``saturation_counts``
+    (the ADC rails) for at least ``min_saturation_s``; it needs no motion test, as a rail reading means the
+    rate left the sensor range. Overlapping ranges are merged.
+
+    Args:
+        raw: the raw recording.
+        min_duration_s: shortest lock that counts, s.
+        band_counts: allowed peak-to-peak of a locked output per axis, counts.
+        acc_motion_std_counts: accelerometer standard deviation (counts, any axis) above which the body moves.
+        saturation_counts: (low, high) ADC rails.
+        min_saturation_s: shortest saturated stretch that counts, s (0: any saturated sample).
+    Returns:
+        Sorted, disjoint [start, end) index ranges.
+    """
+    if not isinstance(raw, RawImu):
+        raise OrientrackError(f"expected a RawImu, got {type(raw).__name__}")
+    t = np.asarray(raw.t_s, dtype=float)
+    gyro = np.asarray(raw.gyro_counts, dtype=float)
+    acc = np.asarray(raw.acc_counts, dtype=float)
+    n = t.shape[0] if t.ndim == 1 else -1
+    if t.ndim != 1 or gyro.shape != (n, 3) or acc.shape != (n, 3):
+        raise OrientrackError(
+            f"expected RawImu with t_s (N,), acc_counts (N, 3), gyro_counts (N, 3), got {t.shape}, "
+            f"{acc.shape}, {gyro.shape}"
+        )
+    if n < 2:
+        return []
+    period = float(np.median(np.diff(t)))
+    if not period > 0:
+        raise OrientrackError(f"expected increasing IMU time stamps, got median step {period}")
+
+    found: list[tuple[int, int]] = []
+    n_window = max(int(np.ceil(min_duration_s / period)), 2)
+    flat = _flat_windows(gyro, n_window, band_counts)
+    for s, e in _runs(flat):
+        if np.max(np.std(acc[s:e], axis=0)) > acc_motion_std_counts:
+            found.append((s, e))
+
+    low, high = saturation_counts
+    sat = np.any((gyro <= low) | (gyro >= high), axis=1)
+    n_sat = max(int(np.ceil(min_saturation_s / period)), 1)
+    found.extend((s, e) for s, e in _runs(sat) if e - s >= n_sat)
+
+    found.sort()
+    merged: list[tuple[int, int]] = []
+    for s, e in found:
+        if merged and s <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], e))
+        else:
+            merged.append((s, e))
+    return [(int(s), int(e)) for s, e in merged]
+
+
+def dropout_mask(n_samples: int, intervals: list[tuple[int, int]] | None) -> NDArray[np.bool_]:
+    """Boolean mask of the samples inside any [start, end) interval.
+
+    Args:
+        n_samples: N.
+        intervals: [start, end) ranges (clipped to [0, N)); None or [] gives all False.
+    Returns:
+        (N,) bool, True inside a dropout.
+    """
+    if n_samples < 0:
+        raise OrientrackError(f"expected n_samples >= 0, got {n_samples}")
+    mask = np.zeros(int(n_samples), dtype=bool)
+    for s, e in intervals or []:
+        if e < s:
+            raise OrientrackError(
+                f"expected dropout intervals [start, end) with start <= end, got ({s}, {e})"
+            )
+        mask[max(int(s), 0) : max(int(e), 0)] = True
+    return mask
