@@ -110,12 +110,12 @@ def test_forward_timing_matches_our_gyro_integration() -> None:
     assert np.sqrt(np.mean(nat**2)) > 0.5  # one sample of a ~2.5 rad/s motion is ~1.4°
 
 
-@pytest.mark.parametrize("name", ["madgwick", "imufusion"])
+@pytest.mark.parametrize("name", ["madgwick", "mahony", "imufusion"])
 def test_per_sample_dt_is_used(name: str) -> None:
     # Irregular sampling: a peer that honours per-sample dt integrates a +90° yaw correctly.
     _needs(name)
     rng = np.random.default_rng(0)
-    dt = np.where(rng.random(700) < 0.5, 0.006, 0.014)
+    dt = np.where(rng.random(1100) < 0.5, 0.004, 0.008)  # mean 6 ms, not the packages' 10 ms default
     t_s = np.concatenate([[0.0], np.cumsum(dt)])
     omega = np.zeros((t_s.size, 3))
     omega[(t_s >= 3.5) & (t_s < 3.5 + np.pi / 2), 2] = 1.0
