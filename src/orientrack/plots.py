@@ -1,0 +1,149 @@
+"""Figures: roll/pitch/yaw against ground truth, error curves, cost histories. The only matplotlib importer.
+
+Every function draws into a new figure, saves a PNG atomically and closes the figure, so long batch runs do not
+accumulate memory. Angles are converted to degrees here, at the edge.
+"""
+
+from __future__ import annotations
+
+import io as _bytes_io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from orientrack import quat, so3  # noqa: E402
+
+Array = NDArray[np.float64]
+
+_STYLES = {
+    "truth": dict(color="black", lw=2.2, alpha=0.55),
+    "gyro": dict(color="tab:orange", lw=1.0),
+    "pgd": dict(color="tab:green", lw=1.0),
+    "gn": dict(color="tab:blue", lw=1.2),
+}
+
+
+def _save(fig: plt.Figure, path: Path) -> None:
+    """Render to memory, then write through a temporary file and rename (no half-written PNG)."""
+    buf = _bytes_io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+
+
+def _shade_dropouts(ax: plt.Axes, dropouts_s: Sequence[tuple[float, float]], label: bool) -> None:
+    for k, (a, b) in enumerate(dropouts_s):
+        ax.axvspan(a, b, color="red", alpha=0.15, lw=0, label="gyro dropout" if (label and k == 0) else None)
+
+
+def _unwrapped_rpy_deg(q_world_body: Array) -> Array:
+    rpy = so3.to_rpy(quat.to_matrix(q_world_body))
+    good = np.all(np.isfinite(rpy), axis=1)
+    out = np.full_like(rpy, np.nan)
+    out[good] = np.degrees(np.unwrap(rpy[good], axis=0))
+    return out
+
+
+def plot_rpy(
+    path: Path,
+    t_s: Array,
+    estimates: Mapping[str, Array],
+    truth: tuple[Array, Array] | None = None,
+    dropouts_s: Sequence[tuple[float, float]] = (),
+    title: str = "",
+) -> None:
+    """Roll, pitch and yaw of each estimate (and the ground truth) over time.
+
+    Args:
+        path: PNG to write.
+        t_s: (N,) sample times, s from the recording start.
+        estimates: name -> (N, 4) q_world_body.
+        truth: optional (t_s (M,), q_world_body (M, 4)) ground truth on the same time axis (NaN rows allowed).
+        dropouts_s: (start, end) stretches in s to shade.
+        title: figure title.
+    """
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    series = list(estimates.items())
+    curves = [(name, t_s, _unwrapped_rpy_deg(q)) for name, q in series]
+    if truth is not None:
+        curves.insert(0, ("truth", truth[0], _unwrapped_rpy_deg(truth[1])))
+    for k, (ax, label) in enumerate(zip(axes, ["roll", "pitch", "yaw"], strict=True)):
+        for name, t, rpy in curves:
+            ax.plot(t, rpy[:, k], label=name, **_STYLES.get(name, {}))
+        _shade_dropouts(ax, dropouts_s, label=(k == 0))
+        ax.set_ylabel(f"{label} [deg]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8, ncol=6)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title or "orientation (roll, pitch, yaw)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_errors(
+    path: Path,
+    t_s: Array,
+    errors_rad: Mapping[str, Array],
+    tilt_errors_rad: Mapping[str, Array] | None = None,
+    dropouts_s: Sequence[tuple[float, float]] = (),
+    title: str = "",
+) -> None:
+    """Rotation-angle error (and tilt error) of each estimate against ground truth.
+
+    Args:
+        path: PNG to write.
+        t_s: (N,) sample times, s.
+        errors_rad: name -> (N,) SO(3) angle error, rad (NaN where not scored).
+        tilt_errors_rad: optional name -> (N,) tilt error, rad.
+        dropouts_s: stretches to shade.
+        title: figure title.
+    """
+    n_rows = 2 if tilt_errors_rad else 1
+    fig, axes = plt.subplots(n_rows, 1, figsize=(11, 3.5 * n_rows), sharex=True, squeeze=False)
+    panels = [("rotation error [deg]", errors_rad)]
+    if tilt_errors_rad:
+        panels.append(("tilt error [deg]", tilt_errors_rad))
+    for k, (ax, (label, errs)) in enumerate(zip(axes[:, 0], panels, strict=True)):
+        for name, e in errs.items():
+            ax.plot(t_s, np.degrees(e), label=name, **_STYLES.get(name, {}))
+        _shade_dropouts(ax, dropouts_s, label=(k == 0))
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title or "error against ground truth")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_costs(path: Path, histories: Mapping[str, Array], title: str = "") -> None:
+    """Cost per iteration of each iterative solver (log scale).
+
+    Args:
+        path: PNG to write.
+        histories: name -> (n,) cost after each iteration (entry 0 is the initial cost).
+        title: figure title.
+    """
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, h in histories.items():
+        h = np.asarray(h, dtype=float)
+        if h.size:
+            ax.semilogy(
+                np.arange(h.size), h, marker="." if h.size < 60 else None, label=name, **_STYLES.get(name, {})
+            )
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    ax.set_title(title or "cost history")
+    fig.tight_layout()
+    _save(fig, path)
