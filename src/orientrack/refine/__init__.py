@@ -1,0 +1,46 @@
+"""Image-based rotation refinement: feature matches between overlapping frames and a rotation-only bundle
+adjustment that keeps the IMU relative rotations as a prior (``orientrack track --refine``).
+
+OpenCV (the ``refine`` extra, opencv-python-headless) is needed for feature detection and is imported lazily.
+"""
+
+from orientrack.refine.bundle import (
+    BundleProblem,
+    RefineOptions,
+    RefineResult,
+    image_residuals,
+    prior_residuals,
+    refine_rotations,
+    robust_cost,
+    solve_bundle,
+)
+from orientrack.refine.correct import correct_trajectory, interpolate
+from orientrack.refine.features import (
+    FrameFeatures,
+    PairMatch,
+    bearings_from_pixels,
+    detect,
+    fit_rotation,
+    match_pair,
+    ransac_rotation,
+)
+
+__all__ = [
+    "BundleProblem",
+    "FrameFeatures",
+    "PairMatch",
+    "RefineOptions",
+    "RefineResult",
+    "bearings_from_pixels",
+    "correct_trajectory",
+    "detect",
+    "fit_rotation",
+    "image_residuals",
+    "interpolate",
+    "match_pair",
+    "prior_residuals",
+    "ransac_rotation",
+    "refine_rotations",
+    "robust_cost",
+    "solve_bundle",
+]

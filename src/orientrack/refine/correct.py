@@ -1,0 +1,93 @@
+"""Carry image-refined frame orientations back onto the IMU trajectory.
+
+The correction of frame k is a world-frame (left) rotation C_k = q_world_body_refined(t_k) ⊗ q_world_body_imu(t_k)*,
+because heading drift and dropout losses are rotations of the whole estimate about world axes. Between frames
+the correction is slerped in time; before the first and after the last valid frame it is held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from orientrack import quat
+from orientrack.conventions import R_BODY_CAM
+from orientrack.errors import OrientrackError
+
+Array = NDArray[np.float64]
+
+
+def interpolate(t_s: ArrayLike, q: ArrayLike, t_query_s: ArrayLike) -> Array:
+    """Slerp a trajectory at query times (held constant outside its time span).
+
+    Args:
+        t_s: (N,) non-decreasing sample times, s.
+        q: (N, 4) wxyz unit quaternions.
+        t_query_s: (M,) query times, s.
+    Returns:
+        (M, 4) wxyz.
+    """
+    t = np.asarray(t_s, dtype=float)
+    qq = np.asarray(q, dtype=float)
+    tq = np.clip(np.asarray(t_query_s, dtype=float), t[0], t[-1])
+    if len(t) == 1:
+        return np.broadcast_to(qq[0], (len(tq), 4)).copy()
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
+    dt = t[k + 1] - t[k]
+    tau = np.where(dt > 0, (tq - t[k]) / np.where(dt > 0, dt, 1.0), 0.0)
+    return quat.slerp(qq[k], qq[k + 1], tau)
+
+
+def correct_trajectory(
+    t_s: ArrayLike,
+    q_world_body: ArrayLike,
+    cam_t_s: ArrayLike,
+    q_refined_frames: ArrayLike,
+    q_body_cam: ArrayLike | None = None,
+    valid: ArrayLike | None = None,
+) -> Array:
+    """Correct an IMU trajectory with image-refined camera orientations.
+
+    q_corrected(t) = C(t) ⊗ q_world_body(t), with C slerped between the per-frame corrections
+    C_k = (q_world_cam_k ⊗ q_body_cam*) ⊗ q_world_body(t_k)*.
+
+    Args:
+        t_s: (N,) IMU sample times, s, non-decreasing.
+        q_world_body: (N, 4) wxyz IMU orientation estimate.
+        cam_t_s: (K,) frame times on the same clock, s, non-decreasing.
+        q_refined_frames: (K, 4) wxyz refined q_world_cam (e.g. RefineResult.q_world_cam).
+        q_body_cam: (4,) wxyz camera mounting; default :data:`orientrack.conventions.R_BODY_CAM`. Pass the
+            identity if q_refined_frames are already body orientations.
+        valid: (K,) bool, frames to use (e.g. False for RefineResult.rejected_frames); default all.
+    Returns:
+        (N, 4) wxyz corrected q_world_body. With no valid frame, the input unchanged.
+    """
+    t = np.asarray(t_s, dtype=float)
+    q_imu = quat.normalize(np.asarray(q_world_body, dtype=float))
+    tc = np.asarray(cam_t_s, dtype=float)
+    q_ref = np.asarray(q_refined_frames, dtype=float)
+    if t.ndim != 1 or q_imu.shape != (len(t), 4):
+        raise OrientrackError(f"expected t_s (N,) and q_world_body (N, 4), got {t.shape} and {q_imu.shape}")
+    if tc.ndim != 1 or q_ref.shape != (len(tc), 4):
+        raise OrientrackError(
+            f"expected cam_t_s (K,) and q_refined_frames (K, 4), got {tc.shape} and {q_ref.shape}"
+        )
+    if len(t) == 0:
+        raise OrientrackError("expected at least one IMU sample, got 0")
+    mask = np.ones(len(tc), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if mask.shape != tc.shape:
+        raise OrientrackError(f"expected valid of shape {tc.shape}, got {mask.shape}")
+    if not mask.any():
+        return q_imu.copy()
+    q_bc = (
+        quat.from_matrix(R_BODY_CAM) if q_body_cam is None else quat.normalize(np.asarray(q_body_cam, float))
+    )
+    tc, q_ref = tc[mask], quat.normalize(q_ref[mask])
+    q_ref_body = quat.multiply(q_ref, quat.conjugate(q_bc))
+    C = quat.multiply(q_ref_body, quat.conjugate(interpolate(t, q_imu, tc)))
+    # Make consecutive corrections share a hemisphere so the slerp takes the short way.
+    C = quat.canonical(C)
+    for k in range(1, len(C)):
+        if np.dot(C[k], C[k - 1]) < 0:
+            C[k] = -C[k]
+    return quat.normalize(quat.multiply(interpolate(tc, C, t), q_imu))

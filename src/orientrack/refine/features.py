@@ -1,0 +1,269 @@
+"""Feature detection, descriptor matching and rotation-only RANSAC between camera frames.
+
+OpenCV (the ``refine`` extra) is imported lazily inside the functions that need it. Everything after
+detection is plain NumPy: bearings, the two-point rotation model and its least-squares refit.
+
+Camera model: optical frame z forward, x right, y down; pixel u right, v down; a bearing is the unit vector
+``b = normalize(K^-1 [u, v, 1])``. A pure rotation between cameras maps bearings as ``b_j = R_cj_ci b_i``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from orientrack.errors import OrientrackError
+
+Array = NDArray[np.float64]
+
+FEATURES = ("orb", "sift")
+
+
+def _cv2() -> Any:
+    try:
+        import cv2
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise OrientrackError(
+            "expected OpenCV for image refinement (pip install 'orientrack[refine]', i.e. "
+            "opencv-python-headless), got ImportError: " + str(exc)
+        ) from exc
+    return cv2
+
+
+@dataclass(frozen=True)
+class FrameFeatures:
+    """Keypoints and descriptors of one frame.
+
+    Attributes:
+        uv_px: (n, 2) keypoint positions [u, v] in pixels of the full-resolution frame.
+        descriptors: (n, d) uint8 (ORB) or float32 (SIFT) descriptors, or None when n == 0.
+        feature: "orb" or "sift".
+    """
+
+    uv_px: Array
+    descriptors: NDArray[Any] | None
+    feature: str
+
+
+@dataclass(frozen=True)
+class PairMatch:
+    """The rotation-only verified matches between frames i < j.
+
+    Attributes:
+        i, j: frame indices.
+        R_cj_ci: (3, 3) RANSAC rotation mapping bearings of frame i to frame j.
+        bearings_i, bearings_j: (m, 3) unit bearings of the inlier matches in each camera frame.
+        n_matches: number of ratio-test matches before RANSAC.
+    """
+
+    i: int
+    j: int
+    R_cj_ci: Array
+    bearings_i: Array
+    bearings_j: Array
+    n_matches: int
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.bearings_i.shape[0])
+
+
+def bearings_from_pixels(uv_px: ArrayLike, K_matrix: ArrayLike) -> Array:
+    """Unit bearings of pixels: b = normalize(K^-1 [u, v, 1]).
+
+    Args:
+        uv_px: (..., 2) pixel positions [u right, v down].
+        K_matrix: (3, 3) camera intrinsics.
+    Returns:
+        (..., 3) unit vectors in the optical camera frame (z forward, x right, y down).
+    """
+    uv = np.asarray(uv_px, dtype=float)
+    K_inv = np.linalg.inv(np.asarray(K_matrix, dtype=float))
+    hom = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1)
+    b = hom @ K_inv.T
+    return b / np.linalg.norm(b, axis=-1, keepdims=True)
+
+
+def detect(
+    image: NDArray[np.uint8], feature: str = "orb", n_features: int = 2000, max_side_px: int = 1000
+) -> FrameFeatures:
+    """Detect keypoints and compute descriptors on one RGB frame.
+
+    Frames larger than ``max_side_px`` are downscaled for detection; keypoints come back in full-resolution
+    pixel coordinates (the pixel-centre convention x_small = (x + 0.5) s - 0.5 is inverted).
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        feature: "orb" or "sift".
+        n_features: keypoint budget.
+        max_side_px: longest side used for detection.
+    Returns:
+        The frame's features.
+    """
+    cv2 = _cv2()
+    if feature not in FEATURES:
+        raise OrientrackError(f"expected feature in {FEATURES}, got {feature!r}")
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise OrientrackError(f"expected (H, W, 3) uint8 RGB image, got {img.dtype} {img.shape}")
+    gray = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    scale = min(1.0, max_side_px / max(gray.shape))
+    if scale < 1.0:
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    if feature == "orb":
+        det = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=8, edgeThreshold=15, patchSize=15)
+    else:
+        det = cv2.SIFT_create(nfeatures=n_features)
+    kps, desc = det.detectAndCompute(gray, None)
+    if not kps or desc is None:
+        return FrameFeatures(np.zeros((0, 2)), None, feature)
+    uv = np.array([kp.pt for kp in kps], dtype=float)
+    uv = (uv + 0.5) / scale - 0.5
+    return FrameFeatures(uv, desc, feature)
+
+
+def match_descriptors(fa: FrameFeatures, fb: FrameFeatures, ratio: float = 0.8) -> NDArray[np.int64]:
+    """Nearest-neighbour matches that pass Lowe's ratio test and are mutually unique.
+
+    Args:
+        fa, fb: features of two frames (same detector).
+        ratio: best / second-best distance threshold.
+    Returns:
+        (m, 2) index pairs [index in fa, index in fb].
+    """
+    cv2 = _cv2()
+    if fa.descriptors is None or fb.descriptors is None or len(fa.uv_px) < 2 or len(fb.uv_px) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    norm = cv2.NORM_HAMMING if fa.feature == "orb" else cv2.NORM_L2
+    matcher = cv2.BFMatcher(norm)
+    knn = matcher.knnMatch(fa.descriptors, fb.descriptors, k=2)
+    pairs = [
+        (m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance
+    ]
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64)
+    idx = np.array(pairs, dtype=np.int64)
+    # Keep only matches whose train index is hit once: duplicates are ambiguous on repetitive texture.
+    _, inv, counts = np.unique(idx[:, 1], return_inverse=True, return_counts=True)
+    return idx[counts[inv] == 1]
+
+
+def fit_rotation(bearings_i: ArrayLike, bearings_j: ArrayLike, weights: ArrayLike | None = None) -> Array:
+    """Least-squares rotation with b_j ≈ R b_i (Kabsch / orthogonal Procrustes via SVD).
+
+    Args:
+        bearings_i, bearings_j: (n, 3) unit vectors, n >= 2 non-parallel.
+        weights: (n,) non-negative weights, default all ones.
+    Returns:
+        (3, 3) R_cj_ci.
+    """
+    bi = np.asarray(bearings_i, dtype=float)
+    bj = np.asarray(bearings_j, dtype=float)
+    w = np.ones(len(bi)) if weights is None else np.asarray(weights, dtype=float)
+    M = (bj * w[:, None]).T @ bi
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _fit_rotation_batch(bi: Array, bj: Array) -> Array:
+    # bi, bj: (T, 2, 3) minimal samples -> (T, 3, 3) rotations.
+    M = np.einsum("tna,tnb->tab", bj, bi)
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U = U.copy()
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt
+
+
+def ransac_rotation(
+    bearings_i: ArrayLike,
+    bearings_j: ArrayLike,
+    threshold_rad: float,
+    n_iter: int = 500,
+    rng: np.random.Generator | None = None,
+) -> tuple[Array, NDArray[np.bool_]]:
+    """Robust rotation-only model b_j = R b_i from two-point samples, refit on the inliers.
+
+    Args:
+        bearings_i, bearings_j: (n, 3) unit bearings of putative matches.
+        threshold_rad: inlier threshold on the angle between R b_i and b_j.
+        n_iter: number of two-point hypotheses.
+        rng: random generator (default seeded, so results are reproducible).
+    Returns:
+        (R_cj_ci (3, 3), inlier mask (n,)). With fewer than 2 matches, identity and an all-False mask.
+    """
+    bi = np.asarray(bearings_i, dtype=float)
+    bj = np.asarray(bearings_j, dtype=float)
+    n = len(bi)
+    if n < 2:
+        return np.eye(3), np.zeros(n, dtype=bool)
+    rng = np.random.default_rng(0) if rng is None else rng
+    a = rng.integers(0, n, n_iter)
+    b = (a + rng.integers(1, n, n_iter)) % n
+    samples = np.stack([a, b], axis=1)
+    Rs = _fit_rotation_batch(bi[samples], bj[samples])
+    cos_thr = np.cos(threshold_rad)
+    scores = np.einsum("tab,nb,na->tn", Rs, bi, bj) > cos_thr
+    best = int(np.argmax(scores.sum(axis=1)))
+    inl = scores[best]
+    R = Rs[best]
+    for _ in range(3):
+        if inl.sum() < 2:
+            break
+        R = fit_rotation(bi[inl], bj[inl])
+        new = np.einsum("ab,nb,na->n", R, bi, bj) > cos_thr
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return R, inl
+
+
+def match_pair(
+    fi: FrameFeatures,
+    fj: FrameFeatures,
+    K_i: ArrayLike,
+    K_j: ArrayLike,
+    i: int,
+    j: int,
+    threshold_px: float = 3.0,
+    min_inliers: int = 15,
+    ratio: float = 0.8,
+    max_matches: int = 300,
+    rng: np.random.Generator | None = None,
+) -> PairMatch | None:
+    """Match two frames and verify them with the rotation-only model.
+
+    A pair is accepted when it has at least ``min_inliers`` inliers and more than 8 + 0.3 × matches
+    (the probabilistic verification of Brown & Lowe, IJCV 2007, sec. 3.2), so an unrelated frame is rejected.
+
+    Args:
+        fi, fj: features of frames i and j.
+        K_i, K_j: (3, 3) intrinsics of frames i and j.
+        i, j: frame indices, stored in the result.
+        threshold_px: RANSAC inlier threshold in pixels (converted with frame i's focal length).
+        min_inliers: minimum inlier count.
+        ratio: Lowe ratio.
+        max_matches: at most this many inliers are kept (evenly strided), to bound the adjustment size.
+        rng: random generator for RANSAC.
+    Returns:
+        The verified match, or None.
+    """
+    idx = match_descriptors(fi, fj, ratio)
+    if len(idx) < min_inliers:
+        return None
+    bi = bearings_from_pixels(fi.uv_px[idx[:, 0]], K_i)
+    bj = bearings_from_pixels(fj.uv_px[idx[:, 1]], K_j)
+    f_px = float(np.asarray(K_i, dtype=float)[0, 0])
+    R, inl = ransac_rotation(bi, bj, threshold_px / f_px, rng=rng)
+    n_inl = int(inl.sum())
+    if n_inl < min_inliers or n_inl <= 8 + 0.3 * len(idx):
+        return None
+    bi, bj = bi[inl], bj[inl]
+    if n_inl > max_matches:
+        keep = np.linspace(0, n_inl - 1, max_matches).round().astype(int)
+        bi, bj = bi[keep], bj[keep]
+    return PairMatch(i, j, R, bi, bj, len(idx))
