@@ -346,11 +346,11 @@ def _tree_init(
         rows.append(p.i)
         cols.append(p.j)
         wts.append(1.0 / (1.0 + p.n_inliers))
-    for (k, l), Z in zip(prior_edges.tolist(), Z_prior, strict=True):
-        if (k, l) not in rel:
-            rel[(k, l)] = Z
+    for (k, m), Z in zip(prior_edges.tolist(), Z_prior, strict=True):
+        if (k, m) not in rel:
+            rel[(k, m)] = Z
             rows.append(k)
-            cols.append(l)
+            cols.append(m)
             wts.append(10.0)
     R = R_start.copy()
     if not rows:
