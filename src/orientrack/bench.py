@@ -1,0 +1,526 @@
+"""The accuracy benchmark behind ``orientrack bench``: our solvers against five peer filters, on real data.
+
+Recordings:
+    * ECE276A train sets 1-9, each calibrated by leave-one-out: :func:`orientrack.calibration_fit.fit_calibration`
+      runs on the OTHER train sets (never the evaluated set's own ground truth), and the learned scales, clock
+      offset and body alignment are applied to the held-out set (its biases come from its own static interval).
+      Gyro lock-ups (:func:`orientrack.dropouts.detect_gyro_dropouts`) are handed to our solvers and to the
+      scorer (``rms_segment_aligned_deg``); the peers have no such input and get the same samples.
+    * Every BROAD trial found (``broad/data_mat/*.mat``), already calibrated, scored on its movement mask,
+      6-axis, with the heading offset removed (``rms_heading_aligned_deg``; BROAD's own metric).
+
+Methods: our ``gyro``, ``pgd`` and ``gn`` (:func:`orientrack.trajectory.solve`, default options) and the peers
+of :mod:`orientrack.peers`, all on the same calibrated samples. Our solvers start at q0 = identity; the peers
+find their initial tilt from the accelerometer and keep their own heading; ``rms_heading_aligned_deg`` removes
+that difference, ``rms_deg`` does not (it is the ECE276A metric, which assumes a start at identity).
+
+Scores are :func:`orientrack.evaluate.score_trajectory`. Seconds are the wall time of the method alone (the
+solver's own ``seconds`` for ours, the wrapper call for a peer), on this machine, one core.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _text_io
+import math
+import re
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack.data import GroundTruth, ImuSamples, RawImu
+from orientrack.errors import OrientrackError
+from orientrack.peers import PEERS, run_peer
+
+Array = NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total), as in :mod:`orientrack.pipeline`."""
+
+OUR_METHODS: tuple[str, ...] = ("gyro", "pgd", "gn")
+METHODS: tuple[str, ...] = OUR_METHODS + PEERS
+"""Every method :func:`run_bench` knows, in table order."""
+
+SCORE_KEYS: tuple[str, ...] = (
+    "rms_deg",
+    "rms_heading_aligned_deg",
+    "rms_segment_aligned_deg",
+    "tilt_rms_deg",
+)
+COLUMNS: tuple[str, ...] = ("dataset", "recording", "method", *SCORE_KEYS, "seconds")
+
+QUICK_ECE_SETS: tuple[int, ...] = (1, 3)
+QUICK_METHODS: tuple[str, ...] = ("gn", "offline_vqf")
+QUICK_ECE_SECONDS = 15.0
+QUICK_BROAD_SECONDS = 25.0
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """The benchmark table.
+
+    Attributes:
+        rows: one dict per (recording, method) with :data:`COLUMNS`, then per dataset and method a ``mean`` and
+            a ``median`` row (recording "mean" / "median"). Scores in degrees, NaN where not defined
+            (``rms_segment_aligned_deg`` on BROAD), seconds in s.
+        methods: the methods run, in table order.
+        notes: how the run was set up (calibration folds, truncation, skipped recordings).
+        extra: per-recording details (dropouts, fitted calibration values) for the README.
+    """
+
+    rows: list[dict[str, Any]]
+    methods: tuple[str, ...]
+    notes: list[str] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def per_recording(self) -> list[dict[str, Any]]:
+        """The rows of single recordings (no mean/median rows)."""
+        return [r for r in self.rows if r["recording"] not in ("mean", "median")]
+
+    def lookup(self, recording: str, method: str) -> dict[str, Any]:
+        """The row of one recording (or "mean"/"median" with the dataset prefix "ece276a:"/"broad:")."""
+        dataset, _, rec = recording.rpartition(":")
+        for r in self.rows:
+            if r["recording"] == rec and r["method"] == method and (not dataset or r["dataset"] == dataset):
+                return r
+        raise OrientrackError(f"expected a row for recording {recording!r} and method {method!r}, got none")
+
+    def to_csv(self) -> str:
+        """All rows as CSV with the header :data:`COLUMNS` (numbers unrounded, NaN as empty)."""
+        buf = _text_io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(COLUMNS)
+        for r in self.rows:
+            writer.writerow([_csv_value(r[c]) for c in COLUMNS])
+        return buf.getvalue()
+
+    def to_markdown(self) -> str:
+        """One table per dataset and score: recordings down, methods across, mean and median at the bottom."""
+        out: list[str] = []
+        for dataset in dict.fromkeys(r["dataset"] for r in self.rows):
+            rows = [r for r in self.rows if r["dataset"] == dataset]
+            recordings = list(dict.fromkeys(r["recording"] for r in rows))
+            for key in (*SCORE_KEYS, "seconds"):
+                if all(not math.isfinite(r[key]) for r in rows):
+                    continue
+                unit = "s" if key == "seconds" else "deg"
+                out.append(f"### {dataset}: {key} ({unit})\n")
+                out.append("| recording | " + " | ".join(self.methods) + " |")
+                out.append("|---|" + "---:|" * len(self.methods))
+                for rec in recordings:
+                    cells = []
+                    for m in self.methods:
+                        hit = [r for r in rows if r["recording"] == rec and r["method"] == m]
+                        cells.append(_md_value(hit[0][key]) if hit else "")
+                    label = f"**{rec}**" if rec in ("mean", "median") else rec
+                    out.append(f"| {label} | " + " | ".join(cells) + " |")
+                out.append("")
+        if self.notes:
+            out.append("Notes:\n")
+            out.extend(f"- {n}" for n in self.notes)
+            out.append("")
+        return "\n".join(out)
+
+
+def _csv_value(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return str(v)
+
+
+def _md_value(v: Any) -> str:
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "n/a"
+        return f"{v:.3f}" if abs(v) < 0.1 else f"{v:.2f}"
+    return str(v)
+
+
+# --------------------------------------------------------------------------------------------------- data sets
+
+
+@dataclass(frozen=True)
+class _EceSet:
+    number: int
+    raw: RawImu
+    truth: GroundTruth
+    dropouts: list[tuple[int, int]]
+
+
+def _ece_root(data_dir: Path) -> Path:
+    return data_dir / "ece276a" if (data_dir / "ece276a").is_dir() else data_dir
+
+
+def find_ece_sets(data_dir: Path) -> list[tuple[int, Path, Path]]:
+    """ECE276A train sets with both an IMU and a VICON file.
+
+    Args:
+        data_dir: the data root (holding ``ece276a/``) or the ``ece276a`` folder itself.
+    Returns:
+        [(set number, imu path, vicon path)] sorted by set number.
+    """
+    root = _ece_root(Path(data_dir))
+    imu_dir, vicon_dir = root / "trainset" / "imu", root / "trainset" / "vicon"
+    found = []
+    for p in imu_dir.glob("imuRaw*.p"):
+        m = re.fullmatch(r"imuRaw(\d+)\.p", p.name)
+        vicon = vicon_dir / f"viconRot{m.group(1)}.p" if m else None
+        if m and vicon is not None and vicon.exists():
+            found.append((int(m.group(1)), p, vicon))
+    return sorted(found)
+
+
+def find_broad_trials(data_dir: Path) -> list[Path]:
+    """BROAD trial files: ``broad/data_mat/*.mat`` under the data root (or ``data_mat/*.mat``, ``*.mat``).
+
+    Args:
+        data_dir: the data root, its ``broad`` folder or the ``data_mat`` folder.
+    Returns:
+        Sorted paths.
+    """
+    data_dir = Path(data_dir)
+    for folder in (data_dir / "broad" / "data_mat", data_dir / "data_mat"):
+        if folder.is_dir():
+            return sorted(folder.glob("*.mat"))
+    return []
+
+
+def _truncate_raw(raw: RawImu, seconds: float | None) -> RawImu:
+    if seconds is None:
+        return raw
+    n = int(np.searchsorted(raw.t_s, raw.t_s[0] + seconds))
+    return RawImu(raw.t_s[:n], raw.acc_counts[:n], raw.gyro_counts[:n], raw.source)
+
+
+def _truncate_truth(truth: GroundTruth, t_end_s: float) -> GroundTruth:
+    n = int(np.searchsorted(truth.t_s, t_end_s, side="right"))
+    return GroundTruth(truth.t_s[:n], truth.R_world_body[:n], truth.source)
+
+
+def _load_ece(
+    sets: Sequence[tuple[int, Path, Path]], seconds: float | None, progress: Progress | None
+) -> list[_EceSet]:
+    from orientrack import dropouts, io
+
+    loaded = []
+    for k, (number, imu_path, vicon_path) in enumerate(sets):
+        _tick(progress, "load ece276a", k, len(sets))
+        raw = _truncate_raw(io.load_imu(imu_path), seconds)
+        truth = io.load_vicon(vicon_path)
+        if seconds is not None:
+            truth = _truncate_truth(truth, float(raw.t_s[-1]) + 1.0)
+        loaded.append(_EceSet(number, raw, truth, list(dropouts.detect_gyro_dropouts(raw))))
+    _tick(progress, "load ece276a", len(sets), len(sets))
+    return loaded
+
+
+def _truncate_broad(trial: Any, seconds: float | None) -> Any:
+    if seconds is None:
+        return trial
+    from dataclasses import replace
+
+    n = min(len(trial.imu.t_s), int(round(seconds * trial.rate_hz)))
+    imu = trial.imu
+    return replace(
+        trial,
+        imu=ImuSamples(imu.t_s[:n], imu.omega_body_rad_s[:n], imu.acc_body_g[:n], imu.source),
+        truth=GroundTruth(trial.truth.t_s[:n], trial.truth.R_world_body[:n], trial.truth.source),
+        movement=np.asarray(trial.movement)[:n],
+    )
+
+
+# --------------------------------------------------------------------------------------------------- methods
+
+
+def _tick(progress: Progress | None, stage: str, done: int, total: int) -> None:
+    if progress is not None:
+        progress(stage, done, total)
+
+
+def run_method(
+    method: str,
+    imu: ImuSamples,
+    dropout_intervals: Sequence[tuple[int, int]] | None = None,
+    options: Any = None,
+) -> tuple[Array, float, dict[str, Any]]:
+    """Run one benchmark method on calibrated samples.
+
+    Args:
+        method: one of :data:`METHODS`.
+        imu: calibrated samples.
+        dropout_intervals: gyro lock-ups [start, end) (our solvers only; the peers cannot use them).
+        options: :class:`orientrack.trajectory.SolverOptions` for our solvers (None: defaults).
+    Returns:
+        (q_world_body (N, 4) wxyz, seconds of the method alone, info dict).
+    """
+    if method not in METHODS:
+        raise OrientrackError(f"expected a method in {METHODS}, got {method!r}")
+    if method in PEERS:
+        t0 = time.perf_counter()
+        q = run_peer(method, imu)
+        return q, time.perf_counter() - t0, {}
+    from orientrack import dropouts, trajectory
+
+    mask = dropouts.dropout_mask(len(imu.t_s), list(dropout_intervals)) if dropout_intervals else None
+    t0 = time.perf_counter()
+    result = trajectory.solve(imu, solver=method, options=options, dropout_mask=mask)
+    wall = time.perf_counter() - t0
+    seconds = float(getattr(result, "seconds", wall) or wall)
+    info = {
+        "iterations": int(getattr(result, "iterations", 0)),
+        "final_original_cost": float(getattr(result, "final_original_cost", math.nan)),
+        "converged": bool(getattr(result, "converged", True)),
+    }
+    return np.asarray(result.q_world_body, dtype=float), seconds, info
+
+
+def _score_row(scores: Any, dataset: str) -> dict[str, float]:
+    row = {k: float(getattr(scores, k, math.nan)) for k in SCORE_KEYS}
+    if dataset == "broad":
+        row["rms_segment_aligned_deg"] = math.nan  # BROAD has no gyro dropouts: the segment score is ECE only
+    return row
+
+
+def _learned_scoring(learned: Any, number: int) -> tuple[float, Any]:
+    """The clock offset (s) and R_body_truth the learned calibration gives for recording ``number``."""
+    offset = getattr(learned, "clock_offset_s", 0.0)
+    if isinstance(offset, dict):
+        offset = offset.get(number, np.mean(list(offset.values())) if offset else 0.0)
+    offset = np.asarray(offset, dtype=float)
+    offset_s = float(offset.mean()) if offset.ndim else float(offset)
+    R = getattr(learned, "R_body_truth", None)
+    return offset_s, (None if R is None else np.asarray(R, dtype=float))
+
+
+# --------------------------------------------------------------------------------------------------- the run
+
+
+def run_bench(
+    data_dir: Path,
+    out_dir: Path | None = None,
+    methods: Iterable[str] | None = None,
+    quick: bool = False,
+    progress: Progress | None = None,
+    *,
+    ece_sets: Iterable[int] | None = None,
+    broad_trials: Iterable[str] | None = None,
+    ece_seconds: float | None = None,
+    broad_seconds: float | None = None,
+    options: Any = None,
+) -> BenchResult:
+    """Leave-one-out ECE276A and BROAD accuracy of our solvers and the peers, as one table.
+
+    Args:
+        data_dir: the data root holding ``ece276a/`` and ``broad/`` (either may be missing, not both).
+        out_dir: if given, ``bench.md`` and ``bench.csv`` are written there (atomically).
+        methods: subset of :data:`METHODS` (None: all; quick: :data:`QUICK_METHODS`).
+        quick: a smoke run: ECE sets 1 and 3 cut to 15 s with one calibration fitted on the other sets
+            (still never on an evaluated set's ground truth), and the first BROAD trial cut to 25 s.
+        progress: optional progress(stage, done, total) callback.
+        ece_sets: which ECE276A train sets to evaluate (None: all found; quick: 1 and 3).
+        broad_trials: BROAD file stems (or unique prefixes such as "06") to evaluate (None: all; quick: the first).
+        ece_seconds, broad_seconds: cut every recording to its first seconds (quick sets them).
+        options: SolverOptions for our solvers (None: defaults).
+    Returns:
+        The :class:`BenchResult`.
+    Raises:
+        OrientrackError: no recordings found, or an unknown method / set / trial name.
+    """
+    data_dir = Path(data_dir)
+    chosen = tuple(methods) if methods is not None else (QUICK_METHODS if quick else METHODS)
+    unknown = [m for m in chosen if m not in METHODS]
+    if unknown or not chosen:
+        raise OrientrackError(f"expected methods from {METHODS}, got {list(chosen)}")
+    chosen = tuple(m for m in METHODS if m in chosen)
+    if quick:
+        ece_seconds = QUICK_ECE_SECONDS if ece_seconds is None else ece_seconds
+        broad_seconds = QUICK_BROAD_SECONDS if broad_seconds is None else broad_seconds
+
+    all_sets = find_ece_sets(data_dir)
+    wanted = set(ece_sets) if ece_sets is not None else (set(QUICK_ECE_SETS) if quick else None)
+    if wanted is not None and not wanted <= {n for n, _, _ in all_sets}:
+        missing = sorted(wanted - {n for n, _, _ in all_sets})
+        raise OrientrackError(f"{data_dir}: expected ECE276A train sets {missing} (imuRawN.p + viconRotN.p)")
+    broad_paths = find_broad_trials(data_dir)
+    if broad_trials is not None:
+        picked = []
+        for name in broad_trials:
+            hits = [p for p in broad_paths if p.stem == name or p.stem.startswith(name)]
+            if len(hits) != 1:
+                raise OrientrackError(
+                    f"{data_dir}: expected one BROAD trial matching {name!r}, got {[p.stem for p in hits]}"
+                )
+            picked.append(hits[0])
+        broad_paths = picked
+    elif quick:
+        broad_paths = broad_paths[:1]
+    if not all_sets and not broad_paths:
+        raise OrientrackError(
+            f"{data_dir}: expected ECE276A trainset/imu/imuRawN.p + trainset/vicon/viconRotN.p or "
+            "broad/data_mat/*.mat, found neither"
+        )
+
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    extra: dict[str, Any] = {"ece276a": {}, "broad": {}}
+    if all_sets and (wanted is None or wanted):
+        rows += _bench_ece(all_sets, wanted, chosen, quick, ece_seconds, options, progress, notes, extra)
+    for k, path in enumerate(broad_paths):
+        _tick(progress, "broad", k, len(broad_paths))
+        rows += _bench_broad(path, chosen, broad_seconds, options, extra)
+    _tick(progress, "broad", len(broad_paths), len(broad_paths))
+    if broad_seconds is not None and broad_paths:
+        notes.append(f"BROAD trials cut to their first {broad_seconds:g} s")
+    if ece_seconds is not None and all_sets:
+        notes.append(f"ECE276A recordings cut to their first {ece_seconds:g} s")
+    notes.append(
+        "rms_heading_aligned_deg removes one heading offset per recording; peers start from their own "
+        "accelerometer tilt and heading, our solvers from identity"
+    )
+    result = BenchResult(rows=_with_summaries(rows, chosen), methods=chosen, notes=notes, extra=extra)
+    if out_dir is not None:
+        write_bench(result, Path(out_dir))
+    return result
+
+
+def write_bench(result: BenchResult, out_dir: Path) -> list[Path]:
+    """Write ``bench.md`` and ``bench.csv`` into ``out_dir`` (created), atomically.
+
+    Args:
+        result: the benchmark.
+        out_dir: directory.
+    Returns:
+        The written paths.
+    """
+    from orientrack import io
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / "bench.md", out_dir / "bench.csv"]
+    io.atomic_write_text(paths[0], result.to_markdown())
+    io.atomic_write_text(paths[1], result.to_csv())
+    return paths
+
+
+def _bench_ece(
+    all_sets: list[tuple[int, Path, Path]],
+    wanted: set[int] | None,
+    methods: tuple[str, ...],
+    quick: bool,
+    seconds: float | None,
+    options: Any,
+    progress: Progress | None,
+    notes: list[str],
+    extra: dict[str, Any],
+) -> list[dict[str, Any]]:
+    from orientrack import calibration, calibration_fit
+
+    # Calibration is always fitted on full recordings; only the evaluated recording is cut in quick mode.
+    eval_numbers = sorted(wanted) if wanted is not None else [n for n, _, _ in all_sets]
+    loaded = {s.number: s for s in _load_ece(all_sets, None, progress)}
+    folds: dict[int, list[int]] = {}
+    if quick:
+        train = [n for n in loaded if n not in eval_numbers]
+        folds = {n: train for n in eval_numbers}
+        notes.append(f"quick: one calibration fitted on ECE276A sets {train}, evaluated on {eval_numbers}")
+    else:
+        folds = {n: [m for m in loaded if m != n] for n in eval_numbers}
+        notes.append("ECE276A: leave-one-out calibration, each set scored with a fit on the other train sets")
+    fitted: dict[tuple[int, ...], Any] = {}
+    rows: list[dict[str, Any]] = []
+    for k, number in enumerate(eval_numbers):
+        _tick(progress, "ece276a", k, len(eval_numbers))
+        key = tuple(folds[number])
+        if not key:
+            raise OrientrackError(
+                f"expected at least one other ECE276A train set to calibrate set {number}, got none"
+            )
+        if key not in fitted:
+            recs = [(loaded[m].raw, loaded[m].truth) for m in key]
+            t0 = time.perf_counter()
+            fitted[key] = calibration_fit.fit_calibration(recs, [loaded[m].dropouts for m in key])
+            extra.setdefault("fit_seconds", []).append(time.perf_counter() - t0)
+        learned = fitted[key]
+        held = loaded[number]
+        raw = _truncate_raw(held.raw, seconds)
+        truth = _truncate_truth(held.truth, float(raw.t_s[-1]) + 1.0) if seconds is not None else held.truth
+        intervals = [(a, min(b, len(raw.t_s))) for a, b in held.dropouts if a < len(raw.t_s)]
+        cal = calibration_fit.calibration_from_learned(learned, raw)
+        imu = calibration.apply_calibration(raw, cal)
+        offset_s, R_body_truth = _learned_scoring(learned, number)
+        extra["ece276a"][number] = {
+            "samples": len(imu.t_s),
+            "dropouts": intervals,
+            "trained_on": list(key),
+            "clock_offset_s": offset_s,
+        }
+        rows += _score_methods(
+            f"set{number}",
+            "ece276a",
+            imu,
+            truth,
+            methods,
+            options,
+            intervals,
+            dict(clock_offset_s=offset_s, R_body_truth=R_body_truth, dropouts=intervals or None),
+        )
+    _tick(progress, "ece276a", len(eval_numbers), len(eval_numbers))
+    return rows
+
+
+def _bench_broad(
+    path: Path, methods: tuple[str, ...], seconds: float | None, options: Any, extra: dict[str, Any]
+) -> list[dict[str, Any]]:
+    from orientrack import io
+
+    trial = _truncate_broad(io.load_broad(path), seconds)
+    movement = np.asarray(trial.movement, dtype=bool)
+    extra["broad"][path.stem] = {"samples": len(trial.imu.t_s), "movement_samples": int(movement.sum())}
+    return _score_methods(
+        path.stem, "broad", trial.imu, trial.truth, methods, options, None, dict(mask=movement)
+    )
+
+
+def _score_methods(
+    recording: str,
+    dataset: str,
+    imu: ImuSamples,
+    truth: GroundTruth,
+    methods: tuple[str, ...],
+    options: Any,
+    intervals: list[tuple[int, int]] | None,
+    score_kwargs: dict[str, Any],
+) -> list[dict[str, Any]]:
+    from orientrack import evaluate
+
+    rows = []
+    for method in methods:
+        q, seconds, info = run_method(method, imu, intervals, options)
+        scores = evaluate.score_trajectory(imu.t_s, q, truth, **score_kwargs)
+        row: dict[str, Any] = {"dataset": dataset, "recording": recording, "method": method}
+        row.update(_score_row(scores, dataset))
+        row["seconds"] = float(seconds)
+        row.update({f"_{k}": v for k, v in info.items()})
+        rows.append(row)
+    return rows
+
+
+def _with_summaries(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for dataset in dict.fromkeys(r["dataset"] for r in rows):
+        mine = [r for r in rows if r["dataset"] == dataset]
+        out += mine
+        for label, fn in (("mean", np.mean), ("median", np.median)):
+            for m in methods:
+                vals = [r for r in mine if r["method"] == m]
+                if not vals:
+                    continue
+                row: dict[str, Any] = {"dataset": dataset, "recording": label, "method": m}
+                for key in (*SCORE_KEYS, "seconds"):
+                    x = np.array([r[key] for r in vals], dtype=float)
+                    row[key] = float(fn(x[np.isfinite(x)])) if np.isfinite(x).any() else math.nan
+                out.append(row)
+    return out

@@ -1,0 +1,131 @@
+"""The accuracy benchmark: table assembly without data, and a quick leave-one-out run on the real data."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orientrack import bench
+from orientrack.bench import COLUMNS, METHODS, BenchResult, run_bench
+from orientrack.errors import OrientrackError
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def _data_dir() -> Path:
+    """Same rule as the shared ``data_dir`` fixture: fail if ORIENTRACK_REQUIRE_DATA=1, else skip."""
+    path = Path(os.environ.get("ORIENTRACK_DATA", REPO / ".." / "shared" / "data"))
+    if not (path / "ece276a").is_dir() or not (path / "broad").is_dir():
+        message = f"real data not found at {path} (set ORIENTRACK_DATA)"
+        if os.environ.get("ORIENTRACK_REQUIRE_DATA") == "1":
+            pytest.fail(message)
+        pytest.skip(message)
+    return path
+
+
+def _row(dataset: str, recording: str, method: str, value: float) -> dict:
+    return {
+        "dataset": dataset,
+        "recording": recording,
+        "method": method,
+        "rms_deg": value,
+        "rms_heading_aligned_deg": value / 2,
+        "rms_segment_aligned_deg": math.nan if dataset == "broad" else value / 3,
+        "tilt_rms_deg": value / 4,
+        "seconds": 0.5,
+    }
+
+
+def test_summary_rows_are_mean_and_median_per_dataset_and_method() -> None:
+    rows = [
+        _row("ece276a", f"set{k}", m, v) for k, (m, v) in enumerate([("gn", 1.0), ("gn", 2.0), ("gn", 6.0)])
+    ]
+    rows += [_row("ece276a", f"set{k}", "vqf", 3.0) for k in range(3)]
+    rows += [_row("broad", "01_x", "gn", 2.0), _row("broad", "02_y", "gn", 4.0)]
+    out = bench._with_summaries(rows, ("gn", "vqf"))
+    res = BenchResult(out, ("gn", "vqf"))
+    assert res.lookup("ece276a:mean", "gn")["rms_deg"] == pytest.approx(3.0)
+    assert res.lookup("ece276a:median", "gn")["rms_deg"] == pytest.approx(2.0)
+    assert res.lookup("ece276a:median", "vqf")["tilt_rms_deg"] == pytest.approx(0.75)
+    assert res.lookup("broad:mean", "gn")["rms_heading_aligned_deg"] == pytest.approx(1.5)
+    assert math.isnan(res.lookup("broad:median", "gn")["rms_segment_aligned_deg"])
+    assert len(res.per_recording()) == len(rows)
+    with pytest.raises(OrientrackError, match="expected a row"):
+        res.lookup("broad:mean", "vqf")
+
+
+def test_markdown_and_csv_hold_every_number() -> None:
+    rows = bench._with_summaries(
+        [_row("ece276a", "set1", "gn", 1.234), _row("broad", "01_x", "gn", 2.5)], ("gn",)
+    )
+    res = BenchResult(rows, ("gn",), notes=["a note"])
+    md = res.to_markdown()
+    assert "### ece276a: rms_deg (deg)" in md and "### broad: tilt_rms_deg (deg)" in md
+    assert "| set1 | 1.23 |" in md and "| **median** | 2.50 |" in md
+    assert "### broad: rms_segment_aligned_deg" not in md  # all NaN for BROAD: no table
+    assert "- a note" in md
+    parsed = list(csv.DictReader(io.StringIO(res.to_csv())))
+    assert tuple(parsed[0].keys()) == COLUMNS
+    assert len(parsed) == len(rows)
+    assert float(parsed[0]["rms_deg"]) == pytest.approx(1.234)
+    broad = [p for p in parsed if p["dataset"] == "broad"]
+    assert broad[0]["rms_segment_aligned_deg"] == ""
+
+
+def test_bad_arguments_raise(tmp_path: Path) -> None:
+    with pytest.raises(OrientrackError, match="expected methods"):
+        run_bench(tmp_path, methods=["kalman"])
+    with pytest.raises(OrientrackError, match="found neither"):
+        run_bench(tmp_path, methods=["gn"])
+    with pytest.raises(OrientrackError, match="expected a method"):
+        bench.run_method("kalman", None)  # type: ignore[arg-type]
+
+
+def test_quick_run_on_real_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    data_dir = _data_dir()
+    from orientrack import calibration_fit
+
+    # Spy on the calibration fit: the evaluated sets' recordings must never be among its inputs.
+    seen: list[list[str]] = []
+    real_fit = calibration_fit.fit_calibration
+
+    def spy(recordings, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        seen.append([raw.source for raw, _ in recordings])
+        return real_fit(recordings, *args, **kwargs)
+
+    monkeypatch.setattr(calibration_fit, "fit_calibration", spy)
+    res = run_bench(data_dir, tmp_path, quick=True)
+
+    assert res.methods == ("gn", "offline_vqf")
+    recs = [r for r in res.per_recording()]
+    assert {(r["recording"], r["method"]) for r in recs} == {
+        (rec, m) for rec in ("set1", "set3", res.per_recording()[-1]["recording"]) for m in res.methods
+    }
+    assert len(seen) == 1 and len(seen[0]) == 7
+    assert not any(s.endswith(("imuRaw1.p", "imuRaw3.p")) for s in seen[0])
+    for r in recs:
+        for key in ("rms_deg", "rms_heading_aligned_deg", "tilt_rms_deg", "seconds"):
+            assert math.isfinite(r[key]) and r[key] >= 0.0, (r, key)
+        assert r["rms_heading_aligned_deg"] <= r["rms_deg"] + 1e-9
+        assert r["tilt_rms_deg"] <= r["rms_heading_aligned_deg"] + 1e-9
+        # first 15-25 s of real data: every method must track (a broken convention gives tens of degrees)
+        assert r["rms_heading_aligned_deg"] < 8.0, r
+    ece = [r for r in recs if r["dataset"] == "ece276a"]
+    assert all(math.isfinite(r["rms_segment_aligned_deg"]) for r in ece)
+    assert (tmp_path / "bench.md").read_text().startswith("### ece276a")
+    parsed = list(csv.DictReader((tmp_path / "bench.csv").open()))
+    assert len(parsed) == len(res.rows)
+    assert np.isclose(float(parsed[0]["rms_deg"]), res.rows[0]["rms_deg"])
+
+
+def test_methods_cover_ours_and_every_peer() -> None:
+    assert METHODS[:3] == ("gyro", "pgd", "gn")
+    assert set(METHODS[3:]) == {"vqf", "offline_vqf", "madgwick", "mahony", "imufusion"}
