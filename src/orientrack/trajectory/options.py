@@ -1,0 +1,101 @@
+"""Tuning knobs and results of the trajectory solvers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+COSTS = ("original", "full")
+SOLVERS = ("gyro", "pgd", "gn")
+ROBUST_LOSSES = ("huber", "cauchy", None)
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Knobs of :func:`orientrack.trajectory.solve`; every default is the recommended setting.
+
+    Attributes:
+        max_iterations: iteration cap; None means 1000 for "pgd" and 50 for "gn".
+        tolerance: stop when the cost decrease is below this: absolute |Δc| for "pgd" (as in the original
+            project), relative Δc/c for "gn".
+        step_tolerance: "gn" stops when the largest update component is below this (rad).
+        gradient_tolerance: "gn" stops when the gradient's largest component is below this times (1 + cost).
+        step_size: "pgd" gradient step in R^4.
+        cost: "original" (the ECE276A cost exactly: unit weights, no robust loss, no bias, q_0 = identity
+            fixed) or "full" (weights, robust gravity loss, bias state, prior on q_0). "pgd" always minimises
+            the original cost.
+        gyro_noise_rad_s: white gyro rate noise per sample (rad/s); the gyro residual over Δt is weighted by
+            1/(σ_ω Δt). Larger than the sensor noise on purpose, to cover scale and timing errors.
+        acc_noise_g: accelerometer noise per sample (g), gravity residual weight 1/σ_a.
+        robust_loss: "huber", "cauchy" or None, applied to the whitened gravity residual (IRLS).
+        robust_scale: robust threshold in whitened units (multiples of the effective σ_a).
+        acc_magnitude_sigma: samples whose |a| deviates from 1 g get σ_eff² = σ_a² + (κ (|a| - 1))², κ this
+            value (g per g); None disables it. A reading of 1.2 g is then trusted about 20 κ/σ_a times less.
+        estimate_bias: estimate the gyro bias as a state ("full" only).
+        bias_prior_rad_s: σ of a zero-mean prior on the bias correction (keeps it well posed when the motion
+            does not excite every axis).
+        bias_random_walk_rad_s2: None for a constant bias; otherwise σ of a bias random walk (rad/s per √s),
+            which makes the bias a per-sample state.
+        dropout_rate_sigma_rad_s: across gyro dropouts the gyro residual is replaced by a zero-rotation prior
+            Log(q_{t+1}* q_t) with σ = this × Δt; weak, so the accelerometer carries the tilt through the gap
+            while the heading is interpolated.
+        heading_prior_rad, tilt_prior_rad: σ of the prior on q_0 around its initial value (tilt from the first
+            accelerometer sample, zero heading) for the "full" cost; heading is the gauge, tilt is observed.
+        initial_damping: first Levenberg-Marquardt damping (Marquardt scaling of the diagonal).
+    """
+
+    max_iterations: int | None = None
+    tolerance: float = 1e-10
+    step_tolerance: float = 1e-10
+    gradient_tolerance: float = 1e-10
+    step_size: float = 1e-3
+    cost: str = "full"
+    gyro_noise_rad_s: float = 0.02
+    acc_noise_g: float = 0.03
+    robust_loss: str | None = "huber"
+    robust_scale: float = 2.0
+    acc_magnitude_sigma: float | None = 1.0
+    estimate_bias: bool = True
+    bias_prior_rad_s: float = 0.05
+    bias_random_walk_rad_s2: float | None = None
+    dropout_rate_sigma_rad_s: float = 1.0
+    heading_prior_rad: float = 1e-3
+    tilt_prior_rad: float = 1.0
+    initial_damping: float = 1e-8
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """What a solver returns.
+
+    Attributes:
+        q_world_body: (T, 4) wxyz unit quaternions, sign-continuous.
+        solver: "gyro", "pgd" or "gn".
+        cost_history: (n,) cost of the objective minimised, at the start and after every iteration.
+        final_cost: last entry of cost_history.
+        final_original_cost: the original ECE276A cost of q_world_body (with dropout samples' rates zeroed).
+        iterations: iterations run.
+        seconds: wall time of the solve alone (no input checks, no final original cost).
+        gradient_norm: 2-norm of the gradient of the minimised cost with respect to right perturbations
+            (and bias) at the result, so "pgd" and "gn" are comparable.
+        bias_rad_s: estimated gyro bias correction: (3,) constant, (T, 3) random walk, or None. The
+            corrected rate is omega_body_rad_s - bias_rad_s.
+        converged: a stopping criterion other than the iteration cap fired.
+        message: which criterion stopped the solver, plus notes (skipped samples).
+    """
+
+    q_world_body: Array
+    solver: str
+    cost_history: Array
+    final_cost: float
+    final_original_cost: float
+    iterations: int
+    seconds: float
+    gradient_norm: float
+    bias_rad_s: Array | None
+    converged: bool
+    message: str
