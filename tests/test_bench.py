@@ -129,3 +129,23 @@ def test_quick_run_on_real_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
 def test_methods_cover_ours_and_every_peer() -> None:
     assert METHODS[:3] == ("gyro", "pgd", "gn")
     assert set(METHODS[3:]) == {"vqf", "offline_vqf", "madgwick", "mahony", "imufusion"}
+
+
+def test_targets_are_checked_against_the_issue_thresholds() -> None:
+    rows = [_row("ece276a", f"set{k}", "gn", 2.0) for k in range(1, 10)]  # rms 2, seg 0.67, tilt 0.5, head 1
+    rows[2] = _row("ece276a", "set3", "gn", 4.4)  # heading-aligned 2.2 > 2.0, tilt 1.1 > 1.0
+    rows += [_row("broad", "01_x", "gn", 2.0), _row("broad", "01_x", "offline_vqf", 3.0)]
+    rows += [_row("broad", "02_y", "gn", 2.0), _row("broad", "02_y", "offline_vqf", 1.0)]
+    res = BenchResult(bench._with_summaries(rows, ("gn", "offline_vqf")), ("gn", "offline_vqf"))
+    checks = bench.check_targets(res)
+    failed = {(c["target"], c["recording"]) for c in checks if not c["passed"]}
+    assert failed == {
+        ("tilt_rms_deg < 1.0", "set3"),
+        ("rms_heading_aligned_deg < 2.0", "set3"),
+        ("rms_heading_aligned_deg < offline_vqf", "02_y"),
+        ("tilt_rms_deg < offline_vqf", "02_y"),
+    }
+    assert len(checks) == 1 + 9 + 9 + 3 + 4
+    text = bench.format_targets(checks)
+    assert "| tilt_rms_deg < 1.0 | set3 | 1.10 | 1.00 | NO |" in text
+    assert f"{len(checks) - 4} of {len(checks)} targets met." in text

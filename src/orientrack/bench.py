@@ -126,6 +126,61 @@ class BenchResult:
         return "\n".join(out)
 
 
+def check_targets(result: BenchResult, method: str = "gn", peer: str = "offline_vqf") -> list[dict[str, Any]]:
+    """The issue-4 accuracy targets, each checked on a benchmark result.
+
+    Targets (ECE276A leave-one-out, ``method``): median rms_deg < 2.5°; rms_segment_aligned_deg < 2.5° and
+    tilt_rms_deg < 1.0° on every set; rms_heading_aligned_deg < 2.0° on sets 3, 6, 7. BROAD: on every trial
+    ``method`` has lower rms_heading_aligned_deg and tilt_rms_deg than ``peer``. Targets whose recordings or
+    methods are not in the result are left out.
+
+    Args:
+        result: a benchmark result.
+        method: our method under test.
+        peer: the peer BROAD is compared against.
+    Returns:
+        [{"target", "recording", "value", "threshold", "passed"}] with values in degrees.
+    """
+    out: list[dict[str, Any]] = []
+
+    def add(target: str, recording: str, value: float, threshold: float) -> None:
+        ok = bool(math.isfinite(value) and value < threshold)
+        out.append(dict(target=target, recording=recording, value=value, threshold=threshold, passed=ok))
+
+    rows = result.per_recording()
+    ece = [r for r in rows if r["dataset"] == "ece276a" and r["method"] == method]
+    if ece:
+        add("median rms_deg < 2.5", "ece276a:median", result.lookup("ece276a:median", method)["rms_deg"], 2.5)
+        for r in ece:
+            add("rms_segment_aligned_deg < 2.5", r["recording"], r["rms_segment_aligned_deg"], 2.5)
+        for r in ece:
+            add("tilt_rms_deg < 1.0", r["recording"], r["tilt_rms_deg"], 1.0)
+        for r in ece:
+            if r["recording"] in ("set3", "set6", "set7"):
+                add("rms_heading_aligned_deg < 2.0", r["recording"], r["rms_heading_aligned_deg"], 2.0)
+    for r in rows:
+        if r["dataset"] != "broad" or r["method"] != method:
+            continue
+        theirs = [p for p in rows if p["recording"] == r["recording"] and p["method"] == peer]
+        if theirs:
+            for key in ("rms_heading_aligned_deg", "tilt_rms_deg"):
+                add(f"{key} < {peer}", r["recording"], r[key], theirs[0][key])
+    return out
+
+
+def format_targets(checks: list[dict[str, Any]]) -> str:
+    """The target checks as a markdown table."""
+    lines = ["| target | recording | value (deg) | threshold (deg) | passed |", "|---|---|---:|---:|---|"]
+    for c in checks:
+        lines.append(
+            f"| {c['target']} | {c['recording']} | {_md_value(c['value'])} | {_md_value(c['threshold'])} | "
+            f"{'yes' if c['passed'] else 'NO'} |"
+        )
+    passed = sum(c["passed"] for c in checks)
+    lines.append(f"\n{passed} of {len(checks)} targets met.")
+    return "\n".join(lines) + "\n"
+
+
 def _csv_value(v: Any) -> str:
     if isinstance(v, float):
         return "" if not math.isfinite(v) else repr(v)
