@@ -68,7 +68,7 @@ class RefineOptions:
     loop_closures: bool = True
     loop_max_angle_deg: float | None = None
     max_loops_per_frame: int = 4
-    feature: str = "orb"
+    feature: str = "sift"
     n_features: int = 2000
     ratio: float = 0.8
     ransac_threshold_px: float = 3.0

@@ -121,6 +121,10 @@ def detect(
     if not kps or desc is None:
         return FrameFeatures(np.zeros((0, 2)), None, feature)
     uv = np.array([kp.pt for kp in kps], dtype=float)
+    if feature == "orb":
+        # ORB reports level-l corners as x_l * s_l; the pixel-centre position is x_l * s_l + (s_l - 1) / 2.
+        s_l = 1.2 ** np.array([kp.octave for kp in kps], dtype=float)
+        uv += 0.5 * (s_l - 1.0)[:, None]
     uv = (uv + 0.5) / scale - 0.5
     return FrameFeatures(uv, desc, feature)
 

@@ -1,0 +1,238 @@
+"""Tests for orientrack.refine: Jacobians, RANSAC, the bundle adjustment, refinement of rendered frames,
+distractor rejection on real photos, and the trajectory correction."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orientrack import quat, so3
+from orientrack.conventions import R_BODY_CAM
+from orientrack.errors import OrientrackError
+from orientrack.refine import (
+    BundleProblem,
+    RefineOptions,
+    correct_trajectory,
+    fit_rotation,
+    image_residuals,
+    interpolate,
+    prior_residuals,
+    ransac_rotation,
+    refine_rotations,
+    solve_bundle,
+)
+from orientrack.refine._views import intrinsics, render_pinhole
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _data_dir() -> Path:
+    d = Path(os.environ.get("ORIENTRACK_DATA", REPO.parent / "shared" / "data"))
+    if not d.is_dir():
+        if os.environ.get("ORIENTRACK_REQUIRE_DATA") == "1":
+            pytest.fail(f"ORIENTRACK_REQUIRE_DATA=1 but the data directory {d} is missing")
+        pytest.skip(f"data directory {d} missing")
+    return d
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _random_problem(rng: np.random.Generator, K: int = 5, M: int = 40, prior_weight: float = 50.0):
+    R = so3.exp(rng.normal(0, 0.8, (K, 3)))
+    fi = rng.integers(0, K, M)
+    fj = (fi + rng.integers(1, K, M)) % K
+    bw = _unit(rng.normal(size=(M, 3)))
+    bi = np.einsum("mba,mb->ma", R[fi], bw)
+    bj = np.einsum("mba,mb->ma", R[fj], bw)
+    edges = np.stack([np.arange(K - 1), np.arange(1, K)], 1)
+    Z = np.swapaxes(R[:-1], -1, -2) @ R[1:] @ so3.exp(rng.normal(0, 0.05, (K - 1, 3)))
+    return R, BundleProblem(fi, fj, bi, bj, np.full(M, 300.0), edges, Z, prior_weight)
+
+
+def _fd_jacobian(fun, R: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    K = R.shape[0]
+    cols = []
+    for k in range(K):
+        for a in range(3):
+            d = np.zeros((K, 3))
+            d[k, a] = eps
+            rp = fun(R @ so3.exp(d))
+            rm = fun(R @ so3.exp(-d))
+            cols.append((rp - rm) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("which", ["image", "prior"])
+def test_jacobians_match_central_differences(which: str) -> None:
+    rng = np.random.default_rng(3)
+    R, prob = _random_problem(rng)
+    R = R @ so3.exp(rng.normal(0, 0.3, R.shape[:1] + (3,)))  # away from the optimum
+    f = image_residuals if which == "image" else prior_residuals
+    r, J = f(R, prob, jacobian=True)
+    J_fd = _fd_jacobian(lambda RR: f(RR, prob)[0], R)
+    assert J.shape == J_fd.shape
+    np.testing.assert_allclose(J.toarray(), J_fd, atol=1e-5 * max(1.0, np.abs(J_fd).max()))
+    assert np.abs(r).max() > 1.0  # the check ran away from the trivial zero-residual point
+
+
+def test_fit_rotation_and_ransac_recover_rotation_with_outliers() -> None:
+    rng = np.random.default_rng(0)
+    R_true = so3.exp([0.2, -0.4, 0.1])
+    bi = _unit(rng.normal(size=(200, 3)) * [1, 1, 0.2] + [0, 0, 1])
+    bj = bi @ R_true.T
+    np.testing.assert_allclose(fit_rotation(bi, bj), R_true, atol=1e-12)
+    bj_noisy = bj.copy()
+    out = rng.choice(200, 70, replace=False)
+    bj_noisy[out] = _unit(rng.normal(size=(70, 3)))
+    R, inl = ransac_rotation(bi, bj_noisy, threshold_rad=1e-3)
+    assert so3.angle(R.T @ R_true) < 1e-9
+    assert inl.sum() == 130 and not inl[out].any()
+
+
+def test_solve_bundle_recovers_truth_from_perturbed_start() -> None:
+    rng = np.random.default_rng(1)
+    R, prob = _random_problem(rng, K=6, M=120, prior_weight=0.0)
+    free = np.ones(6, dtype=bool)
+    free[0] = False
+    R0 = R @ so3.exp(np.vstack([np.zeros(3), rng.normal(0, 0.15, (5, 3))]))
+    R_hat, hist = solve_bundle(R0, prob, free)
+    assert hist[-1] < 1e-12 * max(hist[0], 1.0) + 1e-12
+    assert np.all(np.diff(hist) < 0)
+    assert so3.angle(np.swapaxes(R_hat, -1, -2) @ R).max() < 1e-6
+
+
+def test_prior_only_frames_follow_the_prior_chain() -> None:
+    # No image term: a free frame must land exactly at its neighbour composed with the prior rotation.
+    rng = np.random.default_rng(2)
+    R, prob = _random_problem(rng, K=3, M=0, prior_weight=100.0)
+    free = np.array([False, True, True])
+    R_hat, _ = solve_bundle(R, prob, free)
+    np.testing.assert_allclose(R_hat[1], R_hat[0] @ prob.Z_prior[0], atol=1e-6)
+    np.testing.assert_allclose(R_hat[2], R_hat[1] @ prob.Z_prior[1], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def rendered_sweep():
+    from PIL import Image
+
+    Image.MAX_IMAGE_PIXELS = None
+    path = _data_dir() / "images" / "equirect" / "huginsample_rhein3_rodenkirchen.jpg"
+    eq = np.asarray(Image.open(path).convert("RGB").resize((1536, 768), Image.Resampling.LANCZOS))
+    K = intrinsics(240, 180, np.deg2rad(60.0))
+    n = 24
+    yaw = np.linspace(0.0, 2.1 * np.pi, n)  # a full turn and a bit: the last frames close the loop
+    R_world_body = so3.from_rpy(np.stack([0.1 * np.sin(3 * yaw), 0.15 * np.cos(2 * yaw), yaw], -1))
+    R_world_cam = R_world_body @ R_BODY_CAM
+    frames = render_pinhole(eq, R_world_cam, K, 240, 180)
+    return frames, quat.from_matrix(R_world_cam), K
+
+
+def test_refine_recovers_rendered_frames_from_drifting_start(rendered_sweep) -> None:
+    frames, q_true, K = rendered_sweep
+    n = len(frames)
+    drift = np.zeros((n, 3))
+    drift[n // 2 :, 2] = np.deg2rad(25.0)  # a dropout: heading jumps by 25 deg halfway through
+    drift += np.cumsum(np.random.default_rng(4).normal(0, 0.01, (n, 3)), axis=0)
+    drift[0] = 0.0
+    q_init = quat.multiply(quat.from_rotvec(drift), q_true)
+    err_init = np.rad2deg(quat.angle_between(q_init, q_true))
+    res = refine_rotations(frames, q_init, K, RefineOptions(max_pair_gap=2))
+    err = np.rad2deg(quat.angle_between(res.q_world_cam, q_true))
+    assert err_init.max() > 20.0
+    assert err.max() < 0.5, err
+    assert len(res.rejected_frames) == 0
+    # Loop closures found: some used pair is far apart in time.
+    assert (np.diff(res.pairs_used, axis=1) > 2).any()
+    assert res.cost_history[-1] < res.cost_history[0]
+
+
+def test_refine_keeps_good_start_good(rendered_sweep) -> None:
+    frames, q_true, K = rendered_sweep
+    for init in ("given", "graph"):
+        res = refine_rotations(frames, q_true, K, RefineOptions(init=init, loop_closures=False))
+        err = np.rad2deg(quat.angle_between(res.q_world_cam, q_true))
+        assert err.max() < 0.3, (init, err)
+        assert np.median(res.rms_px) < 1.5
+
+
+def test_refine_from_identity_without_prior(rendered_sweep) -> None:
+    frames, q_true, K = rendered_sweep
+    n = len(frames)
+    res = refine_rotations(frames, quat.identity((n,)), K, RefineOptions(prior_weight=0.0))
+    # Only relative rotations are observable: compare R_0^T R_k.
+    rel_est = quat.multiply(quat.conjugate(res.q_world_cam[0]), res.q_world_cam)
+    rel_true = quat.multiply(quat.conjugate(q_true[0]), q_true)
+    assert np.rad2deg(quat.angle_between(rel_est, rel_true)).max() < 0.5
+    np.testing.assert_allclose(res.q_world_cam[0], quat.identity(), atol=1e-12)  # anchor kept
+
+
+def test_weir_distractor_is_rejected() -> None:
+    from PIL import Image
+
+    d = _data_dir() / "images" / "overlap" / "weir"
+    names = ["weir_1", "weir_noise", "weir_2", "weir_3"]
+    imgs, Ks = [], []
+    for nm in names:
+        im = Image.open(d / f"{nm}.jpg").convert("RGB")
+        im = im.resize((im.width // 2, im.height // 2), Image.Resampling.LANCZOS)
+        imgs.append(np.asarray(im))
+        # Focal length unknown: a 65 deg HFOV guess; RANSAC's threshold absorbs the focal error at this scale.
+        Ks.append(intrinsics(im.width, im.height, np.deg2rad(65.0)))
+    res = refine_rotations(
+        imgs,
+        quat.identity((4,)),
+        np.stack(Ks),
+        RefineOptions(prior_weight=0.0, ransac_threshold_px=6.0, feature="sift"),
+    )
+    assert res.rejected_frames.tolist() == [1]
+    used = {tuple(p) for p in res.pairs_used.tolist()}
+    assert (0, 2) in used and (2, 3) in used
+    assert not any(1 in p for p in used)
+    # Left-to-right: each next view is turned right, i.e. its optical axis has a positive x in frame 0.
+    R = quat.to_matrix(res.q_world_cam)
+    x_in_0 = [float((R[0].T @ R[k][:, 2])[0]) for k in (2, 3)]
+    assert 0.05 < x_in_0[0] < x_in_0[1]
+
+
+def test_correct_trajectory_removes_a_heading_step() -> None:
+    t = np.linspace(0.0, 10.0, 1001)
+    q_true = quat.from_rotvec(np.stack([0.2 * np.sin(t), 0.1 * np.cos(t), 0.5 * t], -1))
+    step = np.where(t > 4.0, np.deg2rad(30.0), 0.0)
+    q_imu = quat.multiply(quat.from_rotvec(np.stack([0 * t, 0 * t, step], -1)), q_true)
+    cam_t = np.arange(0.05, 10.0, 0.1)
+    q_bc = quat.from_matrix(R_BODY_CAM)
+    q_frames = quat.multiply(interpolate(t, q_true, cam_t), q_bc)
+    q_corr = correct_trajectory(t, q_imu, cam_t, q_frames)
+    err = np.rad2deg(quat.angle_between(q_corr, q_true))
+    away = np.abs(t - 4.0) > 0.1
+    assert np.rad2deg(quat.angle_between(q_imu, q_true))[t > 4.1].min() > 29.0
+    assert err[away].max() < 0.05
+    # Rejected frames are ignored: all frames invalid gives the input back.
+    same = correct_trajectory(t, q_imu, cam_t, q_frames, valid=np.zeros(len(cam_t), bool))
+    np.testing.assert_allclose(same, quat.normalize(q_imu))
+
+
+def test_bad_input_messages() -> None:
+    frames = np.zeros((3, 20, 20, 3), np.uint8)
+    with pytest.raises(OrientrackError, match="expected q_world_cam_init of shape"):
+        refine_rotations(frames, quat.identity((2,)), np.eye(3))
+    with pytest.raises(OrientrackError, match="expected K_matrix"):
+        refine_rotations(frames, quat.identity((3,)), np.eye(2))
+    with pytest.raises(OrientrackError, match="expected frame 1"):
+        refine_rotations([frames[0], frames[1, :, :, 0], frames[2]], quat.identity((3,)), np.eye(3))
+    with pytest.raises(OrientrackError, match="expected options.feature"):
+        refine_rotations(frames, quat.identity((3,)), np.eye(3), RefineOptions(feature="surf"))
+    with pytest.raises(OrientrackError, match="expected cam_t_s"):
+        correct_trajectory(np.arange(3.0), quat.identity((3,)), np.arange(2.0), quat.identity((3,)))
+
+
+def test_featureless_frames_are_rejected_not_crashing() -> None:
+    frames = np.full((3, 60, 80, 3), 128, np.uint8)
+    res = refine_rotations(frames, quat.identity((3,)), intrinsics(80, 60, 1.0))
+    assert res.rejected_frames.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(res.q_world_cam, quat.identity((3,)))
