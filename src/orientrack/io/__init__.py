@@ -1,0 +1,39 @@
+"""Files in and out: one loader per file family, a restricted unpickler and atomic writers.
+
+Every loader raises :class:`orientrack.errors.OrientrackError` naming the file and saying what was expected and
+what came; data that load but deserve attention (repaired timestamps, ADC saturation, gray frames) raise a
+:class:`DataWarning`. Pickles are always read with :func:`safe_pickle_load`, never plain ``pickle.load``.
+"""
+
+from orientrack.io._files import DataWarning, load_container
+from orientrack.io.atomic import atomic_save_png, atomic_write_bytes, atomic_write_text, atomic_write_with
+from orientrack.io.broad import is_broad_file, load_broad
+from orientrack.io.camera import load_camera
+from orientrack.io.ece276a import ADC_MAX_COUNTS, load_imu, load_vicon
+from orientrack.io.safe_pickle import (
+    DEFAULT_MAX_ARRAY_BYTES,
+    DEFAULT_MAX_FILE_BYTES,
+    UnsafePickleError,
+    safe_pickle_load,
+    safe_pickle_loads,
+)
+
+__all__ = [
+    "ADC_MAX_COUNTS",
+    "DEFAULT_MAX_ARRAY_BYTES",
+    "DEFAULT_MAX_FILE_BYTES",
+    "DataWarning",
+    "UnsafePickleError",
+    "atomic_save_png",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_with",
+    "is_broad_file",
+    "load_broad",
+    "load_camera",
+    "load_container",
+    "load_imu",
+    "load_vicon",
+    "safe_pickle_load",
+    "safe_pickle_loads",
+]

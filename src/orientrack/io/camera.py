@@ -1,0 +1,188 @@
+"""Camera frame loaders: ECE276A ``camN.p`` / ``.mat`` stacks, or a directory / list of image files."""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orientrack.data import CameraFrames
+from orientrack.errors import OrientrackError
+from orientrack.io._files import PathLike, describe, load_container, repair_time_order, time_vector, warn
+from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+"""File name endings :func:`load_camera` picks up from a directory."""
+
+_CAM_EXPECTED = "expected camera dict with 'cam' (H, W, 3, K) uint8 and 'ts' (1, K)"
+
+
+def _to_uint8(stack: np.ndarray, name: str) -> np.ndarray:
+    if stack.dtype == np.uint8:
+        return stack
+    if stack.dtype.kind not in "iuf" or stack.size == 0:
+        raise OrientrackError(f"{name}: expected uint8 camera images, got {stack.dtype}")
+    lo, hi = (float(stack.min()), float(stack.max())) if stack.size else (0.0, 0.0)
+    if (
+        not (np.isfinite(lo) and np.isfinite(hi))
+        or lo < 0
+        or hi > 255
+        or not np.all(stack == np.round(stack))
+    ):
+        raise OrientrackError(
+            f"{name}: expected uint8 camera images (integers 0..255), got {stack.dtype} with values in "
+            f"[{lo:g}, {hi:g}]"
+        )
+    return stack.astype(np.uint8)
+
+
+def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
+    """Reorder a camera stack to (K, H, W, 3), using the frame count K from the timestamps to pick the layout."""
+    shape = cam.shape
+    if cam.ndim == 4:
+        hw3k = shape[2] == 3 and shape[3] == k
+        khw3 = shape[0] == k and shape[3] == 3
+        if hw3k and khw3:
+            warn(
+                f"{name}: camera stack {shape} fits both (H, W, 3, K) and (K, H, W, 3); read as (H, W, 3, K)"
+            )
+        if hw3k:
+            return np.ascontiguousarray(np.moveaxis(cam, 3, 0))
+        if khw3:
+            return np.ascontiguousarray(cam)
+    elif cam.ndim == 3:
+        if k == 1 and shape[2] == 3 and shape[0] != 1:
+            return cam[None]  # a single RGB image (H, W, 3)
+        hwk = shape[2] == k
+        khw = shape[0] == k
+        if hwk and khw:
+            warn(f"{name}: gray-scale stack {shape} fits both (H, W, K) and (K, H, W); read as (H, W, K)")
+        if hwk or khw:
+            gray = np.moveaxis(cam, 2, 0) if hwk else cam
+            warn(f"{name}: gray-scale camera frames {shape} replicated to RGB")
+            return np.ascontiguousarray(np.repeat(gray[..., None], 3, axis=-1))
+    raise OrientrackError(
+        f"{name}: expected camera stack of shape (H, W, 3, K) or (K, H, W, 3) (or gray (H, W, K) / (K, H, W)) "
+        f"with K = {k} frames (the length of 'ts'), got {describe(cam)}"
+    )
+
+
+def _check_images(images: np.ndarray, t_s: np.ndarray, name: str) -> CameraFrames:
+    if images.shape[1] < 1 or images.shape[2] < 1:
+        raise OrientrackError(
+            f"{name}: expected camera images of at least 1 x 1 pixels, got {images.shape[1:3]}"
+        )
+    keep = repair_time_order(t_s, name, "camera timestamps")
+    if keep.size < t_s.size:
+        t_s, images = t_s[keep], images[keep]
+    return CameraFrames(t_s=np.ascontiguousarray(t_s), images=images, source=name)
+
+
+def _natural_key(path: Path) -> list[Any]:
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
+
+
+def _load_image_files(
+    files: Sequence[Path], name: str, rate_hz: float | None, t0_s: float, downscale: int, max_array_bytes: int
+) -> CameraFrames:
+    from PIL import Image, UnidentifiedImageError
+
+    if rate_hz is None or not np.isfinite(rate_hz) or rate_hz <= 0:
+        raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
+    if not files:
+        raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
+    if not isinstance(downscale, int) or downscale < 1:
+        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+    frames: list[np.ndarray] = []
+    gray: list[str] = []
+    for f in files:
+        try:
+            with Image.open(f) as im:
+                if im.mode in ("1", "L", "LA", "I", "I;16", "F"):
+                    gray.append(f.name)
+                im = im.reduce(downscale) if downscale > 1 else im
+                rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
+        except FileNotFoundError:
+            raise OrientrackError(f"{f}: no such image file") from None
+        except (
+            UnidentifiedImageError,
+            Image.DecompressionBombError,
+            OSError,
+            ValueError,
+            SyntaxError,
+        ) as exc:
+            raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
+        if frames and rgb.shape != frames[0].shape:
+            raise OrientrackError(
+                f"{f}: expected every image to be {frames[0].shape[1]} x {frames[0].shape[0]} like "
+                f"{files[0].name}, got {rgb.shape[1]} x {rgb.shape[0]}"
+            )
+        if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
+            raise OrientrackError(f"{name}: images exceed the {max_array_bytes}-byte cap (max_array_bytes)")
+        frames.append(rgb)
+    if gray:
+        warn(f"{name}: {len(gray)} gray-scale image(s) replicated to RGB (first {gray[0]})")
+    t_s = t0_s + np.arange(len(frames)) / float(rate_hz)
+    return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
+
+
+def load_camera(
+    source: PathLike | Sequence[PathLike],
+    *,
+    rate_hz: float | None = None,
+    t0_s: float = 0.0,
+    downscale: int = 1,
+    max_bytes: int = DEFAULT_MAX_FILE_BYTES,
+    max_array_bytes: int = DEFAULT_MAX_ARRAY_BYTES,
+) -> CameraFrames:
+    """Load camera frames.
+
+    Sources:
+      * a ``.p`` / ``.mat`` file holding ``{'cam': (H, W, 3, K) uint8, 'ts': (1, K)}`` (ECE276A). Also accepted,
+        told apart by K = len(ts): (K, H, W, 3), and gray-scale (H, W, K) / (K, H, W) (replicated to RGB with a
+        DataWarning). Integer or float images with whole values 0..255 are converted to uint8.
+      * a directory of image files (sorted by name, numbers in natural order) or a list of image files; their
+        times are ``t0_s + k / rate_hz`` (``rate_hz`` required). Gray images are replicated to RGB with a
+        DataWarning; every image must have the same size. ``downscale`` > 1 shrinks them by that integer factor.
+
+    Args:
+        source: the file, directory or list of image files.
+        rate_hz: frame rate for image files, Hz.
+        t0_s: time of the first image file, s.
+        downscale: integer shrink factor for image files.
+        max_bytes: refuse larger ``.p`` / ``.mat`` files.
+        max_array_bytes: refuse stacks larger than this.
+    Returns:
+        CameraFrames with ``images`` (K, H, W, 3) uint8 and ``t_s`` (K,) s.
+    Raises:
+        OrientrackError: naming the file and saying what was expected and what came.
+    """
+    if isinstance(source, list | tuple):
+        files = [Path(p) for p in source]
+        return _load_image_files(
+            files, f"{len(files)} image files", rate_hz, t0_s, downscale, max_array_bytes
+        )
+    name = str(source)
+    if os.path.isdir(source):
+        files = sorted(
+            (p for p in Path(source).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+            key=_natural_key,
+        )
+        return _load_image_files(files, name, rate_hz, t0_s, downscale, max_array_bytes)
+    if Path(name).suffix.lower() in IMAGE_SUFFIXES:
+        return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, max_array_bytes)
+    obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
+    if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):
+        raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got {describe(obj)}")
+    cam = obj["cam"]
+    if not isinstance(cam, np.ndarray):
+        raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got 'cam' as {describe(cam)}")
+    t_s = time_vector(obj["ts"], name, "camera 'ts'")
+    if t_s.size < 1:
+        raise OrientrackError(f"{name}: expected at least 1 camera frame, got 0 timestamps")
+    images = _to_uint8(_stack_to_khw3(cam, t_s.size, name), name)
+    return _check_images(images, t_s, name)
