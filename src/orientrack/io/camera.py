@@ -86,11 +86,42 @@ def _natural_key(path: Path) -> list[Any]:
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
 
+def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
+    """(H, W, 3) uint8 RGB pixels of one image file, and whether it was gray-scale."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(f) as im:
+            gray = im.mode in ("1", "L", "LA", "I", "I;16", "F")
+            im = im.reduce(downscale) if downscale > 1 else im
+            return np.asarray(im.convert("RGB"), dtype=np.uint8), gray
+    except FileNotFoundError:
+        raise OrientrackError(f"{f}: no such image file") from None
+    except IsADirectoryError:
+        raise OrientrackError(f"{f}: expected an image file, got a directory") from None
+    except (UnidentifiedImageError, Image.DecompressionBombError, OSError, ValueError, SyntaxError) as exc:
+        raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
+
+
+def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
+    """Load one image file (PNG, JPEG, ...) as RGB.
+
+    Args:
+        path: the image file.
+        downscale: integer shrink factor (box filter), >= 1.
+    Returns:
+        (H, W, 3) uint8 RGB, row 0 at the top (gray images replicated to RGB).
+    Raises:
+        OrientrackError: naming the file, if it is missing or not a readable image.
+    """
+    if not isinstance(downscale, int) or downscale < 1:
+        raise OrientrackError(f"{path}: expected downscale as an int >= 1, got {downscale!r}")
+    return _read_image(Path(path), downscale)[0]
+
+
 def _load_image_files(
     files: Sequence[Path], name: str, rate_hz: float | None, t0_s: float, downscale: int, max_array_bytes: int
 ) -> CameraFrames:
-    from PIL import Image, UnidentifiedImageError
-
     if rate_hz is None or not np.isfinite(rate_hz) or rate_hz <= 0:
         raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
     if not files:
@@ -100,22 +131,9 @@ def _load_image_files(
     frames: list[np.ndarray] = []
     gray: list[str] = []
     for f in files:
-        try:
-            with Image.open(f) as im:
-                if im.mode in ("1", "L", "LA", "I", "I;16", "F"):
-                    gray.append(f.name)
-                im = im.reduce(downscale) if downscale > 1 else im
-                rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
-        except FileNotFoundError:
-            raise OrientrackError(f"{f}: no such image file") from None
-        except (
-            UnidentifiedImageError,
-            Image.DecompressionBombError,
-            OSError,
-            ValueError,
-            SyntaxError,
-        ) as exc:
-            raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
+        rgb, is_gray = _read_image(f, downscale)
+        if is_gray:
+            gray.append(f.name)
         if frames and rgb.shape != frames[0].shape:
             raise OrientrackError(
                 f"{f}: expected every image to be {frames[0].shape[1]} x {frames[0].shape[0]} like "
