@@ -1,0 +1,395 @@
+"""Loaders on the real shared files, synthetic camera files, and the atomic writers."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+from PIL import Image
+
+from orientrack.errors import OrientrackError
+from orientrack.io import (
+    DataWarning,
+    atomic_save_png,
+    atomic_write_bytes,
+    atomic_write_text,
+    atomic_write_with,
+    is_broad_file,
+    load_broad,
+    load_camera,
+    load_image,
+    load_imu,
+    load_vicon,
+    safe_pickle_load,
+)
+
+TRAIN_SETS = range(1, 10)
+TEST_SETS = (10, 11)
+BROAD_TRIALS = (
+    "01_undisturbed_slow_rotation_A",
+    "04_undisturbed_slow_rotation_with_breaks_A",
+    "06_undisturbed_fast_rotation_A",
+    "08_undisturbed_fast_rotation_with_breaks_A",
+    "10_undisturbed_slow_translation_A",
+    "15_undisturbed_fast_translation_A",
+    "24_disturbed_tapping_A",
+    "26_disturbed_phone_vibration_A",
+)
+# Counts of NaN opt_quat rows per trial, from broad/SOURCES.txt (optquat_nan_frac x N, rounded)
+BROAD_NAN_FRAC = {"01": 0.0028, "24": 0.0835, "26": 0.069}
+
+
+def imu_p(data_dir: Path, i: int) -> Path:
+    return data_dir / "ece276a" / ("trainset" if i < 10 else "testset") / "imu" / f"imuRaw{i}.p"
+
+
+def imu_mat(data_dir: Path, i: int) -> Path:
+    return data_dir / "ece276a" / "ese650_mat" / "imu" / f"imuRaw{i}.mat"
+
+
+def vicon_p(data_dir: Path, i: int) -> Path:
+    return data_dir / "ece276a" / "trainset" / "vicon" / f"viconRot{i}.p"
+
+
+def vicon_mat(data_dir: Path, i: int) -> Path:
+    return data_dir / "ece276a" / "ese650_mat" / "vicon" / f"viconRot{i}.mat"
+
+
+# ---------------------------------------------------------------------------------------------- IMU
+
+
+@pytest.mark.parametrize("i", [*TRAIN_SETS, *TEST_SETS])
+def test_imu_2025_pickle_equals_ese650_mat(data_dir, i):
+    """The 2025 .p layout is [ts, -v0, -v1, v2, v4, v5, v3] of the ESE650 .mat, exactly."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DataWarning)  # the real files need no repair
+        a = load_imu(imu_p(data_dir, i))
+        b = load_imu(imu_mat(data_dir, i))
+    n = a.t_s.size
+    assert a.acc_counts.shape == (n, 3) and a.gyro_counts.shape == (n, 3) and n > 2000
+    assert a.acc_counts.dtype == np.float64
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_array_equal(a.acc_counts, b.acc_counts)
+    np.testing.assert_array_equal(a.gyro_counts, b.gyro_counts)
+    rate_hz = 1.0 / np.median(np.diff(a.t_s))
+    assert 101.0 < rate_hz < 106.0  # ~104 Hz
+    assert np.all(np.diff(a.t_s) > 0)
+    assert a.source == str(imu_p(data_dir, i))
+
+
+@pytest.mark.parametrize("i", [1, 6, 10])
+def test_imu_static_first_reading(data_dir, i):
+    """README: Ax, Ay already negated in the 2025 files (about -511, -501); the .mat holds them positive."""
+    raw = load_imu(imu_p(data_dir, i))
+    first = raw.acc_counts[:50].mean(axis=0)
+    np.testing.assert_allclose(first, [-511, -501, 606], atol=3)
+    # gyros sit near their zero-rate level (about 370-376 counts) while static
+    np.testing.assert_allclose(raw.gyro_counts[:50].mean(axis=0), [374, 376, 370], atol=4)
+    vals = scipy.io.loadmat(imu_mat(data_dir, i))["vals"]
+    assert vals.dtype == np.uint16
+    np.testing.assert_allclose(vals[:2, :50].mean(axis=1), [511, 501], atol=3)
+
+
+def test_imu_raw_file_is_fortran_7xN(data_dir):
+    arr = safe_pickle_load(imu_p(data_dir, 1))
+    assert isinstance(arr, np.ndarray) and arr.shape == (7, 5645) and arr.dtype == np.float64
+    raw = load_imu(imu_p(data_dir, 1))
+    np.testing.assert_array_equal(raw.gyro_counts[:, 2], arr[6])
+    np.testing.assert_array_equal(raw.t_s, arr[0])
+
+
+@pytest.mark.parametrize("i", [12, 13])
+def test_imu_ese650_extra_test_sets(data_dir, i):
+    raw = load_imu(imu_mat(data_dir, i))
+    assert raw.acc_counts.shape == (raw.t_s.size, 3) and raw.t_s.size > 5000
+    assert np.all(raw.acc_counts[:, :2] < 0)  # sign-flipped, like the 2025 layout
+
+
+def test_imu_legacy_dict_pickle(data_dir, tmp_path):
+    """Pre-2025 ECE276A pickles: {'vals', 'ts'} in the ESE650 row order, loaded to the 2025 layout."""
+    m = scipy.io.loadmat(imu_mat(data_dir, 3))
+    legacy = tmp_path / "imuRaw3.p"
+    legacy.write_bytes(pickle.dumps({"vals": m["vals"], "ts": m["ts"]}, protocol=2))
+    a, b = load_imu(legacy), load_imu(imu_p(data_dir, 3))
+    np.testing.assert_array_equal(a.acc_counts, b.acc_counts)
+    np.testing.assert_array_equal(a.gyro_counts, b.gyro_counts)
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+
+
+def test_imu_uint16_vals_are_negated_without_wraparound(tmp_path):
+    """uint16 'vals' must be converted before negation (-uint16(511) would wrap to 65025)."""
+    vals = np.array([[511, 512], [501, 500], [606, 607], [370, 371], [374, 375], [376, 377]], dtype=np.uint16)
+    p = tmp_path / "imu.mat"
+    scipy.io.savemat(p, {"vals": vals, "ts": np.array([[0.0, 0.01]])})
+    raw = load_imu(p)
+    np.testing.assert_array_equal(raw.acc_counts, [[-511, -501, 606], [-512, -500, 607]])
+    np.testing.assert_array_equal(raw.gyro_counts, [[374, 376, 370], [375, 377, 371]])
+
+
+# -------------------------------------------------------------------------------------------- VICON
+
+
+@pytest.mark.parametrize("i", TRAIN_SETS)
+def test_vicon_pickle_equals_mat(data_dir, i):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DataWarning)
+        a = load_vicon(vicon_p(data_dir, i))
+        b = load_vicon(vicon_mat(data_dir, i))
+    m = a.t_s.size
+    assert a.R_world_body.shape == (m, 3, 3) and m > 2900
+    np.testing.assert_array_equal(a.R_world_body, b.R_world_body)  # NaN-aware: NaN == NaN here
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    rate_hz = 1.0 / np.median(np.diff(a.t_s))
+    assert 98.0 < rate_hz < 102.0  # ~100 Hz
+    nan = np.isnan(a.R_world_body).all(axis=(1, 2))
+    assert nan.sum() == {6: 129, 7: 130}.get(i, 0)
+    assert not np.isnan(a.R_world_body[~nan]).any()  # NaN frames are whole frames
+    R = a.R_world_body[~nan]
+    np.testing.assert_allclose(
+        np.einsum("nji,njk->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
+
+
+def test_vicon_raw_pickle_is_python2_protocol0(data_dir):
+    raw = vicon_p(data_dir, 1).read_bytes()
+    assert raw[:1] == b"("  # protocol 0 starts with MARK, no PROTO opcode
+    d = safe_pickle_load(vicon_p(data_dir, 1))
+    assert set(d) == {"rots", "ts"} and d["rots"].shape == (3, 3, 5561) and d["ts"].shape == (1, 5561)
+
+
+# -------------------------------------------------------------------------------------------- BROAD
+
+
+@pytest.mark.parametrize("trial", BROAD_TRIALS)
+def test_broad_trials(data_dir, trial):
+    path = data_dir / "broad" / "data_mat" / f"{trial}.mat"
+    assert is_broad_file(path)
+    t = load_broad(path)
+    n = t.imu.t_s.size
+    assert t.name == trial and n > 50000
+    assert t.rate_hz == pytest.approx(285.714, abs=1e-3)
+    np.testing.assert_allclose(np.diff(t.imu.t_s), 1 / t.rate_hz)
+    assert t.imu.omega_body_rad_s.shape == (n, 3) and t.imu.acc_body_g.shape == (n, 3)
+    assert t.truth.R_world_body.shape == (n, 3, 3) and t.truth.t_s is not None and t.truth.t_s.size == n
+    assert t.movement.dtype == np.bool_ and t.movement.shape == (n,)
+    assert 0.45 < t.movement.mean() < 0.7  # SOURCES.txt: movement_frac 0.50..0.63
+    norm = np.linalg.norm(t.imu.acc_body_g, axis=1)
+    assert np.median(norm[~t.movement]) == pytest.approx(1.0, abs=0.02)  # static: 1 g
+    nan = np.isnan(t.truth.R_world_body).all(axis=(1, 2))
+    frac = BROAD_NAN_FRAC.get(trial[:2])
+    if frac is not None:
+        assert nan.mean() == pytest.approx(frac, abs=5e-4)
+    assert nan.any() and not np.isnan(t.truth.R_world_body[~nan]).any()
+    R = t.truth.R_world_body[~nan]
+    assert np.abs(np.linalg.det(R) - 1).max() < 1e-9
+    # while static and level-ish, the specific force seen in the world (ENU) is +1 g up
+    f_world = np.einsum("nij,nj->ni", R, t.imu.acc_body_g[~nan])
+    still = (~t.movement)[~nan]
+    np.testing.assert_allclose(np.median(f_world[still], axis=0), [0, 0, 1], atol=0.03)
+
+
+def test_is_broad_file_rejects_other_files(data_dir, tmp_path):
+    assert not is_broad_file(imu_mat(data_dir, 1))
+    assert not is_broad_file(imu_p(data_dir, 1))
+    assert not is_broad_file(tmp_path / "missing.mat")
+    assert not is_broad_file(tmp_path)
+    (tmp_path / "junk.mat").write_bytes(b"MATLAB 5.0 MAT-file" + b"\x00" * 50)
+    assert not is_broad_file(tmp_path / "junk.mat")
+
+
+def test_broad_missing_key_names_it(tmp_path):
+    p = tmp_path / "trial.mat"
+    scipy.io.savemat(p, {"imu_gyr": np.zeros((5, 3)), "imu_acc": np.zeros((5, 3))})
+    assert not is_broad_file(p)
+    with pytest.raises(OrientrackError, match=r"trial\.mat: expected a BROAD trial.*missing \['opt_quat'"):
+        load_broad(p)
+
+
+def _small_broad(path: Path, n: int = 40, **overrides) -> None:
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(n, 4))
+    content = {
+        "imu_gyr": rng.normal(size=(n, 3)),
+        "imu_acc": np.tile([0.0, 0.0, 9.80665], (n, 1)),
+        "opt_quat": q,
+        "movement": (np.arange(n) % 2).astype(np.uint8)[:, None],
+        "sampling_rate": np.array([[100.0]]),
+    }
+    content.update(overrides)
+    scipy.io.savemat(path, content)
+
+
+def test_broad_synthetic_units_and_nan_rows(tmp_path):
+    p = tmp_path / "t.mat"
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (40, 1)) * 2.0  # not unit: normalised
+    q[5] = np.nan
+    _small_broad(p, opt_quat=q)
+    t = load_broad(p)
+    np.testing.assert_allclose(t.imu.acc_body_g[:, 2], 1.0)
+    assert np.isnan(t.truth.R_world_body[5]).all()
+    np.testing.assert_allclose(t.truth.R_world_body[0], np.eye(3))
+    np.testing.assert_allclose(t.imu.t_s[:3], [0.0, 0.01, 0.02])
+    np.testing.assert_array_equal(t.movement[:4], [False, True, False, True])
+
+
+# ------------------------------------------------------------------------------------------- camera
+
+
+def _frames(k: int = 4, h: int = 6, w: int = 8) -> np.ndarray:
+    rng = np.random.default_rng(k)
+    return rng.integers(0, 256, size=(k, h, w, 3), dtype=np.uint8)
+
+
+def test_camera_pickle_hw3k(tmp_path):
+    frames = _frames()
+    ts = 1.5e9 + np.arange(4)[None, :] * 0.05
+    p = tmp_path / "cam1.p"
+    p.write_bytes(pickle.dumps({"cam": np.moveaxis(frames, 0, -1).copy(), "ts": ts}, protocol=4))
+    cam = load_camera(p)
+    assert cam.images.shape == (4, 6, 8, 3) and cam.images.dtype == np.uint8
+    np.testing.assert_array_equal(cam.images, frames)
+    np.testing.assert_array_equal(cam.t_s, ts[0])
+
+
+def test_camera_mat_hw3k(tmp_path):
+    frames = _frames(5, 7, 9)
+    p = tmp_path / "cam2.mat"
+    scipy.io.savemat(
+        p, {"cam": np.moveaxis(frames, 0, -1), "ts": np.arange(5.0)[None, :]}, do_compression=True
+    )
+    cam = load_camera(p)
+    np.testing.assert_array_equal(cam.images, frames)
+    np.testing.assert_array_equal(cam.t_s, np.arange(5.0))
+
+
+def test_camera_khw3_order(tmp_path):
+    frames = _frames(3)
+    p = tmp_path / "cam.p"
+    p.write_bytes(pickle.dumps({"cam": frames, "ts": np.arange(3.0)}, protocol=4))
+    np.testing.assert_array_equal(load_camera(p).images, frames)
+
+
+@pytest.mark.parametrize("layout", ["hwk", "khw"])
+def test_camera_gray_replicated_with_warning(tmp_path, layout):
+    gray = _frames(3)[..., 0]  # (K, H, W)
+    stack = np.moveaxis(gray, 0, -1) if layout == "hwk" else gray
+    p = tmp_path / "gray.p"
+    p.write_bytes(pickle.dumps({"cam": stack.copy(), "ts": np.arange(3.0)[None]}, protocol=4))
+    with pytest.warns(DataWarning, match="gray-scale"):
+        cam = load_camera(p)
+    assert cam.images.shape == (3, 6, 8, 3)
+    for c in range(3):
+        np.testing.assert_array_equal(cam.images[..., c], gray)
+
+
+def test_camera_directory_natural_order_and_rate(tmp_path):
+    frames = _frames(3)
+    for k, name in enumerate(["img2.png", "img10.png", "img1.png"]):
+        atomic_save_png(tmp_path / name, frames[k])
+    (tmp_path / "notes.txt").write_text("not an image")
+    cam = load_camera(tmp_path, rate_hz=20.0, t0_s=100.0)
+    np.testing.assert_array_equal(cam.images, frames[[2, 0, 1]])  # img1, img2, img10
+    np.testing.assert_allclose(cam.t_s, [100.0, 100.05, 100.1])
+    with pytest.raises(OrientrackError, match="rate_hz"):
+        load_camera(tmp_path)
+
+
+def test_camera_directory_gray_png_warns(tmp_path):
+    Image.fromarray(np.full((4, 5), 7, np.uint8)).save(tmp_path / "a.png")
+    with pytest.warns(DataWarning, match="gray-scale"):
+        cam = load_camera(tmp_path, rate_hz=1.0)
+    assert cam.images.shape == (1, 4, 5, 3) and (cam.images == 7).all()
+
+
+def test_camera_real_photo_list_and_mixed_sizes(data_dir):
+    weir = data_dir / "images" / "overlap" / "weir"
+    cam = load_camera([weir / "weir_1.jpg", weir / "weir_2.jpg"], rate_hz=1.0, downscale=4)
+    assert cam.images.shape == (2, 188, 334, 3)  # 1333 x 750 reduced by 4 (rounded up)
+    with pytest.raises(OrientrackError, match=r"weir_noise\.jpg: expected every image to be 1333 x 750"):
+        load_camera(weir, rate_hz=1.0)
+    img = load_image(weir / "weir_3.jpg", downscale=2)
+    assert img.shape == (375, 667, 3) and img.dtype == np.uint8
+
+
+# ---------------------------------------------------------------------------------- atomic writers
+
+
+def _leftovers(d: Path) -> list[str]:
+    return sorted(p.name for p in d.iterdir() if p.name.endswith(".tmp"))
+
+
+def test_atomic_writers_round_trip(tmp_path):
+    t = atomic_write_text(tmp_path / "sub" / "a.json", json.dumps({"x": 1}))
+    assert json.loads(t.read_text()) == {"x": 1}
+    b = atomic_write_bytes(tmp_path / "b.bin", b"\x00\x01")
+    assert b.read_bytes() == b"\x00\x01"
+    img = _frames(1)[0]
+    png = atomic_save_png(tmp_path / "c.png", img)
+    np.testing.assert_array_equal(np.asarray(Image.open(png)), img)
+    gray = img[..., 0]
+    np.testing.assert_array_equal(np.asarray(Image.open(atomic_save_png(tmp_path / "g.png", gray))), gray)
+    assert _leftovers(tmp_path) == [] and _leftovers(tmp_path / "sub") == []
+    mode = os.stat(t).st_mode & 0o777
+    assert mode & 0o044 == 0o044 or mode == 0o666 & ~_current_umask()  # readable like any new file
+
+
+def _current_umask() -> int:
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+def test_atomic_replace_failure_keeps_old_content(tmp_path, monkeypatch):
+    dest = tmp_path / "metrics.json"
+    dest.write_text("old")
+
+    def broken_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OrientrackError, match=r"metrics\.json: cannot write output: No space left"):
+        atomic_write_text(dest, "new content")
+    assert dest.read_text() == "old"
+    assert _leftovers(tmp_path) == []
+
+
+def test_atomic_keyboard_interrupt_mid_write_leaves_nothing(tmp_path):
+    dest = tmp_path / "trajectory.csv"
+
+    def write_half(fh):
+        fh.write(b"t_s,qw,qx,qy,qz\n0.0,1,0,0,0\n")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_with(dest, write_half)
+    assert not dest.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_fsync_interrupt_leaves_nothing(tmp_path, monkeypatch):
+    def interrupted(fd):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "fsync", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_bytes(tmp_path / "pano.bin", b"x" * 100_000)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_bad_destination_and_bad_image(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OrientrackError, match="cannot write output"):
+        atomic_write_text(tmp_path / "file" / "out.txt", "text")  # a file where a directory should be
+    with pytest.raises(OrientrackError, match=r"expected a uint8 image of shape \(H, W, 3\)"):
+        atomic_save_png(tmp_path / "x.png", np.zeros((4, 4, 3)))
+    with pytest.raises(OrientrackError, match="expected a uint8 image"):
+        atomic_save_png(tmp_path / "x.png", np.zeros((4, 4, 2), np.uint8))
+    with pytest.raises(OrientrackError, match="expected text"):
+        atomic_write_text(tmp_path / "t.txt", b"bytes")  # type: ignore[arg-type]
+    assert not (tmp_path / "x.png").exists()
