@@ -1,0 +1,119 @@
+"""Tests of orientrack.dropouts: gyro lock-up and saturation detection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import require_data
+
+from orientrack.calibration import detect_static_interval
+from orientrack.data import RawImu
+from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
+from orientrack.errors import OrientrackError
+
+LOCK = np.array([383.0, 384.0, 382.0])
+
+# Lock-ups per ECE276A set, (start s, end s) relative to the first IMU sample (dataset facts + inspection:
+# raw counts within ±1 of [383, 384, 382] while the accelerometer moves).
+EXPECTED = {
+    1: [(8.57, 9.83)],
+    2: [(8.55, 10.07)],
+    3: [],
+    4: [(6.34, 9.15)],
+    5: [(5.07, 6.81)],
+    6: [],
+    7: [],
+    8: [(29.51, 32.42)],
+    9: [(7.12, 9.90)],
+    10: [(26.44, 28.43)],
+    11: [],
+}
+
+
+def _moving(n: int = 1500, seed: int = 1) -> RawImu:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 100.0
+    k = np.arange(n)
+    gyro = np.array([374.0, 375.0, 370.0]) + rng.normal(0, 0.6, (n, 3))
+    acc = np.array([-511.0, -501.0, 606.0]) + rng.normal(0, 0.4, (n, 3))
+    moving = k >= 300
+    gyro[moving, 2] += 40 * np.sin(0.02 * k[moving])
+    acc[moving, 0] += 25 * np.sin(0.013 * k[moving])
+    return RawImu(t, np.round(acc), np.round(gyro), "synthetic")
+
+
+def _with(raw: RawImu, gyro: np.ndarray) -> RawImu:
+    return RawImu(raw.t_s, raw.acc_counts, gyro, raw.source)
+
+
+def test_synthetic_lock_found_exactly():
+    raw = _moving()
+    g = raw.gyro_counts.copy()
+    rng = np.random.default_rng(5)
+    g[700:900] = LOCK + rng.integers(-1, 1, (200, 3))  # within ±1 count (span 1)
+    found = detect_gyro_dropouts(_with(raw, g))
+    assert len(found) == 1
+    s, e = found[0]
+    assert abs(s - 700) <= 2 and abs(e - 900) <= 2
+
+
+def test_lock_while_at_rest_is_not_a_dropout():
+    raw = _moving()
+    g = raw.gyro_counts.copy()
+    g[50:250] = LOCK  # flat gyro, but the accelerometer is still (static interval)
+    assert detect_gyro_dropouts(_with(raw, g)) == []
+
+
+def test_short_lock_ignored_and_noise_never_flagged():
+    raw = _moving()
+    assert detect_gyro_dropouts(raw) == []  # the static start has a flat gyro but a still accelerometer
+    g = raw.gyro_counts.copy()
+    g[700:730] = LOCK  # 0.3 s < min_duration_s
+    assert detect_gyro_dropouts(_with(raw, g)) == []
+    assert detect_gyro_dropouts(_with(raw, g), min_duration_s=0.2) != []
+
+
+def test_saturation_flagged():
+    raw = _moving()
+    g = raw.gyro_counts.copy()
+    g[1000:1010, 1] = 1023.0
+    g[1200:1203, 0] = 0.0
+    assert detect_gyro_dropouts(_with(raw, g)) == [(1000, 1010), (1200, 1203)]
+    assert detect_gyro_dropouts(_with(raw, g), min_saturation_s=0.05) == [(1000, 1010)]
+
+
+def test_overlapping_ranges_merge():
+    raw = _moving()
+    g = raw.gyro_counts.copy()
+    g[700:900] = LOCK
+    g[890:905, 2] = 1023.0
+    found = detect_gyro_dropouts(_with(raw, g))
+    assert len(found) == 1 and found[0][0] <= 700 and found[0][1] >= 905
+
+
+def test_dropout_mask():
+    m = dropout_mask(10, [(2, 4), (8, 20)])
+    assert m.tolist() == [False, False, True, True, False, False, False, False, True, True]
+    assert not dropout_mask(5, None).any()
+    with pytest.raises(OrientrackError, match="start <= end"):
+        dropout_mask(5, [(3, 1)])
+    with pytest.raises(OrientrackError, match="expected a RawImu"):
+        detect_gyro_dropouts("imu.p")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("i", list(range(1, 12)))
+def test_real_sets_exact_lockups(i):
+    from orientrack.io import load_imu
+
+    raw = load_imu(require_data(f"ece276a/{'trainset' if i < 10 else 'testset'}/imu/imuRaw{i}.p"))
+    found = detect_gyro_dropouts(raw)
+    t = raw.t_s - raw.t_s[0]
+    got = [(t[s], t[e - 1]) for s, e in found]
+    print(f"set {i}: " + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in got))
+    assert len(got) == len(EXPECTED[i])
+    for (a, b), (ea, eb) in zip(got, EXPECTED[i], strict=True):
+        assert a == pytest.approx(ea, abs=0.05) and b == pytest.approx(eb, abs=0.05)
+    for s, e in found:
+        # Locked at the nominal zero level (the edge samples may be the transition), never in the static start.
+        assert np.all(np.abs(raw.gyro_counts[s + 1 : e - 1] - LOCK) <= 1.0)
+        assert s >= detect_static_interval(raw).n_samples
