@@ -2,8 +2,8 @@
 
 The normal equations of the trajectory problem couple only neighbouring samples, so H is block tridiagonal
 with m x m blocks (m = 3, or 6 with a per-sample bias). It is written into LAPACK's symmetric band storage
-(half bandwidth u = 2m - 1) and factorised by ``scipy.linalg.solveh_banded`` (banded Cholesky, O(T m³) time
-and O(T m²) memory). A constant gyro bias adds a dense border of k = 3 columns that every sample couples to;
+(half bandwidth 2m - 1) and factorised by LAPACK ``pbsv`` (banded Cholesky, the routine behind
+``scipy.linalg.solveh_banded``; O(T m³) time and O(T m²) memory). A constant gyro bias adds a dense border of k = 3 columns that every sample couples to;
 it is eliminated with a Schur complement, which costs k extra right-hand sides of the same banded solve.
 """
 
@@ -11,42 +11,50 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solveh_banded
+from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
+_pbsv = get_lapack_funcs("pbsv", dtype=np.float64)
+
 
 def to_band(diag_blocks: Array, upper_blocks: Array) -> Array:
-    """Symmetric band storage (upper form) of a block-tridiagonal matrix.
+    """Symmetric band storage (LAPACK lower form, Fortran order) of a block-tridiagonal matrix.
 
     Args:
         diag_blocks: (T, m, m) symmetric diagonal blocks H[t, t].
         upper_blocks: (T-1, m, m) off-diagonal blocks H[t, t+1].
     Returns:
-        (2m, T m) array ``ab`` with ab[u + i - j, j] = H[i, j] for i <= j, u = 2m - 1.
+        (2m, T m) array ``ab`` with ab[i - j, j] = H[i, j] for i >= j (the lower form is measurably faster
+        in LAPACK's unblocked band Cholesky than the upper one).
     """
     T, m, _ = diag_blocks.shape
-    u = 2 * m - 1
-    ab = np.zeros((u + 1, T * m))
+    ab = np.zeros((2 * m, T * m), order="F")
     for k in range(m):
-        for col in range(k, m):
-            ab[u + k - col, col::m] = diag_blocks[:, k, col]
+        for col in range(k + 1):
+            ab[k - col, col::m] = diag_blocks[:, k, col]
     for k in range(m):
         for col in range(m):
-            ab[m - 1 + k - col, m + col :: m] = upper_blocks[:, k, col]
+            # H[t+1, t][k, col] = upper[t][col, k], at row m(t+1) + k, column m t + col.
+            ab[m + k - col, col : (T - 1) * m : m] = upper_blocks[:, col, k]
     return ab
 
 
 def solve_band(ab: Array, rhs: Array) -> Array:
-    """Solve H x = rhs with H in the upper band form of :func:`to_band` (ab is overwritten).
+    """Solve H x = rhs with H in the band form of :func:`to_band` (ab is overwritten).
 
     Args:
-        ab: (u + 1, n) band storage of an SPD matrix.
+        ab: (2m, n) band storage of an SPD matrix.
         rhs: (n,) or (n, k).
     Returns:
         x with the shape of rhs.
+    Raises:
+        np.linalg.LinAlgError: H is not positive definite.
     """
-    return solveh_banded(ab, rhs, overwrite_ab=True, overwrite_b=False, check_finite=False)
+    _, x, info = _pbsv(ab, rhs, lower=1, overwrite_ab=1, overwrite_b=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbsv info={info})")
+    return x
 
 
 def solve_bordered(
@@ -64,7 +72,7 @@ def solve_bordered(
     Returns:
         x (n,), y (k,).
     """
-    sol = solve_band(ab, np.column_stack([rhs_x, border]))
+    sol = solve_band(ab, np.asfortranarray(np.column_stack([rhs_x, border])))
     hx, hc = sol[:, 0], sol[:, 1:]
     schur = corner - border.T @ hc
     y = np.linalg.solve(schur, rhs_b - border.T @ hx)

@@ -25,9 +25,11 @@ from orientrack import quat
 from orientrack.so3 import right_jacobian_inv
 from orientrack.trajectory import banded
 from orientrack.trajectory.cost import (
+    _hat,
+    _jr_coeffs,
+    _jr_inv_coeff,
     gravity_direction_to_quat,
     gravity_residuals,
-    gyro_jacobians,
     gyro_residuals,
     robust_rho_weight,
 )
@@ -176,54 +178,89 @@ def _tr(M: Array) -> Array:
     return np.swapaxes(M, -1, -2)
 
 
+def _gyro_blocks(e: Array, step: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """Closed forms of the gyro blocks of JᵀJ and Jᵀe (unit weight), from M = J_r^{-1}(e).
+
+    With J_a = M R_Eᵀ, J_b = -Mᵀ (:func:`gyro_jacobians`), E = hat(e), θ = |e|, M = I + E/2 + cE²:
+    Me = Mᵀe = e;  MᵀM = MMᵀ = (1 - κθ²) I + κ eeᵀ with κ = 2c - 1/4 - c²θ²;
+    (Mᵀ)² = I - αE + βE² with α = 1 - cθ², β = 2c + 1/4 - c²θ².
+    Returns R_E (N,3,3), R_E e (N,3), the scalars 1 - κθ², κ, and J_aᵀJ_b (N,3,3), c (N,).
+    """
+    theta2 = np.einsum("ni,ni->n", e, e)
+    c = _jr_inv_coeff(np.sqrt(theta2))
+    kappa = 2.0 * c - 0.25 - c * c * theta2
+    alpha = 1.0 - c * theta2
+    beta = 2.0 * c + 0.25 - c * c * theta2
+    R = quat.to_matrix(step)
+    Re = np.einsum("nij,nj->ni", R, e)
+    # J_aᵀ J_b = -R_E (Mᵀ)² = -[(1 - βθ²) R_E - α R_E E + β (R_E e) eᵀ]
+    RE = R @ _hat(e)
+    B = -(
+        (1.0 - beta * theta2)[:, None, None] * R
+        - alpha[:, None, None] * RE
+        + beta[:, None, None] * (Re[:, :, None] * e[:, None, :])
+    )
+    return R, Re, 1.0 - kappa * theta2, kappa, B, c
+
+
 def linearize(
     p: _Problem, ev: _Eval, b: Array | None
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
-    """Normal equations H δ = -g in block form.
+    """Normal equations H δ = -g in block form (weights and IRLS weights applied).
 
     Returns:
         diag (T, m, m), upper (T-1, m, m), grad (T, m) [m = 3, or 6 with a random-walk bias], and for a
         constant bias the border C (T, 3, 3) and corner/bias gradient packed as (4, 3) [D; g_b]; else None.
     """
     T = ev.r.shape[0]
-    need_phi = b is not None
-    J_a, J_b, J_phi = gyro_jacobians(ev.e, ev.step, ev.phi if need_phi else None)
-    w = p.w_gyro[:, None, None]
-    wJa_T = _tr(J_a) * w
-    wJb_T = _tr(J_b) * w
+    e = ev.e
+    R, Re, iso, kappa, JaJb, c = _gyro_blocks(e, ev.step)
+    w = p.w_gyro
+    eye = np.eye(3)
     A = np.zeros((T, 3, 3))
-    A[:-1] += wJa_T @ J_a
-    A[1:] += wJb_T @ J_b
-    B = wJa_T @ J_b
+    A[:-1] += (w * iso)[:, None, None] * eye + (w * kappa)[:, None, None] * (Re[:, :, None] * Re[:, None, :])
+    A[1:] += (w * iso)[:, None, None] * eye + (w * kappa)[:, None, None] * (e[:, :, None] * e[:, None, :])
+    B = w[:, None, None] * JaJb
     grad = np.zeros((T, 3))
-    grad[:-1] += np.einsum("nij,nj->ni", wJa_T, ev.e)
-    grad[1:] += np.einsum("nij,nj->ni", wJb_T, ev.e)
+    grad[:-1] += w[:, None] * Re
+    grad[1:] -= w[:, None] * e
     # Gravity: J = -hat(g), JᵀJ = |g|² I - g gᵀ, Jᵀ r = g × r.
     wa = p.w_acc * ev.irls
     g = ev.g_body
-    gg = np.einsum("ni,nj->nij", g, g)
-    A += wa[:, None, None] * (np.einsum("ni,ni->n", g, g)[:, None, None] * np.eye(3) - gg)
+    A += (wa * np.einsum("ni,ni->n", g, g))[:, None, None] * eye - wa[:, None, None] * (
+        g[:, :, None] * g[:, None, :]
+    )
     grad += wa[:, None] * np.cross(g, ev.r)
     if ev.e_prior is not None and p.prior_info is not None:
         Jp = right_jacobian_inv(ev.e_prior)
         A[0] += Jp.T @ p.prior_info @ Jp
         grad[0] += Jp.T @ (p.prior_info @ ev.e_prior)
     if p.fix_q0:
-        A[0] = np.eye(3)
+        A[0] = eye
         B[0] = 0.0
         grad[0] = 0.0
     if b is None:
         return A, B, grad, None, None
-    assert J_phi is not None
-    # ∂e/∂b = -J_phi Δt on valid gyro samples (dropout residuals do not see the bias).
-    J_beta = -J_phi * (p.dt * p.gyro_valid)[:, None, None]
-    wJbeta = J_beta * w
+    # ∂e/∂b = -M J_r(φ) Δt on valid gyro samples (dropout residuals do not see the bias).
+    wdt = w * p.dt * p.gyro_valid
+    a_c, b_c = _jr_coeffs(np.linalg.norm(ev.phi, axis=-1))
+    P = _hat(ev.phi)
+    Jr = eye - a_c[:, None, None] * P + b_c[:, None, None] * (P @ P)
+    E = _hat(e)
+    M = eye + 0.5 * E + c[:, None, None] * (E @ E)
+    NJr = iso[:, None, None] * Jr + kappa[:, None, None] * (
+        e[:, :, None] * np.einsum("nki,nk->ni", Jr, e)[:, None, :]
+    )
+    C_a = -wdt[:, None, None] * (R @ NJr)  # J_aᵀ W J_β (δ_t with b)
+    C_b = wdt[:, None, None] * (M @ (M @ Jr))  # J_bᵀ W J_β (δ_{t+1} with b)
+    D_t = (wdt * p.dt)[:, None, None] * np.einsum("nki,nkj->nij", Jr, NJr)
+    g_t = -wdt[:, None] * np.einsum("nki,nk->ni", Jr, e)
     if b.ndim == 1:
         C = np.zeros((T, 3, 3))
-        C[:-1] += wJa_T @ J_beta
-        C[1:] += wJb_T @ J_beta
-        D = np.einsum("nki,nkj->ij", wJbeta, J_beta) + p.bias_info * np.eye(3)
-        g_b = np.einsum("nki,nk->i", wJbeta, ev.e) + p.bias_info * b
+        C[:-1] += C_a
+        C[1:] += C_b
+        D = D_t.sum(axis=0) + p.bias_info * eye
+        g_b = g_t.sum(axis=0) + p.bias_info * b
         return A, B, grad, C, np.vstack([D, g_b])
     # Random walk: per-sample 6x6 blocks [δ_t, b_t].
     assert p.w_rw is not None
@@ -233,13 +270,11 @@ def linearize(
     A6[:, :3, :3] = A
     U6[:, :3, :3] = B
     g6[:, :3] = grad
-    cross = wJa_T @ J_beta
-    A6[:-1, :3, 3:] = cross
-    A6[:-1, 3:, :3] = _tr(cross)
-    A6[:-1, 3:, 3:] = np.einsum("nki,nkj->nij", wJbeta, J_beta)
-    U6[:, 3:, :3] = _tr(J_beta) @ (J_b * w)
-    g6[:-1, 3:] = np.einsum("nki,nk->ni", wJbeta, ev.e)
-    eye = np.eye(3)
+    A6[:-1, :3, 3:] = C_a
+    A6[:-1, 3:, :3] = _tr(C_a)
+    A6[:-1, 3:, 3:] = D_t
+    U6[:, 3:, :3] = _tr(C_b)
+    g6[:-1, 3:] = g_t
     A6[:-1, 3:, 3:] += p.w_rw[:, None, None] * eye
     A6[1:, 3:, 3:] += p.w_rw[:, None, None] * eye
     U6[:, 3:, 3:] = -p.w_rw[:, None, None] * eye
@@ -255,8 +290,7 @@ def _solve_step(
     A: Array, U: Array, grad: Array, C: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
     ab = banded.to_band(A, U)
-    u = ab.shape[0] - 1
-    ab[u] *= 1.0 + damping
+    ab[0] *= 1.0 + damping
     rhs = -grad.reshape(-1)
     if C is None:
         return banded.solve_band(ab, rhs).reshape(grad.shape), None

@@ -1,0 +1,493 @@
+"""Tests of orientrack.trajectory: integration, the original cost and its gradient, residual Jacobians,
+the banded normal equations, and the solvers on synthetic data with a known answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orientrack import quat
+from orientrack.data import ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.trajectory import SolverOptions, banded, integrate_gyro, original_cost, solve
+from orientrack.trajectory import gauss_newton as gn
+from orientrack.trajectory.cost import (
+    gravity_jacobian,
+    gravity_residuals,
+    gyro_jacobians,
+    gyro_residuals,
+    tangent_gradient,
+)
+from orientrack.trajectory.integrate import _loop_product, cumulative_product
+
+RATE_HZ = 100.0
+
+
+def _truth(T: int = 1500, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smooth true trajectory (sum of sinusoids in the rotation vector, q_0 = identity) and exact body rates.
+
+    The rates come from finite differences of the true quaternions, so integrating them reproduces q exactly.
+    """
+    t = np.arange(T) / rate_hz
+    amp = np.array([0.9, 0.7, 1.6])
+    freq = np.array([0.13, 0.27, 0.19])
+    phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
+    phi[:, 0] += 0.3 * np.sin(2 * np.pi * 0.41 * t) ** 2
+    q = quat.from_rotvec(phi)
+    omega = np.zeros((T, 3))
+    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) / np.diff(t)[:, None]
+    omega[-1] = omega[-2]
+    return t, q, omega
+
+
+def _imu(
+    T: int = 1500,
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    gyro_noise: float = 0.005,
+    acc_noise: float = 0.01,
+    seed: int = 0,
+) -> tuple[ImuSamples, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t, q, omega = _truth(T)
+    acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0])) + rng.normal(0, acc_noise, (T, 3))
+    omega_meas = omega + np.asarray(bias) + rng.normal(0, gyro_noise, (T, 3))
+    return ImuSamples(t_s=t, omega_body_rad_s=omega_meas, acc_body_g=acc, source="synthetic"), q
+
+
+def _err_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    return np.degrees(quat.angle_between(q_a, q_b))
+
+
+# ---------------------------------------------------------------- integration
+
+
+def test_integrate_gyro_reproduces_true_trajectory_from_exact_rates() -> None:
+    t, q, omega = _truth(3000)
+    q_int = integrate_gyro(t, omega)
+    assert _err_deg(q_int, q).max() < 1e-9
+    assert np.allclose(np.linalg.norm(q_int, axis=-1), 1.0)
+
+
+def test_integrate_gyro_starts_from_q0() -> None:
+    t, q, omega = _truth(200)
+    q0 = quat.from_rotvec([0.2, -0.1, 0.5])
+    q_int = integrate_gyro(t, omega, q0=q0)
+    assert _err_deg(q_int, quat.multiply(q0, q)).max() < 1e-9
+
+
+@pytest.mark.parametrize("n", [1, 5, 256, 257, 1000, 4099])
+def test_blocked_cumulative_product_matches_loop(n: int) -> None:
+    rng = np.random.default_rng(n)
+    q = quat.normalize(rng.normal(size=(n, 4)))
+    assert np.allclose(cumulative_product(q), _loop_product(q), atol=1e-12)
+
+
+def test_integrate_gyro_holds_orientation_over_dropout() -> None:
+    t, _, omega = _truth(400)
+    mask = np.zeros(400, bool)
+    mask[100:150] = True
+    q_int = integrate_gyro(t, omega, dropout_mask=mask)
+    # Samples 100..149 are invalid, so q_100 = ... = q_150 ("no rotation").
+    assert _err_deg(q_int[100:151], q_int[100]).max() < 1e-12
+    assert _err_deg(q_int[99], q_int[100]).max() > 1e-3
+
+
+def test_integrate_gyro_rejects_bad_input() -> None:
+    with pytest.raises(OrientrackError, match="expected t_s of shape"):
+        integrate_gyro(np.arange(5.0), np.zeros((4, 3)))
+    with pytest.raises(OrientrackError, match="strictly increasing"):
+        integrate_gyro(np.array([0.0, 1.0, 1.0]), np.zeros((3, 3)))
+    with pytest.raises(OrientrackError, match="dropout_mask"):
+        integrate_gyro(np.arange(3.0), np.zeros((3, 3)), dropout_mask=np.zeros(2, bool))
+
+
+# ---------------------------------------------------------------- original cost
+
+
+def _random_problem(T: int, seed: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.005, 0.02, T))
+    omega = rng.normal(0, 2.0, (T, 3))
+    acc = rng.normal(0, 0.3, (T, 3)) + [0, 0, 1]
+    return t, omega, acc
+
+
+def _fd_gradient(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    g = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        xp, xm = x.copy(), x.copy()
+        xp[idx] += h
+        xm[idx] -= h
+        g[idx] = (f(xp) - f(xm)) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("unit", [True, False])
+def test_original_cost_gradient_matches_central_differences(unit: bool) -> None:
+    T = 8
+    t, omega, acc = _random_problem(T, 1)
+    rng = np.random.default_rng(2)
+    q = integrate_gyro(t, omega)
+    q = quat.normalize(quat.multiply(q, quat.from_rotvec(rng.normal(0, 0.3, (T, 3)))))
+    if not unit:
+        q = q * rng.uniform(0.6, 1.4, (T, 1))
+    cost, grad = original_cost(q, t, omega, acc, return_gradient=True)
+    fd = _fd_gradient(lambda x: original_cost(x, t, omega, acc), q)
+    assert np.abs(grad - fd).max() < 1e-6 * max(1.0, np.abs(fd).max())
+    assert np.abs(grad).max() > 0.1  # the comparison is not trivial
+
+
+def test_original_cost_formula_values() -> None:
+    t, omega, acc = _random_problem(6, 3)
+    q = integrate_gyro(t, omega)
+    # Along the gyro integration only the gravity term remains: ½ Σ_{t>=1} |a_t - R_tᵀ e_z|².
+    r, _ = gravity_residuals(q[1:], acc[1:])
+    assert original_cost(q, t, omega, acc) == pytest.approx(0.5 * np.sum(r * r), rel=1e-12)
+    # Rotating one sample by a small angle about an axis adds ½ α² per adjacent gyro residual (two of them).
+    q2 = q.copy()
+    q2[3] = quat.multiply(q[3], quat.from_rotvec([0.0, 0.01, 0.0]))
+    r2, _ = gravity_residuals(q2[1:], acc[1:])
+    expected = 0.5 * np.sum(r2 * r2) + 2 * 0.5 * 0.01**2
+    assert original_cost(q2, t, omega, acc) == pytest.approx(expected, rel=1e-9)
+    # q and -q are one rotation.
+    q3 = q2.copy()
+    q3[2] *= -1
+    assert original_cost(q3, t, omega, acc) == pytest.approx(original_cost(q2, t, omega, acc), rel=1e-12)
+
+
+def test_original_cost_rejects_bad_shapes() -> None:
+    with pytest.raises(OrientrackError, match="expected q_world_body"):
+        original_cost(np.zeros((3, 4)), np.arange(3.0), np.zeros((3, 3)), np.zeros((2, 3)))
+
+
+def test_tangent_gradient_matches_directional_derivative() -> None:
+    t, omega, acc = _random_problem(6, 4)
+    rng = np.random.default_rng(5)
+    q = quat.normalize(quat.multiply(integrate_gyro(t, omega), quat.from_rotvec(rng.normal(0, 0.2, (6, 3)))))
+    _, grad = original_cost(q, t, omega, acc, return_gradient=True)
+    g_tan = tangent_gradient(q, grad)
+
+    def f(d: np.ndarray) -> float:
+        return original_cost(quat.multiply(q, quat.from_rotvec(d)), t, omega, acc)
+
+    assert np.allclose(g_tan, _fd_gradient(f, np.zeros((6, 3))), atol=1e-7)
+
+
+# ---------------------------------------------------------------- manifold residuals and Jacobians
+
+
+def _perturb(q: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    return quat.multiply(q, quat.from_rotvec(delta))
+
+
+@pytest.mark.parametrize("scale", [1e-3, 0.5])
+def test_gyro_jacobians_match_central_differences(scale: float) -> None:
+    rng = np.random.default_rng(6)
+    N = 5
+    qa = quat.normalize(rng.normal(size=(N, 4)))
+    phi = rng.normal(0, 0.3, (N, 3))
+    # q_{t+1} near q_t Exp(φ) so that e is of size ~scale.
+    qb = quat.multiply(
+        quat.multiply(qa, quat.from_rotvec(phi)), quat.from_rotvec(rng.normal(0, scale, (N, 3)))
+    )
+
+    def res(qa_: np.ndarray, qb_: np.ndarray, phi_: np.ndarray) -> np.ndarray:
+        e, _ = gyro_residuals(np.stack([qa_, qb_]), phi_[None])
+        return e[0]
+
+    for n in range(N):
+        e, step = gyro_residuals(np.stack([qa[n], qb[n]]), phi[n][None])
+        J_a, J_b, J_phi = gyro_jacobians(e, step, phi[n][None])
+        h = 1e-6
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = h
+            fd_a = (res(_perturb(qa[n], d), qb[n], phi[n]) - res(_perturb(qa[n], -d), qb[n], phi[n])) / (
+                2 * h
+            )
+            fd_b = (res(qa[n], _perturb(qb[n], d), phi[n]) - res(qa[n], _perturb(qb[n], -d), phi[n])) / (
+                2 * h
+            )
+            fd_p = (res(qa[n], qb[n], phi[n] + d) - res(qa[n], qb[n], phi[n] - d)) / (2 * h)
+            assert np.allclose(J_a[0][:, k], fd_a, atol=1e-7)
+            assert np.allclose(J_b[0][:, k], fd_b, atol=1e-7)
+            assert np.allclose(J_phi[0][:, k], fd_p, atol=1e-7)
+
+
+def test_gravity_jacobian_matches_central_differences() -> None:
+    rng = np.random.default_rng(7)
+    q = quat.normalize(rng.normal(size=(4, 4)))
+    a = rng.normal(size=(4, 3))
+    _, g_body = gravity_residuals(q, a)
+    J = gravity_jacobian(g_body)
+    h = 1e-6
+    for k in range(3):
+        d = np.zeros((4, 3))
+        d[:, k] = h
+        fd = (gravity_residuals(_perturb(q, d), a)[0] - gravity_residuals(_perturb(q, -d), a)[0]) / (2 * h)
+        assert np.allclose(J[:, :, k], fd, atol=1e-8)
+
+
+# ---------------------------------------------------------------- normal equations
+
+
+def _dense(A: np.ndarray, U: np.ndarray) -> np.ndarray:
+    T, m, _ = A.shape
+    H = np.zeros((T * m, T * m))
+    for t in range(T):
+        H[t * m : (t + 1) * m, t * m : (t + 1) * m] = A[t]
+        if t < T - 1:
+            H[t * m : (t + 1) * m, (t + 1) * m : (t + 2) * m] = U[t]
+            H[(t + 1) * m : (t + 2) * m, t * m : (t + 1) * m] = U[t].T
+    return H
+
+
+@pytest.mark.parametrize("m", [3, 6])
+def test_banded_solve_matches_dense(m: int) -> None:
+    rng = np.random.default_rng(m)
+    T = 9
+    X = rng.normal(size=(T, m, m))
+    A = X @ np.swapaxes(X, 1, 2) + 4 * m * np.eye(m)
+    U = rng.normal(size=(T - 1, m, m))
+    H = _dense(A, U)
+    rhs = rng.normal(size=T * m)
+    assert np.allclose(banded.solve_band(banded.to_band(A, U), rhs), np.linalg.solve(H, rhs))
+    C = rng.normal(size=(T * m, 3))
+    D = C.T @ np.linalg.solve(H, C) + 5 * np.eye(3)
+    rb = rng.normal(size=3)
+    x, y = banded.solve_bordered(banded.to_band(A, U), C, D, rhs, rb)
+    full = np.block([[H, C], [C.T, D]])
+    assert np.allclose(np.concatenate([x, y]), np.linalg.solve(full, np.concatenate([rhs, rb])))
+
+
+def _state_cost(p, q, b, dx):
+    """Cost after a right perturbation of every q_t (dx[:, :3]) and a bias change."""
+    m = dx.shape[1]
+    if m == 6:
+        return gn.evaluate(p, _perturb(q, dx[:, :3]), b + dx[:, 3:]).cost
+    if b is None:
+        return gn.evaluate(p, _perturb(q, dx), None).cost
+    return gn.evaluate(p, _perturb(q, dx[:-1]), b + dx[-1]).cost
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        SolverOptions(cost="original"),
+        SolverOptions(cost="full", robust_loss=None),
+        SolverOptions(cost="full", robust_loss="huber", robust_scale=0.5),
+        SolverOptions(cost="full", robust_loss="cauchy", robust_scale=0.5),
+        SolverOptions(cost="full", bias_random_walk_rad_s2=0.01),
+    ],
+    ids=["original", "full-l2", "full-huber", "full-cauchy", "full-random-walk"],
+)
+def test_normal_equation_gradient_matches_central_differences(options: SolverOptions) -> None:
+    """The assembled Jᵀ W r (IRLS weights included) is the exact gradient of the cost on the manifold."""
+    imu, _ = _imu(T=7, bias=(0.05, -0.02, 0.03), gyro_noise=0.2, acc_noise=0.2, seed=8)
+    mask = np.zeros(7, bool)
+    mask[3] = True  # one dropout step
+    p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
+    rng = np.random.default_rng(9)
+    q = _perturb(q, rng.normal(0, 0.05, (7, 3)))
+    if p.bias == "constant":
+        b = np.array([0.01, 0.02, -0.03])
+    elif p.bias == "random_walk":
+        b = rng.normal(0, 0.02, (7, 3))
+    else:
+        b = None
+    ev = gn.evaluate(p, q, b)
+    A, U, grad, C, Dg = gn.linearize(p, ev, b)
+    if b is None or b.ndim == 2:
+        g_all = grad.copy()
+        zero = np.zeros_like(grad)
+    else:
+        g_all = np.vstack([grad, Dg[3]])
+        zero = np.zeros((8, 3))
+    fd = _fd_gradient(lambda d: _state_cost(p, q, b, d), zero, h=1e-6)
+    if p.fix_q0:
+        fd[0] = 0.0
+    assert np.allclose(g_all, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(fd).max() > 0.1  # a non-trivial comparison
+
+
+@pytest.mark.parametrize("random_walk", [False, True])
+def test_normal_matrix_is_the_hessian_at_zero_residual(random_walk: bool) -> None:
+    """With noise-free data, the true trajectory and the true bias every residual is zero, so JᵀWJ equals the
+    Hessian; compare it with central differences of the analytic gradient."""
+    T = 6
+    bias = np.array([0.03, -0.01, 0.02])
+    t, q_true, omega = _truth(T)
+    acc = quat.rotate(quat.conjugate(q_true), np.array([0.0, 0.0, 1.0]))
+    options = SolverOptions(
+        robust_loss=None,
+        acc_magnitude_sigma=None,
+        bias_prior_rad_s=1e6,
+        bias_random_walk_rad_s2=0.01 if random_walk else None,
+    )
+    p, _, _, _ = gn.build_problem(t, omega + bias, acc, options, None)
+    p.q_ref = q_true[0]  # prior centred on the truth: zero residual there too
+    b = np.tile(bias, (T, 1)) if random_walk else bias.copy()
+    m = 6 if random_walk else 3
+
+    def gradient(d: np.ndarray) -> np.ndarray:
+        if random_walk:
+            qq, bb = _perturb(q_true, d[:, :3]), b + d[:, 3:]
+        else:
+            qq, bb = _perturb(q_true, d[:-1]), b + d[-1]
+        ev = gn.evaluate(p, qq, bb)
+        _, _, g, _, Dg = gn.linearize(p, ev, bb)
+        return g.ravel() if random_walk else np.concatenate([g.ravel(), Dg[3]])
+
+    A, U, grad, C, Dg = gn.linearize(p, gn.evaluate(p, q_true, b), b)
+    H = _dense(A, U)
+    if not random_walk:
+        H = np.block([[H, C.reshape(-1, 3)], [C.reshape(-1, 3).T, Dg[:3]]])
+    n = H.shape[0]
+    shape = (T, 6) if random_walk else (T + 1, 3)
+    h = 1e-7
+    fd = np.zeros((n, n))
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = h
+        fd[:, i] = (gradient(d.reshape(shape)) - gradient(-d.reshape(shape))) / (2 * h)
+    assert np.abs(grad).max() < 1e-6
+    assert np.allclose(H, fd, rtol=1e-4, atol=1e-5 * np.abs(H).max())
+    assert m in (3, 6)
+
+
+# ---------------------------------------------------------------- solvers on synthetic data
+
+
+def test_pgd_decreases_the_original_cost_and_gn_reaches_a_lower_one() -> None:
+    imu, q_true = _imu(T=800, bias=(0.02, -0.01, 0.01), seed=10)
+    gyro = solve(imu, "gyro")
+    pgd = solve(imu, "pgd", SolverOptions(max_iterations=150, tolerance=0.0))
+    gn_res = solve(imu, "gn", SolverOptions(cost="original"))
+    assert pgd.iterations == 150 and len(pgd.cost_history) == 151
+    assert np.all(np.diff(pgd.cost_history) <= 1e-12)
+    assert pgd.final_cost < 0.5 * gyro.final_original_cost
+    assert gn_res.final_original_cost <= pgd.final_original_cost
+    assert gn_res.final_cost == pytest.approx(gn_res.final_original_cost, rel=1e-12)
+    assert gn_res.converged and gn_res.gradient_norm < 1e-4
+    # Same objective: longer PGD runs approach the GN minimum from above.
+    pgd_long = solve(imu, "pgd", SolverOptions(max_iterations=600, tolerance=0.0))
+    assert gn_res.final_cost <= pgd_long.final_cost < pgd.final_cost
+
+
+def test_full_gn_recovers_constant_bias_and_trajectory() -> None:
+    bias = (0.04, -0.03, 0.02)
+    imu, q_true = _imu(T=3000, bias=bias, seed=11)
+    res = solve(imu, "gn")
+    assert res.converged
+    assert res.bias_rad_s is not None and res.bias_rad_s.shape == (3,)
+    assert np.abs(res.bias_rad_s - np.array(bias)).max() < 2e-3
+    err = _err_deg(res.q_world_body, q_true)
+    gyro_err = _err_deg(solve(imu, "gyro").q_world_body, q_true)
+    assert err.max() < 1.0
+    assert gyro_err.max() > 10.0  # the bias really hurts integration
+    no_bias = solve(imu, "gn", SolverOptions(estimate_bias=False))
+    assert _err_deg(no_bias.q_world_body, q_true).mean() > 2 * err.mean()
+
+
+def test_full_gn_tracks_random_walk_bias() -> None:
+    T = 3000
+    imu, q_true = _imu(T=T, seed=12)
+    drift = np.zeros((T, 3))
+    drift[:, 0] = np.linspace(-0.03, 0.03, T)
+    drift[:, 2] = 0.02 * np.sin(np.linspace(0, np.pi, T))
+    imu = ImuSamples(imu.t_s, imu.omega_body_rad_s + drift, imu.acc_body_g)
+    res = solve(imu, "gn", SolverOptions(bias_random_walk_rad_s2=0.005))
+    assert res.bias_rad_s is not None and res.bias_rad_s.shape == (T, 3)
+    assert np.abs(res.bias_rad_s - drift).mean() < 3e-3
+    assert _err_deg(res.q_world_body, q_true).max() < 1.0
+
+
+def test_robust_loss_resists_taps() -> None:
+    imu, q_true = _imu(T=2000, seed=13)
+    rng = np.random.default_rng(14)
+    acc = imu.acc_body_g.copy()
+    taps = rng.choice(2000, 60, replace=False)
+    acc[taps] += rng.normal(0, 2.0, (60, 3))  # short, violent linear accelerations
+    tapped = ImuSamples(imu.t_s, imu.omega_body_rad_s, acc)
+    plain = solve(tapped, "gn", SolverOptions(robust_loss=None, acc_magnitude_sigma=None))
+    robust = solve(tapped, "gn", SolverOptions(robust_loss="huber"))
+    cauchy = solve(tapped, "gn", SolverOptions(robust_loss="cauchy"))
+    e_plain = _err_deg(plain.q_world_body, q_true).max()
+    assert _err_deg(robust.q_world_body, q_true).max() < 0.5 * e_plain
+    assert _err_deg(cauchy.q_world_body, q_true).max() < 0.5 * e_plain
+
+
+def _tilt_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """Angle between the gravity directions (body frame) of two orientations."""
+    ez = np.array([0.0, 0.0, 1.0])
+    ga, gb = quat.rotate(quat.conjugate(q_a), ez), quat.rotate(quat.conjugate(q_b), ez)
+    return np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", ga, gb), -1.0, 1.0)))
+
+
+def test_dropout_mask_bridges_a_locked_gyro() -> None:
+    T = 3000
+    imu, q_true = _imu(T=T, seed=15)
+    omega = imu.omega_body_rad_s.copy()
+    mask = np.zeros(T, bool)
+    mask[1200:1400] = True  # 2 s with the gyro locked at zero
+    omega[mask] = 0.0
+    locked = ImuSamples(imu.t_s, omega, imu.acc_body_g)
+    blind = solve(locked, "gn")
+    masked = solve(locked, "gn", dropout_mask=mask)
+    assert "200 gyro samples skipped" in masked.message
+    # Tilt is observable: the accelerometer carries it through the gap, and it is good again afterwards.
+    tilt_blind = _tilt_deg(blind.q_world_body, q_true)
+    tilt_masked = _tilt_deg(masked.q_world_body, q_true)
+    assert tilt_masked[mask].max() < 3.0
+    assert tilt_masked.max() < 0.25 * tilt_blind.max()
+    assert tilt_masked[1500:].max() < 1.0
+    # Heading through the gap is not observable; the smoothness prior keeps it bounded by the true heading
+    # change across the gap (the post-gap segment keeps a constant heading offset, not a drift).
+    true_gap = _err_deg(q_true[1200], q_true[1400])
+    err = _err_deg(masked.q_world_body, q_true)
+    assert err.max() < true_gap + 5.0
+    assert np.ptp(err[1600:]) < 5.0
+    gyro = solve(locked, "gyro", dropout_mask=mask)
+    assert _err_deg(gyro.q_world_body[1200:1401], gyro.q_world_body[1200]).max() < 1e-9
+
+
+def test_progress_callback_and_result_fields() -> None:
+    imu, _ = _imu(T=300, seed=16)
+    calls: list[tuple[int, int, float]] = []
+    res = solve(imu, "gn", SolverOptions(max_iterations=7), progress=lambda i, n, c: calls.append((i, n, c)))
+    assert calls and calls[0][0] == 1 and all(n == 7 for _, n, _ in calls)
+    assert len(res.cost_history) == res.iterations + 1
+    assert res.final_cost == res.cost_history[-1] and res.seconds > 0
+    assert res.q_world_body.shape == (300, 4)
+    dots = np.einsum("ni,ni->n", res.q_world_body[1:], res.q_world_body[:-1])
+    assert np.all(dots > 0)  # sign-continuous
+
+
+def test_solve_rejects_bad_input() -> None:
+    imu, _ = _imu(T=50)
+    with pytest.raises(OrientrackError, match="expected solver"):
+        solve(imu, "ekf")
+    with pytest.raises(OrientrackError, match="expected cost"):
+        solve(imu, "gn", SolverOptions(cost="fancy"))
+    with pytest.raises(OrientrackError, match="expected robust_loss"):
+        solve(imu, "gn", SolverOptions(robust_loss="tukey"))
+    with pytest.raises(OrientrackError, match="acc_noise_g > 0"):
+        solve(imu, "gn", SolverOptions(acc_noise_g=0.0))
+    with pytest.raises(OrientrackError, match="dropout_mask"):
+        solve(imu, "gn", dropout_mask=np.zeros(49, bool))
+    bad = ImuSamples(imu.t_s[::-1].copy(), imu.omega_body_rad_s, imu.acc_body_g)
+    with pytest.raises(OrientrackError, match="strictly increasing"):
+        solve(bad, "gn")
+
+
+def test_degenerate_samples_are_skipped_and_counted() -> None:
+    imu, q_true = _imu(T=600, seed=17)
+    acc = imu.acc_body_g.copy()
+    omega = imu.omega_body_rad_s.copy()
+    acc[100] = 0.0
+    acc[200] = np.nan
+    omega[300] = np.nan
+    res = solve(ImuSamples(imu.t_s, omega, acc), "gn")
+    assert np.isfinite(res.q_world_body).all() and np.isfinite(res.final_cost)
+    assert "2 accelerometer samples skipped" in res.message and "1 gyro samples skipped" in res.message
+    assert _err_deg(res.q_world_body, q_true).max() < 1.0
