@@ -157,33 +157,37 @@ def validate_rotations(
     Returns:
         (t_s, R_world_body) with duplicate-time frames dropped.
     """
-    if t_s.size < 2:
-        raise OrientrackError(f"{name}: expected at least 2 {what} frames, got {t_s.size}")
-    R = R_world_body.copy()
+    keep = repair_time_order(t_s, name, f"{what} timestamps")
+    if keep.size < 2:
+        raise OrientrackError(
+            f"{name}: expected at least 2 {what} frames with distinct times, got {keep.size}"
+        )
+    t_s, R = t_s[keep], R_world_body[keep].copy()
     finite = np.isfinite(R).all(axis=(1, 2))
     all_nan = np.isnan(R).all(axis=(1, 2))
     damaged = ~finite & ~all_nan
     if damaged.any():
         warn(
             f"{name}: {int(damaged.sum())} {what} frame(s) with some NaN/Inf entries set to missing "
-            f"(first at frame {np.flatnonzero(damaged)[0]})"
+            f"(first at frame {keep[np.flatnonzero(damaged)[0]]})"
         )
         R[damaged] = np.nan
     if not finite.any():
-        raise OrientrackError(f"{name}: expected some valid {what} frames, got {t_s.size} frames, all NaN")
+        raise OrientrackError(
+            f"{name}: expected some valid {what} frames, got {t_s.size} frames, all missing"
+        )
     valid = R[finite]
     err = np.abs(np.einsum("nji,njk->nik", valid, valid) - np.eye(3)).max(axis=(1, 2))
     det = np.linalg.det(valid)
     wrong = np.flatnonzero((err > 1e-3) | (det < 0))
     if wrong.size:
         j = wrong[0]
-        frame = np.flatnonzero(finite)[j]
+        frame = keep[np.flatnonzero(finite)[j]]
         raise OrientrackError(
             f"{name}: expected rotation matrices, got {what} frame {frame} with |R^T R - I| = {err[j]:.3g} "
             f"and det = {det[j]:.3g} ({wrong.size} such frame(s))"
         )
-    keep = repair_time_order(t_s, name, f"{what} timestamps")
-    return t_s[keep], R[keep]
+    return t_s, R
 
 
 def load_vicon(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> GroundTruth:

@@ -98,9 +98,16 @@ def _check_dtype(dt: Any, limits: _Limits, depth: int = 0) -> np.dtype:
         )
     if dt.fields:
         for field in dt.fields.values():
-            _check_dtype(field[0], limits, depth + 1)
+            sub, offset = field[0], field[1]
+            _check_dtype(sub, limits, depth + 1)
+            # a forged state can put a field outside the record: reading it would read outside the buffer
+            if not isinstance(offset, int) or offset < 0 or offset + sub.itemsize > dt.itemsize:
+                raise limits.refuse(f"dtype {dt!r:.80} has a field outside its {dt.itemsize}-byte record")
     if dt.subdtype is not None:
-        _check_dtype(dt.subdtype[0], limits, depth + 1)
+        base, shape = dt.subdtype
+        _check_dtype(base, limits, depth + 1)
+        if base.itemsize * math.prod(shape) != dt.itemsize:
+            raise limits.refuse(f"dtype {dt!r:.80} has an inconsistent sub-array size")
     return dt
 
 
