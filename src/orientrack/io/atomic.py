@@ -32,7 +32,7 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()
 
 
-def atomic_write_with(path: PathLike, write: Callable[[BinaryIO], None]) -> Path:
+def atomic_write_with(path: PathLike, write: Callable[[BinaryIO], object]) -> Path:
     """Atomically create or replace ``path`` with whatever ``write(fileobj)`` writes.
 
     Use it for writers that want a file object, e.g. ``atomic_write_with(p, lambda f: fig.savefig(f,

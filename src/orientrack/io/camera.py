@@ -93,8 +93,8 @@ def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
     try:
         with Image.open(f) as im:
             gray = im.mode in ("1", "L", "LA", "I", "I;16", "F")
-            im = im.reduce(downscale) if downscale > 1 else im
-            return np.asarray(im.convert("RGB"), dtype=np.uint8), gray
+            small = im.reduce(downscale) if downscale > 1 else im
+            return np.asarray(small.convert("RGB"), dtype=np.uint8), gray
     except FileNotFoundError:
         raise OrientrackError(f"{f}: no such image file") from None
     except IsADirectoryError:
@@ -179,7 +179,7 @@ def load_camera(
     Raises:
         OrientrackError: naming the file and saying what was expected and what came.
     """
-    if isinstance(source, list | tuple):
+    if not isinstance(source, str | os.PathLike):
         files = [Path(p) for p in source]
         return _load_image_files(
             files, f"{len(files)} image files", rate_hz, t0_s, downscale, max_array_bytes

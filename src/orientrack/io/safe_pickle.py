@@ -250,7 +250,7 @@ class _SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined, misc]
         raise self._limits.refuse("persistent id")
 
     def _load_build(self) -> None:
-        stack = self.stack
+        stack = self.stack  # type: ignore[attr-defined]
         state = stack.pop()
         inst = stack[-1]
         limits = self._limits
@@ -260,12 +260,12 @@ class _SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined, misc]
         elif isinstance(inst, np.dtype):
             if not isinstance(state, tuple) or len(state) > 9:
                 raise limits.refuse(f"dtype state of type {type(state).__name__}")
-            inst.__setstate__(state)
+            inst.__setstate__(state)  # type: ignore[attr-defined]
             _check_dtype(inst, limits)
         else:
             raise limits.refuse(f"setting the state of a {type(inst).__name__}")
 
-    dispatch[pickle.BUILD[0]] = _load_build
+    dispatch[pickle.BUILD[0]] = _load_build  # type: ignore[assignment]
 
 
 def _check_array_state(state: Any, limits: _Limits) -> None:
