@@ -1,0 +1,410 @@
+"""The ``orientrack`` command line: argument parsing and printing only; the work is in :mod:`orientrack.pipeline`.
+
+Bad input ends in one line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from orientrack import __version__
+from orientrack.errors import OrientrackError
+
+EXIT_BAD_INPUT = 2
+
+
+class ProgressBar:
+    """A one-line text progress bar on stderr, drawn only when stderr is a terminal (or when forced)."""
+
+    def __init__(self, enabled: bool | None = None, width: int = 30) -> None:
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.width = width
+        self._stage = ""
+        self._last = 0.0
+        self._start = time.perf_counter()
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if stage != self._stage:
+            if self._stage:
+                sys.stderr.write("\n")
+            self._stage, self._start = stage, now
+        elif now - self._last < 0.1 and done < total:
+            return
+        self._last = now
+        frac = 0.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        sys.stderr.write(f"\r{stage:<14} [{bar}] {done}/{total} {now - self._start:6.1f}s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self._stage:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+        self._stage = ""
+
+
+def _fov(values: Sequence[float]) -> tuple[float, float]:
+    fx, fy = float(values[0]), float(values[1])
+    if not (0 < fx < 180 and 0 < fy < 180):
+        raise OrientrackError(f"expected --fov-deg W H in (0, 180) degrees, got {fx} {fy}")
+    return fx, fy
+
+
+def _add_panorama_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fov-deg", nargs=2, type=float, default=(60.0, 45.0), metavar=("W", "H"))
+    p.add_argument("--pixels-per-rad", type=float, default=300.0)
+    p.add_argument("--projection", choices=("cylindrical", "equirect"), default="cylindrical")
+    p.add_argument("--method", choices=("splat", "warp"), default="warp")
+    p.add_argument("--blend", choices=("overwrite", "average", "feather", "median"), default="feather")
+    p.add_argument(
+        "--refine", action="store_true", help="refine frame rotations from the images (extra: refine)"
+    )
+
+
+def _add_solver_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--solver", choices=("gyro", "pgd", "gn"), default="gn", help="solver for trajectory.csv")
+    p.add_argument("--compare", action="store_true", help="run every solver and report each")
+    p.add_argument(
+        "--cost",
+        choices=("full", "original"),
+        default="full",
+        help="full: noise weights, robust gravity loss, gyro bias state (default); original: the original cost",
+    )
+    p.add_argument("--max-iterations", type=int, default=None)
+    p.add_argument("--step-size", type=float, default=None, help="PGD step size (default 1e-3)")
+    p.add_argument("--max-static-s", type=float, default=5.0, help="cap on the initial static interval, s")
+    p.add_argument(
+        "--calibration", type=Path, default=None, help="learned calibration JSON (orientrack calibrate)"
+    )
+    p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="orientrack",
+        description="Orientation tracking from raw 6-axis IMU logs, scoring against motion capture, panoramas.",
+    )
+    parser.add_argument("--version", action="version", version=f"orientrack {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("track", help="estimate the orientation trajectory of one recording")
+    p.add_argument("imu", type=Path, help="IMU file (.p/.mat) or a BROAD trial .mat")
+    p.add_argument("--vicon", type=Path, default=None)
+    p.add_argument("--cam", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=Path("orientrack_out"))
+    p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier run")
+    _add_solver_options(p)
+    _add_panorama_options(p)
+
+    p = sub.add_parser("panorama", help="stitch camera frames with IMU orientations")
+    p.add_argument("cam", type=Path)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--imu", type=Path)
+    src.add_argument("--trajectory", type=Path, help="CSV with header t_s,qw,qx,qy,qz (q_world_body)")
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--extent", choices=("auto", "full"), default="auto")
+    p.add_argument("--size", nargs=2, type=int, default=None, metavar=("W", "H"))
+    p.add_argument("--time-rule", choices=("past", "slerp"), default="past")
+    p.add_argument("--time-offset-s", type=float, default=0.0, help="camera clock minus IMU clock, s")
+    p.add_argument("--gain-compensation", action="store_true")
+    p.add_argument("--solver", choices=("gyro", "pgd", "gn"), default="gn")
+    _add_panorama_options(p)
+
+    p = sub.add_parser("demo", help="generate a synthetic recording and run the whole pipeline on it")
+    p.add_argument("--out", type=Path, default=Path("orientrack_demo"))
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--duration-s", type=float, default=30.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scene", type=Path, default=None, help="equirectangular image to render the camera from")
+
+    p = sub.add_parser(
+        "report", help="Table II: RMS error before/after optimisation on every ECE276A train set"
+    )
+    p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
+    p.add_argument("--out", type=Path, default=None)
+
+    p = sub.add_parser("calibrate", help="learn the IMU calibration from recordings with motion capture")
+    p.add_argument("--imu", type=Path, action="append", required=True)
+    p.add_argument("--vicon", type=Path, action="append", required=True)
+    p.add_argument("--out", type=Path, required=True, help="calibration JSON to write")
+    p.add_argument("--force", action="store_true")
+
+    p = sub.add_parser(
+        "bench", help="accuracy benchmark against VQF, Madgwick, Mahony, imufusion (extra: bench)"
+    )
+    p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--quick", action="store_true", help="a short subset, for a smoke test")
+
+    p = sub.add_parser("pano-bench", help="panorama quality benchmark with a known answer (extra: bench)")
+    p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
+    p.add_argument("--out", type=Path, default=Path("orientrack_pano_bench"))
+    p.add_argument("--quick", action="store_true")
+    return parser
+
+
+def _track_config(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from orientrack import pipeline, trajectory
+
+    options = trajectory.SolverOptions()
+    if args.max_iterations is not None:
+        if args.max_iterations < 1:
+            raise OrientrackError(f"expected --max-iterations >= 1, got {args.max_iterations}")
+        options = replace(options, max_iterations=args.max_iterations)
+    if args.step_size is not None:
+        if not (args.step_size > 0 and math.isfinite(args.step_size)):
+            raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
+        options = replace(options, step_size=args.step_size)
+    if not args.max_static_s > 0:
+        raise OrientrackError(f"expected --max-static-s > 0, got {args.max_static_s}")
+    if args.pixels_per_rad <= 0:
+        raise OrientrackError(f"expected --pixels-per-rad > 0, got {args.pixels_per_rad}")
+    return pipeline.TrackConfig(
+        solver=args.solver,
+        compare=args.compare,
+        options=options,
+        cost=args.cost,
+        calibration_path=args.calibration,
+        max_static_s=args.max_static_s,
+        handle_dropouts=not args.no_dropouts,
+        fov_deg=_fov(args.fov_deg),
+        pixels_per_rad=args.pixels_per_rad,
+        projection=args.projection,
+        method=args.method,
+        blend=args.blend,
+        refine=args.refine,
+    )
+
+
+def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
+    from orientrack import calibration
+
+    print(calibration.format_calibration_summary(outputs.calibration_summary))
+    m = outputs.metrics
+    if m["gyro_dropouts"]:
+        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
+        print(f"gyro dropouts: {spans}")
+    cols = ["rms_deg", "rms_heading_aligned_deg", "rms_segment_aligned_deg", "tilt_rms_deg"]
+    print(f"{'solver':<6} " + " ".join(f"{c:>24}" for c in cols) + f" {'iterations':>10} {'seconds':>8}")
+    for name, r in outputs.results.items():
+        vals = []
+        for c in cols:
+            v = m[name].get(c)
+            vals.append(f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}")
+        print(f"{name:<6} " + " ".join(vals) + f" {r.iterations:>10d} {r.seconds:8.3f}")
+    for note in outputs.notes:
+        print(f"note: {note}")
+    print("wrote:")
+    for p in written:
+        print(f"  {p}")
+
+
+def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import pipeline
+
+    config = _track_config(args)
+    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES)
+    outputs = pipeline.track(args.imu, args.vicon, args.cam, config, progress=bar)
+    bar.close()
+    written = pipeline.write_track_outputs(outputs, args.out, force=True)
+    _print_track_summary(outputs, written)
+    return 0
+
+
+def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import io, panorama, pipeline
+
+    if args.out.exists() and not args.force:
+        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    frames = io.load_camera(args.cam)
+    if args.trajectory is not None:
+        traj = pipeline.read_trajectory_csv(args.trajectory)
+    else:
+        config = pipeline.TrackConfig(solver=args.solver)
+        out = pipeline.track(args.imu, config=config, progress=bar)
+        traj = pipeline.Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
+    k, h, w = frames.images.shape[:3]
+    fov = _fov(args.fov_deg)
+    cam = panorama.camera_from_fov(w, h, math.radians(fov[0]), math.radians(fov[1]))
+    q = panorama.frame_orientations(
+        frames.t_s, traj.t_s, traj.q_world_body, rule=args.time_rule, offset_s=args.time_offset_s
+    )
+    if args.refine:
+        from orientrack import quat, refine
+        from orientrack.conventions import R_BODY_CAM
+
+        q_body_cam = quat.from_matrix(R_BODY_CAM)
+        res = refine.refine_rotations(frames.images, quat.multiply(q, q_body_cam), cam.K)
+        q = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
+    result = panorama.stitch(
+        frames.images,
+        q,
+        cam,
+        projection=args.projection,
+        method=args.method,
+        blend=args.blend,
+        extent=args.extent,
+        size=tuple(args.size) if args.size else None,
+        pixels_per_rad=args.pixels_per_rad,
+        gain_compensation=args.gain_compensation,
+        progress=lambda d, t: bar("panorama", d, t),
+    )
+    bar.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    io.atomic_save_png(args.out, result.image)
+    hp, wp = result.image.shape[:2]
+    print(f"panorama {wp}x{hp} from {k} frames, coverage {100 * result.coverage.mean():.1f}%: {args.out}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import pipeline, synth
+
+    if args.duration_s <= 5:
+        raise OrientrackError(f"expected --duration-s > 5, got {args.duration_s}")
+    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES)
+    scene = None
+    if args.scene is not None:
+        from orientrack import io
+
+        scene = io.load_image(args.scene)
+    config = synth.SynthConfig(
+        duration_s=args.duration_s,
+        seed=args.seed,
+        dropouts=((0.4 * args.duration_s, 1.5),),
+        gyro_scale_error=(1.0, 1.0, 1.0),
+    )
+    print(f"generating a {args.duration_s:.0f} s synthetic recording (seed {args.seed}) ...")
+    rec = synth.make_recording(config, scene=scene)
+    files = pipeline.write_synthetic_files(rec, args.out / "data")
+    for kind, p in files.items():
+        print(f"  {kind:<6} {p}")
+    tconfig = pipeline.TrackConfig(solver="gn", compare=True)
+    outputs = pipeline.track(files["imu"], files["vicon"], files.get("cam"), tconfig, progress=bar)
+    bar.close()
+    written = pipeline.write_track_outputs(outputs, args.out, force=True)
+    _print_track_summary(outputs, written)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import pipeline
+
+    markdown, _, _ = pipeline.report(args.data, args.out, progress=bar)
+    bar.close()
+    print(markdown, end="")
+    if args.out is not None:
+        print(f"wrote {args.out / 'table2.md'} and {args.out / 'table2.csv'}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import calibration_fit, dropouts, io
+
+    if len(args.imu) != len(args.vicon):
+        raise OrientrackError(
+            f"expected one --vicon per --imu, got {len(args.imu)} --imu and {len(args.vicon)} --vicon"
+        )
+    if args.out.exists() and not args.force:
+        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    recordings, drops = [], []
+    for imu_path, vicon_path in zip(args.imu, args.vicon, strict=True):
+        raw = io.load_imu(imu_path)
+        recordings.append((raw, io.load_vicon(vicon_path)))
+        drops.append(dropouts.detect_gyro_dropouts(raw))
+    learned = calibration_fit.fit_calibration(recordings, dropouts=drops)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    calibration_fit.save_calibration(args.out, learned)
+    print(calibration_fit.format_learned_calibration(learned))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import bench
+
+    result = bench.run_bench(args.data, args.out, quick=args.quick, progress=bar)
+    bar.close()
+    print(result.to_markdown())
+    if args.out is not None:
+        print(f"wrote results to {args.out}")
+    return 0
+
+
+def _cmd_pano_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack.panorama import bench as pano_bench
+
+    result = pano_bench.run_pano_bench(args.data, args.out, quick=args.quick, progress=bar)
+    bar.close()
+    print(result.to_markdown())
+    print(f"wrote results to {args.out}")
+    return 0
+
+
+COMMANDS = {
+    "track": _cmd_track,
+    "panorama": _cmd_panorama,
+    "demo": _cmd_demo,
+    "report": _cmd_report,
+    "calibrate": _cmd_calibrate,
+    "bench": _cmd_bench,
+    "pano-bench": _cmd_pano_bench,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``orientrack`` command.
+
+    Args:
+        argv: arguments without the program name (default: sys.argv[1:]).
+    Returns:
+        Exit status: 0 on success, 2 on bad input (one line on stderr), 130 when interrupted.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its usage line
+        return int(exc.code or 0)
+    bar = ProgressBar()
+    try:
+        return COMMANDS[args.command](args, bar)
+    except OrientrackError as exc:
+        bar.close()
+        print(f"orientrack: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        bar.close()
+        print("orientrack: interrupted; no partial output was left behind", file=sys.stderr)
+        return 130
+    except MemoryError:
+        bar.close()
+        print("orientrack: error: out of memory for this input", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # a bug, not bad input: still one line, unless asked for the traceback
+        bar.close()
+        if os.environ.get("ORIENTRACK_DEBUG"):
+            raise
+        print(
+            f"orientrack: internal error: {type(exc).__name__}: {exc} (set ORIENTRACK_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,555 @@
+"""The end-to-end runs behind the command line: files in, calibrated samples, trajectories, scores, pictures out.
+
+This module strings the stages together and writes the outputs; it holds no math of its own. Every output file
+is written through a temporary file and renamed, so an interrupted run never leaves a half-written one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _text_io
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack import calibration, dropouts, evaluate, io, quat, trajectory
+from orientrack.data import BroadTrial, GroundTruth, ImuSamples, RawImu, Trajectory
+from orientrack.errors import OrientrackError
+
+Array = NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total): called as long steps advance, so a front end can draw a bar."""
+
+SOLVERS = ("gyro", "pgd", "gn")
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """What ``orientrack track`` runs.
+
+    Attributes:
+        solver: the solver whose trajectory is written to trajectory.csv ("gyro", "pgd" or "gn").
+        compare: also run every other solver and report each in metrics.json.
+        options: solver knobs (None: the defaults of :class:`orientrack.trajectory.SolverOptions`).
+        cost: "full" (weights, robust loss, bias state; the default) or "original" (the original method's cost).
+        calibration_path: a learned calibration JSON (``orientrack calibrate``); None keeps the datasheet.
+        max_static_s: cap on the initial static interval used for the biases, s.
+        handle_dropouts: detect gyro lock-ups and drop their gyro residuals.
+        fov_deg: camera field of view (horizontal, vertical), degrees.
+        pixels_per_rad: panorama resolution.
+        projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
+        refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
+    """
+
+    solver: str = "gn"
+    compare: bool = False
+    options: trajectory.SolverOptions | None = None
+    cost: str = "full"
+    calibration_path: Path | None = None
+    max_static_s: float = 5.0
+    handle_dropouts: bool = True
+    fov_deg: tuple[float, float] = (60.0, 45.0)
+    pixels_per_rad: float = 300.0
+    projection: str = "cylindrical"
+    method: str = "warp"
+    blend: str = "feather"
+    refine: bool = False
+
+
+@dataclass
+class TrackOutputs:
+    """Everything a track run produced, before it is written out."""
+
+    source: str
+    imu: ImuSamples
+    calibration_summary: dict[str, Any]
+    results: dict[str, trajectory.SolveResult]
+    metrics: dict[str, Any]
+    dropout_intervals: list[tuple[int, int]]
+    truth: GroundTruth | None = None
+    truth_R_at_imu: Array | None = None
+    truth_valid: NDArray[np.bool_] | None = None
+    panorama: Any = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _solver_options(config: TrackConfig) -> trajectory.SolverOptions:
+    options = config.options or trajectory.SolverOptions()
+    if config.cost != options.cost:
+        options = replace(options, cost=config.cost)
+    return options
+
+
+def _solve_all(
+    imu: ImuSamples,
+    config: TrackConfig,
+    dropout_mask: NDArray[np.bool_] | None,
+    progress: Progress | None,
+) -> dict[str, trajectory.SolveResult]:
+    if config.solver not in SOLVERS:
+        raise OrientrackError(f"expected solver in {SOLVERS}, got {config.solver!r}")
+    names = list(SOLVERS) if config.compare else ["gyro", config.solver]
+    names = list(dict.fromkeys(names))
+    options = _solver_options(config)
+    results = {}
+    for name in names:
+        cb = None
+        if progress is not None and name != "gyro":
+
+            def cb(it: int, total: int, cost: float, _name: str = name) -> None:
+                progress(f"solve {_name}", it, total)
+
+        results[name] = trajectory.solve(
+            imu, solver=name, options=options, dropout_mask=dropout_mask, progress=cb
+        )
+    return results
+
+
+def _result_metrics(result: trajectory.SolveResult) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "final_cost": float(result.final_cost),
+        "final_original_cost": float(result.final_original_cost),
+        "iterations": int(result.iterations),
+        "seconds": float(result.seconds),
+        "gradient_norm": float(result.gradient_norm),
+        "converged": bool(result.converged),
+    }
+    if result.bias_rad_s is not None:
+        b = np.asarray(result.bias_rad_s)
+        out["estimated_gyro_bias_rad_s"] = (b if b.ndim == 1 else b.mean(axis=0)).tolist()
+    return out
+
+
+def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> list[list[float]]:
+    n = len(t_rel_s)
+    return [[float(t_rel_s[a]), float(t_rel_s[min(b, n - 1)])] for a, b in intervals]
+
+
+def track(
+    imu_path: Path,
+    vicon_path: Path | None = None,
+    cam_path: Path | None = None,
+    config: TrackConfig | None = None,
+    progress: Progress | None = None,
+) -> TrackOutputs:
+    """Run the whole pipeline on one recording (ECE276A/ESE650 IMU file or BROAD trial).
+
+    Args:
+        imu_path: raw IMU file (.p or .mat) or a BROAD trial .mat (recognised by its keys, already calibrated,
+            scored against its own ground truth on its movement mask).
+        vicon_path: optional ground truth for an ECE276A recording.
+        cam_path: optional camera file; a panorama is built from it.
+        config: what to run.
+        progress: optional progress callback.
+    Returns:
+        The outputs (see :func:`write_track_outputs`).
+    """
+    config = config or TrackConfig()
+    imu_path = Path(imu_path)
+    notes: list[str] = []
+    learned = None
+    movement: NDArray[np.bool_] | None = None
+    if io.is_broad_file(imu_path):
+        trial: BroadTrial = io.load_broad(imu_path)
+        imu = trial.imu
+        truth: GroundTruth | None = trial.truth
+        movement = trial.movement
+        intervals: list[tuple[int, int]] = []
+        cal_summary: dict[str, Any] = {
+            "source": str(imu_path),
+            "stage": "skipped: BROAD trials are already calibrated (gyro rad/s, accelerometer m/s^2 -> g)",
+            "rate_hz": trial.rate_hz,
+            "samples": int(len(imu.t_s)),
+        }
+        if vicon_path is not None:
+            notes.append("--vicon ignored: a BROAD trial carries its own ground truth")
+    else:
+        raw = io.load_imu(imu_path)
+        if config.calibration_path is not None:
+            from orientrack import calibration_fit
+
+            learned = calibration_fit.load_calibration(Path(config.calibration_path))
+            cal = calibration_fit.calibration_from_learned(learned, raw, max_static_s=config.max_static_s)
+        else:
+            cal = calibration.calibrate_datasheet(raw, max_static_s=config.max_static_s)
+        imu = calibration.apply_calibration(raw, cal)
+        cal_summary = calibration.calibration_summary(cal, raw)
+        intervals = dropouts.detect_gyro_dropouts(raw) if config.handle_dropouts else []
+        truth = io.load_vicon(Path(vicon_path)) if vicon_path is not None else None
+
+    mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
+    results = _solve_all(imu, config, mask, progress)
+    t_rel = imu.t_s - imu.t_s[0]
+    metrics: dict[str, Any] = {
+        "source": str(imu_path),
+        "samples": int(len(imu.t_s)),
+        "duration_s": float(t_rel[-1]),
+        "solver": config.solver,
+        "cost": config.cost,
+        "calibration": str(config.calibration_path) if config.calibration_path else "datasheet",
+        "gyro_dropouts": _dropouts_seconds(t_rel, intervals),
+    }
+    if intervals:
+        notes.append(
+            f"{len(intervals)} gyro dropout(s): heading change inside them is unobservable from the IMU; "
+            "tilt is carried by the accelerometer, heading is held by a smoothness prior"
+        )
+    outputs = TrackOutputs(
+        source=str(imu_path),
+        imu=imu,
+        calibration_summary=cal_summary,
+        results=results,
+        metrics=metrics,
+        dropout_intervals=intervals,
+        truth=truth,
+        notes=notes,
+    )
+    for name, result in results.items():
+        metrics[name] = _result_metrics(result)
+
+    if truth is not None:
+        clock_offset = float(getattr(learned, "clock_offset_s", 0.0) or 0.0) if learned is not None else 0.0
+        R_body_truth = getattr(learned, "R_body_truth", None) if learned is not None else None
+        for name, result in results.items():
+            scores = evaluate.score_trajectory(
+                imu.t_s,
+                result.q_world_body,
+                truth,
+                clock_offset_s=clock_offset,
+                R_body_truth=R_body_truth,
+                mask=movement,
+                dropouts=intervals or None,
+            )
+            metrics[name].update(scores.to_dict())
+        R_true, valid = evaluate.align_truth(imu.t_s, truth, clock_offset_s=clock_offset)
+        if R_body_truth is not None:
+            R_true = R_true @ np.asarray(R_body_truth).T
+        outputs.truth_R_at_imu = R_true
+        outputs.truth_valid = valid if movement is None else valid & movement
+
+    if cam_path is not None:
+        frames = io.load_camera(Path(cam_path))
+        best = results[config.solver]
+        outputs.panorama = build_panorama(
+            frames, Trajectory(imu.t_s, best.q_world_body, config.solver), config, progress
+        )
+        metrics["panorama"] = {
+            "frames": int(len(frames.t_s)),
+            "size": list(outputs.panorama.image.shape[1::-1]),
+            "coverage": float(np.mean(outputs.panorama.coverage)),
+            "projection": config.projection,
+            "method": config.method,
+            "blend": config.blend,
+            "refined": bool(config.refine),
+        }
+    metrics["notes"] = notes
+    return outputs
+
+
+def build_panorama(
+    frames: Any, traj: Trajectory, config: TrackConfig, progress: Progress | None = None
+) -> Any:
+    """Stitch camera frames with orientations looked up in a trajectory (closest in the past).
+
+    Args:
+        frames: CameraFrames.
+        traj: the IMU trajectory (q_world_body at IMU times).
+        config: panorama options.
+        progress: optional progress callback.
+    Returns:
+        orientrack.panorama.PanoramaResult.
+    """
+    from orientrack import panorama
+
+    k, h, w = frames.images.shape[:3]
+    cam = panorama.camera_from_fov(w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1]))
+    q_frames = panorama.frame_orientations(frames.t_s, traj.t_s, traj.q_world_body, rule="past")
+    if config.refine:
+        from orientrack import refine
+        from orientrack.conventions import R_BODY_CAM
+
+        q_body_cam = quat.from_matrix(R_BODY_CAM)
+        q_world_cam = quat.multiply(q_frames, q_body_cam)
+        res = refine.refine_rotations(frames.images, q_world_cam, cam.K if hasattr(cam, "K") else None)
+        q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
+
+    def cb(done: int, total: int) -> None:
+        if progress is not None:
+            progress("panorama", done, total)
+
+    return panorama.stitch(
+        frames.images,
+        q_frames,
+        cam,
+        projection=config.projection,
+        method=config.method,
+        blend=config.blend,
+        pixels_per_rad=config.pixels_per_rad,
+        progress=cb,
+    )
+
+
+def trajectory_csv(t_s: Array, q_world_body: Array) -> str:
+    """The trajectory file format: header ``t_s,qw,qx,qy,qz`` (q_world_body), one row per sample."""
+    buf = _text_io.StringIO()
+    buf.write("t_s,qw,qx,qy,qz\n")
+    data = np.column_stack([t_s, q_world_body])
+    np.savetxt(buf, data, delimiter=",", fmt=["%.6f", "%.9f", "%.9f", "%.9f", "%.9f"])
+    return buf.getvalue()
+
+
+def read_trajectory_csv(path: Path) -> Trajectory:
+    """Read a ``t_s,qw,qx,qy,qz`` trajectory CSV.
+
+    Args:
+        path: the CSV file.
+    Returns:
+        Trajectory with (N,) times and (N, 4) normalised q_world_body.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            header = next(csv.reader(f))
+            if [h.strip() for h in header] != ["t_s", "qw", "qx", "qy", "qz"]:
+                raise OrientrackError(f"{path}: expected header t_s,qw,qx,qy,qz, got {','.join(header)}")
+            data = np.loadtxt(f, delimiter=",", ndmin=2)
+    except (OSError, StopIteration, ValueError) as exc:
+        if isinstance(exc, OrientrackError):
+            raise
+        raise OrientrackError(
+            f"{path}: expected a trajectory CSV with header t_s,qw,qx,qy,qz ({exc})"
+        ) from exc
+    if data.shape[1] != 5 or len(data) < 1 or not np.all(np.isfinite(data)):
+        raise OrientrackError(f"{path}: expected finite rows of 5 numbers, got array of shape {data.shape}")
+    if np.any(np.diff(data[:, 0]) < 0):
+        raise OrientrackError(f"{path}: expected non-decreasing t_s")
+    q = data[:, 1:]
+    norms = np.linalg.norm(q, axis=1)
+    if np.any(norms < 1e-6):
+        raise OrientrackError(f"{path}: expected nonzero quaternions, got a zero row")
+    return Trajectory(t_s=data[:, 0], q_world_body=q / norms[:, None], source=str(path))
+
+
+def _json(obj: Any) -> str:
+    def default(o: Any) -> Any:
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, Path):
+            return str(o)
+        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+    def clean(o: Any) -> Any:  # JSON has no NaN: write null
+        if isinstance(o, float) and not math.isfinite(o):
+            return None
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, list | tuple):
+            return [clean(v) for v in o]
+        return o
+
+    return json.dumps(clean(json.loads(json.dumps(obj, default=default))), indent=2) + "\n"
+
+
+def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str]) -> Path:
+    """Create the output directory; refuse to overwrite earlier outputs without ``force``.
+
+    Args:
+        out_dir: directory to write into.
+        force: allow overwriting files from an earlier run.
+        expected: file names this run will write.
+    Returns:
+        The directory path.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, got a file")
+    clash = [name for name in expected if (out_dir / name).exists()]
+    if clash and not force:
+        raise OrientrackError(
+            f"{out_dir}: holds outputs of an earlier run ({', '.join(clash)}); pass --force to overwrite"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
+
+
+TRACK_FILES = (
+    "calibration.json",
+    "trajectory.csv",
+    "trajectory_gyro.csv",
+    "metrics.json",
+    "rpy.png",
+    "error.png",
+    "cost.png",
+    "panorama.png",
+)
+
+
+def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = False) -> list[Path]:
+    """Write calibration.json, trajectory.csv, trajectory_gyro.csv, metrics.json and the figures.
+
+    Args:
+        outputs: what :func:`track` returned.
+        out_dir: output directory (created).
+        force: overwrite an earlier run's files.
+    Returns:
+        The paths written, in order.
+    """
+    from orientrack import plots
+
+    out_dir = prepare_out_dir(out_dir, force, TRACK_FILES)
+    written: list[Path] = []
+
+    def put_text(name: str, text: str) -> None:
+        io.atomic_write_text(out_dir / name, text)
+        written.append(out_dir / name)
+
+    t = outputs.imu.t_s
+    main = outputs.metrics["solver"]
+    put_text("calibration.json", _json(outputs.calibration_summary))
+    put_text("trajectory.csv", trajectory_csv(t, outputs.results[main].q_world_body))
+    put_text("trajectory_gyro.csv", trajectory_csv(t, outputs.results["gyro"].q_world_body))
+    put_text("metrics.json", _json(outputs.metrics))
+
+    t_rel = t - t[0]
+    drop_s = [tuple(x) for x in outputs.metrics["gyro_dropouts"]]
+    estimates = {name: r.q_world_body for name, r in outputs.results.items()}
+    truth_curve = None
+    if outputs.truth_R_at_imu is not None:
+        q_truth = np.full((len(t), 4), np.nan)
+        ok = outputs.truth_valid
+        q_truth[ok] = quat.from_matrix(outputs.truth_R_at_imu[ok])
+        truth_curve = (t_rel, q_truth)
+    plots.plot_rpy(
+        out_dir / "rpy.png", t_rel, estimates, truth_curve, drop_s, title=Path(outputs.source).name
+    )
+    written.append(out_dir / "rpy.png")
+    if outputs.truth_R_at_imu is not None:
+        errs, tilts = {}, {}
+        ok = outputs.truth_valid
+        for name, r in outputs.results.items():
+            R_est = quat.to_matrix(r.q_world_body)
+            e = np.full(len(t), np.nan)
+            ti = np.full(len(t), np.nan)
+            e[ok] = evaluate.rotation_angle_error(R_est[ok], outputs.truth_R_at_imu[ok])
+            ti[ok] = evaluate.tilt_error(R_est[ok], outputs.truth_R_at_imu[ok])
+            errs[name], tilts[name] = e, ti
+        plots.plot_errors(out_dir / "error.png", t_rel, errs, tilts, drop_s, title=Path(outputs.source).name)
+        written.append(out_dir / "error.png")
+    histories = {n: r.cost_history for n, r in outputs.results.items() if n != "gyro"}
+    plots.plot_costs(out_dir / "cost.png", histories, title=Path(outputs.source).name)
+    written.append(out_dir / "cost.png")
+    if outputs.panorama is not None:
+        io.atomic_save_png(out_dir / "panorama.png", outputs.panorama.image)
+        written.append(out_dir / "panorama.png")
+    return written
+
+
+def report(
+    data_dir: Path, out_dir: Path | None = None, progress: Progress | None = None
+) -> tuple[str, str, list[dict]]:
+    """The original report's Table II: RMS error before and after optimisation for every ECE276A train set.
+
+    Runs gyro-only, PGD (original cost, 1000 iterations) and GN (best configuration) with the datasheet
+    calibration on every ``trainset/imu/imuRawN.p`` that has a ``trainset/vicon/viconRotN.p`` under ``data_dir``
+    (``data_dir`` may be the data root or its ``ece276a`` folder).
+
+    Args:
+        data_dir: data directory.
+        out_dir: where to save ``table2.md`` and ``table2.csv`` (optional).
+        progress: optional progress callback.
+    Returns:
+        (markdown, csv, rows).
+    """
+    data_dir = Path(data_dir)
+    root = data_dir / "ece276a" if (data_dir / "ece276a").is_dir() else data_dir
+    imu_dir, vicon_dir = root / "trainset" / "imu", root / "trainset" / "vicon"
+    sets = sorted(
+        (int(p.stem.removeprefix("imuRaw")), p)
+        for p in imu_dir.glob("imuRaw*.p")
+        if (vicon_dir / p.name.replace("imuRaw", "viconRot")).exists()
+    )
+    if not sets:
+        raise OrientrackError(
+            f"{data_dir}: expected ECE276A trainset/imu/imuRawN.p with trainset/vicon/viconRotN.p"
+        )
+    rows = []
+    for k, (n, imu_path) in enumerate(sets):
+        if progress is not None:
+            progress("report", k, len(sets))
+        out = track(
+            imu_path,
+            vicon_dir / imu_path.name.replace("imuRaw", "viconRot"),
+            config=TrackConfig(solver="gn", compare=True),
+        )
+        row: dict[str, Any] = {"set": n, "skipped_samples": out.metrics["gyro"].get("skipped_samples", 0)}
+        for name in SOLVERS:
+            m = out.metrics[name]
+            row[f"{name}_rms_deg"] = m["rms_deg"]
+            row[f"{name}_rms_heading_aligned_deg"] = m["rms_heading_aligned_deg"]
+            row[f"{name}_tilt_rms_deg"] = m["tilt_rms_deg"]
+        row["pgd_seconds"] = out.metrics["pgd"]["seconds"]
+        row["gn_seconds"] = out.metrics["gn"]["seconds"]
+        rows.append(row)
+    if progress is not None:
+        progress("report", len(sets), len(sets))
+    cols = list(rows[0].keys())
+    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        md.append("| " + " | ".join(_fmt(r[c]) for c in cols) + " |")
+    markdown = "\n".join(md) + "\n"
+    buf = _text_io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    w.writerows(rows)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        io.atomic_write_text(out_dir / "table2.md", markdown)
+        io.atomic_write_text(out_dir / "table2.csv", buf.getvalue())
+    return markdown, buf.getvalue(), rows
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.2f}" if math.isfinite(v) else "n/a"
+    return str(v)
+
+
+def write_synthetic_files(rec: Any, out_dir: Path) -> dict[str, Path]:
+    """Save a synthetic recording in the ECE276A file formats (IMU 2025 .p, VICON .p, camera .p).
+
+    Args:
+        rec: orientrack.synth.SyntheticRecording.
+        out_dir: directory to write into (created).
+    Returns:
+        {"imu": path, "vicon": path, "cam": path (if frames)}.
+    """
+    import pickle
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    raw: RawImu = rec.raw
+    imu_arr = np.asfortranarray(np.vstack([raw.t_s, raw.acc_counts.T, raw.gyro_counts.T]))
+    paths = {"imu": out_dir / "imuRaw_synthetic.p", "vicon": out_dir / "viconRot_synthetic.p"}
+    io.atomic_write_bytes(paths["imu"], pickle.dumps(imu_arr, protocol=4))
+    vicon = {"rots": np.moveaxis(rec.truth.R_world_body, 0, -1).copy(), "ts": rec.truth.t_s[None, :]}
+    io.atomic_write_bytes(paths["vicon"], pickle.dumps(vicon, protocol=2))
+    if rec.camera is not None:
+        paths["cam"] = out_dir / "cam_synthetic.p"
+        cam = {"cam": np.moveaxis(rec.camera.images, 0, -1).copy(), "ts": rec.camera.t_s[None, :]}
+        io.atomic_write_bytes(paths["cam"], pickle.dumps(cam, protocol=4))
+    return paths
+
+
+def now() -> float:
+    """Wall-clock seconds, for timing reports."""
+    return time.perf_counter()
