@@ -251,23 +251,37 @@ def test_banded_solve_matches_dense(m: int) -> None:
     U = rng.normal(size=(T - 1, m, m))
     H = _dense(A, U)
     rhs = rng.normal(size=T * m)
-    assert np.allclose(banded.solve_band(banded.to_band(A, U), rhs), np.linalg.solve(H, rhs))
+    Ac, Uc = A.transpose(1, 2, 0), U.transpose(1, 2, 0)  # component-major (m, m, T)
+    assert np.allclose(banded.solve_band(banded.to_band(Ac, Uc), rhs), np.linalg.solve(H, rhs))
     C = rng.normal(size=(T * m, 3))
     D = C.T @ np.linalg.solve(H, C) + 5 * np.eye(3)
     rb = rng.normal(size=3)
-    x, y = banded.solve_bordered(banded.to_band(A, U), C, D, rhs, rb)
+    x, y = banded.solve_bordered(banded.to_band(Ac, Uc), C, D, rhs, rb)
     full = np.block([[H, C], [C.T, D]])
     assert np.allclose(np.concatenate([x, y]), np.linalg.solve(full, np.concatenate([rhs, rb])))
+
+
+def _evaluate(p, q: np.ndarray, b: np.ndarray | None):
+    """gn.evaluate on (T, 4) quaternions and (3,) / (T, 3) biases (it works component-major)."""
+    return gn.evaluate(p, q.T.copy(), None if b is None else (b if b.ndim == 1 else b.T.copy()))
+
+
+def _linearize(p, q: np.ndarray, b: np.ndarray | None):
+    """gn.linearize in the (T, m, m) / (T, m) layout."""
+    bc = None if b is None else (b if b.ndim == 1 else b.T.copy())
+    A, U, grad, C, Dg = gn.linearize(p, gn.evaluate(p, q.T.copy(), bc), bc)
+    A, U, grad = A.transpose(2, 0, 1), U.transpose(2, 0, 1), grad.T
+    return A, U, grad, None if C is None else C.transpose(2, 0, 1), Dg
 
 
 def _state_cost(p, q, b, dx):
     """Cost after a right perturbation of every q_t (dx[:, :3]) and a bias change."""
     m = dx.shape[1]
     if m == 6:
-        return gn.evaluate(p, _perturb(q, dx[:, :3]), b + dx[:, 3:]).cost
+        return _evaluate(p, _perturb(q, dx[:, :3]), b + dx[:, 3:]).cost
     if b is None:
-        return gn.evaluate(p, _perturb(q, dx), None).cost
-    return gn.evaluate(p, _perturb(q, dx[:-1]), b + dx[-1]).cost
+        return _evaluate(p, _perturb(q, dx), None).cost
+    return _evaluate(p, _perturb(q, dx[:-1]), b + dx[-1]).cost
 
 
 @pytest.mark.parametrize(
@@ -295,8 +309,7 @@ def test_normal_equation_gradient_matches_central_differences(options: SolverOpt
         b = rng.normal(0, 0.02, (7, 3))
     else:
         b = None
-    ev = gn.evaluate(p, q, b)
-    A, U, grad, C, Dg = gn.linearize(p, ev, b)
+    A, U, grad, C, Dg = _linearize(p, q, b)
     if b is None or b.ndim == 2:
         g_all = grad.copy()
         zero = np.zeros_like(grad)
@@ -334,11 +347,10 @@ def test_normal_matrix_is_the_hessian_at_zero_residual(random_walk: bool) -> Non
             qq, bb = _perturb(q_true, d[:, :3]), b + d[:, 3:]
         else:
             qq, bb = _perturb(q_true, d[:-1]), b + d[-1]
-        ev = gn.evaluate(p, qq, bb)
-        _, _, g, _, Dg = gn.linearize(p, ev, bb)
+        _, _, g, _, Dg = _linearize(p, qq, bb)
         return g.ravel() if random_walk else np.concatenate([g.ravel(), Dg[3]])
 
-    A, U, grad, C, Dg = gn.linearize(p, gn.evaluate(p, q_true, b), b)
+    A, U, grad, C, Dg = _linearize(p, q_true, b)
     H = _dense(A, U)
     if not random_walk:
         H = np.block([[H, C.reshape(-1, 3)], [C.reshape(-1, 3).T, Dg[:3]]])

@@ -3,8 +3,9 @@
 The normal equations of the trajectory problem couple only neighbouring samples, so H is block tridiagonal
 with m x m blocks (m = 3, or 6 with a per-sample bias). It is written into LAPACK's symmetric band storage
 (half bandwidth 2m - 1) and factorised by LAPACK ``pbsv`` (banded Cholesky, the routine behind
-``scipy.linalg.solveh_banded``; O(T m³) time and O(T m²) memory). A constant gyro bias adds a dense border of k = 3 columns that every sample couples to;
-it is eliminated with a Schur complement, which costs k extra right-hand sides of the same banded solve.
+``scipy.linalg.solveh_banded``; O(T m³) time and O(T m²) memory). A constant gyro bias adds a dense
+border of k = 3 columns that every sample couples to; it is eliminated with a Schur complement, which costs
+k extra right-hand sides of the same banded solve.
 """
 
 from __future__ import annotations
@@ -22,21 +23,21 @@ def to_band(diag_blocks: Array, upper_blocks: Array) -> Array:
     """Symmetric band storage (LAPACK lower form, Fortran order) of a block-tridiagonal matrix.
 
     Args:
-        diag_blocks: (T, m, m) symmetric diagonal blocks H[t, t].
-        upper_blocks: (T-1, m, m) off-diagonal blocks H[t, t+1].
+        diag_blocks: (m, m, T) component-major symmetric diagonal blocks, diag_blocks[:, :, t] = H[t, t].
+        upper_blocks: (m, m, T-1) off-diagonal blocks, upper_blocks[:, :, t] = H[t, t+1].
     Returns:
         (2m, T m) array ``ab`` with ab[i - j, j] = H[i, j] for i >= j (the lower form is measurably faster
         in LAPACK's unblocked band Cholesky than the upper one).
     """
-    T, m, _ = diag_blocks.shape
+    m, _, T = diag_blocks.shape
     ab = np.zeros((2 * m, T * m), order="F")
     for k in range(m):
         for col in range(k + 1):
-            ab[k - col, col::m] = diag_blocks[:, k, col]
+            ab[k - col, col::m] = diag_blocks[k, col]
     for k in range(m):
         for col in range(m):
-            # H[t+1, t][k, col] = upper[t][col, k], at row m(t+1) + k, column m t + col.
-            ab[m + k - col, col : (T - 1) * m : m] = upper_blocks[:, col, k]
+            # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
+            ab[m + k - col, col : (T - 1) * m : m] = upper_blocks[col, k]
     return ab
 
 

@@ -2,7 +2,8 @@
 
 Original cost (ECE276A PR1), with Δt_t = t_{t+1} - t_t, φ_t = ω_t Δt_t and q_0 fixed:
 
-    c(q_1:T) = ½ Σ_{t=0}^{T-2} ‖2 log(q_{t+1}^{-1} ⊗ q_t ⊗ exp([0, φ_t/2]))‖² + ½ Σ_{t=1}^{T-1} ‖[0, a_t] - h(q_t)‖²,
+    c(q_1:T) = ½ Σ_{t=0}^{T-2} ‖2 log(q_{t+1}^{-1} ⊗ q_t ⊗ exp([0, φ_t/2]))‖²
+             + ½ Σ_{t=1}^{T-1} ‖[0, a_t] - h(q_t)‖²,
     h(q) = q^{-1} ⊗ [0, 0, 0, 1] ⊗ q.
 
 It is evaluated for any nonzero q in R^4 with q^{-1} = q*/‖q‖² and the quaternion logarithm

@@ -10,6 +10,13 @@ Residuals (see :mod:`orientrack.trajectory.cost`), all optional pieces used by t
 
 With cost="original" every weight is 1, the accelerometer is used raw, q_0 = identity is held fixed and
 there is no bias: the objective is exactly :func:`orientrack.trajectory.cost.original_cost`.
+
+Speed. Everything per sample is written out component-wise on component-major arrays ((4, T) quaternions,
+(3, T) vectors, (3, 3, T) blocks), so NumPy's inner loops run over T rather than over axes of length 3
+(several times slower), and the 3x3 algebra uses closed forms instead of batched matrix products.
+The Jacobians are those of :func:`orientrack.trajectory.cost.gyro_jacobians` and
+:func:`orientrack.trajectory.cost.gravity_jacobian`; tests check the assembled system against central
+differences of the cost.
 """
 
 from __future__ import annotations
@@ -24,15 +31,7 @@ from numpy.typing import NDArray
 from orientrack import quat
 from orientrack.so3 import right_jacobian_inv
 from orientrack.trajectory import banded
-from orientrack.trajectory.cost import (
-    _hat,
-    _jr_coeffs,
-    _jr_inv_coeff,
-    gravity_direction_to_quat,
-    gravity_residuals,
-    gyro_residuals,
-    robust_rho_weight,
-)
+from orientrack.trajectory.cost import gravity_direction_to_quat, robust_rho_weight
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import SolverOptions
 
@@ -57,18 +56,12 @@ class _Problem:
     bias: str  # "none" | "constant" | "random_walk"
     bias_info: float  # 1/σ_b²
     w_rw: Array | None  # (T-1,)
+    omega_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of omega
+    acc_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of acc
 
-
-@dataclass
-class _Eval:
-    cost: float
-    phi: Array
-    e: Array
-    step: Array
-    r: Array
-    g_body: Array
-    irls: Array
-    e_prior: Array | None
+    def __post_init__(self) -> None:
+        self.omega_c = np.ascontiguousarray(self.omega.T)
+        self.acc_c = np.ascontiguousarray(self.acc.T)
 
 
 def build_problem(
@@ -134,171 +127,298 @@ def build_problem(
     return problem, q_init, n_gyro_skip, n_acc_skip
 
 
+# ---------------------------------------------------------------- component-major helpers
+# Quaternions are (4, N) arrays of rows w, x, y, z; vectors (3, N); 3x3 blocks (3, 3, N).
+
+
+def _qmul(a: Array, b: Array) -> Array:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def _qconj(a: Array) -> Array:
+    return a * np.array([1.0, -1.0, -1.0, -1.0])[:, None]
+
+
+def _exp(phi: Array) -> Array:
+    """Rotation vectors (3, N) -> unit quaternions (4, N) (as quat.from_rotvec)."""
+    theta2 = np.einsum("in,in->n", phi, phi)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    k = np.where(small, 0.5 - theta2 / 48.0, np.sin(0.5 * safe) / safe)
+    w = np.where(small, 1.0 - theta2 / 8.0, np.cos(0.5 * safe))
+    return np.concatenate([w[None], k * phi])
+
+
+def _log(q: Array) -> Array:
+    """Unit quaternions (4, N) -> rotation vectors (3, N), angle in [0, π] (as quat.to_rotvec)."""
+    w = q[0]
+    v = q[1:]
+    s = np.sqrt(np.einsum("in,in->n", v, v))
+    aw = np.abs(w)
+    small = s < 1e-6
+    safe = np.where(small, 1.0, s)
+    k = np.where(small, 2.0 / np.maximum(aw, 0.5) * (1.0 - s * s / 3.0), 2.0 * np.arctan2(safe, aw) / safe)
+    return np.where(w < 0.0, -k, k) * v
+
+
+def _gravity(q: Array) -> Array:
+    """R^T e_z for unit quaternions (4, N): (3, N)."""
+    w, x, y, z = q
+    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+
+
+def _rotmat(q: Array) -> Array:
+    w, x, y, z = q
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _matmul(a: Array, b: Array) -> Array:
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+    return out
+
+
+def _jr_inv_coeff(theta: Array) -> Array:
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    return np.where(
+        small, 1.0 / 12.0 + theta**2 / 720.0, 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
+    )
+
+
+def _jr_coeffs(theta: Array) -> tuple[Array, Array]:
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
+    return a, b
+
+
+# ---------------------------------------------------------------- residuals, cost, normal equations
+
+
+@dataclass
+class _Eval:
+    cost: float
+    phi: Array  # (3, T-1)
+    e: Array  # (3, T-1)
+    step: Array  # (4, T-1)
+    r: Array  # (3, T)
+    g_body: Array  # (3, T)
+    irls: Array  # (T,)
+    e_prior: Array | None  # (3,)
+
+
 def _phi(p: _Problem, b: Array | None) -> Array:
-    if b is None:
-        rate = p.omega[:-1]
-    elif b.ndim == 1:
-        rate = p.omega[:-1] - b
-    else:
-        rate = p.omega[:-1] - b[:-1]
-    phi = rate * p.dt[:, None]
+    rate = p.omega_c[:, :-1]
+    if b is not None:
+        rate = rate - (b[:, None] if b.ndim == 1 else b[:, :-1])
+    phi = rate * p.dt
     if not p.gyro_valid.all():
-        phi[~p.gyro_valid] = 0.0
+        phi[:, ~p.gyro_valid] = 0.0
     return phi
 
 
 def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
-    """Residuals and the robust cost at (q, b)."""
+    """Residuals and the robust cost at (q, b).
+
+    Args:
+        p: the problem.
+        q: (4, T) component-major wxyz unit quaternions q_world_body.
+        b: bias (3,) constant, (3, T) random walk, or None.
+    """
     phi = _phi(p, b)
-    e, step = gyro_residuals(q, phi)
-    cost = 0.5 * float(np.dot(p.w_gyro, np.einsum("ni,ni->n", e, e)))
-    r, g_body = gravity_residuals(q, p.acc)
-    r2 = np.einsum("ni,ni->n", r, r)
+    step = _exp(phi)
+    e = _log(_qmul(_qconj(q[:, 1:]), _qmul(q[:, :-1], step)))
+    cost = 0.5 * float(np.dot(p.w_gyro, np.einsum("in,in->n", e, e)))
+    g_body = _gravity(q)
+    r = p.acc_c - g_body
+    r2 = np.einsum("in,in->n", r, r)
     if p.loss is None:
         irls = np.ones_like(r2)
         cost += 0.5 * float(np.dot(p.w_acc, r2))
     else:
-        s = np.sqrt(r2 * p.w_acc)
-        rho, irls = robust_rho_weight(s, p.loss, p.loss_scale)
+        rho, irls = robust_rho_weight(np.sqrt(r2 * p.w_acc), p.loss, p.loss_scale)
         cost += float(np.sum(rho))
     e_prior = None
     if p.q_ref is not None and p.prior_info is not None:
-        e_prior = quat.to_rotvec(quat.multiply(quat.conjugate(p.q_ref), q[0]))
+        e_prior = quat.to_rotvec(quat.multiply(quat.conjugate(p.q_ref), q[:, 0]))
         cost += 0.5 * float(e_prior @ p.prior_info @ e_prior)
     if b is not None:
-        b0 = b if b.ndim == 1 else b[0]
+        b0 = b if b.ndim == 1 else b[:, 0]
         cost += 0.5 * p.bias_info * float(b0 @ b0)
         if b.ndim == 2 and p.w_rw is not None:
-            db = np.diff(b, axis=0)
-            cost += 0.5 * float(np.dot(p.w_rw, np.einsum("ni,ni->n", db, db)))
+            db = np.diff(b, axis=1)
+            cost += 0.5 * float(np.dot(p.w_rw, np.einsum("in,in->n", db, db)))
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
-
-
-def _tr(M: Array) -> Array:
-    return np.swapaxes(M, -1, -2)
-
-
-def _gyro_blocks(e: Array, step: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
-    """Closed forms of the gyro blocks of JᵀJ and Jᵀe (unit weight), from M = J_r^{-1}(e).
-
-    With J_a = M R_Eᵀ, J_b = -Mᵀ (:func:`gyro_jacobians`), E = hat(e), θ = |e|, M = I + E/2 + cE²:
-    Me = Mᵀe = e;  MᵀM = MMᵀ = (1 - κθ²) I + κ eeᵀ with κ = 2c - 1/4 - c²θ²;
-    (Mᵀ)² = I - αE + βE² with α = 1 - cθ², β = 2c + 1/4 - c²θ².
-    Returns R_E (N,3,3), R_E e (N,3), the scalars 1 - κθ², κ, and J_aᵀJ_b (N,3,3), c (N,).
-    """
-    theta2 = np.einsum("ni,ni->n", e, e)
-    c = _jr_inv_coeff(np.sqrt(theta2))
-    kappa = 2.0 * c - 0.25 - c * c * theta2
-    alpha = 1.0 - c * theta2
-    beta = 2.0 * c + 0.25 - c * c * theta2
-    R = quat.to_matrix(step)
-    Re = np.einsum("nij,nj->ni", R, e)
-    # J_aᵀ J_b = -R_E (Mᵀ)² = -[(1 - βθ²) R_E - α R_E E + β (R_E e) eᵀ]
-    RE = R @ _hat(e)
-    B = -(
-        (1.0 - beta * theta2)[:, None, None] * R
-        - alpha[:, None, None] * RE
-        + beta[:, None, None] * (Re[:, :, None] * e[:, None, :])
-    )
-    return R, Re, 1.0 - kappa * theta2, kappa, B, c
 
 
 def linearize(
     p: _Problem, ev: _Eval, b: Array | None
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
-    """Normal equations H δ = -g in block form (weights and IRLS weights applied).
+    """Normal equations H δ = -g in component-major block form (weights and IRLS weights applied).
+
+    Gyro blocks in closed form, from M = J_r^{-1}(e) = I + E/2 + cE², E = hat(e), θ = |e|, with
+    J_a = M R_Eᵀ and J_b = -Mᵀ (:func:`orientrack.trajectory.cost.gyro_jacobians`):
+    Me = Mᵀe = e;  MᵀM = MMᵀ = (1 - κθ²) I + κ eeᵀ, κ = 2c - 1/4 - c²θ²;
+    (M^{±T})² = I ∓ αE + βE², α = 1 - cθ², β = 2c + 1/4 - c²θ².  Gravity: J = -hat(g), JᵀJ = |g|²I - ggᵀ.
 
     Returns:
-        diag (T, m, m), upper (T-1, m, m), grad (T, m) [m = 3, or 6 with a random-walk bias], and for a
-        constant bias the border C (T, 3, 3) and corner/bias gradient packed as (4, 3) [D; g_b]; else None.
+        diag (m, m, T), upper (m, m, T-1), grad (m, T) [m = 3, or 6 with a random-walk bias], and for a
+        constant bias the border C (3, 3, T) (C[i, j, t] couples δ_t[i] with b[j]) and [D; g_b] (4, 3);
+        otherwise None, None.
     """
-    T = ev.r.shape[0]
+    T = ev.r.shape[1]
     e = ev.e
-    R, Re, iso, kappa, JaJb, c = _gyro_blocks(e, ev.step)
+    theta2 = np.einsum("in,in->n", e, e)
+    c = _jr_inv_coeff(np.sqrt(theta2))
+    kappa = 2.0 * c - 0.25 - c * c * theta2
+    iso = 1.0 - kappa * theta2
+    alpha = 1.0 - c * theta2
+    beta = 2.0 * c + 0.25 - c * c * theta2
+    R = _rotmat(ev.step)
+    Re = np.einsum("ijn,jn->in", R, e)
     w = p.w_gyro
-    eye = np.eye(3)
-    A = np.zeros((T, 3, 3))
-    A[:-1] += (w * iso)[:, None, None] * eye + (w * kappa)[:, None, None] * (Re[:, :, None] * Re[:, None, :])
-    A[1:] += (w * iso)[:, None, None] * eye + (w * kappa)[:, None, None] * (e[:, :, None] * e[:, None, :])
-    B = w[:, None, None] * JaJb
-    grad = np.zeros((T, 3))
-    grad[:-1] += w[:, None] * Re
-    grad[1:] -= w[:, None] * e
-    # Gravity: J = -hat(g), JᵀJ = |g|² I - g gᵀ, Jᵀ r = g × r.
+    wi, wk = w * iso, w * kappa
     wa = p.w_acc * ev.irls
     g = ev.g_body
-    A += (wa * np.einsum("ni,ni->n", g, g))[:, None, None] * eye - wa[:, None, None] * (
-        g[:, :, None] * g[:, None, :]
-    )
-    grad += wa[:, None] * np.cross(g, ev.r)
+    gg = np.einsum("in,in->n", g, g)
+    A = np.zeros((3, 3, T))
+    B = np.empty((3, 3, T - 1))
+    REx = [_cross(R[i], e) for i in range(3)]  # row i of R_E E is R_E[i, :] × e
+    bw = w * (1.0 - beta * theta2)
+    aw = w * alpha
+    betaw = w * beta
+    for i in range(3):
+        for j in range(i, 3):
+            A[i, j, :-1] += wk * Re[i] * Re[j]
+            A[i, j, 1:] += wk * e[i] * e[j]
+            A[i, j] -= wa * g[i] * g[j]
+            if i == j:
+                A[i, i, :-1] += wi
+                A[i, i, 1:] += wi
+                A[i, i] += wa * gg
+            else:
+                A[j, i] = A[i, j]
+        for j in range(3):
+            # J_aᵀ J_b = -R_E (Mᵀ)² = -[(1 - βθ²) R_E - α R_E E + β (R_E e) eᵀ]
+            B[i, j] = aw * REx[i][j] - bw * R[i, j] - betaw * Re[i] * e[j]
+    grad = np.zeros((3, T))
+    grad[:, :-1] += w * Re
+    grad[:, 1:] -= w * e
+    grad += wa * _cross(g, ev.r)
     if ev.e_prior is not None and p.prior_info is not None:
         Jp = right_jacobian_inv(ev.e_prior)
-        A[0] += Jp.T @ p.prior_info @ Jp
-        grad[0] += Jp.T @ (p.prior_info @ ev.e_prior)
+        A[:, :, 0] += Jp.T @ p.prior_info @ Jp
+        grad[:, 0] += Jp.T @ (p.prior_info @ ev.e_prior)
     if p.fix_q0:
-        A[0] = eye
-        B[0] = 0.0
-        grad[0] = 0.0
+        A[:, :, 0] = np.eye(3)
+        B[:, :, 0] = 0.0
+        grad[:, 0] = 0.0
     if b is None:
         return A, B, grad, None, None
+
     # ∂e/∂b = -M J_r(φ) Δt on valid gyro samples (dropout residuals do not see the bias).
     wdt = w * p.dt * p.gyro_valid
-    a_c, b_c = _jr_coeffs(np.linalg.norm(ev.phi, axis=-1))
-    P = _hat(ev.phi)
-    Jr = eye - a_c[:, None, None] * P + b_c[:, None, None] * (P @ P)
-    E = _hat(e)
-    M = eye + 0.5 * E + c[:, None, None] * (E @ E)
-    NJr = iso[:, None, None] * Jr + kappa[:, None, None] * (
-        e[:, :, None] * np.einsum("nki,nk->ni", Jr, e)[:, None, :]
+    phi = ev.phi
+    p2 = np.einsum("in,in->n", phi, phi)
+    a_c, b_c = _jr_coeffs(np.sqrt(p2))
+    Jr = np.empty((3, 3, T - 1))
+    for i in range(3):
+        for j in range(3):
+            Jr[i, j] = b_c * phi[i] * phi[j]
+        Jr[i, i] += 1.0 - b_c * p2
+    Jr[0, 1] += a_c * phi[2]
+    Jr[1, 0] -= a_c * phi[2]
+    Jr[0, 2] -= a_c * phi[1]
+    Jr[2, 0] += a_c * phi[1]
+    Jr[1, 2] += a_c * phi[0]
+    Jr[2, 1] -= a_c * phi[0]
+    Jte = np.einsum("kjn,kn->jn", Jr, e)  # J_rᵀ e
+    NJr = iso * Jr + kappa * e[:, None, :] * Jte[None, :, :]
+    C_a = -wdt * _matmul(R, NJr)  # J_aᵀ W J_β: δ_t with b
+    # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]: δ_{t+1} with b
+    EJr = np.stack([_cross(e, Jr[:, j]) for j in range(3)], axis=1)
+    C_b = wdt * ((1.0 - beta * theta2) * Jr + alpha * EJr + beta * e[:, None, :] * Jte[None, :, :])
+    # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r, J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|².
+    gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
+    wdt2 = wdt * p.dt
+    D_t = (wdt2 * kappa) * (Jte[:, None, :] * Jte[None, :, :]) + (wdt2 * iso * gamma) * (
+        phi[:, None, :] * phi[None, :, :]
     )
-    C_a = -wdt[:, None, None] * (R @ NJr)  # J_aᵀ W J_β (δ_t with b)
-    C_b = wdt[:, None, None] * (M @ (M @ Jr))  # J_bᵀ W J_β (δ_{t+1} with b)
-    D_t = (wdt * p.dt)[:, None, None] * np.einsum("nki,nkj->nij", Jr, NJr)
-    g_t = -wdt[:, None] * np.einsum("nki,nk->ni", Jr, e)
+    for i in range(3):
+        D_t[i, i] += wdt2 * iso * (1.0 - gamma * p2)
+    g_t = -wdt * Jte
+    eye = np.eye(3)
     if b.ndim == 1:
-        C = np.zeros((T, 3, 3))
-        C[:-1] += C_a
-        C[1:] += C_b
-        D = D_t.sum(axis=0) + p.bias_info * eye
-        g_b = g_t.sum(axis=0) + p.bias_info * b
+        C = np.zeros((3, 3, T))
+        C[:, :, :-1] += C_a
+        C[:, :, 1:] += C_b
+        D = D_t.sum(axis=-1) + p.bias_info * eye
+        g_b = g_t.sum(axis=-1) + p.bias_info * b
         return A, B, grad, C, np.vstack([D, g_b])
     # Random walk: per-sample 6x6 blocks [δ_t, b_t].
     assert p.w_rw is not None
-    A6 = np.zeros((T, 6, 6))
-    U6 = np.zeros((T - 1, 6, 6))
-    g6 = np.zeros((T, 6))
-    A6[:, :3, :3] = A
-    U6[:, :3, :3] = B
-    g6[:, :3] = grad
-    A6[:-1, :3, 3:] = C_a
-    A6[:-1, 3:, :3] = _tr(C_a)
-    A6[:-1, 3:, 3:] = D_t
-    U6[:, 3:, :3] = _tr(C_b)
-    g6[:-1, 3:] = g_t
-    A6[:-1, 3:, 3:] += p.w_rw[:, None, None] * eye
-    A6[1:, 3:, 3:] += p.w_rw[:, None, None] * eye
-    U6[:, 3:, 3:] = -p.w_rw[:, None, None] * eye
-    db = np.diff(b, axis=0) * p.w_rw[:, None]
-    g6[:-1, 3:] -= db
-    g6[1:, 3:] += db
-    A6[0, 3:, 3:] += p.bias_info * eye
-    g6[0, 3:] += p.bias_info * b[0]
+    A6 = np.zeros((6, 6, T))
+    U6 = np.zeros((6, 6, T - 1))
+    g6 = np.zeros((6, T))
+    A6[:3, :3] = A
+    U6[:3, :3] = B
+    g6[:3] = grad
+    A6[:3, 3:, :-1] = C_a
+    A6[3:, :3, :-1] = C_a.transpose(1, 0, 2)
+    A6[3:, 3:, :-1] = D_t
+    U6[3:, :3] = C_b.transpose(1, 0, 2)
+    g6[3:, :-1] = g_t
+    db = np.diff(b, axis=1) * p.w_rw
+    g6[3:, :-1] -= db
+    g6[3:, 1:] += db
+    for i in range(3, 6):
+        A6[i, i, :-1] += p.w_rw
+        A6[i, i, 1:] += p.w_rw
+        U6[i, i] = -p.w_rw
+        A6[i, i, 0] += p.bias_info
+    g6[3:, 0] += p.bias_info * b[:, 0]
     return A6, U6, g6, None, None
 
 
 def _solve_step(
     A: Array, U: Array, grad: Array, C: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
+    """LM step (H + λ diag H) δ = -g. Returns δ as (m, T) and the bias step (3,) or None."""
+    m, T = grad.shape
     ab = banded.to_band(A, U)
     ab[0] *= 1.0 + damping
-    rhs = -grad.reshape(-1)
+    rhs = -grad.T.ravel()
     if C is None:
-        return banded.solve_band(ab, rhs).reshape(grad.shape), None
+        return banded.solve_band(ab, rhs).reshape(T, m).T, None
     assert Dg is not None
     D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    border = C.reshape(-1, 3)
+    border = C.transpose(2, 0, 1).reshape(T * 3, 3)
     dx, db = banded.solve_bordered(ab, border, D, rhs, -Dg[3])
-    return dx.reshape(grad.shape), db
+    return dx.reshape(T, m).T, db
 
 
 def _gradient_norm(grad: Array, Dg: Array | None) -> float:
@@ -309,10 +429,11 @@ def _gradient_norm(grad: Array, Dg: Array | None) -> float:
 
 
 def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Array, Array | None]:
-    if dx.shape[1] == 6:
+    q_new = _qmul(q, _exp(dx[:3]))
+    q_new /= np.sqrt(np.einsum("in,in->n", q_new, q_new))
+    if dx.shape[0] == 6:
         assert b is not None
-        return quat.normalize(quat.multiply(q, quat.from_rotvec(dx[:, :3]))), b + dx[:, 3:]
-    q_new = quat.normalize(quat.multiply(q, quat.from_rotvec(dx)))
+        return q_new, b + dx[3:]
     if b is None:
         return q_new, None
     assert db is not None
@@ -325,15 +446,15 @@ def levenberg_marquardt(
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> dict:
-    """Run LM from q_init. Returns a dict of the SolveResult fields it determines."""
+    """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines."""
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
-    q = q_init.copy()
+    q = np.ascontiguousarray(q_init.T)
     if p.bias == "constant":
         b: Array | None = np.zeros(3)
     elif p.bias == "random_walk":
-        b = np.zeros((T, 3))
+        b = np.zeros((3, T))
     else:
         b = None
     ev = evaluate(p, q, b)
@@ -345,15 +466,21 @@ def levenberg_marquardt(
     lin = linearize(p, ev, b)
     while it < max_it:
         A, U, grad, C, Dg = lin
-        scale = 1.0 + ev.cost
-        if np.max(np.abs(grad)) <= options.gradient_tolerance * scale:
+        gmax = float(np.max(np.abs(grad)))
+        if Dg is not None:
+            gmax = max(gmax, float(np.max(np.abs(Dg[3]))))
+        if gmax <= options.gradient_tolerance * (1.0 + ev.cost):
             converged = True
             message = "gradient below tolerance"
             break
         it += 1
         accepted = False
         while damping <= _MAX_DAMPING:
-            dx, db = _solve_step(A, U, grad, C, Dg, damping)
+            try:
+                dx, db = _solve_step(A, U, grad, C, Dg, damping)
+            except np.linalg.LinAlgError:
+                damping = max(damping * 10.0, 1e-6)
+                continue
             q_new, b_new = _retract(q, b, dx, db)
             ev_new = evaluate(p, q_new, b_new)
             if np.isfinite(ev_new.cost) and ev_new.cost <= ev.cost:
@@ -387,8 +514,8 @@ def levenberg_marquardt(
     gnorm = _gradient_norm(lin[2], lin[4])
     seconds = time.perf_counter() - start
     return {
-        "q_world_body": q,
-        "bias_rad_s": b,
+        "q_world_body": np.ascontiguousarray(q.T),
+        "bias_rad_s": None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T)),
         "cost_history": np.asarray(history),
         "iterations": it,
         "gradient_norm": gnorm,

@@ -1,0 +1,120 @@
+"""Speed of the trajectory solvers: PGD-1000 vs Gauss-Newton, and GN's linear scaling in T.
+
+Prints (all in one process, so the machine load is shared by both solvers):
+  1. ECE276A set 1: PGD (1000 iterations) and GN (cost="original" and "full") times, final original costs,
+     and the speed ratio.
+  2. A BROAD trial (~57k samples): the same.
+  3. ECE276A train sets 1-9 with cost="original": GN's final original cost vs PGD-1000's.
+  4. Scaling of GN (default "full" cost) on synthetic data, T = 1e3 .. 1e6.
+
+Usage: python benchmarks/solver_speed.py [--quick] [--skip-sets] [--max-t 1000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _data import DATA, broad_imu, broad_trials, ece276a_imu  # noqa: E402
+
+from orientrack import quat  # noqa: E402
+from orientrack.data import ImuSamples  # noqa: E402
+from orientrack.trajectory import SolverOptions, solve  # noqa: E402
+
+PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
+
+
+def compare(imu: ImuSamples, label: str, pgd_iterations: int = 1000) -> None:
+    pgd = solve(imu, "pgd", SolverOptions(max_iterations=pgd_iterations, tolerance=0.0))
+    gn_o = solve(imu, "gn", SolverOptions(cost="original"))
+    gn_f = solve(imu, "gn")
+    print(f"\n{label}: T = {imu.t_s.shape[0]}")
+    print(f"  {'solver':<18}{'iters':>6}{'seconds':>10}{'orig cost':>14}{'min. cost':>14}{'|grad|':>11}")
+    for name, r in [(f"pgd-{pgd_iterations}", pgd), ("gn original", gn_o), ("gn full", gn_f)]:
+        print(
+            f"  {name:<18}{r.iterations:>6}{r.seconds:>10.4f}{r.final_original_cost:>14.6f}"
+            f"{r.final_cost:>14.6g}{r.gradient_norm:>11.3g}"
+        )
+    print(
+        f"  speed-up pgd/gn(original) = {pgd.seconds / gn_o.seconds:.0f}x, "
+        f"pgd/gn(full) = {pgd.seconds / gn_f.seconds:.0f}x; "
+        f"gn original cost {'<=' if gn_o.final_original_cost <= pgd.final_original_cost else '>'} pgd's"
+    )
+    if gn_f.bias_rad_s is not None:
+        print(f"  gn full bias estimate (rad/s): {np.array2string(gn_f.bias_rad_s, precision=5)}")
+
+
+def all_sets() -> None:
+    print("\nECE276A train sets, cost='original': final original cost (lower is better)")
+    print(f"  {'set':>4}{'T':>7}{'pgd-1000':>14}{'gn':>14}{'gn<=pgd':>9}{'pgd s':>8}{'gn s':>8}{'ratio':>7}")
+    ok = True
+    for n in range(1, 10):
+        imu = ece276a_imu(n)
+        pgd = solve(imu, "pgd", PGD_1000)
+        gn = solve(imu, "gn", SolverOptions(cost="original"))
+        better = gn.final_original_cost <= pgd.final_original_cost
+        ok &= better
+        print(
+            f"  {n:>4}{imu.t_s.shape[0]:>7}{pgd.final_original_cost:>14.6f}{gn.final_original_cost:>14.6f}"
+            f"{'yes' if better else 'NO':>9}{pgd.seconds:>8.2f}{gn.seconds:>8.3f}{pgd.seconds / gn.seconds:>7.0f}"
+        )
+    print(f"  GN <= PGD-1000 on every set: {ok}")
+
+
+def synthetic(T: int, rate_hz: float = 100.0, seed: int = 0) -> ImuSamples:
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / rate_hz
+    amp = np.array([0.9, 0.7, 1.6])
+    freq = np.array([0.13, 0.27, 0.19])
+    phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
+    q = quat.from_rotvec(phi)
+    omega = np.zeros((T, 3))
+    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) * rate_hz
+    omega[-1] = omega[-2]
+    omega += np.array([0.02, -0.01, 0.015]) + rng.normal(0, 0.01, (T, 3))
+    acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0])) + rng.normal(0, 0.02, (T, 3))
+    return ImuSamples(t_s=t, omega_body_rad_s=omega, acc_body_g=acc, source="synthetic")
+
+
+def scaling(max_t: int) -> None:
+    print("\nGN scaling, default cost='full' (bias state, Huber), synthetic 100 Hz")
+    print(f"  {'T':>9}{'iters':>6}{'seconds':>10}{'us/sample':>11}{'us/sample/iter':>16}")
+    T = 1000
+    while T <= max_t:
+        imu = synthetic(T)
+        r = solve(imu, "gn")
+        per = r.seconds / T * 1e6
+        print(f"  {T:>9}{r.iterations:>6}{r.seconds:>10.3f}{per:>11.2f}{per / max(r.iterations, 1):>16.3f}")
+        T *= 10
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="PGD with 100 iterations on BROAD, T up to 1e5")
+    ap.add_argument("--skip-sets", action="store_true", help="skip the sets 1-9 table")
+    ap.add_argument("--max-t", type=int, default=1_000_000)
+    args = ap.parse_args()
+    print(f"data: {DATA}")
+    compare(ece276a_imu(1), "ECE276A set 1")
+    trials = broad_trials()
+    if trials:
+        imu, _ = broad_imu(trials[0])
+        compare(imu, f"BROAD {trials[0].stem}", pgd_iterations=100 if args.quick else 1000)
+        t0 = time.perf_counter()
+        r = solve(imu, "gn")
+        print(
+            f"  BROAD gn full again: {r.seconds:.3f} s solve, {time.perf_counter() - t0:.3f} s incl. checks"
+        )
+    if not args.skip_sets:
+        all_sets()
+    scaling(min(args.max_t, 100_000) if args.quick else args.max_t)
+
+
+if __name__ == "__main__":
+    main()
