@@ -1,0 +1,230 @@
+"""Blending accumulators: how the samples that frames give a panorama pixel become one colour.
+
+Every frame hands its samples to an accumulator either as a dense premultiplied patch (backward warp: an
+(h, w, 4) array of ``(w r, w g, w b, w)`` over a panorama rectangle, ``w`` the bilinearly resampled frame
+weight, 0 outside the frame) or as sparse samples (forward splat: flat panorama indices, colours, weights).
+
+* ``overwrite``: the latest frame that covers a pixel wins (the original method).
+* ``average``: mean of all samples.
+* ``feather``: weighted mean, with weights falling off linearly to 0 at each frame's border
+  (:func:`feather_weights`), which hides seams.
+* ``median``: per-pixel median of the samples, robust to moving objects. Memory is bounded by keeping at most
+  ``max_samples`` samples per pixel by reservoir sampling (every sample of a pixel is kept with the same
+  probability); memory is ``max_samples × H × W × 3`` bytes, e.g. 377 MB at 4096 x 2048 with 15 samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack.errors import OrientrackError
+
+BLENDS = ("overwrite", "average", "feather", "median")
+
+# A dense patch sample counts as "inside the frame" when at least half of its bilinear footprint is.
+_INSIDE = 0.5
+
+
+def feather_weights(width: int, height: int) -> NDArray[np.float32]:
+    """Per-pixel feather weight of a frame: w(u) w(v), each falling linearly from 1 at the centre to 0 at the edge.
+
+    Args:
+        width, height: frame size in pixels.
+    Returns:
+        (H, W) float32 weights in (0, 1].
+    """
+    return np.outer(
+        _ramp(np.arange(height, dtype=np.float64), height), _ramp(np.arange(width), width)
+    ).astype(np.float32)
+
+
+def _ramp(x: NDArray, n: int) -> NDArray:
+    """1 at the centre, 0 at the outer pixel edges x = -0.5 and x = n - 0.5 (index-centred coordinates)."""
+    return np.clip(np.minimum(x + 0.5, n - 0.5 - x) / (n / 2.0), 0.0, 1.0)
+
+
+def feather_at(u: NDArray, v: NDArray, width: int, height: int) -> NDArray:
+    """The feather weight at continuous pixel coordinates (0 outside the frame)."""
+    return _ramp(u, width) * _ramp(v, height)
+
+
+class Accumulator:
+    """Base class: collects samples; ``finish()`` returns (image (H, W, 3) uint8, coverage (H, W) bool)."""
+
+    uses_weights = False
+
+    def __init__(self, height: int, width: int) -> None:
+        self.height, self.width = height, width
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        raise NotImplementedError
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        raise NotImplementedError
+
+    def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        raise NotImplementedError
+
+
+def _to_uint8(x: NDArray) -> NDArray[np.uint8]:
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
+class OverwriteAccumulator(Accumulator):
+    """The latest frame covering a pixel wins."""
+
+    def __init__(self, height: int, width: int) -> None:
+        super().__init__(height, width)
+        self.image = np.zeros((height, width, 3), np.float32)
+        self.covered = np.zeros((height, width), bool)
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        h, w = prem.shape[:2]
+        m = prem[..., 3] > _INSIDE
+        sub = self.image[r0 : r0 + h, c0 : c0 + w]
+        sub[m] = prem[m, :3] / prem[m, 3:]
+        self.covered[r0 : r0 + h, c0 : c0 + w] |= m
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        self.image.reshape(-1, 3)[lin] = rgb
+        self.covered.reshape(-1)[lin] = True
+
+    def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        return _to_uint8(self.image), self.covered.copy()
+
+
+class WeightedAccumulator(Accumulator):
+    """Weighted mean (average: unit weights; feather: border-falling weights)."""
+
+    uses_weights = True
+
+    def __init__(self, height: int, width: int, cv2=None) -> None:  # noqa: ANN001 - cv2 module or None
+        super().__init__(height, width)
+        self.acc = np.zeros((height, width, 4), np.float32)
+        self.cv2 = cv2
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        h, w = prem.shape[:2]
+        view = self.acc[r0 : r0 + h, c0 : c0 + w]
+        if self.cv2 is not None:
+            self.cv2.add(view, prem, dst=view)  # in place, about twice as fast as NumPy's strided +=
+        else:
+            view += prem
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        if len(lin) == 0:
+            return
+        # Several camera pixels may land in one panorama pixel: sum them per unique pixel first.
+        uniq, inv = np.unique(lin, return_inverse=True)
+        sums = np.empty((len(uniq), 4), np.float32)
+        for ch in range(3):
+            sums[:, ch] = np.bincount(inv, weights=rgb[:, ch] * w, minlength=len(uniq))
+        sums[:, 3] = np.bincount(inv, weights=w, minlength=len(uniq))
+        self.acc.reshape(-1, 4)[uniq] += sums
+
+    def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        wsum = self.acc[..., 3]
+        covered = wsum > 1e-6
+        img = np.zeros((self.height, self.width, 3), np.float32)
+        img[covered] = self.acc[covered, :3] / wsum[covered, None]
+        return _to_uint8(img), covered
+
+
+class MedianAccumulator(Accumulator):
+    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling."""
+
+    def __init__(self, height: int, width: int, max_samples: int = 15, seed: int = 0) -> None:
+        super().__init__(height, width)
+        if max_samples < 1:
+            raise OrientrackError(f"expected median_max_samples >= 1, got {max_samples}")
+        self.m = int(max_samples)
+        self.samples = np.zeros((self.m, height * width, 3), np.uint8)
+        self.count = np.zeros(height * width, np.int64)
+        self.rng = np.random.default_rng(seed)
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        h, w = prem.shape[:2]
+        m = prem[..., 3] > _INSIDE
+        rr, cc = np.nonzero(m)
+        lin = (rr + r0) * self.width + (cc + c0)
+        rgb = prem[m, :3] / prem[m, 3:]
+        self.add_sparse(lin, rgb, np.ones(len(lin), np.float32))
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        lin, first = np.unique(lin, return_index=True)  # one sample per pixel per frame
+        rgb = rgb[first]
+        n = self.count[lin] + 1
+        self.count[lin] = n
+        slot = np.where(n <= self.m, n - 1, self.rng.integers(0, np.maximum(n, 1)))
+        keep = slot < self.m
+        self.samples[slot[keep], lin[keep]] = _to_uint8(rgb[keep])
+
+    def finish(self, chunk: int = 1 << 18) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        npix = self.height * self.width
+        out = np.zeros((npix, 3), np.uint8)
+        for s in range(0, npix, chunk):
+            e = min(npix, s + chunk)
+            k = np.minimum(self.count[s:e], self.m)
+            vals = self.samples[:, s:e].astype(np.int16)
+            # Unused slots sort last; the median is the mean of the two middle valid samples.
+            unused = np.arange(self.m)[:, None] >= k[None, :]
+            vals[unused] = 512
+            vals.sort(axis=0)
+            kk = np.maximum(k, 1)
+            lo = np.take_along_axis(vals, ((kk - 1) // 2)[None, :, None].repeat(3, axis=2), axis=0)[0]
+            hi = np.take_along_axis(vals, (kk // 2)[None, :, None].repeat(3, axis=2), axis=0)[0]
+            med = (lo.astype(np.float32) + hi) / 2.0
+            med[k == 0] = 0
+            out[s:e] = _to_uint8(med)
+        covered = self.count > 0
+        return out.reshape(self.height, self.width, 3), covered.reshape(self.height, self.width)
+
+
+class SeamStats:
+    """Per-pixel count, sum and sum of squares of the frames' grey level, for the seam error."""
+
+    def __init__(self, height: int, width: int) -> None:
+        self.n = np.zeros(height * width, np.float32)
+        self.s1 = np.zeros(height * width, np.float32)
+        self.s2 = np.zeros(height * width, np.float32)
+        self.width = width
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        m = prem[..., 3] > _INSIDE
+        rr, cc = np.nonzero(m)
+        g = prem[m, :3].mean(axis=1) / prem[m, 3]
+        self.add_sparse((rr + r0) * self.width + (cc + c0), g)
+
+    def add_sparse(self, lin: NDArray[np.int64], grey: NDArray[np.float32]) -> None:
+        lin, first = np.unique(lin, return_index=True)
+        g = grey[first]
+        self.n[lin] += 1
+        self.s1[lin] += g
+        self.s2[lin] += g * g
+
+    def seam_error(self) -> float:
+        """Mean over pixels seen by >= 2 frames of the standard deviation of their grey levels (0..255 units)."""
+        m = self.n >= 2
+        if not np.any(m):
+            return float("nan")
+        n = self.n[m].astype(np.float64)
+        var = self.s2[m] / n - (self.s1[m] / n) ** 2
+        return float(np.mean(np.sqrt(np.maximum(var, 0.0))))
+
+
+def make_accumulator(
+    blend: str,
+    height: int,
+    width: int,
+    median_max_samples: int = 15,
+    cv2=None,  # noqa: ANN001
+) -> Accumulator:
+    """The accumulator for a blend mode (see the module docstring); cv2 (optional) speeds up dense adds."""
+    if blend == "overwrite":
+        return OverwriteAccumulator(height, width)
+    if blend in ("average", "feather"):
+        return WeightedAccumulator(height, width, cv2)
+    if blend == "median":
+        return MedianAccumulator(height, width, median_max_samples)
+    raise OrientrackError(f"expected blend in {BLENDS}, got {blend!r}")

@@ -1,0 +1,112 @@
+"""Panorama quality metrics against a reference image: PSNR, SSIM, coverage, holes."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack.errors import OrientrackError
+
+
+def _check_pair(image: NDArray, reference: NDArray, mask: NDArray | None) -> NDArray[np.bool_]:
+    if image.shape != reference.shape or image.ndim != 3 or image.shape[2] != 3:
+        raise OrientrackError(
+            f"expected image and reference of the same (H, W, 3) shape, got {image.shape} and {reference.shape}"
+        )
+    m = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    if m.shape != image.shape[:2]:
+        raise OrientrackError(f"expected a mask of shape {image.shape[:2]}, got {m.shape}")
+    return m
+
+
+def psnr(
+    image: NDArray[np.uint8], reference: NDArray[np.uint8], mask: NDArray[np.bool_] | None = None
+) -> float:
+    """Peak signal-to-noise ratio in dB over the masked pixels (all three channels), peak 255.
+
+    Args:
+        image, reference: (H, W, 3) uint8.
+        mask: optional (H, W) bool, the pixels to score (e.g. the panorama's coverage).
+    Returns:
+        dB (inf for identical images, nan for an empty mask).
+    """
+    m = _check_pair(image, reference, mask)
+    if not np.any(m):
+        return float("nan")
+    err = image[m].astype(np.float64) - reference[m]
+    mse = float(np.mean(err * err))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
+
+
+def ssim(
+    image: NDArray[np.uint8], reference: NDArray[np.uint8], mask: NDArray[np.bool_] | None = None
+) -> float:
+    """Mean structural similarity (scikit-image, grey level, 7x7 window) over the masked pixels.
+
+    The mask is eroded by the window radius so windows straddling uncovered pixels don't count.
+
+    Args:
+        image, reference: (H, W, 3) uint8.
+        mask: optional (H, W) bool.
+    Returns:
+        SSIM in [-1, 1] (nan for an empty mask).
+    """
+    m = _check_pair(image, reference, mask)
+    try:
+        from skimage.metrics import structural_similarity
+    except ImportError:
+        raise OrientrackError("SSIM needs scikit-image: pip install 'orientrack[bench]'") from None
+    from scipy.ndimage import binary_erosion
+
+    g1 = image.astype(np.float64).mean(axis=2)
+    g2 = reference.astype(np.float64).mean(axis=2)
+    _, smap = structural_similarity(g1, g2, data_range=255.0, full=True, win_size=7)
+    inner = binary_erosion(m, structure=np.ones((7, 7), bool)) if mask is not None else m
+    if not np.any(inner):
+        return float("nan")
+    return float(np.mean(smap[inner]))
+
+
+def coverage_fraction(coverage: NDArray[np.bool_]) -> float:
+    """Fraction of panorama pixels covered."""
+    return float(np.mean(np.asarray(coverage, bool)))
+
+
+def hole_mask(coverage: NDArray[np.bool_], wraps: bool = True) -> NDArray[np.bool_]:
+    """Uncovered pixels enclosed by covered ones (holes inside the covered region).
+
+    Uncovered regions touching the top or bottom edge are outside, not holes; with ``wraps`` the left and
+    right edges join (a 360° panorama), otherwise they count as outside too.
+
+    Args:
+        coverage: (H, W) bool.
+        wraps: whether columns wrap around.
+    Returns:
+        (H, W) bool holes.
+    """
+    from scipy import ndimage
+
+    c = np.asarray(coverage, bool)
+    if wraps:
+        # Three copies side by side: a region is enclosed iff it is in the middle copy's fill.
+        tiled = np.concatenate([c, c, c], axis=1)
+        filled = ndimage.binary_fill_holes(tiled)[:, c.shape[1] : 2 * c.shape[1]]
+    else:
+        filled = ndimage.binary_fill_holes(c)
+    return filled & ~c
+
+
+def score_panorama(
+    image: NDArray[np.uint8], coverage: NDArray[np.bool_], reference: NDArray[np.uint8], wraps: bool = True
+) -> dict:
+    """PSNR, SSIM, coverage fraction and hole count of a panorama against its reference, over its coverage.
+
+    Returns:
+        dict with psnr_db, ssim, coverage, holes_px (uncovered pixels enclosed by covered ones).
+    """
+    return {
+        "psnr_db": psnr(image, reference, coverage),
+        "ssim": ssim(image, reference, coverage),
+        "coverage": coverage_fraction(coverage),
+        "holes_px": int(np.sum(hole_mask(coverage, wraps))),
+    }
