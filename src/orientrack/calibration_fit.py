@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import minimize_scalar
 
 from orientrack import so3
 from orientrack.calibration import (
@@ -402,10 +402,6 @@ def _fit_offset(p: _Prepared, M: Array, search_s: float, center_s: float = 0.0) 
     return float(res.x) if res.fun <= costs[k] else float(grid[k])
 
 
-def _rot_from_params(x: Array) -> Array:
-    return so3.exp(x)
-
-
 def _up_from_params(u: Array) -> Array:
     v = np.array([u[0], u[1], 1.0])
     return v / np.linalg.norm(v)
@@ -417,9 +413,17 @@ def _fit_acc(
     M: Array,
     still_rate_rad_s: float,
     fit_world_up: bool,
+    max_samples: int = 6000,
+    scale_prior_rel: float = 0.03,
+    bias_prior_counts: float = 5.0,
 ) -> tuple[Array, Array, Array, Array, float, int]:
-    """Fit s, b_a, R_body_vicon (and the VICON world up) at still samples. Returns (s, b, R_bv, up, rms, n)."""
-    acc_rows, g_rows = [], []
+    """Fit s, b_a, R_body_vicon (and the VICON world up) at still samples. Returns (s, b, R_bv, up, rms, n).
+
+    Weak priors (scale within ``scale_prior_rel`` of 335 mV/g, bias within ``bias_prior_counts`` of the
+    static-interval level) keep the fit well posed when the recordings barely tilt: for a body that stays
+    level, the z scale and z bias, and the x/y biases and the alignment's roll/pitch, are nearly degenerate.
+    """
+    acc_rows, g_rows, static_means = [], [], []
     ds = DatasheetParams()
     for p, off in zip(preps, offsets, strict=True):
         omega_v = (np.asarray(p.raw.gyro_counts, float) - p.gyro_bias_counts) @ M.T
@@ -435,36 +439,62 @@ def _fit_acc(
         use = still & inside & frame_ok
         acc_rows.append(np.asarray(p.raw.acc_counts, float)[use])
         g_rows.append(np.swapaxes(Rv[nearest[use]], -1, -2))  # R_vicon_world per sample
+        k = detect_static_interval(p.raw, max_duration_s=5.0).n_samples
+        static_means.append(np.asarray(p.raw.acc_counts, float)[:k].mean(axis=0))
     A = np.concatenate(acc_rows)
     Rvw = np.concatenate(g_rows)
     if A.shape[0] < 20:
         raise OrientrackError(
             f"expected at least 20 slowly-turning samples to fit the accelerometer, got {A.shape[0]}"
         )
-    # Initial guess: ADXL335 at 3.3 V (~330 mV/g), bias so that the mean level reads +1 g on z.
-    s0 = np.full(3, ds.vref_v / ds.adc_max / 0.330)
-    b0 = np.median(A, axis=0) - np.array([0.0, 0.0, 1.0]) / s0
-    b0[:2] = np.median(A[:, :2], axis=0)
+    if A.shape[0] > max_samples:
+        sel = np.linspace(0, A.shape[0] - 1, max_samples).round().astype(int)
+        A, Rvw = A[sel], Rvw[sel]
+    # Prior / initial guess: ADXL335 at 3.3 V (~335 mV/g, dataset README); bias: static level reads +1 g on z.
+    s0 = np.full(3, ds.vref_v / ds.adc_max / 0.335)
+    b0 = np.mean(static_means, axis=0) - np.array([0.0, 0.0, 1.0]) / s0
+    sigma_data_g = 0.02
 
     def unpack(x: Array) -> tuple[Array, Array, Array, Array]:
-        s = x[0:3] * 1e-2
-        b = x[3:6] * 1e2
-        R_bv = _rot_from_params(x[6:9])
+        s = s0 * (1.0 + x[0:3])
+        b = b0 + x[3:6] * 10.0
+        R_bv = so3.exp(x[6:9])
         up = _up_from_params(x[9:11]) if fit_world_up else np.array([0.0, 0.0, 1.0])
         return s, b, R_bv, up
 
-    def resid(x: Array) -> Array:
+    def data_resid(x: Array) -> Array:
         s, b, R_bv, up = unpack(x)
         pred = (R_bv @ (Rvw @ up)[..., None])[..., 0]
         return ((A - b) * s - pred).ravel()
 
-    x0 = np.concatenate([s0 * 1e2, b0 * 1e-2, np.zeros(3), np.zeros(2 if fit_world_up else 0)])
-    if not fit_world_up:
-        x0 = np.concatenate([x0, np.zeros(2)])
-    res = least_squares(resid, x0, loss="soft_l1", f_scale=0.02, x_scale="jac")
-    s, b, R_bv, up = unpack(res.x)
-    r = resid(res.x).reshape(-1, 3)
-    rn = np.linalg.norm(r, axis=1)
+    # Gauss-Newton with Huber IRLS on the data rows and quadratic priors (outside the robust loss, so
+    # they cannot be traded for a few outliers); forward-difference Jacobian, 11 parameters.
+    prior_sigma = np.concatenate(
+        [np.full(3, scale_prior_rel), np.full(3, bias_prior_counts / 10.0), np.full(5, 1e3)]
+    )
+    n_par = 11 if fit_world_up else 9
+    # Weighted by the sample count: systematic errors (linear acceleration that correlates with the pose)
+    # do not average out, so the priors must not fade as the data grow.
+    prior_w = A.shape[0] * (sigma_data_g / prior_sigma[:n_par]) ** 2
+    x = np.zeros(11)
+    for _ in range(30):
+        r = data_resid(x)
+        rn3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
+        w = np.repeat(_huber_weights(rn3, 2.0 * sigma_data_g), 3)
+        J = np.empty((r.shape[0], n_par))
+        for j in range(n_par):
+            h = 1e-6
+            xp = x.copy()
+            xp[j] += h
+            J[:, j] = (data_resid(xp) - r) / h
+        H = J.T @ (J * w[:, None]) + np.diag(prior_w)
+        g = J.T @ (w * r) + prior_w * x[:n_par]
+        dx = -np.linalg.solve(H, g)
+        x[:n_par] += dx
+        if np.max(np.abs(dx)) < 1e-9:
+            break
+    s, b, R_bv, up = unpack(x)
+    rn = np.linalg.norm(data_resid(x).reshape(-1, 3), axis=1)
     return s, b, R_bv, up, float(np.sqrt(np.mean(rn**2))), int(A.shape[0])
 
 
@@ -476,7 +506,7 @@ def fit_calibration(
     stride_s: float = 0.05,
     offset_search_s: float = 1.0,
     still_rate_rad_s: float = 0.3,
-    fit_world_up: bool = True,
+    fit_world_up: bool = False,
     regularize_truth_time: bool = True,
     max_static_s: float = 5.0,
     outer_iterations: int = 3,
@@ -491,7 +521,9 @@ def fit_calibration(
         stride_s: spacing of the window starts, s.
         offset_search_s: clock offsets are searched in ±offset_search_s, s.
         still_rate_rad_s: samples turning slower than this feed the accelerometer fit, rad/s.
-        fit_world_up: also fit the VICON world's up direction (2 parameters) instead of assuming +z.
+        fit_world_up: also fit the VICON world's up direction (2 parameters) instead of assuming +z. Off by
+            default: the scores assume VICON z is up, and leave-one-out tilt is better without it (median
+            0.91 vs 1.07 deg with GN), as the up direction trades off against R_body_vicon and the biases.
         regularize_truth_time: replace jittery VICON stamps by a regular grid (:func:`regularize_times`)
             before fitting; the learned clock offsets refer to that grid.
         max_static_s: cap of each recording's static interval (gyro bias), s.
