@@ -33,9 +33,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from orientrack import so3
 from orientrack.data import GroundTruth, ImuSamples, RawImu
 from orientrack.errors import OrientrackError
-from orientrack.peers import PEERS, run_peer
+from orientrack.peers import GYRO_TIMINGS, PEERS, run_peer
 
 Array = NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
@@ -56,7 +57,7 @@ COLUMNS: tuple[str, ...] = ("dataset", "recording", "method", *SCORE_KEYS, "seco
 QUICK_ECE_SETS: tuple[int, ...] = (1, 3)
 QUICK_METHODS: tuple[str, ...] = ("gn", "offline_vqf")
 QUICK_ECE_SECONDS = 15.0
-QUICK_BROAD_SECONDS = 25.0
+QUICK_BROAD_SECONDS = 20.0
 
 
 @dataclass(frozen=True)
@@ -274,17 +275,20 @@ def _load_ece(
 
 
 def _truncate_broad(trial: Any, seconds: float | None) -> Any:
+    """Keep the rest before the first movement plus ``seconds`` of the trial from there on."""
     if seconds is None:
         return trial
     from dataclasses import replace
 
-    n = min(len(trial.imu.t_s), int(round(seconds * trial.rate_hz)))
+    movement = np.asarray(trial.movement, dtype=bool)
+    start = int(np.argmax(movement)) if movement.any() else 0
+    n = min(len(trial.imu.t_s), start + int(round(seconds * trial.rate_hz)))
     imu = trial.imu
     return replace(
         trial,
         imu=ImuSamples(imu.t_s[:n], imu.omega_body_rad_s[:n], imu.acc_body_g[:n], imu.source),
         truth=GroundTruth(trial.truth.t_s[:n], trial.truth.R_world_body[:n], trial.truth.source),
-        movement=np.asarray(trial.movement)[:n],
+        movement=movement[:n],
     )
 
 
@@ -301,6 +305,7 @@ def run_method(
     imu: ImuSamples,
     dropout_intervals: Sequence[tuple[int, int]] | None = None,
     options: Any = None,
+    peer_timing: str = "native",
 ) -> tuple[Array, float, dict[str, Any]]:
     """Run one benchmark method on calibrated samples.
 
@@ -309,6 +314,7 @@ def run_method(
         imu: calibrated samples.
         dropout_intervals: gyro lock-ups [start, end) (our solvers only; the peers cannot use them).
         options: :class:`orientrack.trajectory.SolverOptions` for our solvers (None: defaults).
+        peer_timing: ``gyro_timing`` of :func:`orientrack.peers.run_peer`.
     Returns:
         (q_world_body (N, 4) wxyz, seconds of the method alone, info dict).
     """
@@ -316,7 +322,7 @@ def run_method(
         raise OrientrackError(f"expected a method in {METHODS}, got {method!r}")
     if method in PEERS:
         t0 = time.perf_counter()
-        q = run_peer(method, imu)
+        q = run_peer(method, imu, gyro_timing=peer_timing)
         return q, time.perf_counter() - t0, {}
     from orientrack import dropouts, trajectory
 
@@ -340,18 +346,54 @@ def _score_row(scores: Any, dataset: str) -> dict[str, float]:
     return row
 
 
-def _learned_scoring(learned: Any, number: int) -> tuple[float, Any]:
-    """The clock offset (s) and R_body_truth the learned calibration gives for recording ``number``."""
-    offset = getattr(learned, "clock_offset_s", 0.0)
-    if isinstance(offset, dict):
-        offset = offset.get(number, np.mean(list(offset.values())) if offset else 0.0)
-    offset = np.asarray(offset, dtype=float)
-    offset_s = float(offset.mean()) if offset.ndim else float(offset)
-    R = getattr(learned, "R_body_truth", None)
-    return offset_s, (None if R is None else np.asarray(R, dtype=float))
+def _up_alignment(up_world: Array) -> Array:
+    """The smallest rotation taking the unit vector ``up_world`` to +z (turns a tilted truth world level)."""
+    u = np.asarray(up_world, dtype=float)
+    u = u / np.linalg.norm(u)
+    axis = np.cross(u, [0.0, 0.0, 1.0])
+    s, c = float(np.linalg.norm(axis)), float(u[2])
+    if s < 1e-12:
+        return np.eye(3)
+    return so3.exp(axis / s * np.arctan2(s, c))
+
+
+def ece_truth_for_scoring(truth: GroundTruth, learned: Any) -> GroundTruth:
+    """The VICON truth as the benchmark scores it: regular stamps and a level world.
+
+    The learned clock offsets refer to VICON stamps regularised by
+    :func:`orientrack.calibration_fit.regularize_times` (the raw stamps jitter by 3-5 ms), so the truth is put
+    on that grid; and the VICON world, whose up direction the fit finds slightly tilted
+    (``learned.up_vicon_world``, fitted on the training sets), is turned so that its z is up, as the scores
+    assume.
+
+    Args:
+        truth: the VICON ground truth.
+        learned: the learned calibration (fitted on other recordings).
+    Returns:
+        GroundTruth with (M,) regular t_s and (M, 3, 3) R_world_body in a z-up world.
+    """
+    from orientrack import calibration_fit
+
+    R_level = _up_alignment(getattr(learned, "up_vicon_world", np.array([0.0, 0.0, 1.0])))
+    R = np.einsum("ij,njk->nik", R_level, np.asarray(truth.R_world_body, dtype=float))
+    return GroundTruth(calibration_fit.regularize_times(truth.t_s), R, truth.source)
 
 
 # --------------------------------------------------------------------------------------------------- the run
+
+CLOCK_OFFSETS: tuple[str, ...] = ("learned", "per_recording")
+
+
+@dataclass(frozen=True)
+class _Setup:
+    methods: tuple[str, ...]
+    options: Any
+    quick: bool
+    ece_seconds: float | None
+    broad_seconds: float | None
+    clock_offset: str
+    ece_peer_timing: str
+    broad_peer_timing: str
 
 
 def run_bench(
@@ -366,6 +408,9 @@ def run_bench(
     ece_seconds: float | None = None,
     broad_seconds: float | None = None,
     options: Any = None,
+    clock_offset: str = "learned",
+    ece_peer_timing: str = "forward",
+    broad_peer_timing: str = "native",
 ) -> BenchResult:
     """Leave-one-out ECE276A and BROAD accuracy of our solvers and the peers, as one table.
 
@@ -374,16 +419,25 @@ def run_bench(
         out_dir: if given, ``bench.md`` and ``bench.csv`` are written there (atomically).
         methods: subset of :data:`METHODS` (None: all; quick: :data:`QUICK_METHODS`).
         quick: a smoke run: ECE sets 1 and 3 cut to 15 s with one calibration fitted on the other sets
-            (still never on an evaluated set's ground truth), and the first BROAD trial cut to 25 s.
+            (still never on an evaluated set's ground truth), and the first BROAD trial cut to its initial rest
+            plus 20 s.
         progress: optional progress(stage, done, total) callback.
         ece_sets: which ECE276A train sets to evaluate (None: all found; quick: 1 and 3).
         broad_trials: BROAD file stems (or unique prefixes such as "06") to evaluate (None: all; quick: the first).
-        ece_seconds, broad_seconds: cut every recording to its first seconds (quick sets them).
+        ece_seconds: cut every evaluated ECE recording to its first seconds (quick sets it).
+        broad_seconds: cut every BROAD trial to its initial rest plus this many seconds (quick sets it).
         options: SolverOptions for our solvers (None: defaults).
+        clock_offset: VICON-minus-IMU offset used to score an ECE set: "learned" (the median of the training
+            sets' offsets: nothing from the evaluated set) or "per_recording" (estimated from the evaluated
+            set's VICON with the learned gyro model: an evaluation-time alignment like the heading offset).
+        ece_peer_timing: peers' ``gyro_timing`` on ECE276A: "forward" (default), because the learned clock
+            offset is fitted with the solvers' zero-order hold (ω_t over [t_t, t_t+1)).
+        broad_peer_timing: peers' ``gyro_timing`` on BROAD, whose truth is on the IMU clock: "native"
+            (default), the packages' own use, which matches that clock best.
     Returns:
         The :class:`BenchResult`.
     Raises:
-        OrientrackError: no recordings found, or an unknown method / set / trial name.
+        OrientrackError: no recordings found, or an unknown method / set / trial name / option.
     """
     data_dir = Path(data_dir)
     chosen = tuple(methods) if methods is not None else (QUICK_METHODS if quick else METHODS)
@@ -391,9 +445,17 @@ def run_bench(
     if unknown or not chosen:
         raise OrientrackError(f"expected methods from {METHODS}, got {list(chosen)}")
     chosen = tuple(m for m in METHODS if m in chosen)
+    if clock_offset not in CLOCK_OFFSETS:
+        raise OrientrackError(f"expected clock_offset in {CLOCK_OFFSETS}, got {clock_offset!r}")
+    for timing in (ece_peer_timing, broad_peer_timing):
+        if timing not in GYRO_TIMINGS:
+            raise OrientrackError(f"expected a peer timing in {GYRO_TIMINGS}, got {timing!r}")
     if quick:
         ece_seconds = QUICK_ECE_SECONDS if ece_seconds is None else ece_seconds
         broad_seconds = QUICK_BROAD_SECONDS if broad_seconds is None else broad_seconds
+    setup = _Setup(
+        chosen, options, quick, ece_seconds, broad_seconds, clock_offset, ece_peer_timing, broad_peer_timing
+    )
 
     all_sets = find_ece_sets(data_dir)
     wanted = set(ece_sets) if ece_sets is not None else (set(QUICK_ECE_SETS) if quick else None)
@@ -423,18 +485,24 @@ def run_bench(
     notes: list[str] = []
     extra: dict[str, Any] = {"ece276a": {}, "broad": {}}
     if all_sets and (wanted is None or wanted):
-        rows += _bench_ece(all_sets, wanted, chosen, quick, ece_seconds, options, progress, notes, extra)
+        rows += _bench_ece(all_sets, wanted, setup, progress, notes, extra)
+        notes.append(
+            f"ECE276A: clock offset {clock_offset!r}; peers fed with gyro_timing={ece_peer_timing!r}; truth on "
+            "regularised VICON stamps, VICON world levelled with the learned up direction"
+            + (f"; evaluated recordings cut to their first {ece_seconds:g} s" if ece_seconds else "")
+        )
     for k, path in enumerate(broad_paths):
         _tick(progress, "broad", k, len(broad_paths))
-        rows += _bench_broad(path, chosen, broad_seconds, options, extra)
+        rows += _bench_broad(path, setup, extra)
     _tick(progress, "broad", len(broad_paths), len(broad_paths))
-    if broad_seconds is not None and broad_paths:
-        notes.append(f"BROAD trials cut to their first {broad_seconds:g} s")
-    if ece_seconds is not None and all_sets:
-        notes.append(f"ECE276A recordings cut to their first {ece_seconds:g} s")
+    if broad_paths:
+        notes.append(
+            f"BROAD: 6-axis, scored on the movement mask; peers fed with gyro_timing={broad_peer_timing!r}"
+            + (f"; trials cut to their initial rest + {broad_seconds:g} s" if broad_seconds else "")
+        )
     notes.append(
-        "rms_heading_aligned_deg removes one heading offset per recording; peers start from their own "
-        "accelerometer tilt and heading, our solvers from identity"
+        "rms_deg aligns the heading at the first scored sample, rms_heading_aligned_deg fits one heading "
+        "offset; peers start from their own accelerometer tilt and heading, our solvers from identity"
     )
     result = BenchResult(rows=_with_summaries(rows, chosen), methods=chosen, notes=notes, extra=extra)
     if out_dir is not None:
@@ -463,10 +531,7 @@ def write_bench(result: BenchResult, out_dir: Path) -> list[Path]:
 def _bench_ece(
     all_sets: list[tuple[int, Path, Path]],
     wanted: set[int] | None,
-    methods: tuple[str, ...],
-    quick: bool,
-    seconds: float | None,
-    options: Any,
+    setup: _Setup,
     progress: Progress | None,
     notes: list[str],
     extra: dict[str, Any],
@@ -476,8 +541,7 @@ def _bench_ece(
     # Calibration is always fitted on full recordings; only the evaluated recording is cut in quick mode.
     eval_numbers = sorted(wanted) if wanted is not None else [n for n, _, _ in all_sets]
     loaded = {s.number: s for s in _load_ece(all_sets, None, progress)}
-    folds: dict[int, list[int]] = {}
-    if quick:
+    if setup.quick:
         train = [n for n in loaded if n not in eval_numbers]
         folds = {n: train for n in eval_numbers}
         notes.append(f"quick: one calibration fitted on ECE276A sets {train}, evaluated on {eval_numbers}")
@@ -491,7 +555,7 @@ def _bench_ece(
         key = tuple(folds[number])
         if not key:
             raise OrientrackError(
-                f"expected at least one other ECE276A train set to calibrate set {number}, got none"
+                f"expected another ECE276A train set to calibrate set {number} on, got none"
             )
         if key not in fitted:
             recs = [(loaded[m].raw, loaded[m].truth) for m in key]
@@ -500,42 +564,41 @@ def _bench_ece(
             extra.setdefault("fit_seconds", []).append(time.perf_counter() - t0)
         learned = fitted[key]
         held = loaded[number]
-        raw = _truncate_raw(held.raw, seconds)
-        truth = _truncate_truth(held.truth, float(raw.t_s[-1]) + 1.0) if seconds is not None else held.truth
+        raw = _truncate_raw(held.raw, setup.ece_seconds)
+        truth = ece_truth_for_scoring(held.truth, learned)
+        if setup.ece_seconds is not None:
+            truth = _truncate_truth(truth, float(raw.t_s[-1]) + 1.0)
         intervals = [(a, min(b, len(raw.t_s))) for a, b in held.dropouts if a < len(raw.t_s)]
-        cal = calibration_fit.calibration_from_learned(learned, raw)
-        imu = calibration.apply_calibration(raw, cal)
-        offset_s, R_body_truth = _learned_scoring(learned, number)
+        imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
+        if setup.clock_offset == "learned":
+            offset_s = float(learned.clock_offset_s)
+        else:
+            offset_s = float(calibration_fit.estimate_clock_offset(held.raw, held.truth, learned))
         extra["ece276a"][number] = {
             "samples": len(imu.t_s),
             "dropouts": intervals,
             "trained_on": list(key),
             "clock_offset_s": offset_s,
+            "gyro_scale_ratio": np.asarray(learned.gyro_scale_ratio).tolist(),
         }
+        score_kwargs = dict(
+            clock_offset_s=offset_s, R_body_truth=learned.R_body_vicon, dropouts=intervals or None
+        )
         rows += _score_methods(
-            f"set{number}",
-            "ece276a",
-            imu,
-            truth,
-            methods,
-            options,
-            intervals,
-            dict(clock_offset_s=offset_s, R_body_truth=R_body_truth, dropouts=intervals or None),
+            f"set{number}", "ece276a", imu, truth, setup, setup.ece_peer_timing, intervals, score_kwargs
         )
     _tick(progress, "ece276a", len(eval_numbers), len(eval_numbers))
     return rows
 
 
-def _bench_broad(
-    path: Path, methods: tuple[str, ...], seconds: float | None, options: Any, extra: dict[str, Any]
-) -> list[dict[str, Any]]:
+def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[str, Any]]:
     from orientrack import io
 
-    trial = _truncate_broad(io.load_broad(path), seconds)
+    trial = _truncate_broad(io.load_broad(path), setup.broad_seconds)
     movement = np.asarray(trial.movement, dtype=bool)
     extra["broad"][path.stem] = {"samples": len(trial.imu.t_s), "movement_samples": int(movement.sum())}
     return _score_methods(
-        path.stem, "broad", trial.imu, trial.truth, methods, options, None, dict(mask=movement)
+        path.stem, "broad", trial.imu, trial.truth, setup, setup.broad_peer_timing, None, dict(mask=movement)
     )
 
 
@@ -544,16 +607,16 @@ def _score_methods(
     dataset: str,
     imu: ImuSamples,
     truth: GroundTruth,
-    methods: tuple[str, ...],
-    options: Any,
+    setup: _Setup,
+    peer_timing: str,
     intervals: list[tuple[int, int]] | None,
     score_kwargs: dict[str, Any],
 ) -> list[dict[str, Any]]:
     from orientrack import evaluate
 
     rows = []
-    for method in methods:
-        q, seconds, info = run_method(method, imu, intervals, options)
+    for method in setup.methods:
+        q, seconds, info = run_method(method, imu, intervals, setup.options, peer_timing)
         scores = evaluate.score_trajectory(imu.t_s, q, truth, **score_kwargs)
         row: dict[str, Any] = {"dataset": dataset, "recording": recording, "method": method}
         row.update(_score_row(scores, dataset))
