@@ -3,7 +3,7 @@
 Each frame k gets a gain g_k minimising
 ``e = ½ Σ_ij N_ij [ (g_i Ī_ij - g_j Ī_ji)² / σ_N² + (1 - g_i)² / σ_g² ]``, where N_ij is the number of
 (coarse) panorama cells both frames see and Ī_ij the mean grey level of frame i over them. The prior
-term pins the overall scale (gains near 1). Setting ∂e/∂g = 0 gives one sparse linear system.
+term pins the overall scale (gains near 1); it is weaker here than in the paper (see sigma_g). Setting ∂e/∂g = 0 gives one sparse linear system.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def estimate_gains(
     R_world_cam: NDArray,  # noqa: N803
     camera: Camera,
     sigma_n: float = 10.0,
-    sigma_g: float = 0.1,
+    sigma_g: float = 1.0,
     cell_px: float = 4.0,
     saturated: int = 250,
 ) -> NDArray[np.float64]:
@@ -34,7 +34,8 @@ def estimate_gains(
         R_world_cam: (K, 3, 3) camera orientations.
         camera: the camera.
         sigma_n: standard deviation of the grey-level error (0..255 units).
-        sigma_g: prior standard deviation of a gain around 1.
+        sigma_g: prior standard deviation of a gain around 1. Brown & Lowe use 0.1, which pulls a frame
+            with a 30 % exposure change most of the way back to 1; 1.0 only fixes the overall scale.
         cell_px: coarse cell size in frame pixels (at the image centre).
         saturated: grey levels at or above this are left out (clipped highlights carry no gain information).
     Returns:

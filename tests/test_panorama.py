@@ -1,0 +1,460 @@
+"""Tests of the panorama stage: camera model, projections, timing, rendering, splat/warp, blends, gains."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from orientrack import quat, so3
+from orientrack.conventions import R_BODY_CAM
+from orientrack.errors import OrientrackError
+from orientrack.panorama import (
+    Camera,
+    auto_grid,
+    cam_rotations,
+    camera_from_focal,
+    camera_from_fov,
+    dirs_from_equirect,
+    equirect_from_dirs,
+    frame_orientations,
+    full_grid,
+    grid_dirs,
+    grid_from_dirs,
+    pixel_bearings,
+    project,
+    render_frames_from_equirect,
+    sample_equirect,
+    stitch,
+)
+from orientrack.panorama.quality import hole_mask, psnr, score_panorama
+from orientrack.panorama.warp import WarpContext, load_cv2
+
+DEG = math.pi / 180
+
+
+def smooth_scene(h: int = 128, w: int = 256, sigma: float = 3.0, seed: int = 0) -> np.ndarray:
+    """A smooth random full-sphere scene (wraps horizontally), uint8."""
+    rng = np.random.default_rng(seed)
+    chans = [gaussian_filter(rng.random((h, w)), sigma, mode="wrap") for _ in range(3)]
+    s = np.stack(chans, -1)
+    s = (s - s.min()) / (s.max() - s.min())
+    return (30 + 195 * s).astype(np.uint8)
+
+
+def q_from_ypr(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray | float = 0.0) -> np.ndarray:
+    """Body orientations from yaw (about world z), pitch and roll (rad)."""
+    yaw = np.asarray(yaw, float)
+    rpy = np.stack(np.broadcast_arrays(np.asarray(roll, float), np.asarray(pitch, float), yaw), -1)
+    return quat.from_matrix(so3.from_rpy(rpy))
+
+
+def sweep(n: int, pitch: float = 0.0, span: float = 2 * math.pi) -> np.ndarray:
+    """A yaw sweep: body yaw from -span/2 to span/2 (turning left, toward +y)."""
+    return q_from_ypr(np.linspace(-span / 2, span / 2, n, endpoint=span < 2 * math.pi), pitch)
+
+
+# ---------------------------------------------------------------- camera
+
+
+def test_principal_point_bearing_is_optical_z():
+    cam = camera_from_fov(5, 3, 60 * DEG, 45 * DEG)
+    b = pixel_bearings(cam)
+    assert b.shape == (3, 5, 3)
+    np.testing.assert_allclose(b[1, 2], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(b, axis=-1), 1.0)
+    assert b[1, 4, 0] > 0 and b[2, 2, 1] > 0  # u right is +x, v down is +y
+
+
+def test_fov_edges():
+    cam = camera_from_fov(320, 240, 60 * DEG, 45 * DEG)
+    assert cam.fx == pytest.approx(160 / math.tan(30 * DEG))
+    assert cam.fy == pytest.approx(120 / math.tan(22.5 * DEG))
+    assert (cam.cx, cam.cy) == (159.5, 119.5)
+    # The outer pixel edge u = -0.5 is exactly fov_x/2 off axis; v = H - 0.5 is fov_y/2 below.
+    from orientrack.panorama import bearings_from_pixels
+
+    b = bearings_from_pixels(cam, [[-0.5, cam.cy], [cam.cx, 239.5]])
+    assert math.atan2(-b[0, 0], b[0, 2]) == pytest.approx(30 * DEG)
+    assert math.atan2(b[1, 1], b[1, 2]) == pytest.approx(22.5 * DEG)
+    np.testing.assert_allclose(cam.K, [[cam.fx, 0, 159.5], [0, cam.fy, 119.5], [0, 0, 1]])
+
+
+def test_project_round_trip_and_inside():
+    cam = camera_from_focal(64, 48, 50.0)
+    uv = np.array([[0.0, 0.0], [63.0, 47.0], [10.3, 20.7]])
+    from orientrack.panorama import bearings_from_pixels
+
+    u, v, inside = project(cam, 3.0 * bearings_from_pixels(cam, uv))
+    np.testing.assert_allclose(np.stack([u, v], -1), uv, atol=1e-9)
+    assert inside.all()
+    _, _, inside = project(cam, np.array([[0, 0, -1.0], [1.0, 0, 0.01]]))
+    assert not inside.any()
+
+
+def test_camera_bad_input():
+    with pytest.raises(OrientrackError, match="expected fov_x_rad"):
+        camera_from_fov(320, 240, 200 * DEG, 45 * DEG)
+    with pytest.raises(OrientrackError, match="expected a positive integer image size"):
+        camera_from_fov(0, 240)
+    with pytest.raises(OrientrackError, match="expected R_body_cam"):
+        cam_rotations(np.array([[1.0, 0, 0, 0]]), np.ones((3, 3)))
+
+
+def test_default_mounting_looks_along_body_x():
+    R = cam_rotations(quat.identity((1,)))[0]
+    np.testing.assert_allclose(R, R_BODY_CAM)
+    np.testing.assert_allclose(R @ [0, 0, 1], [1, 0, 0])  # optical axis -> body/world +x
+    np.testing.assert_allclose(R @ [1, 0, 0], [0, -1, 0])  # optical right -> world -y
+    np.testing.assert_allclose(R @ [0, 1, 0], [0, 0, -1])  # optical down -> world -z
+
+
+# ---------------------------------------------------------------- projections
+
+
+def test_equirect_convention():
+    W, H = 400, 200
+    col, row = equirect_from_dirs(
+        np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0], [0, 0, 1.0], [0, 0, -1.0]]), W, H
+    )
+    assert col[0] == pytest.approx(W / 2) and row[0] == pytest.approx(H / 2)  # +x at the centre
+    assert col[1] == pytest.approx(3 * W / 4)  # -y (turning right) is to the right
+    assert col[2] == pytest.approx(W / 4)
+    assert row[3] == pytest.approx(0) and row[4] == pytest.approx(H)  # up at the top
+
+
+def test_equirect_round_trip():
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    col, row = equirect_from_dirs(d, 512, 256)
+    np.testing.assert_allclose(dirs_from_equirect(col, row, 512, 256), d, atol=1e-12)
+    g = full_grid("equirect", (512, 256))
+    c2, r2 = grid_from_dirs(g, d)
+    np.testing.assert_allclose(np.mod(c2, 512), np.mod(col, 512), atol=1e-9)
+    np.testing.assert_allclose(r2, row, atol=1e-9)
+    dd = grid_dirs(g, rows=[10, 128], cols=[0, 300])
+    cc, rr = grid_from_dirs(g, dd)
+    np.testing.assert_allclose(cc, [[0.5, 300.5]] * 2, atol=1e-9)
+    np.testing.assert_allclose(rr, [[10.5] * 2, [128.5] * 2], atol=1e-9)
+
+
+def test_cylindrical_convention():
+    g = full_grid("cylindrical", pixels_per_rad=100.0)
+    assert g.wraps and g.width == round(2 * math.pi * 100)
+    d = np.array([[1.0, 0, 0], [1.0, 0, 0.5], [0, -1, 0]])
+    col, row = grid_from_dirs(g, d)
+    assert col[0] == pytest.approx(g.width / 2)
+    assert row[0] == pytest.approx(g.height / 2, abs=0.5)
+    assert row[0] - row[1] == pytest.approx(0.5 * 100 * g.height / (2 * g.top * 100))  # height 0.5 above
+    assert col[2] == pytest.approx(3 * g.width / 4)
+    cc, rr = grid_from_dirs(g, grid_dirs(g, rows=[5, 300], cols=[7, 400]))
+    np.testing.assert_allclose(cc, [[7.5, 400.5]] * 2, atol=1e-9)
+    np.testing.assert_allclose(rr, [[5.5] * 2, [300.5] * 2], atol=1e-9)
+
+
+def test_auto_grid_partial_and_full():
+    th = np.linspace(-0.5, 1.0, 50)  # azimuths right of +x... and a bit left
+    d = np.stack([np.cos(th), -np.sin(th), 0.2 * np.sin(5 * th)], -1)
+    g = auto_grid("cylindrical", d, pixels_per_rad=100.0)
+    assert not g.wraps
+    col, row = grid_from_dirs(g, d)
+    assert np.all((col >= 0) & (col < g.width) & (row >= 0) & (row < g.height))
+    assert g.width == pytest.approx(150 + 4, abs=1)  # 1.5 rad plus 2 px of padding per side
+    th = np.linspace(-math.pi, math.pi, 400, endpoint=False)
+    g = auto_grid("equirect", np.stack([np.cos(th), -np.sin(th), 0 * th], -1), pixels_per_rad=50.0)
+    assert g.wraps and g.az_left_rad == pytest.approx(-math.pi)
+
+
+# ---------------------------------------------------------------- timing
+
+
+def test_frame_orientations_rules():
+    t = np.array([0.0, 1.0, 2.0])
+    q = q_from_ypr(np.array([0.0, 0.2, 0.4]), 0.0)
+    cam_t = np.array([-1.0, 0.0, 0.5, 0.99, 1.5, 5.0])
+    past = frame_orientations(cam_t, t, q, rule="past")
+    np.testing.assert_allclose(past, q[[0, 0, 0, 0, 1, 2]])
+    s = frame_orientations(cam_t, t, q, rule="slerp")
+    yaw = so3.to_rpy(quat.to_matrix(s))[:, 2]
+    np.testing.assert_allclose(yaw, [0.0, 0.0, 0.1, 0.198, 0.3, 0.4], atol=1e-9)
+    # The offset moves camera times onto the IMU clock.
+    np.testing.assert_allclose(frame_orientations([0.5], t, q, "past", offset_s=0.6), q[[1]])
+    with pytest.raises(OrientrackError, match="expected rule"):
+        frame_orientations(cam_t, t, q, rule="nearest")
+    with pytest.raises(OrientrackError, match="expected q_world_body of shape"):
+        frame_orientations(cam_t, t, q[:2])
+
+
+# ---------------------------------------------------------------- rendering
+
+
+def marker_scene(
+    h: int = 180, w: int = 360, d_marker=(1.0, 0.0, 0.0), radius_rad: float = 0.05
+) -> np.ndarray:
+    """Grey scene with a red disc around one world direction."""
+    g = full_grid("equirect", (w, h))
+    d = grid_dirs(g)
+    m = np.asarray(d_marker, float)
+    m /= np.linalg.norm(m)
+    img = np.full((h, w, 3), 100, np.uint8)
+    img[np.arccos(np.clip(d @ m, -1, 1)) < radius_rad] = (255, 0, 0)
+    return img
+
+
+def red_centroid(img: np.ndarray) -> tuple[float, float]:
+    m = (img[..., 0] > 200) & (img[..., 1] < 60)
+    rr, cc = np.nonzero(m)
+    assert len(rr) > 0, "marker not found"
+    return float(cc.mean()), float(rr.mean())
+
+
+def test_rendered_frame_shows_marker_where_expected():
+    cam = camera_from_fov(81, 61)
+    # Straight ahead (+x), 10° to the right (toward -y) and 8° up.
+    d_right_up = (
+        so3.from_rpy(np.array([0.0, 0.0, -10 * DEG])) @ so3.from_rpy(np.array([0.0, -8 * DEG, 0])) @ [1, 0, 0]
+    )
+    for d_marker, check in [
+        ((1.0, 0, 0), lambda u, v: abs(u - 40) < 0.6 and abs(v - 30) < 0.6),
+        (d_right_up, lambda u, v: u > 40 + 5 and v < 30 - 5),
+    ]:
+        scene = marker_scene(720, 1440, d_marker, 0.03)
+        img = render_frames_from_equirect(scene, quat.identity((1,)), cam)[0]
+        assert img.shape == (61, 81, 3) and img.dtype == np.uint8
+        u, v = red_centroid(img)
+        assert check(u, v), (u, v)
+    # The expected pixel of the right-up marker, from the camera model.
+    uu, vv, _ = project(cam, R_BODY_CAM.T @ d_right_up)
+    assert abs(u - uu) < 0.7 and abs(v - vv) < 0.7
+
+
+def test_sample_equirect_reproduces_pixel_centres():
+    scene = smooth_scene(64, 128)
+    g = full_grid("equirect", (128, 64))
+    out = sample_equirect(scene, grid_dirs(g))
+    np.testing.assert_allclose(out, scene, atol=0.51)
+
+
+# ---------------------------------------------------------------- stitching
+
+
+@pytest.fixture(scope="module")
+def sweep_frames():
+    scene = smooth_scene(128, 256)
+    cam = camera_from_fov(64, 48)
+    q = sweep(24, pitch=0.1)
+    return scene, cam, q, render_frames_from_equirect(scene, q, cam)
+
+
+@pytest.mark.parametrize("method,blend", [("splat", "average"), ("warp", "feather"), ("warp", "overwrite")])
+def test_stitch_round_trip_psnr(sweep_frames, method, blend):
+    scene, cam, q, frames = sweep_frames
+    res = stitch(
+        frames, q, cam, projection="equirect", method=method, blend=blend, extent="full", size=(256, 128)
+    )
+    assert res.image.shape == (128, 256, 3) and res.coverage.shape == (128, 256)
+    assert res.grid.wraps and res.n_frames == 24
+    cov = res.coverage.mean()
+    assert 0.24 < cov < 0.3  # a 45° band (a quarter of the sphere's rows), shifted up by 0.1 rad
+    assert psnr(res.image, scene, res.coverage) > 38.0
+
+
+def test_stitched_marker_lands_at_its_direction():
+    d_m = np.array([math.cos(0.3), -math.sin(0.3) * 0.98, 0.2])
+    scene = marker_scene(256, 512, d_m, 0.04)
+    cam = camera_from_fov(80, 60)
+    q = sweep(16, span=math.radians(120))
+    frames = render_frames_from_equirect(scene, q, cam)
+    for projection in ("equirect", "cylindrical"):
+        res = stitch(
+            frames, q, cam, projection=projection, method="warp", blend="feather", pixels_per_rad=80.0
+        )
+        c_exp, r_exp = grid_from_dirs(res.grid, d_m)
+        c, r = red_centroid(res.image)
+        assert abs(c + 0.5 - c_exp) < 0.7 and abs(r + 0.5 - r_exp) < 1.0, (projection, c, r, c_exp, r_exp)
+        assert not res.grid.wraps  # 120° sweep: the auto extent is partial
+
+
+def test_warp_has_no_holes_at_twice_the_resolution():
+    scene = smooth_scene(128, 256)
+    cam = camera_from_fov(64, 48)
+    q = sweep(12, span=math.radians(150))
+    frames = render_frames_from_equirect(scene, q, cam)
+    ppr = 2 * cam.fx  # the panorama is twice as fine as the camera
+    splat = stitch(frames, q, cam, projection="cylindrical", method="splat", pixels_per_rad=ppr)
+    warp = stitch(frames, q, cam, projection="cylindrical", method="warp", blend="feather", grid=splat.grid)
+    assert hole_mask(splat.coverage, wraps=False).sum() > 0.3 * splat.coverage.size * 0.1
+    assert hole_mask(warp.coverage, wraps=False).sum() == 0
+    assert warp.coverage.sum() > 1.5 * splat.coverage.sum()
+
+
+def two_frame_setup(colors=((200, 50, 50), (50, 50, 200)), yaws=(0.0, -20 * DEG)):
+    cam = camera_from_fov(40, 30)
+    q = q_from_ypr(np.array(yaws), 0.0)
+    frames = np.stack([np.full((30, 40, 3), c, np.uint8) for c in colors])
+    return cam, q, frames
+
+
+@pytest.mark.parametrize("method", ["splat", "warp"])
+def test_blend_modes_on_overlap(method):
+    cam, q, frames = two_frame_setup()
+    g = full_grid("equirect", pixels_per_rad=cam.fx)
+    out = {
+        b: stitch(frames, q, cam, method=method, blend=b, grid=g, backend="numpy")
+        for b in ("overwrite", "average", "feather", "median")
+    }
+    # A pixel seen by both frames: body yaw 0 looks at +x, yaw -20° looks 20° to the right of it.
+    c, r = grid_from_dirs(g, [math.cos(12 * DEG), -math.sin(12 * DEG), 0.0])
+    c, r = int(c), int(r)
+    assert out["overwrite"].coverage[r, c]
+    np.testing.assert_allclose(out["overwrite"].image[r, c], (50, 50, 200), atol=1)  # the later frame wins
+    np.testing.assert_allclose(out["average"].image[r, c], (125, 50, 125), atol=1)
+    np.testing.assert_allclose(out["median"].image[r, c], (125, 50, 125), atol=1)  # 2 samples: their mean
+    fe = out["feather"].image[r, c].astype(float)
+    # 12° right of frame 0's centre (near its edge at 20°), 8° from frame 1's centre: frame 1 dominates.
+    assert fe[2] > 125 and fe[0] < 125
+    # Outside the overlap every blend gives the one frame's colour.
+    c0, r0 = grid_from_dirs(g, [math.cos(19 * DEG), math.sin(19 * DEG), 0.0])  # 19° left of +x
+    for res in out.values():
+        np.testing.assert_allclose(res.image[int(r0), int(c0)], (200, 50, 50), atol=1)
+
+
+def test_median_rejects_a_moving_object_with_bounded_samples():
+    cam = camera_from_fov(40, 30)
+    q = q_from_ypr(np.zeros(9), 0.0)
+    frames = np.full((9, 30, 40, 3), 80, np.uint8)
+    frames[4, 10:20, 10:20] = 250  # an object in one frame only
+    g = full_grid("equirect", pixels_per_rad=cam.fx)
+    for m in (15, 3):
+        res = stitch(frames, q, cam, method="warp", blend="median", grid=g, median_max_samples=m)
+        assert res.image[res.coverage].max() <= 81
+    avg = stitch(frames, q, cam, method="warp", blend="average", grid=g)
+    assert avg.image[avg.coverage].max() > 95
+
+
+def test_gain_compensation_recovers_known_gains(sweep_frames):
+    scene, cam, q, frames = sweep_frames
+    true_gain = np.ones(len(q))
+    true_gain[[3, 10, 17]] = (0.7, 0.8, 0.6)
+    dark = np.clip(frames * true_gain[:, None, None, None], 0, 255).astype(np.uint8)
+    plain = stitch(dark, q, cam, projection="equirect", method="warp", blend="average", seam_stats=True)
+    comp = stitch(
+        dark,
+        q,
+        cam,
+        projection="equirect",
+        method="warp",
+        blend="average",
+        gain_compensation=True,
+        seam_stats=True,
+    )
+    prod = comp.gains * true_gain
+    np.testing.assert_allclose(prod / np.median(prod), 1.0, atol=0.03)
+    assert comp.seam_error < 0.5 * plain.seam_error
+    assert plain.gains is None
+
+
+def test_seam_wrap_and_pole():
+    scene = smooth_scene(128, 256)
+    cam = camera_from_fov(64, 48)
+    # Looking at -x (the ±π seam) and straight up (the north pole).
+    q = np.concatenate(
+        [q_from_ypr(np.array([math.pi]), 0.0), q_from_ypr(np.array([0.3]), np.array([-math.pi / 2]))]
+    )
+    frames = render_frames_from_equirect(scene, q, cam)
+    up = cam_rotations(q)[1] @ [0, 0, 1]
+    assert up[2] > 0.99  # the second camera looks up
+    for backend in ("numpy", "opencv"):
+        if backend == "opencv" and load_cv2("auto") is None:
+            continue
+        res = stitch(frames, q, cam, projection="equirect", method="warp", blend="feather", extent="full",
+                     size=(256, 128), backend=backend)  # fmt: skip
+        assert res.coverage[:, 0].any() and res.coverage[:, -1].any()
+        assert res.coverage[0].all()  # the top row, all around the pole
+        assert hole_mask(res.coverage).sum() == 0
+        # The scene's top rows are not one point, as the pole of a real sphere is: score below them.
+        below = res.coverage.copy()
+        below[:8] = False
+        assert psnr(res.image, scene, below) > 35.0
+
+
+def test_opencv_and_numpy_backends_agree(sweep_frames):
+    if load_cv2("auto") is None:
+        pytest.skip("OpenCV not installed")
+    scene, cam, q, frames = sweep_frames
+    kw = dict(projection="equirect", method="warp", blend="feather", extent="full", size=(512, 256))
+    a = stitch(frames, q, cam, backend="numpy", **kw)
+    b = stitch(frames, q, cam, backend="opencv", **kw)
+    both = a.coverage & b.coverage
+    assert both.sum() > 0.95 * a.coverage.sum()
+    assert np.abs(a.image[both].astype(float) - b.image[both]).mean() < 0.5
+
+
+def test_coarse_map_is_accurate():
+    cv2 = load_cv2("auto")
+    if cv2 is None:
+        pytest.skip("OpenCV not installed")
+    cam = camera_from_fov(320, 240)
+    g = full_grid("equirect", (4096, 2048))
+    fast, exact = WarpContext(g, cam, cv2, map_step=8), WarpContext(g, cam, None)
+    assert fast.step > 1
+    for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0)]:
+        R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+        for rect in fast.footprint(R):
+            a = fast.pixel_map(R, rect)
+            b = exact.pixel_map(R, rect)
+            inside = (b[..., 0] > -1) & (b[..., 0] < 320) & (b[..., 1] > -1) & (b[..., 1] < 240)
+            if inside.any():
+                assert np.abs(a[inside] - b[inside]).max() < 0.02
+
+
+def test_streaming_input_matches_array(sweep_frames):
+    scene, cam, q, frames = sweep_frames
+    kw = dict(projection="cylindrical", method="warp", blend="feather")
+    calls = []
+    a = stitch(frames, q, cam, **kw)
+    b = stitch((f for f in frames), q, cam, progress=lambda d, t: calls.append((d, t)), **kw)
+    np.testing.assert_array_equal(a.image, b.image)
+    assert calls[-1] == (24, 24) and len(calls) == 24
+
+
+def test_stitch_bad_input(sweep_frames):
+    scene, cam, q, frames = sweep_frames
+    with pytest.raises(OrientrackError, match="expected method"):
+        stitch(frames, q, cam, method="magic")
+    with pytest.raises(OrientrackError, match="expected blend"):
+        stitch(frames, q, cam, blend="max")
+    with pytest.raises(OrientrackError, match="expected images of shape"):
+        stitch(frames[:3], q, cam)
+    with pytest.raises(OrientrackError, match="got fewer|got 3"):
+        stitch(iter(frames[:3]), q, cam)
+    with pytest.raises(OrientrackError, match="expected frame 0 as uint8"):
+        stitch([f.astype(float) for f in frames], q, cam)
+    with pytest.raises(OrientrackError, match="expected a panorama.Camera"):
+        stitch(frames, q, (64, 48))
+    with pytest.raises(OrientrackError, match="expected projection"):
+        stitch(frames, q, cam, projection="fisheye")
+
+
+def test_quality_metrics():
+    scene = smooth_scene(64, 128)
+    noisy = np.clip(scene + np.random.default_rng(0).normal(0, 5, scene.shape), 0, 255).astype(np.uint8)
+    cov = np.zeros(scene.shape[:2], bool)
+    cov[10:50, 20:100] = True
+    cov[30, 60] = False
+    s = score_panorama(noisy, cov, scene)
+    assert 32 < s["psnr_db"] < 36  # sigma 5 -> 34.2 dB
+    assert 0.5 < s["ssim"] < 1.0
+    assert s["holes_px"] == 1
+    assert s["coverage"] == pytest.approx(cov.mean())
+    assert psnr(scene, scene) == float("inf")
+    with pytest.raises(OrientrackError, match="expected image and reference"):
+        psnr(scene, scene[:10])
+
+
+def test_camera_dataclass_is_explicit():
+    cam = Camera(100, 80, 90.0, 90.0, 49.5, 39.5)
+    assert cam == camera_from_focal(100, 80, 90.0)
