@@ -3,7 +3,8 @@
 Each frame k gets a gain g_k minimising
 ``e = ½ Σ_ij N_ij [ (g_i Ī_ij - g_j Ī_ji)² / σ_N² + (1 - g_i)² / σ_g² ]``, where N_ij is the number of
 (coarse) panorama cells both frames see and Ī_ij the mean grey level of frame i over them. The prior
-term pins the overall scale (gains near 1); it is weaker here than in the paper (see sigma_g). Setting ∂e/∂g = 0 gives one sparse linear system.
+term pins the overall scale (gains near 1); it is weaker here than in the paper (see sigma_g).
+Setting ∂e/∂g = 0 gives one sparse linear system.
 """
 
 from __future__ import annotations
