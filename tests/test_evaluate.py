@@ -13,6 +13,7 @@ from orientrack.errors import OrientrackError
 from orientrack.evaluate import (
     align_truth,
     best_heading_offset,
+    detect_truth_glitches,
     rotation_angle_error,
     score_broad,
     score_rotations,
@@ -179,3 +180,34 @@ def test_real_nan_frames_skipped_and_counted(i, nan_frames):
     # ~1.04 IMU samples per VICON frame; the NaN frames come in runs.
     assert nan_frames - 5 <= sc.skipped_nan_truth <= nan_frames * 1.1
     assert sc.skipped_samples >= sc.skipped_nan_truth
+
+
+def test_truth_glitch_detected_and_skipped():
+    t, R = _trajectory(500)
+    R_gt = R.copy()
+    flip = so3.rot_z(0.28)  # a 16 deg marker-swap flip, as in ECE276A VICON set 2
+    R_gt[200:245] = R_gt[200:245] @ flip
+    truth = GroundTruth(t, R_gt)
+    g = detect_truth_glitches(truth)
+    assert np.flatnonzero(g).tolist() == list(range(200, 245))
+    q = quat.from_matrix(R)
+    sc = score_trajectory(t, q, truth)
+    assert sc.skipped_glitch_truth == 45 and sc.skipped_samples == 45 and sc.skipped_nan_truth == 0
+    assert sc.rms_heading_aligned_deg < 1e-5
+    kept = score_trajectory(t, q, truth, reject_truth_glitches=False)
+    assert kept.rms_heading_aligned_deg > 4.0
+    # A genuine fast turn (no jump back) is not a glitch.
+    assert not detect_truth_glitches(GroundTruth(t, so3.rot_z(8.0 * t))).any()
+
+
+def test_real_set2_vicon_glitches():
+    from orientrack.io import load_vicon
+
+    truth = load_vicon(require_data("ece276a/trainset/vicon/viconRot2.p"))
+    g = detect_truth_glitches(truth)
+    # Two yaw flips of 15.8 deg: frames 3475-3519 and 3524-3528.
+    assert np.flatnonzero(g).tolist() == list(range(3475, 3520)) + list(range(3524, 3529))
+    for i in (1, 3, 6, 7, 9):
+        assert not detect_truth_glitches(
+            load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{i}.p"))
+        ).any()

@@ -21,7 +21,8 @@ Accelerometer and alignment fit. At samples where the body turns slowly (|ω| be
 accelerometer reads gravity; s, b_a, R_body_vicon and the VICON world's up direction are fitted by robust
 nonlinear least squares (scipy ``least_squares`` with a soft-L1 loss). Then G = R_body_vicon M.
 
-Dropouts (:mod:`orientrack.dropouts`) and NaN VICON frames are left out of every fit.
+Dropouts (:mod:`orientrack.dropouts`), NaN VICON frames and VICON glitches
+(:func:`orientrack.evaluate.detect_truth_glitches`) are left out of every fit.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
+from orientrack.evaluate import detect_truth_glitches
 
 Array = NDArray[np.float64]
 
@@ -90,6 +92,11 @@ class LearnedCalibration:
     window_s: float = 0.2
     datasheet_gyro_scale_rad_s_per_count: float = DatasheetParams().gyro_scale_rad_s_per_count
     meta: dict = field(default_factory=dict)
+
+    @property
+    def R_body_truth(self) -> Array:
+        """Alias of R_body_vicon under the name :func:`orientrack.evaluate.score_trajectory` uses."""
+        return self.R_body_vicon
 
     @property
     def gyro_scale_ratio(self) -> Array:
@@ -312,7 +319,8 @@ def _prepare(
         raise OrientrackError(f"expected at least 3 ground-truth frames, got {tv.shape} ({truth.source})")
     if regularize_truth_time:
         tv = regularize_times(tv)
-    R = np.asarray(truth.R_world_body, dtype=float)
+    R = np.asarray(truth.R_world_body, dtype=float).copy()
+    R[detect_truth_glitches(GroundTruth(tv, R))] = np.nan  # marker-swap flips (set 2) out of every fit
     period = float(np.median(np.diff(tv)))
     L = max(int(round(window_s / period)), 1)
     step = max(int(round(stride_s / period)), 1)

@@ -34,6 +34,51 @@ def _finite_frames(R: Array) -> NDArray[np.bool_]:
     return np.all(np.isfinite(R.reshape(R.shape[0], -1)), axis=1)
 
 
+def detect_truth_glitches(
+    truth: GroundTruth, *, max_rate_rad_s: float = 10.0, max_duration_s: float = 1.0
+) -> NDArray[np.bool_]:
+    """Frames of a motion-capture glitch: a jump away and a matching jump back within ``max_duration_s``.
+
+    A jump is a frame-to-frame rotation faster than ``max_rate_rad_s`` (the ECE276A gyros saturate at
+    300 deg/s = 5.2 rad/s, so the body cannot turn faster); it is paired with the next jump whose rotation
+    vector approximately cancels it (|φ1 + φ2| < half of |φ1|), and the frames between them are flagged.
+    ECE276A VICON set 2 has two such glitches (a 15.8 deg yaw flip for 0.45 s at 34.7 s, and one of 0.05 s).
+    Unpaired jumps are left alone (no way to tell which side is wrong). NaN frames break the pairing.
+
+    Args:
+        truth: (M,) frames.
+        max_rate_rad_s: rates above this are jumps, rad/s.
+        max_duration_s: longest glitch, s.
+    Returns:
+        (M,) bool, True on glitch frames.
+    """
+    t = np.asarray(truth.t_s, dtype=float)
+    R = np.asarray(truth.R_world_body, dtype=float)
+    bad = np.zeros(t.shape[0], dtype=bool)
+    if t.shape[0] < 3:
+        return bad
+    ok = _finite_frames(R)
+    pair = ok[:-1] & ok[1:]
+    Ra = np.where(pair[:, None, None], R[:-1], np.eye(3))
+    Rb = np.where(pair[:, None, None], R[1:], np.eye(3))
+    phi = so3.log(np.swapaxes(Ra, -1, -2) @ Rb)
+    period = float(np.median(np.diff(t))) if t.shape[0] > 1 else 0.01
+    dt = np.maximum(np.diff(t), 0.5 * period)
+    jumps = np.flatnonzero(pair & (np.linalg.norm(phi, axis=1) > max_rate_rad_s * dt))
+    used: set[int] = set()
+    for a_i, a in enumerate(jumps):
+        if a in used:
+            continue
+        for b in jumps[a_i + 1 :]:
+            if t[b] - t[a] > max_duration_s:
+                break
+            if b not in used and np.linalg.norm(phi[a] + phi[b]) < 0.5 * np.linalg.norm(phi[a]):
+                bad[a + 1 : b + 1] = True
+                used.update((int(a), int(b)))
+                break
+    return bad
+
+
 def align_truth(
     t_s_imu: ArrayLike,
     truth: GroundTruth,
@@ -188,6 +233,8 @@ class Scores:
         skipped_samples: samples in the mask that could not be scored (NaN truth frames, IMU time outside the
             truth's span, non-finite estimates).
         skipped_nan_truth: of those, samples whose truth frame is NaN.
+        skipped_glitch_truth: of those, samples whose truth frame is a motion-capture glitch
+            (:func:`detect_truth_glitches`).
         dropout_samples: scored samples inside gyro dropouts.
         segments: number of stretches (between dropouts) with their own heading fit.
         clock_offset_s: the truth-minus-IMU clock offset used, s.
@@ -206,6 +253,7 @@ class Scores:
     dropout_samples: int
     segments: int
     clock_offset_s: float
+    skipped_glitch_truth: int = 0
 
     def to_dict(self) -> dict:
         """JSON-serialisable dict (plain floats and ints)."""
@@ -300,6 +348,7 @@ def score_trajectory(
     mask: ArrayLike | None = None,
     dropouts: list[tuple[int, int]] | None = None,
     interpolate: bool = False,
+    reject_truth_glitches: bool = True,
 ) -> Scores:
     """Score an estimated trajectory against ground truth.
 
@@ -316,6 +365,7 @@ def score_trajectory(
         mask: (N,) bool, samples to score (e.g. BROAD's movement mask); default all.
         dropouts: [start, end) sample ranges of gyro dropouts (for rms_segment_aligned_deg).
         interpolate: slerp the truth between frames instead of the closest-in-the-past rule.
+        reject_truth_glitches: skip (and count) truth frames flagged by :func:`detect_truth_glitches`.
     Returns:
         Scores.
     """
@@ -327,6 +377,17 @@ def score_trajectory(
     m = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if m.shape != (n,):
         raise OrientrackError(f"expected mask of shape ({n},), got {m.shape}")
+    n_glitch = 0
+    if reject_truth_glitches:
+        glitch = detect_truth_glitches(truth)
+        if np.any(glitch):
+            _, hit = align_truth(
+                t, GroundTruth(truth.t_s, np.where(glitch[:, None, None], np.eye(3), np.nan)), clock_offset_s
+            )
+            n_glitch = int((hit & m).sum())
+            R_clean = np.asarray(truth.R_world_body, dtype=float).copy()
+            R_clean[glitch] = np.nan
+            truth = GroundTruth(truth.t_s, R_clean, truth.source)
     R_world_truth, valid = align_truth(t, truth, clock_offset_s, interpolate=interpolate)
     if not np.any(valid):
         raise OrientrackError(
@@ -351,7 +412,7 @@ def score_trajectory(
         GroundTruth(truth.t_s, np.nan_to_num(np.asarray(truth.R_world_body, float)), truth.source),
         clock_offset_s,
     )
-    nan_truth = m & valid_ignoring_nan & ~valid
+    nan_truth = m & valid_ignoring_nan & ~valid  # glitch frames included; subtracted below
     use = m & valid & finite_q
     if not np.any(use):
         raise OrientrackError(
@@ -362,15 +423,16 @@ def score_trajectory(
         R_world_true,
         use,
         dropouts=dropouts,
-        skipped_nan_truth=int(nan_truth.sum()),
+        skipped_nan_truth=max(int(nan_truth.sum()) - n_glitch, 0),
         clock_offset_s=clock_offset_s,
     )
-    return _replace_skipped(scores, int(m.sum() - use.sum()))
+    return _replace_skipped(scores, int(m.sum() - use.sum()), n_glitch)
 
 
-def _replace_skipped(scores: Scores, skipped: int) -> Scores:
+def _replace_skipped(scores: Scores, skipped: int, glitch: int) -> Scores:
     d = asdict(scores)
     d["skipped_samples"] = skipped
+    d["skipped_glitch_truth"] = glitch
     return Scores(**d)
 
 
