@@ -30,6 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument(
+        "--variants",
+        action="store_true",
+        help="also run GN variants: fixed bias (estimate_bias=False) and a tight bias prior (0.002 rad/s)",
+    )
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
 

@@ -394,6 +394,7 @@ class _Setup:
     clock_offset: str
     ece_peer_timing: str
     broad_peer_timing: str
+    variants: dict[str, Any] = field(default_factory=dict)
 
 
 def run_bench(
@@ -411,6 +412,7 @@ def run_bench(
     clock_offset: str = "learned",
     ece_peer_timing: str = "forward",
     broad_peer_timing: str = "native",
+    variants: dict[str, Any] | None = None,
 ) -> BenchResult:
     """Leave-one-out ECE276A and BROAD accuracy of our solvers and the peers, as one table.
 
@@ -434,6 +436,8 @@ def run_bench(
             offset is fitted with the solvers' zero-order hold (ω_t over [t_t, t_t+1)).
         broad_peer_timing: peers' ``gyro_timing`` on BROAD, whose truth is on the IMU clock: "native"
             (default), the packages' own use, which matches that clock best.
+        variants: extra named GN configurations {name: SolverOptions}, run after the methods and shown as
+            their own columns (e.g. {"gn_fixed_bias": SolverOptions(estimate_bias=False)}).
     Returns:
         The :class:`BenchResult`.
     Raises:
@@ -445,6 +449,11 @@ def run_bench(
     if unknown or not chosen:
         raise OrientrackError(f"expected methods from {METHODS}, got {list(chosen)}")
     chosen = tuple(m for m in METHODS if m in chosen)
+    variants = dict(variants or {})
+    clash = [v for v in variants if v in METHODS]
+    if clash:
+        raise OrientrackError(f"expected variant names other than {METHODS}, got {clash}")
+    chosen = chosen + tuple(variants)
     if clock_offset not in CLOCK_OFFSETS:
         raise OrientrackError(f"expected clock_offset in {CLOCK_OFFSETS}, got {clock_offset!r}")
     for timing in (ece_peer_timing, broad_peer_timing):
@@ -454,7 +463,15 @@ def run_bench(
         ece_seconds = QUICK_ECE_SECONDS if ece_seconds is None else ece_seconds
         broad_seconds = QUICK_BROAD_SECONDS if broad_seconds is None else broad_seconds
     setup = _Setup(
-        chosen, options, quick, ece_seconds, broad_seconds, clock_offset, ece_peer_timing, broad_peer_timing
+        chosen,
+        options,
+        quick,
+        ece_seconds,
+        broad_seconds,
+        clock_offset,
+        ece_peer_timing,
+        broad_peer_timing,
+        variants,
     )
 
     all_sets = find_ece_sets(data_dir)
@@ -616,7 +633,10 @@ def _score_methods(
 
     rows = []
     for method in setup.methods:
-        q, seconds, info = run_method(method, imu, intervals, setup.options, peer_timing)
+        if method in setup.variants:
+            q, seconds, info = run_method("gn", imu, intervals, setup.variants[method], peer_timing)
+        else:
+            q, seconds, info = run_method(method, imu, intervals, setup.options, peer_timing)
         scores = evaluate.score_trajectory(imu.t_s, q, truth, **score_kwargs)
         row: dict[str, Any] = {"dataset": dataset, "recording": recording, "method": method}
         row.update(_score_row(scores, dataset))
