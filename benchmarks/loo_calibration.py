@@ -6,7 +6,8 @@ dropouts held (no rotation across a lock-up) and, with --solver gn, of the GN so
 datasheet calibration. Scoring uses the learned R_body_vicon and median clock offset, never the held-out set's
 own ground truth for anything but the scores (heading offsets are fitted by the score, as documented).
 
-Usage: python benchmarks/loo_calibration.py [--solver gyro|gn] [--world-up] [--still 0.3] [--sets 1,2,...]
+Usage: python benchmarks/loo_calibration.py [--solver gyro|gn] [--no-bias] [--offset median|est] [--world-up]
+       [--still 0.3] [--sets 1,2,...]
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ import numpy as np
 
 from orientrack import so3
 from orientrack.calibration import apply_calibration, calibrate_datasheet
-from orientrack.calibration_fit import calibration_from_learned, fit_calibration, gyro_rate_residual
+from orientrack.calibration_fit import (
+    calibration_from_learned,
+    estimate_clock_offset,
+    fit_calibration,
+    gyro_rate_residual,
+)
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.evaluate import score_trajectory
 from orientrack.io import load_imu, load_vicon
@@ -30,14 +36,15 @@ REPO = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("ORIENTRACK_DATA", REPO / ".." / "shared" / "data")) / "ece276a" / "trainset"
 
 
-def _track(imu, mask, solver: str):
+def _track(imu, mask, solver: str, estimate_bias: bool = True):
     from orientrack.trajectory import SolverOptions, integrate_gyro, solve
 
     if solver == "gyro":
         return integrate_gyro(imu.t_s, imu.omega_body_rad_s, dropout_mask=mask)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return solve(imu, solver="gn", options=SolverOptions(), dropout_mask=mask).q_world_body
+        opts = SolverOptions(estimate_bias=estimate_bias)
+        return solve(imu, solver="gn", options=opts, dropout_mask=mask).q_world_body
 
 
 def main() -> None:
@@ -46,6 +53,14 @@ def main() -> None:
     ap.add_argument("--world-up", action="store_true")
     ap.add_argument("--still", type=float, default=0.3)
     ap.add_argument("--sets", default="1,2,3,4,5,6,7,8,9")
+    ap.add_argument("--no-bias", action="store_true", help="GN without the gyro-bias state (diagnostic)")
+    ap.add_argument(
+        "--offset",
+        default="median",
+        choices=["median", "est"],
+        help="clock offset for scoring: the learned median, or estimated per held-out set from its own VICON "
+        "(an evaluation-time alignment like the heading offset)",
+    )
     args = ap.parse_args()
     sets = [int(s) for s in args.sets.split(",")]
     recs = {
@@ -64,7 +79,8 @@ def main() -> None:
         L = fit_calibration(train, fit_world_up=args.world_up, still_rate_rad_s=args.still)
         fit_s = time.perf_counter() - t0
         raw, truth = recs[i]
-        res = gyro_rate_residual(L, raw, truth)
+        offset = L.clock_offset_s if args.offset == "median" else estimate_clock_offset(raw, truth, L)
+        res = gyro_rate_residual(L, raw, truth, clock_offset_s=offset)
         drops = detect_gyro_dropouts(raw)
         mask = dropout_mask(raw.t_s.shape[0], drops)
         out = []

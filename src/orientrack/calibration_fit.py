@@ -695,7 +695,7 @@ def gyro_rate_residual(
         raise OrientrackError(
             f"expected IMU and ground truth to overlap, got no common window ({raw.source})"
         )
-    out = {"n_windows": int(X.shape[0])}
+    out: dict[str, float] = {"n_windows": int(X.shape[0])}
     M_learned = learned.R_body_vicon.T @ learned.gyro_matrix_rad_s_per_count
     for name, M in (
         ("", M_learned),
