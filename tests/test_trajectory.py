@@ -503,3 +503,23 @@ def test_degenerate_samples_are_skipped_and_counted() -> None:
     assert np.isfinite(res.q_world_body).all() and np.isfinite(res.final_cost)
     assert "2 accelerometer samples skipped" in res.message and "1 gyro samples skipped" in res.message
     assert _err_deg(res.q_world_body, q_true).max() < 1.0
+
+
+@pytest.mark.parametrize("random_walk", [None, 0.01])
+def test_gradient_only_path_matches_full_linearization(random_walk: float | None) -> None:
+    imu, _ = _imu(T=9, bias=(0.05, -0.02, 0.03), gyro_noise=0.2, acc_noise=0.2, seed=18)
+    p, q, _, _ = gn.build_problem(
+        imu.t_s,
+        imu.omega_body_rad_s,
+        imu.acc_body_g,
+        SolverOptions(bias_random_walk_rad_s2=random_walk),
+        None,
+    )
+    q = _perturb(q, np.random.default_rng(19).normal(0, 0.05, (9, 3)))
+    b = np.array([0.01, 0.02, -0.03]) if random_walk is None else np.full((3, 9), 0.01)
+    ev = gn.evaluate(p, q.T.copy(), b)
+    full = gn.linearize(p, ev, b)
+    fast = gn.linearize(p, ev, b, hessian=False)
+    assert np.allclose(full[2], fast[2], rtol=1e-12, atol=1e-9)
+    if random_walk is None:
+        assert np.allclose(full[4][3], fast[4][3], rtol=1e-12, atol=1e-9)

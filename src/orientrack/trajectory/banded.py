@@ -41,18 +41,19 @@ def to_band(diag_blocks: Array, upper_blocks: Array) -> Array:
     return ab
 
 
-def solve_band(ab: Array, rhs: Array) -> Array:
+def solve_band(ab: Array, rhs: Array, overwrite_rhs: bool = False) -> Array:
     """Solve H x = rhs with H in the band form of :func:`to_band` (ab is overwritten).
 
     Args:
         ab: (2m, n) band storage of an SPD matrix.
-        rhs: (n,) or (n, k).
+        rhs: (n,) or (n, k) (Fortran order avoids a copy).
+        overwrite_rhs: let LAPACK overwrite rhs.
     Returns:
         x with the shape of rhs.
     Raises:
         np.linalg.LinAlgError: H is not positive definite.
     """
-    _, x, info = _pbsv(ab, rhs, lower=1, overwrite_ab=1, overwrite_b=0)
+    _, x, info = _pbsv(ab, rhs, lower=1, overwrite_ab=1, overwrite_b=int(overwrite_rhs))
     if info != 0:
         raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbsv info={info})")
     return x
@@ -73,8 +74,16 @@ def solve_bordered(
     Returns:
         x (n,), y (k,).
     """
-    sol = solve_band(ab, np.asfortranarray(np.column_stack([rhs_x, border])))
-    hx, hc = sol[:, 0], sol[:, 1:]
-    schur = corner - border.T @ hc
-    y = np.linalg.solve(schur, rhs_b - border.T @ hx)
-    return hx - hc @ y, y
+    n, k = border.shape
+    X = np.empty((n, k + 1), order="F")
+    X[:, 0] = rhs_x
+    X[:, 1:] = border
+    sol = solve_band(ab, X, overwrite_rhs=False)
+    # Both operands Fortran-contiguous, so these products go to BLAS.
+    ct_sol = X[:, 1:].T @ sol  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
+    schur = corner - ct_sol[:, 1:]
+    y = np.linalg.solve(schur, rhs_b - ct_sol[:, 0])
+    x = sol[:, 0].copy()
+    for j in range(k):
+        x -= sol[:, 1 + j] * y[j]
+    return x, y

@@ -275,8 +275,48 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
 
 
-def linearize(
+def _gradient_only(
     p: _Problem, ev: _Eval, b: Array | None
+) -> tuple[Array, Array, Array, Array | None, Array | None]:
+    """The gradient part of :func:`linearize` (same formulas, no normal-matrix blocks)."""
+    T = ev.r.shape[1]
+    e = ev.e
+    Re = np.einsum("ijn,jn->in", _rotmat(ev.step), e)
+    w = p.w_gyro
+    grad = np.zeros((3, T))
+    grad[:, :-1] += w * Re
+    grad[:, 1:] -= w * e
+    grad += (p.w_acc * ev.irls) * _cross(ev.g_body, ev.r)
+    if ev.e_prior is not None and p.prior_info is not None:
+        Jp = right_jacobian_inv(ev.e_prior)
+        grad[:, 0] += Jp.T @ (p.prior_info @ ev.e_prior)
+    if p.fix_q0:
+        grad[:, 0] = 0.0
+    empty = np.zeros((0, 0, 0))
+    if b is None:
+        return empty, empty, grad, None, None
+    wdt = w * p.dt * p.gyro_valid
+    phi = ev.phi
+    p2 = np.einsum("in,in->n", phi, phi)
+    a_c, b_c = _jr_coeffs(np.sqrt(p2))
+    # J_rᵀ e = (1 - b|φ|²) e + a φ × e + b φ (φ·e)   (J_rᵀ = I + aΦ + bΦ²)
+    Jte = (1.0 - b_c * p2) * e + a_c * _cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
+    g_t = -wdt * Jte
+    if b.ndim == 1:
+        return empty, empty, grad, empty, np.vstack([np.zeros((3, 3)), g_t.sum(axis=-1) + p.bias_info * b])
+    g6 = np.zeros((6, T))
+    g6[:3] = grad
+    g6[3:, :-1] = g_t
+    assert p.w_rw is not None
+    db = np.diff(b, axis=1) * p.w_rw
+    g6[3:, :-1] -= db
+    g6[3:, 1:] += db
+    g6[3:, 0] += p.bias_info * b[:, 0]
+    return empty, empty, g6, None, None
+
+
+def linearize(
+    p: _Problem, ev: _Eval, b: Array | None, hessian: bool = True
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
     """Normal equations H δ = -g in component-major block form (weights and IRLS weights applied).
 
@@ -285,11 +325,16 @@ def linearize(
     Me = Mᵀe = e;  MᵀM = MMᵀ = (1 - κθ²) I + κ eeᵀ, κ = 2c - 1/4 - c²θ²;
     (M^{±T})² = I ∓ αE + βE², α = 1 - cθ², β = 2c + 1/4 - c²θ².  Gravity: J = -hat(g), JᵀJ = |g|²I - ggᵀ.
 
+    Args:
+        p, ev, b: the problem, its residuals at the current point, the current bias.
+        hessian: False computes only the gradient (the blocks are returned as empty arrays, D as zeros).
     Returns:
         diag (m, m, T), upper (m, m, T-1), grad (m, T) [m = 3, or 6 with a random-walk bias], and for a
         constant bias the border C (3, 3, T) (C[i, j, t] couples δ_t[i] with b[j]) and [D; g_b] (4, 3);
         otherwise None, None.
     """
+    if not hessian:
+        return _gradient_only(p, ev, b)
     T = ev.r.shape[1]
     e = ev.e
     theta2 = np.einsum("in,in->n", e, e)
@@ -357,26 +402,37 @@ def linearize(
     Jr[1, 2] += a_c * phi[0]
     Jr[2, 1] -= a_c * phi[0]
     Jte = np.einsum("kjn,kn->jn", Jr, e)  # J_rᵀ e
-    NJr = iso * Jr + kappa * e[:, None, :] * Jte[None, :, :]
-    C_a = -wdt * _matmul(R, NJr)  # J_aᵀ W J_β: δ_t with b
-    # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]: δ_{t+1} with b
-    EJr = np.stack([_cross(e, Jr[:, j]) for j in range(3)], axis=1)
-    C_b = wdt * ((1.0 - beta * theta2) * Jr + alpha * EJr + beta * e[:, None, :] * Jte[None, :, :])
-    # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r, J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|².
+    # Border blocks, row by row on (T-1,) arrays (no (3, 3, T) temporaries; this part is memory bound):
+    # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
+    # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
+    C_a = np.empty((3, 3, T - 1))
+    C_b = np.empty((3, 3, T - 1))
+    wi_b, wk_b = -wdt * iso, -wdt * kappa
+    w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
+    for j in range(3):
+        ej = (
+            e[1] * Jr[2, j] - e[2] * Jr[1, j],
+            e[2] * Jr[0, j] - e[0] * Jr[2, j],
+            e[0] * Jr[1, j] - e[1] * Jr[0, j],
+        )
+        for i in range(3):
+            rj = R[i, 0] * Jr[0, j] + R[i, 1] * Jr[1, j] + R[i, 2] * Jr[2, j]
+            C_a[i, j] = wi_b * rj + wk_b * Re[i] * Jte[j]
+            C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + wb_b * e[i] * Jte[j]
+    # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
+    # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
     gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
     wdt2 = wdt * p.dt
-    D_t = (wdt2 * kappa) * (Jte[:, None, :] * Jte[None, :, :]) + (wdt2 * iso * gamma) * (
-        phi[:, None, :] * phi[None, :, :]
-    )
-    for i in range(3):
-        D_t[i, i] += wdt2 * iso * (1.0 - gamma * p2)
+    d_jj = wdt2 * kappa
+    d_pp = wdt2 * iso * gamma
+    d_ii = wdt2 * iso * (1.0 - gamma * p2)
     g_t = -wdt * Jte
     eye = np.eye(3)
     if b.ndim == 1:
         C = np.zeros((3, 3, T))
         C[:, :, :-1] += C_a
         C[:, :, 1:] += C_b
-        D = D_t.sum(axis=-1) + p.bias_info * eye
+        D = (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T + (float(np.sum(d_ii)) + p.bias_info) * eye
         g_b = g_t.sum(axis=-1) + p.bias_info * b
         return A, B, grad, C, np.vstack([D, g_b])
     # Random walk: per-sample 6x6 blocks [δ_t, b_t].
@@ -389,7 +445,10 @@ def linearize(
     g6[:3] = grad
     A6[:3, 3:, :-1] = C_a
     A6[3:, :3, :-1] = C_a.transpose(1, 0, 2)
-    A6[3:, 3:, :-1] = D_t
+    for i in range(3):
+        for j in range(3):
+            A6[3 + i, 3 + j, :-1] = d_jj * Jte[i] * Jte[j] + d_pp * phi[i] * phi[j]
+        A6[3 + i, 3 + i, :-1] += d_ii
     U6[3:, :3] = C_b.transpose(1, 0, 2)
     g6[3:, :-1] = g_t
     db = np.diff(b, axis=1) * p.w_rw
@@ -413,7 +472,7 @@ def _solve_step(
     ab[0] *= 1.0 + damping
     rhs = -grad.T.ravel()
     if C is None:
-        return banded.solve_band(ab, rhs).reshape(T, m).T, None
+        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T, None
     assert Dg is not None
     D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
     border = C.transpose(2, 0, 1).reshape(T * 3, 3)
@@ -502,14 +561,15 @@ def levenberg_marquardt(
         history.append(ev.cost)
         if progress is not None:
             progress(it, max_it, ev.cost)
-        lin = linearize(p, ev, b)
         if decrease <= options.tolerance * old_cost:
             converged = True
             message = f"relative cost decrease {decrease / max(old_cost, 1e-300):.2g} below tolerance"
-            break
-        if step_max <= options.step_tolerance:
+        elif step_max <= options.step_tolerance:
             converged = True
             message = f"step {step_max:.2g} rad below tolerance"
+        # Stopping needs only the gradient (for the report), not the normal matrix.
+        lin = linearize(p, ev, b, hessian=not converged)
+        if converged:
             break
     gnorm = _gradient_norm(lin[2], lin[4])
     seconds = time.perf_counter() - start

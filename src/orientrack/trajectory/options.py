@@ -49,7 +49,7 @@ class SolverOptions:
     """
 
     max_iterations: int | None = None
-    tolerance: float = 1e-10
+    tolerance: float = 1e-7
     step_tolerance: float = 1e-10
     gradient_tolerance: float = 1e-10
     step_size: float = 1e-3
