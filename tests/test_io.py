@@ -393,3 +393,14 @@ def test_atomic_bad_destination_and_bad_image(tmp_path):
     with pytest.raises(OrientrackError, match="expected text"):
         atomic_write_text(tmp_path / "t.txt", b"bytes")  # type: ignore[arg-type]
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("tile", [1, 4, 7, 512])
+def test_camera_tiled_reorder_matches_moveaxis(tile):
+    from orientrack.io.camera import _frames_first
+
+    cam = np.random.default_rng(tile).integers(0, 256, (5, 6, 3, 9), dtype=np.uint8)
+    for stack in (cam, np.asfortranarray(cam)):
+        out = _frames_first(stack, tile=tile)
+        assert out.flags.c_contiguous
+        np.testing.assert_array_equal(out, np.moveaxis(cam, 3, 0))

@@ -44,6 +44,10 @@ def describe(obj: Any) -> str:
     return type(obj).__name__
 
 
+_ZLIB_MAX_RATIO = 1032
+"""DEFLATE's largest possible expansion (258-byte matches coded in about 2 bits each: zlib tech notes)."""
+
+
 def _check_mat_inflated_size(data: bytes, name: str, max_bytes: int) -> None:
     """Refuse MAT v5 files whose compressed variables would inflate past ``max_bytes`` (a zip bomb).
 
@@ -51,8 +55,8 @@ def _check_mat_inflated_size(data: bytes, name: str, max_bytes: int) -> None:
     type/size) and inflates each miCOMPRESSED element incrementally, counting bytes but keeping none.
     A malformed layout stops the walk; SciPy then reports the damage.
     """
-    if len(data) < 128:
-        return
+    if len(data) < 128 or len(data) * _ZLIB_MAX_RATIO <= max_bytes:
+        return  # even fully inflated it would fit: skip the second decompression
     endian = "<" if data[126:128] == b"IM" else ">"
     pos, total = 128, 0
     while pos + 8 <= len(data):

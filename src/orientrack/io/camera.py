@@ -40,6 +40,19 @@ def _to_uint8(stack: np.ndarray, name: str) -> np.ndarray:
     return stack.astype(np.uint8)
 
 
+def _frames_first(cam: np.ndarray, tile: int = 512) -> np.ndarray:
+    """(H, W, C, K) -> C-contiguous (K, H, W, C), by tiles: a plain strided copy of a 1 GB stack is ~3x slower."""
+    if not cam.flags.c_contiguous:
+        return np.ascontiguousarray(np.moveaxis(cam, 3, 0))
+    h, w, c, k = cam.shape
+    src = cam.reshape(h * w * c, k)
+    out = np.empty((k, h * w * c), dtype=cam.dtype)
+    for k0 in range(0, k, tile):
+        for i0 in range(0, h * w * c, tile):
+            out[k0 : k0 + tile, i0 : i0 + tile] = src[i0 : i0 + tile, k0 : k0 + tile].T
+    return out.reshape(k, h, w, c)
+
+
 def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
     """Reorder a camera stack to (K, H, W, 3), using the frame count K from the timestamps to pick the layout."""
     shape = cam.shape
@@ -51,7 +64,7 @@ def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
                 f"{name}: camera stack {shape} fits both (H, W, 3, K) and (K, H, W, 3); read as (H, W, 3, K)"
             )
         if hw3k:
-            return np.ascontiguousarray(np.moveaxis(cam, 3, 0))
+            return _frames_first(cam)
         if khw3:
             return np.ascontiguousarray(cam)
     elif cam.ndim == 3:
