@@ -404,3 +404,21 @@ def test_camera_tiled_reorder_matches_moveaxis(tile):
         out = _frames_first(stack, tile=tile)
         assert out.flags.c_contiguous
         np.testing.assert_array_equal(out, np.moveaxis(cam, 3, 0))
+
+
+def test_file_size_cap_from_environment(tmp_path):
+    """ORIENTRACK_MAX_FILE_BYTES sets the default cap (read at import, so in a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    p = tmp_path / "imu.p"
+    p.write_bytes(pickle.dumps(np.zeros((7, 100)), protocol=4))
+    code = (
+        "import sys\nfrom orientrack.errors import OrientrackError\nfrom orientrack.io import load_imu\n"
+        "try:\n    load_imu(sys.argv[1])\nexcept OrientrackError as e:\n    print(e)\n"
+    )
+    env = dict(os.environ, ORIENTRACK_MAX_FILE_BYTES="1000")
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(p)], env=env, capture_output=True, text=True, check=True
+    )
+    assert "more than the 1000-byte cap" in out.stdout and "ORIENTRACK_MAX_FILE_BYTES" in out.stdout

@@ -23,6 +23,7 @@ import io
 import math
 import os
 import pickle
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -31,11 +32,28 @@ import numpy as np
 
 from orientrack.errors import OrientrackError
 
-DEFAULT_MAX_FILE_BYTES = 2 * 1024**3
-"""Largest input file any loader reads (the biggest course files, camera stacks, are under 1 GB)."""
 
-DEFAULT_MAX_ARRAY_BYTES = 4 * 1024**3
-"""Largest total size of the arrays one pickle may rebuild."""
+def _env_bytes(name: str, default: int) -> int:
+    """A byte count from the environment (so the command line can raise a cap), else ``default``."""
+    value = os.environ.get(name, "").strip()
+    if not value:
+        return default
+    try:
+        n = int(float(value))
+    except ValueError:
+        n = -1
+    if n <= 0:
+        warnings.warn(f"ignoring {name}={value!r}: expected a positive number of bytes", stacklevel=2)
+        return default
+    return n
+
+
+DEFAULT_MAX_FILE_BYTES = _env_bytes("ORIENTRACK_MAX_FILE_BYTES", 2 * 1024**3)
+"""Largest input file any loader reads (the biggest course files, camera stacks, are under 1 GB);
+``$ORIENTRACK_MAX_FILE_BYTES`` overrides it."""
+
+DEFAULT_MAX_ARRAY_BYTES = _env_bytes("ORIENTRACK_MAX_ARRAY_BYTES", 4 * 1024**3)
+"""Largest total size of the arrays one file may rebuild; ``$ORIENTRACK_MAX_ARRAY_BYTES`` overrides it."""
 
 _ALLOWED_KINDS = frozenset("biufcSUVMm")
 # dtype flag bits that mean "items are (or contain) Python object pointers" (NumPy's ndarraytypes.h:
@@ -328,7 +346,7 @@ def read_capped(path: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_FILE_
             if size > max_bytes:
                 raise OrientrackError(
                     f"{name}: file is {size} bytes, more than the {max_bytes}-byte cap for input files "
-                    "(pass a larger max_bytes if it is genuine)"
+                    "(pass a larger max_bytes or set ORIENTRACK_MAX_FILE_BYTES if it is genuine)"
                 )
             data = fh.read(max_bytes + 1)
     except FileNotFoundError:
