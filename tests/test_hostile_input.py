@@ -845,6 +845,32 @@ def test_cli_track_bad_file(bad_inputs, work, tmp_path, capsys, case):
     OUTCOMES[("cli", case)] = "OrientrackError"
 
 
+@pytest.mark.parametrize("case", ["random", "hostile", "gray_mismatch", "float_frac", "missing"])
+def test_cli_panorama_bad_camera_file(work, tmp_path, capsys, case):
+    main = _cli_main()
+    marker = work / "cli_pwned"
+    cam = {
+        "random": put(work, "cam_random.p", os.urandom(500)),
+        "hostile": put_pickle(work, "cam_hostile.p", _Reduce(os.system, f"touch {marker}"), 4),
+        "gray_mismatch": put_pickle(
+            work, "cam_gray.p", {"cam": np.zeros((6, 7, 5), np.uint8), "ts": np.arange(4.0)}
+        ),
+        "float_frac": put_pickle(
+            work, "cam_float.p", {"cam": np.full((6, 7, 3, 2), 0.5), "ts": np.arange(2.0)}
+        ),
+        "missing": work / "no_cam.p",
+    }[case]
+    traj = tmp_path / "trajectory.csv"
+    traj.write_text("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0,0\n")
+    out = tmp_path / "pano.png"
+    status = main(["panorama", str(cam), "--trajectory", str(traj), "--out", str(out)])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert status == 2 and len(lines) == 1 and str(cam) in lines[0] and "Traceback" not in err
+    assert not out.exists() and not marker.exists()
+    OUTCOMES[("cli-panorama", case)] = "OrientrackError"
+
+
 @pytest.fixture(scope="module")
 def short_recording(work, data_dir) -> Path:
     arr = safe_pickle_load(data_dir / "ece276a" / "trainset" / "imu" / "imuRaw1.p")[:, :1200]  # ~11.5 s
