@@ -67,9 +67,9 @@ class RefineOptions:
     max_pair_gap: int = 3
     loop_closures: bool = True
     loop_max_angle_deg: float | None = None
-    max_loops_per_frame: int = 4
+    max_loops_per_frame: int = 3
     feature: str = "sift"
-    n_features: int = 2000
+    n_features: int = 1000
     ratio: float = 0.8
     ransac_threshold_px: float = 3.0
     min_inliers: int = 15

@@ -138,12 +138,11 @@ def match_descriptors(fa: FrameFeatures, fb: FrameFeatures, ratio: float = 0.8) 
     Returns:
         (m, 2) index pairs [index in fa, index in fb].
     """
-    cv2 = _cv2()
     if fa.descriptors is None or fb.descriptors is None or len(fa.uv_px) < 2 or len(fb.uv_px) < 2:
         return np.zeros((0, 2), dtype=np.int64)
+    cv2 = _cv2()
     norm = cv2.NORM_HAMMING if fa.feature == "orb" else cv2.NORM_L2
-    matcher = cv2.BFMatcher(norm)
-    knn = matcher.knnMatch(fa.descriptors, fb.descriptors, k=2)
+    knn = cv2.BFMatcher(norm).knnMatch(fa.descriptors, fb.descriptors, k=2)
     pairs = [
         (m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance
     ]
@@ -195,7 +194,7 @@ def ransac_rotation(
     Args:
         bearings_i, bearings_j: (n, 3) unit bearings of putative matches.
         threshold_rad: inlier threshold on the angle between R b_i and b_j.
-        n_iter: number of two-point hypotheses.
+        n_iter: maximum number of two-point hypotheses (fewer when the adaptive 99% bound is reached).
         rng: random generator (default seeded, so results are reproducible).
     Returns:
         (R_cj_ci (3, 3), inlier mask (n,)). With fewer than 2 matches, identity and an all-False mask.
@@ -206,20 +205,28 @@ def ransac_rotation(
     if n < 2:
         return np.eye(3), np.zeros(n, dtype=bool)
     rng = np.random.default_rng(0) if rng is None else rng
-    a = rng.integers(0, n, n_iter)
-    b = (a + rng.integers(1, n, n_iter)) % n
-    samples = np.stack([a, b], axis=1)
-    Rs = _fit_rotation_batch(bi[samples], bj[samples])
     cos_thr = np.cos(threshold_rad)
-    scores = np.einsum("tab,nb,na->tn", Rs, bi, bj) > cos_thr
-    best = int(np.argmax(scores.sum(axis=1)))
-    inl = scores[best]
-    R = Rs[best]
+    best_count, R, inl = -1, np.eye(3), np.zeros(n, dtype=bool)
+    needed, done, chunk = n_iter, 0, 32
+    while done < min(needed, n_iter):
+        a = rng.integers(0, n, chunk)
+        b = (a + rng.integers(1, n, chunk)) % n
+        samples = np.stack([a, b], axis=1)
+        Rs = _fit_rotation_batch(bi[samples], bj[samples])
+        scores = np.sum((bi @ np.swapaxes(Rs, -1, -2)) * bj, axis=-1) > cos_thr
+        counts = scores.sum(axis=1)
+        t = int(np.argmax(counts))
+        if counts[t] > best_count:
+            best_count, R, inl = int(counts[t]), Rs[t], scores[t]
+            # Adaptive stopping (99% confidence of one all-inlier two-point sample).
+            w = max(best_count / n, 1e-3)
+            needed = int(np.ceil(np.log(0.01) / np.log(max(1.0 - w * w, 1e-12))))
+        done += chunk
     for _ in range(3):
         if inl.sum() < 2:
             break
         R = fit_rotation(bi[inl], bj[inl])
-        new = np.einsum("ab,nb,na->n", R, bi, bj) > cos_thr
+        new = np.sum((bi @ R.T) * bj, axis=-1) > cos_thr
         if np.array_equal(new, inl):
             break
         inl = new
