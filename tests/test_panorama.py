@@ -404,8 +404,8 @@ def test_coarse_map_is_accurate():
     for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
         for rect in fast.footprint(R):
-            a = fast.pixel_map(R, rect)
-            b = exact.pixel_map(R, rect)
+            a = np.stack(fast.pixel_map(R, rect), -1)
+            b = np.stack(exact.pixel_map(R, rect), -1)
             inside = (b[..., 0] > -1) & (b[..., 0] < 320) & (b[..., 1] > -1) & (b[..., 1] < 240)
             if inside.any():
                 assert np.abs(a[inside] - b[inside]).max() < 0.02

@@ -68,7 +68,9 @@ class Accumulator:
 
 
 def _to_uint8(x: NDArray) -> NDArray[np.uint8]:
-    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    y = np.clip(x, 0, 255)
+    y += 0.5  # round half up, then truncate: cheaper than rint on large panoramas
+    return y.astype(np.uint8)
 
 
 class OverwriteAccumulator(Accumulator):
@@ -126,8 +128,8 @@ class WeightedAccumulator(Accumulator):
     def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
         wsum = self.acc[..., 3]
         covered = wsum > 1e-6
-        img = np.zeros((self.height, self.width, 3), np.float32)
-        img[covered] = self.acc[covered, :3] / wsum[covered, None]
+        inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=covered)
+        img = self.acc[..., :3] * inv[..., None]
         return _to_uint8(img), covered
 
 
@@ -185,23 +187,26 @@ class SeamStats:
     """Per-pixel count, sum and sum of squares of the frames' grey level, for the seam error."""
 
     def __init__(self, height: int, width: int) -> None:
-        self.n = np.zeros(height * width, np.float32)
-        self.s1 = np.zeros(height * width, np.float32)
-        self.s2 = np.zeros(height * width, np.float32)
+        self.n = np.zeros((height, width), np.float32)
+        self.s1 = np.zeros((height, width), np.float32)
+        self.s2 = np.zeros((height, width), np.float32)
         self.width = width
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
-        m = prem[..., 3] > _INSIDE
-        rr, cc = np.nonzero(m)
-        g = prem[m, :3].mean(axis=1) / prem[m, 3]
-        self.add_sparse((rr + r0) * self.width + (cc + c0), g)
+        h, w = prem.shape[:2]
+        m = (prem[..., 3] > _INSIDE).astype(np.float32)
+        g = prem[..., :3].mean(axis=2) / np.maximum(prem[..., 3], 1e-6) * m
+        sl = (slice(r0, r0 + h), slice(c0, c0 + w))
+        self.n[sl] += m
+        self.s1[sl] += g
+        self.s2[sl] += g * g
 
     def add_sparse(self, lin: NDArray[np.int64], grey: NDArray[np.float32]) -> None:
-        lin, first = np.unique(lin, return_index=True)
+        lin, first = np.unique(lin, return_index=True)  # one sample per pixel per frame
         g = grey[first]
-        self.n[lin] += 1
-        self.s1[lin] += g
-        self.s2[lin] += g * g
+        self.n.reshape(-1)[lin] += 1
+        self.s1.reshape(-1)[lin] += g
+        self.s2.reshape(-1)[lin] += g * g
 
     def seam_error(self) -> float:
         """Mean over pixels seen by >= 2 frames of the standard deviation of their grey levels (0..255 units)."""

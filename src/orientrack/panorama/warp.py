@@ -156,7 +156,11 @@ class WarpContext:
                     rects.append(Rect(r0, r1, (a // s) * s, e))
         return rects
 
-    def pixel_map(self, R_world_cam: NDArray, rect: Rect) -> NDArray[np.float32]:  # noqa: N803
+    def pixel_map(
+        self,
+        R_world_cam: NDArray,  # noqa: N803
+        rect: Rect,
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Frame pixel coordinates (u, v) of the panorama pixels of a rectangle (-1e5 behind the camera).
 
         With OpenCV the map is computed exactly every ``step`` pixels and bilinearly interpolated in between
@@ -167,7 +171,7 @@ class WarpContext:
             R_world_cam: (3, 3) camera orientation.
             rect: panorama rectangle.
         Returns:
-            (r1 - r0, c1 - c0, 2) float32 index-centred frame coordinates (u, v).
+            u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates.
         """
         M = self.K @ R_world_cam.T
         bh, bw = rect.r1 - rect.r0, rect.c1 - rect.c0
@@ -183,22 +187,27 @@ class WarpContext:
                 self.zeta_k[ar : ar + nr],
             )
             if Z.min() > 0.05:
-                coarse = np.empty((nr, nc, 2), np.float32)
-                np.divide(X, Z, out=coarse[..., 0])
-                np.divide(Y, Z, out=coarse[..., 1])
-                fine = self.cv2.resize(coarse, (nc * s, nr * s), interpolation=self.cv2.INTER_LINEAR)
-                return fine[s : s + bh, s : s + bw]
+                # Two single-channel resizes are faster than one two-channel resize in OpenCV.
+                size = (nc * s, nr * s)
+                lin = self.cv2.INTER_LINEAR
+                u = self.cv2.resize((X / Z).astype(np.float32), size, interpolation=lin)[
+                    s : s + bh, s : s + bw
+                ]
+                v = self.cv2.resize((Y / Z).astype(np.float32), size, interpolation=lin)[
+                    s : s + bh, s : s + bw
+                ]
+                return u, v
         cs, sn = self.cos_c[rect.c0 : rect.c1], self.sin_c[rect.c0 : rect.c1]
         rho, zeta = self.rho_r[rect.r0 : rect.r1], self.zeta_r[rect.r0 : rect.r1]
         X, Y, Z = _combine(M.astype(np.float32), cs, sn, rho, zeta)
         behind = Z <= 1e-6
         np.divide(1.0, Z, out=Z)
-        uv = np.empty((bh, bw, 2), np.float32)
-        np.multiply(X, Z, out=uv[..., 0])
-        np.multiply(Y, Z, out=uv[..., 1])
+        X *= Z
+        Y *= Z
         if behind.any():
-            uv[behind] = _BEHIND
-        return uv
+            X[behind] = _BEHIND
+            Y[behind] = _BEHIND
+        return X, Y
 
     def warp_frame(self, R_world_cam: NDArray, frame: NDArray[np.uint8], gain: float, sinks: list) -> None:  # noqa: N803
         """Backward-warp one frame into the accumulators.
@@ -219,13 +228,11 @@ class WarpContext:
                 rgb *= np.float32(gain)
             weight_fn = make_weight_fn(self.feather, self.camera)
         for rect in self.footprint(R_world_cam):
-            uv = self.pixel_map(R_world_cam, rect)
+            u, v = self.pixel_map(R_world_cam, rect)
             if cv2 is not None:
-                patch = cv2.remap(
-                    prem, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-                )
+                patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             else:
-                patch = sample_numpy(rgb, weight_fn, uv[..., 0], uv[..., 1])
+                patch = sample_numpy(rgb, weight_fn, u, v)
             for sink in sinks:
                 sink.add_dense(rect.r0, rect.c0, patch)
 

@@ -1,0 +1,84 @@
+"""Panorama stitching speed: camera pixels per second for splat and warp, 320x240 frames into 4096x2048.
+
+Frames are rendered once (before timing) from the Rhein 3 equirect photo along the VICON trajectories of
+ECE276A sets 1 and 2 at 20 Hz (2000 frames by default), then stitched with
+
+* splat + overwrite (NumPy; the original method),
+* warp + feather with OpenCV's remap (the ``refine`` extra), OpenCV limited to one thread,
+* warp + feather in pure NumPy (on a subset: it is the slow fallback).
+
+Prints wall and CPU seconds, camera megapixels per second, and the peak RSS of the process.
+
+    python benchmarks/panorama_speed.py [--frames 2000] [--numpy-frames 200] [--data ../shared/data]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+from orientrack import quat
+from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect, stitch
+from orientrack.panorama.bench import _load_photo, _resize, _truth
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--numpy-frames", type=int, default=200)
+    ap.add_argument("--size", type=int, nargs=2, default=(4096, 2048))
+    args = ap.parse_args()
+
+    photo = _resize(
+        _load_photo(args.data / "images/equirect/huginsample_rhein3_rodenkirchen.jpg"), (4096, 2048)
+    )
+    qs = []
+    for n in (1, 2, 8, 9):
+        t, q = _truth(args.data, n)
+        qs.append(frame_orientations(np.arange(t[0], t[-1], 0.05), t, q, "slerp"))
+    q_all = np.concatenate(qs)
+    while len(q_all) < args.frames:
+        q_all = np.concatenate([q_all, q_all[::-1]])
+    q_all = quat.normalize(q_all[: args.frames])
+    cam = camera_from_fov(320, 240)
+    t0 = time.perf_counter()
+    frames = render_frames_from_equirect(photo, q_all, cam)
+    print(f"rendered {len(frames)} frames 320x240 in {time.perf_counter() - t0:.1f} s")
+    size = tuple(args.size)
+
+    def run(label: str, k: int, **kw) -> None:
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = stitch(frames[:k], q_all[:k], cam, projection="equirect", extent="full", size=size, **kw)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        px = k * cam.width * cam.height
+        print(
+            f"{label:<28} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
+            f"{px / wall / 1e6:6.2f} Mpx/s (wall)  {px / cpu / 1e6:6.2f} Mpx/s (cpu)  "
+            f"coverage {res.coverage.mean():.3f}  backend {res.meta['backend']}"
+        )
+
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+        have_cv2 = True
+    except ImportError:
+        have_cv2 = False
+    run("splat + overwrite (numpy)", args.frames, method="splat", blend="overwrite")
+    if have_cv2:
+        run("warp + feather (opencv, 1 thr)", args.frames, method="warp", blend="feather", backend="opencv")
+        run("warp + average (opencv, 1 thr)", args.frames, method="warp", blend="average", backend="opencv")
+    run("warp + feather (numpy)", min(args.frames, args.numpy_frames), method="warp", blend="feather",
+        backend="numpy")  # fmt: skip
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS {rss_mib:.0f} MiB (frames in memory: {frames.nbytes / 2**20:.0f} MiB)")
+
+
+if __name__ == "__main__":
+    main()
