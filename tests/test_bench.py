@@ -85,6 +85,12 @@ def test_bad_arguments_raise(tmp_path: Path) -> None:
         run_bench(tmp_path, methods=["kalman"])
     with pytest.raises(OrientrackError, match="found neither"):
         run_bench(tmp_path, methods=["gn"])
+    with pytest.raises(OrientrackError, match="variant names"):
+        run_bench(tmp_path, methods=["gn"], variants={"vqf": None})
+    with pytest.raises(OrientrackError, match="clock_offset"):
+        run_bench(tmp_path, methods=["gn"], clock_offset="vicon")
+    with pytest.raises(OrientrackError, match="peer timing"):
+        run_bench(tmp_path, methods=["gn"], broad_peer_timing="late")
     with pytest.raises(OrientrackError, match="expected a method"):
         bench.run_method("kalman", None)  # type: ignore[arg-type]
 
@@ -149,3 +155,25 @@ def test_targets_are_checked_against_the_issue_thresholds() -> None:
     text = bench.format_targets(checks)
     assert "| tilt_rms_deg < 1.0 | set3 | 1.10 | 1.00 | NO |" in text
     assert f"{len(checks) - 4} of {len(checks)} targets met." in text
+
+
+def test_truth_for_scoring_is_levelled_and_on_regular_stamps() -> None:
+    from types import SimpleNamespace
+
+    from orientrack import so3
+    from orientrack.data import GroundTruth
+
+    tilt = so3.exp(np.array([0.01, -0.004, 0.0]))  # the VICON world's up is tilt @ z
+    learned = SimpleNamespace(up_vicon_world=tilt @ np.array([0.0, 0.0, 1.0]))
+    R_level = bench._up_alignment(learned.up_vicon_world)
+    np.testing.assert_allclose(R_level @ learned.up_vicon_world, [0.0, 0.0, 1.0], atol=1e-12)
+    assert np.rad2deg(so3.angle(R_level)) == pytest.approx(
+        np.rad2deg(np.linalg.norm([0.01, 0.004])), rel=1e-6
+    )
+    rng = np.random.default_rng(1)
+    t = 100.0 + np.arange(200) * 0.01 + rng.normal(0.0, 0.003, 200)
+    R = np.repeat(tilt[None], 200, axis=0)
+    out = bench.ece_truth_for_scoring(GroundTruth(np.sort(t), R), learned)
+    np.testing.assert_allclose(np.diff(out.t_s), np.diff(out.t_s)[0], atol=1e-9)  # regular grid
+    assert abs(np.median(out.t_s - np.sort(t))) < 1e-3
+    np.testing.assert_allclose(out.R_world_body[:, :, 2] @ [0, 0, 1.0], 1.0, atol=1e-12)  # body z is up again
