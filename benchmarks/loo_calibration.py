@@ -86,12 +86,12 @@ def main() -> None:
         out = []
         for cal in (calibration_from_learned(L, raw), calibrate_datasheet(raw)):
             imu = apply_calibration(raw, cal)
-            q = _track(imu, mask, args.solver)
+            q = _track(imu, mask, args.solver, not args.no_bias)
             sc = score_trajectory(
                 imu.t_s,
                 q,
                 truth,
-                clock_offset_s=L.clock_offset_s,
+                clock_offset_s=offset,
                 R_body_truth=L.R_body_vicon,
                 dropouts=drops,
             )
