@@ -73,27 +73,45 @@ def _to_uint8(x: NDArray) -> NDArray[np.uint8]:
     return y.astype(np.uint8)
 
 
+def pack_rgb(rgb: NDArray) -> NDArray[np.uint32]:
+    """Pack (..., 3) colours (rounded to uint8) with an opaque alpha into (...,) uint32, one word per pixel."""
+    rgb = np.asarray(rgb)
+    if rgb.dtype == np.uint8 and rgb.ndim == 2 and len(rgb):
+        try:
+            import cv2
+
+            return cv2.cvtColor(rgb[:, None, :], cv2.COLOR_RGB2RGBA).view(np.uint32).reshape(-1)
+        except ImportError:
+            pass
+    out = np.empty(rgb.shape[:-1] + (4,), np.uint8)
+    out[..., :3] = rgb if rgb.dtype == np.uint8 else _to_uint8(rgb)
+    out[..., 3] = 255
+    return out.view(np.uint32)[..., 0]
+
+
 class OverwriteAccumulator(Accumulator):
-    """The latest frame covering a pixel wins."""
+    """The latest frame covering a pixel wins. Pixels are stored packed (RGBA in one uint32, alpha = covered),
+    so the forward splat writes one word per camera pixel."""
 
     def __init__(self, height: int, width: int) -> None:
         super().__init__(height, width)
-        self.image = np.zeros((height, width, 3), np.float32)
-        self.covered = np.zeros((height, width), bool)
+        self.packed = np.zeros((height, width), np.uint32)
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
         h, w = prem.shape[:2]
         m = prem[..., 3] > _INSIDE
-        sub = self.image[r0 : r0 + h, c0 : c0 + w]
-        sub[m] = prem[m, :3] / prem[m, 3:]
-        self.covered[r0 : r0 + h, c0 : c0 + w] |= m
+        self.packed[r0 : r0 + h, c0 : c0 + w][m] = pack_rgb(prem[m, :3] / prem[m, 3:])
+
+    def add_packed(self, lin: NDArray[np.int64], packed: NDArray[np.uint32]) -> None:
+        """Sparse samples already packed by :func:`pack_rgb`."""
+        self.packed.reshape(-1)[lin] = packed
 
     def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
-        self.image.reshape(-1, 3)[lin] = rgb
-        self.covered.reshape(-1)[lin] = True
+        self.add_packed(lin, pack_rgb(rgb))
 
     def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-        return _to_uint8(self.image), self.covered.copy()
+        rgba = self.packed[..., None].view(np.uint8).reshape(self.height, self.width, 4)
+        return rgba[..., :3].copy(), rgba[..., 3] > 0
 
 
 class WeightedAccumulator(Accumulator):

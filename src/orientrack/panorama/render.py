@@ -70,9 +70,10 @@ def iter_render_frames(
     """
     s = _check_scene(scene)
     R_world_cam = cam_rotations(q_world_body, R_body_cam).astype(np.float32)
-    b = pixel_bearings(camera, np.float32).reshape(-1, 3)
+    # (3, n) layout: R @ b is a fast BLAS call, unlike the (n, 3) @ (3, 3) product.
+    b = np.ascontiguousarray(pixel_bearings(camera, np.float32).reshape(-1, 3).T)
     for R in R_world_cam:
-        d = b @ R.T
+        d = (R @ b).T
         img = sample_equirect(s, d)
         yield np.clip(np.rint(img), 0, 255).astype(np.uint8).reshape(camera.height, camera.width, 3)
 
