@@ -29,7 +29,10 @@ exp(ω_t Δt_t)); the peers integrate the sample they are given over the interva
 ``gyro_timing="forward"`` (default) each peer is handed ω_{t-1} together with a_t, so its gyro
 integration is sample-for-sample the one our solvers use and every method is scored on the same clock.
 ``gyro_timing="native"`` feeds ω_t with a_t, as the packages' examples do (their estimate then runs one
-sample ahead of ours).
+sample ahead of ours). Which one matches a data set's truth clock is a property of the sensor: on BROAD
+(truth on the IMU clock, 286 Hz) "native" is better (offlineVQF on the fast-rotation trial 06: 0.84° vs
+1.82° heading-aligned RMS), while on ECE276A the learned VICON clock offset is fitted with the forward hold,
+so "forward" is the consistent choice there; :mod:`orientrack.bench` uses exactly that.
 """
 
 from __future__ import annotations
