@@ -224,6 +224,7 @@ def run_pano_bench(
     rate_hz: float | None = None,
     max_frames: int | None = None,
     scene_size: tuple[int, int] = (4096, 2048),
+    seam_max_width: int = 2048,
     progress: Progress | None = None,
 ) -> PanoBenchResult:
     """Run the panorama benchmark.
@@ -242,6 +243,9 @@ def run_pano_bench(
         rate_hz: frame rate (default 20 Hz; quick: 2 Hz).
         max_frames: cap on the number of frames per set.
         scene_size: the photo is resized to this before rendering the frames.
+        seam_max_width: the seam error is measured on panoramas at most this wide (it is a property of the
+            orientations and the method, nearly independent of the size); larger sizes reuse the value
+            measured at the largest size below it, or measure it when there is none.
         progress: optional callable(stage, done, total).
     Returns:
         PanoBenchResult.
@@ -290,8 +294,10 @@ def run_pano_bench(
                 q_est, psi = align_yaw(q_est, q_truth)
             err = quat.angle_between(q_est, q_truth)
             orient_rms = float(np.degrees(np.sqrt(np.mean(err**2))))
-            for size in sizes:
+            seams: dict[str, float | None] = {}
+            for size in sorted(sizes):
                 for method, blend in METHODS:
+                    measure = size[0] <= seam_max_width or method not in seams
                     res = stitch(
                         frames,
                         q_est,
@@ -301,8 +307,10 @@ def run_pano_bench(
                         blend=blend,
                         extent="full",
                         size=size,
-                        seam_stats=True,
+                        seam_stats=measure,
                     )
+                    if measure:
+                        seams[method] = res.seam_error
                     s = score_panorama(res.image, res.coverage, refs[size])
                     result.rows.append(
                         {
@@ -311,7 +319,7 @@ def run_pano_bench(
                             "size": f"{size[0]}x{size[1]}",
                             "method": f"{method}+{blend}",
                             **s,
-                            "seam_error": res.seam_error,
+                            "seam_error": seams[method],
                             "orient_rms_deg": orient_rms,
                             "frames": len(cam_t),
                             "seconds": res.seconds,
