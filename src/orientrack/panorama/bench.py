@@ -108,7 +108,8 @@ def _gn_learned(ctx: SourceContext) -> Array:
     from orientrack import calibration, calibration_fit, dropouts, io, trajectory
 
     train = [n for n in range(1, 10) if n != ctx.set_number]
-    recs, drops = [], []
+    recs: list = []
+    drops: list = []
     for n in train:
         imu_p, vic_p = _ece_paths(ctx.data_dir, n)
         if not (imu_p.exists() and vic_p.exists()):
@@ -201,7 +202,7 @@ def _resize(img: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
 
     if img.shape[1::-1] == tuple(size):
         return img
-    return np.asarray(Image.fromarray(img).resize(tuple(size), Image.Resampling.LANCZOS))
+    return np.asarray(Image.fromarray(img).resize((int(size[0]), int(size[1])), Image.Resampling.LANCZOS))
 
 
 def _truth(data_dir: Path, n: int) -> tuple[Array, Array]:

@@ -10,7 +10,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from orientrack.errors import OrientrackError
-from orientrack.panorama.blend import BLENDS, SeamStats, feather_weights, make_accumulator, pack_rgb
+from orientrack.panorama.blend import (
+    BLENDS,
+    OverwriteAccumulator,
+    SeamStats,
+    feather_weights,
+    make_accumulator,
+    pack_rgb,
+)
 from orientrack.panorama.camera import (
     Camera,
     bearings_from_pixels,
@@ -203,16 +210,16 @@ def stitch(
         if method == "splat":
             lin, valid = splat_indices(grid, R, b)
             flat = a.reshape(-1, 3)
-            if blend == "overwrite" and gains is None:
+            cols: NDArray | None = None
+            if isinstance(acc, OverwriteAccumulator) and gains is None:
                 acc.add_packed(lin, pack_rgb(flat)[valid])
-                cols = flat[valid] if seams is not None else None
             else:
                 cols = flat[valid].astype(np.float32)
                 if gains is not None:
                     cols *= np.float32(gains[k])
                 acc.add_sparse(lin, cols, w_flat[valid])
             if seams is not None:
-                seams.add_sparse(lin, cols.mean(axis=1, dtype=np.float32))
+                seams.add_sparse(lin, (flat[valid] if cols is None else cols).mean(axis=1, dtype=np.float32))
         else:
             ctx.warp_frame(R, a, 1.0 if gains is None else float(gains[k]), sinks)
         done = k + 1
