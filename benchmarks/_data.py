@@ -25,14 +25,17 @@ _ACC_V_PER_G = 0.300
 _GYRO_V_PER_DPS = 3.33e-3
 
 
-def ece276a_imu(n: int, static_s: float = 1.0) -> ImuSamples:
-    """ECE276A train set n, calibrated with the datasheet formula; biases from the first static_s seconds."""
+def ece276a_imu(n: int, static_s: float = 1.0, acc_v_per_g: float = _ACC_V_PER_G) -> ImuSamples:
+    """ECE276A train set n, calibrated with the datasheet formula; biases from the first static_s seconds.
+
+    acc_v_per_g: accelerometer sensitivity (0.300 V/g datasheet typical; about 0.335 fits VICON).
+    """
     with open(DATA / "ece276a" / "trainset" / "imu" / f"imuRaw{n}.p", "rb") as f:
         raw = np.asarray(pickle.load(f), dtype=float)
     t = raw[0]
     acc_c, gyro_c = raw[1:4].T, raw[4:7].T
     static = t - t[0] < static_s
-    acc_scale = _VREF / _ADC / _ACC_V_PER_G
+    acc_scale = _VREF / _ADC / acc_v_per_g
     gyro_scale = np.deg2rad(_VREF / _ADC / _GYRO_V_PER_DPS)
     acc_bias = acc_c[static].mean(axis=0) - np.array([0.0, 0.0, 1.0]) / acc_scale
     gyro_bias = gyro_c[static].mean(axis=0)

@@ -18,6 +18,12 @@ ROBUST_LOSSES = ("huber", "cauchy", None)
 class SolverOptions:
     """Knobs of :func:`orientrack.trajectory.solve`; every default is the recommended setting.
 
+    The "full" defaults were chosen on real data (ECE276A train sets 1-9 against VICON and 8 BROAD trials
+    against optical truth, heading-aligned RMS error; benchmarks/solver_speed.py and the report give the
+    numbers): a Cauchy gravity loss with magnitude gating resists the linear accelerations of the BROAD
+    translation / tapping trials, and a tight bias prior keeps the weakly observable bias component along
+    gravity from drifting the heading when the body mostly translates.
+
     Attributes:
         max_iterations: iteration cap; None means 1000 for "pgd" and 50 for "gn".
         tolerance: stop when the cost decrease is below this: absolute |Δc| for "pgd" (as in the original
@@ -56,11 +62,11 @@ class SolverOptions:
     cost: str = "full"
     gyro_noise_rad_s: float = 0.02
     acc_noise_g: float = 0.03
-    robust_loss: str | None = "huber"
+    robust_loss: str | None = "cauchy"
     robust_scale: float = 2.0
-    acc_magnitude_sigma: float | None = 1.0
+    acc_magnitude_sigma: float | None = 5.0
     estimate_bias: bool = True
-    bias_prior_rad_s: float = 0.05
+    bias_prior_rad_s: float = 0.005
     bias_random_walk_rad_s2: float | None = None
     dropout_rate_sigma_rad_s: float = 1.0
     heading_prior_rad: float = 1e-3
