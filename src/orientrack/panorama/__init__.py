@@ -4,6 +4,11 @@ Conventions: pinhole optical frame z forward, x right, y down (:mod:`~orientrack
 R_world_cam = R_world_body @ R_body_cam (default :data:`orientrack.conventions.R_BODY_CAM`); equirect and
 cylindrical maps with world +x at the centre column, -y to its right, up at the top
 (:mod:`~orientrack.panorama.projection`).
+
+Modules: ``camera`` (pinhole model), ``projection`` (grids), ``timing`` (frame orientations), ``splat`` and
+``warp`` (forward / backward mapping), ``blend`` (overwrite, average, feather, median), ``gain`` (exposure
+compensation), ``stitch`` (the driver), ``render`` (frames out of an equirect scene), ``quality`` (PSNR,
+SSIM, coverage, holes), ``bench`` (the known-answer benchmark behind ``orientrack pano-bench``).
 """
 
 from orientrack.panorama.blend import BLENDS, feather_weights
@@ -27,6 +32,7 @@ from orientrack.panorama.projection import (
     grid_dirs,
     grid_from_dirs,
 )
+from orientrack.panorama.quality import hole_mask, psnr, score_panorama, ssim
 from orientrack.panorama.render import iter_render_frames, render_frames_from_equirect, sample_equirect
 from orientrack.panorama.stitch import METHODS, PanoramaResult, pano_grid_for, stitch
 from orientrack.panorama.timing import frame_orientations
@@ -51,6 +57,10 @@ __all__ = [
     "full_grid",
     "grid_dirs",
     "grid_from_dirs",
+    "hole_mask",
+    "psnr",
+    "score_panorama",
+    "ssim",
     "iter_render_frames",
     "pano_grid_for",
     "pixel_bearings",
