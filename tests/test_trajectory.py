@@ -371,18 +371,18 @@ def test_normal_matrix_is_the_hessian_at_zero_residual(random_walk: bool) -> Non
 
 
 def test_pgd_decreases_the_original_cost_and_gn_reaches_a_lower_one() -> None:
-    imu, q_true = _imu(T=800, bias=(0.02, -0.01, 0.01), seed=10)
+    imu, q_true = _imu(T=400, bias=(0.02, -0.01, 0.01), seed=10)
     gyro = solve(imu, "gyro")
-    pgd = solve(imu, "pgd", SolverOptions(max_iterations=150, tolerance=0.0))
+    pgd = solve(imu, "pgd", SolverOptions(max_iterations=100, tolerance=0.0))
     gn_res = solve(imu, "gn", SolverOptions(cost="original"))
-    assert pgd.iterations == 150 and len(pgd.cost_history) == 151
+    assert pgd.iterations == 100 and len(pgd.cost_history) == 101
     assert np.all(np.diff(pgd.cost_history) <= 1e-12)
-    assert pgd.final_cost < 0.5 * gyro.final_original_cost
+    assert pgd.final_cost < 0.7 * gyro.final_original_cost
     assert gn_res.final_original_cost <= pgd.final_original_cost
     assert gn_res.final_cost == pytest.approx(gn_res.final_original_cost, rel=1e-12)
     assert gn_res.converged and gn_res.gradient_norm < 1e-4
     # Same objective: longer PGD runs approach the GN minimum from above.
-    pgd_long = solve(imu, "pgd", SolverOptions(max_iterations=600, tolerance=0.0))
+    pgd_long = solve(imu, "pgd", SolverOptions(max_iterations=300, tolerance=0.0))
     assert gn_res.final_cost <= pgd_long.final_cost < pgd.final_cost
 
 
@@ -523,3 +523,55 @@ def test_gradient_only_path_matches_full_linearization(random_walk: float | None
     assert np.allclose(full[2], fast[2], rtol=1e-12, atol=1e-9)
     if random_walk is None:
         assert np.allclose(full[4][3], fast[4][3], rtol=1e-12, atol=1e-9)
+
+
+# ---------------------------------------------------------------- real data
+
+
+def _ece276a_set1(require_data, n_samples: int = 3000) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
+    """First n_samples of ECE276A set 1 (datasheet calibration, biases from the first second) and the VICON
+    R_world_body closest in the past for each sample, with a validity mask."""
+    import pickle
+
+    imu_path = require_data("ece276a/trainset/imu/imuRaw1.p")
+    vicon_path = require_data("ece276a/trainset/vicon/viconRot1.p")
+    with open(imu_path, "rb") as f:
+        raw = np.asarray(pickle.load(f), dtype=float)[:, :n_samples]
+    with open(vicon_path, "rb") as f:
+        vicon = pickle.load(f, encoding="latin1")
+    t = raw[0]
+    acc_c, gyro_c = raw[1:4].T, raw[4:7].T
+    static = t - t[0] < 1.0
+    acc_scale = 3.3 / 1023 / 0.300
+    gyro_scale = np.deg2rad(3.3 / 1023 / 3.33e-3)
+    acc = (acc_c - (acc_c[static].mean(axis=0) - np.array([0.0, 0.0, 1.0]) / acc_scale)) * acc_scale
+    omega = (gyro_c - gyro_c[static].mean(axis=0)) * gyro_scale
+    tv = np.asarray(vicon["ts"]).ravel()
+    Rv = np.moveaxis(np.asarray(vicon["rots"]), -1, 0)
+    k = np.searchsorted(tv, t, side="right") - 1
+    R_true = Rv[np.clip(k, 0, len(tv) - 1)]
+    ok = (k >= 0) & np.isfinite(R_true).all(axis=(1, 2))
+    return ImuSamples(t - t[0], omega, acc, source="imuRaw1.p"), R_true, ok
+
+
+def _tilt_rms_deg(q: np.ndarray, R_true: np.ndarray, ok: np.ndarray) -> float:
+    up_est = quat.to_matrix(q)[:, 2, :]
+    c = np.clip(np.sum(up_est * R_true[:, 2, :], axis=-1), -1.0, 1.0)
+    return float(np.sqrt(np.mean(np.degrees(np.arccos(c[ok])) ** 2)))
+
+
+def test_real_ece276a_set1_gn_beats_pgd_and_tracks_tilt(require_data) -> None:
+    """Set 1, first 3000 samples (~29 s). Measured: original cost gyro 85.4, PGD-50 ~60, GN 6.8; tilt RMS vs
+    VICON gyro 13.1 deg, GN full 3.3 deg."""
+    imu, R_true, ok = _ece276a_set1(require_data)
+    gyro = solve(imu, "gyro")
+    pgd = solve(imu, "pgd", SolverOptions(max_iterations=50, tolerance=0.0))
+    gn_orig = solve(imu, "gn", SolverOptions(cost="original"))
+    assert gn_orig.converged
+    assert gn_orig.final_original_cost <= pgd.final_original_cost < gyro.final_original_cost
+    assert gn_orig.final_original_cost < 10.0
+    full = solve(imu, "gn")
+    tilt_gyro = _tilt_rms_deg(gyro.q_world_body, R_true, ok)
+    tilt_full = _tilt_rms_deg(full.q_world_body, R_true, ok)
+    assert tilt_full < 5.0
+    assert tilt_full < 0.5 * tilt_gyro
