@@ -119,8 +119,6 @@ def run_set(
     res_good = refine_rotations(frames, q_good, K, opt)
     errg0 = np.rad2deg(quat.angle_between(q_good, q_true_cam))
     errg1 = np.rad2deg(quat.angle_between(res_good.q_world_cam, q_true_cam))
-    res_exact = refine_rotations(frames, q_true_cam, K, opt)
-    erre1 = np.rad2deg(quat.angle_between(res_exact.q_world_cam, q_true_cam))
 
     return {
         "set": k,
@@ -148,14 +146,12 @@ def run_set(
         "good_before_max": errg0.max(),
         "good_after_mean": errg1.mean(),
         "good_after_max": errg1.max(),
-        "exact_after_mean": erre1.mean(),
-        "exact_after_max": erre1.max(),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sets", type=int, nargs="+", default=[1, 2, 8, 9])
+    ap.add_argument("--sets", type=int, nargs="+", default=[9, 8, 2, 1])
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--feature", default="sift", choices=["orb", "sift"])
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "refine_out")
@@ -168,7 +164,7 @@ def main() -> None:
         t0 = time.perf_counter()
         r = run_set(k, scene, scene_pano, args.fps, opt, args.out)
         rows.append(r)
-        print(f"set {k}: done in {time.perf_counter() - t0:.0f} s", flush=True)
+        print(f"set {k}: done in {time.perf_counter() - t0:.0f} s: {r}", flush=True)
 
     print(f"\nECE276A VICON trajectories rendered from durlach_saumarkt, {W}x{H} {HFOV_DEG:.0f} deg, {args.fps:g} fps, "
           f"feature={args.feature}")  # fmt: skip
@@ -197,16 +193,13 @@ def main() -> None:
             f"| {r['set']} | {r['imu_head_gyro_rms']:.2f} -> {r['imu_head_corr_rms']:.2f} "
             f"| {r['imu_ang_gyro_rms']:.2f} -> {r['imu_ang_corr_rms']:.2f} |"
         )
-    print(
-        "\nGood start (VICON + ~1 deg random-walk drift, and exact VICON): frame error deg, before -> after"
-    )
-    print("| set | drift mean -> after | drift max -> after | exact VICON start: after mean / max |")
-    print("|---|---|---|---|")
+    print("\nGood start (VICON + ~1 deg random-walk drift): frame error deg, before -> after")
+    print("| set | drift mean -> after | drift max -> after |")
+    print("|---|---|---|")
     for r in rows:
         print(
             f"| {r['set']} | {r['good_before_mean']:.2f} -> {r['good_after_mean']:.2f} "
-            f"| {r['good_before_max']:.2f} -> {r['good_after_max']:.2f} "
-            f"| {r['exact_after_mean']:.3f} / {r['exact_after_max']:.3f} |"
+            f"| {r['good_before_max']:.2f} -> {r['good_after_max']:.2f} |"
         )
 
 

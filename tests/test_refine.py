@@ -25,6 +25,8 @@ from orientrack.refine import (
     solve_bundle,
 )
 from orientrack.refine._views import intrinsics, render_pinhole
+from orientrack.refine.calib import estimate_focals
+from orientrack.refine.features import focals_from_homography
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -215,6 +217,20 @@ def test_correct_trajectory_removes_a_heading_step() -> None:
     # Rejected frames are ignored: all frames invalid gives the input back.
     same = correct_trajectory(t, q_imu, cam_t, q_frames, valid=np.zeros(len(cam_t), bool))
     np.testing.assert_allclose(same, quat.normalize(q_imu))
+
+
+def test_focals_from_homography_exact() -> None:
+    R = so3.exp([0.05, 0.3, -0.02])
+    K_i, K_j = np.diag([500.0, 500.0, 1.0]), np.diag([650.0, 650.0, 1.0])
+    f_i, f_j = focals_from_homography(-2.5 * K_j @ R @ np.linalg.inv(K_i))
+    assert f_i == pytest.approx(500.0, rel=1e-9) and f_j == pytest.approx(650.0, rel=1e-9)
+    assert np.isnan(focals_from_homography(np.eye(3))).all()  # no rotation: focal unobservable
+
+
+def test_estimate_focals_on_rendered_frames(rendered_sweep) -> None:
+    frames, _, K = rendered_sweep
+    f = estimate_focals(frames[:6], max_pair_gap=1)
+    assert np.all(np.abs(f / K[0, 0] - 1.0) < 0.03), (f, K[0, 0])
 
 
 def test_bad_input_messages() -> None:

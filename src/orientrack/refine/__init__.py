@@ -14,6 +14,7 @@ from orientrack.refine.bundle import (
     robust_cost,
     solve_bundle,
 )
+from orientrack.refine.calib import estimate_focals
 from orientrack.refine.correct import correct_trajectory, interpolate
 from orientrack.refine.features import (
     FrameFeatures,
@@ -21,6 +22,7 @@ from orientrack.refine.features import (
     bearings_from_pixels,
     detect,
     fit_rotation,
+    focals_from_homography,
     match_pair,
     ransac_rotation,
 )
@@ -34,7 +36,9 @@ __all__ = [
     "bearings_from_pixels",
     "correct_trajectory",
     "detect",
+    "estimate_focals",
     "fit_rotation",
+    "focals_from_homography",
     "image_residuals",
     "interpolate",
     "match_pair",

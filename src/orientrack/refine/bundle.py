@@ -45,7 +45,8 @@ class RefineOptions:
         max_pair_gap: frames i, j with |i - j| <= max_pair_gap are always tried as a pair.
         loop_closures: also try frames that look the same way (by the current estimate) but are far apart in time.
         loop_max_angle_deg: optical axes closer than this are loop-closure candidates; None = the horizontal FOV.
-        max_loops_per_frame: loop-closure candidates per frame (spread over time).
+        max_loops_per_frame: loop-closure candidates per frame (spread over time); None tries every candidate
+            (use it for small photo sets started from the identity, where every pair is a candidate).
         feature: "orb" or "sift".
         n_features: keypoints per frame.
         ratio: Lowe ratio test threshold.
@@ -67,7 +68,7 @@ class RefineOptions:
     max_pair_gap: int = 3
     loop_closures: bool = True
     loop_max_angle_deg: float | None = None
-    max_loops_per_frame: int = 3
+    max_loops_per_frame: int | None = 3
     feature: str = "sift"
     n_features: int = 1000
     ratio: float = 0.8
@@ -297,7 +298,7 @@ def _check_images(images: Sequence[NDArray[np.uint8]] | NDArray[np.uint8]) -> li
 
 
 def _loop_candidates(
-    R_world_cam: Array, tried: set[tuple[int, int]], max_angle_rad: float, gap: int, per_frame: int
+    R_world_cam: Array, tried: set[tuple[int, int]], max_angle_rad: float, gap: int, per_frame: int | None
 ) -> list[tuple[int, int]]:
     # Optical axes (camera z) in world; frames that look the same way but are far apart in time.
     axes = R_world_cam[:, :, 2]
@@ -309,9 +310,9 @@ def _loop_candidates(
         js = js[np.argsort(-cosang[i, js])]
         chosen: list[int] = []
         for j in js:
-            if len(chosen) >= per_frame:
+            if per_frame is not None and len(chosen) >= per_frame:
                 break
-            if any(abs(int(j) - c) <= gap for c in chosen):
+            if per_frame is not None and any(abs(int(j) - c) <= gap for c in chosen):
                 continue
             chosen.append(int(j))
             if (i, int(j)) not in tried:

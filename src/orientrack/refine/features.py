@@ -278,3 +278,37 @@ def match_pair(
         keep = np.linspace(0, n_inl - 1, max_matches).round().astype(int)
         bi, bj = bi[keep], bj[keep]
     return PairMatch(i, j, R, bi, bj, len(idx))
+
+
+def focals_from_homography(H: ArrayLike) -> tuple[float, float]:
+    """Focal lengths of a rotation-only homography H ~ K_j R K_i^{-1} with K = diag(f, f, 1).
+
+    From the orthogonality and equal norm of the rows (f_i) and columns (f_j) of K_j^{-1} H K_i
+    (Shum & Szeliski, "Construction of panoramic image mosaics with global and local alignment", IJCV 2000,
+    sec. 4); of the two estimates each, the better conditioned positive one is used.
+
+    Args:
+        H: (3, 3) homography mapping frame-i pixels to frame-j pixels, both relative to the principal point.
+    Returns:
+        (f_i, f_j) in pixels; NaN where the homography does not determine it.
+    """
+    h = np.asarray(H, dtype=float)
+    h = h / np.cbrt(np.linalg.det(h)) if abs(np.linalg.det(h)) > 0 else h
+
+    def pick(cands: list[tuple[float, float]]) -> float:
+        ok = [(abs(den), num / den) for num, den in cands if abs(den) > 1e-12 and num / den > 0]
+        return float(np.sqrt(max(ok)[1])) if ok else float("nan")
+
+    f_i = pick(
+        [
+            (-h[0, 2] * h[1, 2], h[0, 0] * h[1, 0] + h[0, 1] * h[1, 1]),
+            (h[1, 2] ** 2 - h[0, 2] ** 2, h[0, 0] ** 2 + h[0, 1] ** 2 - h[1, 0] ** 2 - h[1, 1] ** 2),
+        ]
+    )
+    f_j = pick(
+        [
+            (-(h[0, 0] * h[0, 1] + h[1, 0] * h[1, 1]), h[2, 0] * h[2, 1]),
+            (h[0, 0] ** 2 + h[1, 0] ** 2 - h[0, 1] ** 2 - h[1, 1] ** 2, h[2, 1] ** 2 - h[2, 0] ** 2),
+        ]
+    )
+    return f_i, f_j
