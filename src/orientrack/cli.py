@@ -10,6 +10,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,9 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blend", choices=("overwrite", "average", "feather", "median"), default="feather")
     p.add_argument(
         "--refine", action="store_true", help="refine frame rotations from the images (extra: refine)"
+    )
+    p.add_argument(
+        "--cam-rate-hz", type=float, default=None, help="frame rate when the camera is a folder of images"
     )
 
 
@@ -188,13 +192,18 @@ def _track_config(args: argparse.Namespace) -> Any:
         method=args.method,
         blend=args.blend,
         refine=args.refine,
+        cam_rate_hz=args.cam_rate_hz,
     )
 
 
 def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     from orientrack import calibration
 
-    print(calibration.format_calibration_summary(outputs.calibration_summary))
+    summary = outputs.calibration_summary
+    if "static_duration_s" in summary:
+        print(calibration.format_calibration_summary(summary))
+    else:
+        print(f"calibration: {summary.get('stage', 'none')}")
     m = outputs.metrics
     if m["gyro_dropouts"]:
         spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
@@ -218,7 +227,7 @@ def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import pipeline
 
     config = _track_config(args)
-    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES)
+    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES, create=False)
     outputs = pipeline.track(args.imu, args.vicon, args.cam, config, progress=bar)
     bar.close()
     written = pipeline.write_track_outputs(outputs, args.out, force=True)
@@ -231,7 +240,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
 
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
-    frames = io.load_camera(args.cam)
+    frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
     if args.trajectory is not None:
         traj = pipeline.read_trajectory_csv(args.trajectory)
     else:
@@ -277,7 +286,7 @@ def _cmd_demo(args: argparse.Namespace, bar: ProgressBar) -> int:
 
     if args.duration_s <= 5:
         raise OrientrackError(f"expected --duration-s > 5, got {args.duration_s}")
-    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES)
+    pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES, create=False)
     scene = None
     if args.scene is not None:
         from orientrack import io
@@ -367,6 +376,12 @@ COMMANDS = {
 }
 
 
+def _one_line_warning(
+    message: Warning | str, category: type[Warning], filename: str, lineno: int, file=None, line=None
+):
+    print(f"orientrack: warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``orientrack`` command.
 
@@ -381,6 +396,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse already printed its usage line
         return int(exc.code or 0)
     bar = ProgressBar()
+    previous_showwarning = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         return COMMANDS[args.command](args, bar)
     except OrientrackError as exc:
@@ -404,6 +421,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+    finally:
+        warnings.showwarning = previous_showwarning
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ class TrackConfig:
         pixels_per_rad: panorama resolution.
         projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
+        cam_rate_hz: frame rate when the camera input is a folder of image files.
     """
 
     solver: str = "gn"
@@ -61,6 +62,7 @@ class TrackConfig:
     method: str = "warp"
     blend: str = "feather"
     refine: bool = False
+    cam_rate_hz: float | None = None
 
 
 @dataclass
@@ -235,7 +237,7 @@ def track(
         outputs.truth_valid = valid if movement is None else valid & movement
 
     if cam_path is not None:
-        frames = io.load_camera(Path(cam_path))
+        frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
         best = results[config.solver]
         outputs.panorama = build_panorama(
             frames, Trajectory(imu.t_s, best.q_world_body, config.solver), config, progress
@@ -359,13 +361,14 @@ def _json(obj: Any) -> str:
     return json.dumps(clean(json.loads(json.dumps(obj, default=default))), indent=2) + "\n"
 
 
-def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str]) -> Path:
+def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create: bool = True) -> Path:
     """Create the output directory; refuse to overwrite earlier outputs without ``force``.
 
     Args:
         out_dir: directory to write into.
         force: allow overwriting files from an earlier run.
         expected: file names this run will write.
+        create: create the directory (False: only check, so a run that fails on its input leaves nothing).
     Returns:
         The directory path.
     """
@@ -377,7 +380,8 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str]) -> Path
         raise OrientrackError(
             f"{out_dir}: holds outputs of an earlier run ({', '.join(clash)}); pass --force to overwrite"
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if create:
+        out_dir.mkdir(parents=True, exist_ok=True)
     return out_dir
 
 

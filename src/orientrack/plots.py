@@ -40,6 +40,14 @@ def _save(fig: plt.Figure, path: Path) -> None:
     tmp.replace(path)
 
 
+_MAX_POINTS = 4000
+"""Long recordings are decimated for drawing: a 57k-sample curve shows nothing that 4k points do not."""
+
+
+def _stride(n: int) -> int:
+    return max(1, n // _MAX_POINTS)
+
+
 def _shade_dropouts(ax: plt.Axes, dropouts_s: Sequence[tuple[float, float]], label: bool) -> None:
     for k, (a, b) in enumerate(dropouts_s):
         ax.axvspan(a, b, color="red", alpha=0.15, lw=0, label="gyro dropout" if (label and k == 0) else None)
@@ -73,9 +81,11 @@ def plot_rpy(
     """
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     series = list(estimates.items())
-    curves = [(name, t_s, _unwrapped_rpy_deg(q)) for name, q in series]
+    k = _stride(len(t_s))
+    curves = [(name, t_s[::k], _unwrapped_rpy_deg(q)[::k]) for name, q in series]
     if truth is not None:
-        curves.insert(0, ("truth", truth[0], _unwrapped_rpy_deg(truth[1])))
+        kt = _stride(len(truth[0]))
+        curves.insert(0, ("truth", truth[0][::kt], _unwrapped_rpy_deg(truth[1])[::kt]))
     for k, (ax, label) in enumerate(zip(axes, ["roll", "pitch", "yaw"], strict=True)):
         for name, t, rpy in curves:
             ax.plot(t, rpy[:, k], label=name, **_STYLES.get(name, {}))
@@ -113,8 +123,9 @@ def plot_errors(
     if tilt_errors_rad:
         panels.append(("tilt error [deg]", tilt_errors_rad))
     for k, (ax, (label, errs)) in enumerate(zip(axes[:, 0], panels, strict=True)):
+        stride = _stride(len(t_s))
         for name, e in errs.items():
-            ax.plot(t_s, np.degrees(e), label=name, **_STYLES.get(name, {}))
+            ax.plot(t_s[::stride], np.degrees(e[::stride]), label=name, **_STYLES.get(name, {}))
         _shade_dropouts(ax, dropouts_s, label=(k == 0))
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
