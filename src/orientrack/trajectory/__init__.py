@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -59,7 +60,9 @@ def _check_options(options: SolverOptions) -> None:
             raise OrientrackError(f"expected SolverOptions.{name} > 0, got {value!r}")
 
 
-def _check_imu(imu: ImuSamples, dropout_mask: ArrayLike | None) -> tuple[Array, Array, Array, Array | None]:
+def _check_imu(
+    imu: ImuSamples, dropout_mask: ArrayLike | None
+) -> tuple[Array, Array, Array, NDArray[np.bool_] | None]:
     t = np.asarray(imu.t_s, dtype=float)
     w = np.asarray(imu.omega_body_rad_s, dtype=float)
     a = np.asarray(imu.acc_body_g, dtype=float)
@@ -134,7 +137,7 @@ def solve(
         seconds = time.perf_counter() - start
         cost, grad = original_cost(q, t, omega_eff, acc_clean, return_gradient=True)
         grad[0] = 0.0
-        fields = {
+        fields: dict[str, Any] = {
             "q_world_body": q,
             "bias_rad_s": None,
             "cost_history": np.array([cost]),

@@ -82,7 +82,7 @@ def solve_bordered(
     # Both operands Fortran-contiguous, so these products go to BLAS.
     ct_sol = X[:, 1:].T @ sol  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
     schur = corner - ct_sol[:, 1:]
-    y = np.linalg.solve(schur, rhs_b - ct_sol[:, 0])
+    y = np.asarray(np.linalg.solve(schur, rhs_b - ct_sol[:, 0]), dtype=np.float64)
     x = sol[:, 0].copy()
     for j in range(k):
         x -= sol[:, 1 + j] * y[j]

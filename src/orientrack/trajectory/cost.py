@@ -22,6 +22,8 @@ vector (:mod:`orientrack.conventions`):
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -65,6 +67,26 @@ def _theta_grad(r: Array) -> tuple[Array, Array]:
     grad[:, 0] = -2.0 * sign * theta * s / n2
     grad[:, 1:] = (2.0 * aw * theta_over_s / n2)[:, None] * rv
     return theta, grad
+
+
+@overload
+def original_cost(
+    q_world_body: ArrayLike,
+    t_s: ArrayLike,
+    omega_body_rad_s: ArrayLike,
+    acc_body_g: ArrayLike,
+    return_gradient: Literal[False] = False,
+) -> float: ...
+
+
+@overload
+def original_cost(
+    q_world_body: ArrayLike,
+    t_s: ArrayLike,
+    omega_body_rad_s: ArrayLike,
+    acc_body_g: ArrayLike,
+    return_gradient: Literal[True],
+) -> tuple[float, Array]: ...
 
 
 def original_cost(

@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,7 +45,7 @@ _MAX_DAMPING = 1e12
 class _Problem:
     dt: Array  # (T-1,)
     omega: Array  # (T, 3), invalid samples zeroed
-    gyro_valid: Array  # (T-1,) bool
+    gyro_valid: NDArray[np.bool_]  # (T-1,)
     w_gyro: Array  # (T-1,)
     acc: Array  # (T, 3)
     w_acc: Array  # (T,) 1/σ_t², 0 where skipped
@@ -65,7 +66,7 @@ class _Problem:
 
 
 def build_problem(
-    t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: Array | None
+    t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: NDArray[np.bool_] | None
 ) -> tuple[_Problem, Array, int, int]:
     """Residual weights, masks and the initial trajectory. Returns (problem, q_init, n_gyro_skip, n_acc_skip)."""
     T = t_s.shape[0]
@@ -117,6 +118,7 @@ def build_problem(
         bias = "random_walk"
     w_rw = None
     if bias == "random_walk":
+        assert options.bias_random_walk_rad_s2 is not None
         w_rw = 1.0 / (options.bias_random_walk_rad_s2**2 * dt)
     problem = _Problem(
         dt=dt, omega=omega_eff, gyro_valid=gyro_ok, w_gyro=w_gyro, acc=acc_unit, w_acc=w_acc,
@@ -504,7 +506,7 @@ def levenberg_marquardt(
     q_init: Array,
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines."""
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
