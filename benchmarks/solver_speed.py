@@ -13,6 +13,7 @@ Usage: python benchmarks/solver_speed.py [--quick] [--skip-sets] [--max-t 100000
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -25,25 +26,45 @@ from _data import DATA, broad_imu, broad_trials, ece276a_imu  # noqa: E402
 
 from orientrack import quat  # noqa: E402
 from orientrack.data import ImuSamples  # noqa: E402
-from orientrack.trajectory import SolverOptions, solve  # noqa: E402
+from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
 PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
 
 
+def timed(imu: ImuSamples, solver: str, options: SolverOptions | None = None) -> tuple[SolveResult, float]:
+    """Solve and return (result, CPU seconds of this process during the call).
+
+    Wall time (SolveResult.seconds) is what the targets are about, but on a shared, oversubscribed machine
+    it mostly measures the other processes; CPU time is the load-independent figure, so both are printed.
+    """
+    t0 = time.process_time()
+    result = solve(imu, solver, options)
+    return result, time.process_time() - t0
+
+
 def compare(imu: ImuSamples, label: str, pgd_iterations: int = 1000) -> None:
-    pgd = solve(imu, "pgd", SolverOptions(max_iterations=pgd_iterations, tolerance=0.0))
-    gn_o = solve(imu, "gn", SolverOptions(cost="original"))
-    gn_f = solve(imu, "gn")
-    print(f"\n{label}: T = {imu.t_s.shape[0]}")
-    print(f"  {'solver':<18}{'iters':>6}{'seconds':>10}{'orig cost':>14}{'min. cost':>14}{'|grad|':>11}")
-    for name, r in [(f"pgd-{pgd_iterations}", pgd), ("gn original", gn_o), ("gn full", gn_f)]:
+    pgd, pgd_cpu = timed(imu, "pgd", SolverOptions(max_iterations=pgd_iterations, tolerance=0.0))
+    gn_o, gn_o_cpu = timed(imu, "gn", SolverOptions(cost="original"))
+    gn_f, gn_f_cpu = timed(imu, "gn")
+    print(
+        f"\n{label}: T = {imu.t_s.shape[0]}, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    print(
+        f"  {'solver':<14}{'iters':>6}{'wall s':>9}{'cpu s':>9}{'orig cost':>14}{'min. cost':>14}{'|grad|':>10}"
+    )
+    rows = [
+        (f"pgd-{pgd_iterations}", pgd, pgd_cpu),
+        ("gn original", gn_o, gn_o_cpu),
+        ("gn full", gn_f, gn_f_cpu),
+    ]
+    for name, r, cpu in rows:
         print(
-            f"  {name:<18}{r.iterations:>6}{r.seconds:>10.4f}{r.final_original_cost:>14.6f}"
-            f"{r.final_cost:>14.6g}{r.gradient_norm:>11.3g}"
+            f"  {name:<14}{r.iterations:>6}{r.seconds:>9.3f}{cpu:>9.3f}{r.final_original_cost:>14.6f}"
+            f"{r.final_cost:>14.6g}{r.gradient_norm:>10.3g}"
         )
     print(
-        f"  speed-up pgd/gn(original) = {pgd.seconds / gn_o.seconds:.0f}x, "
-        f"pgd/gn(full) = {pgd.seconds / gn_f.seconds:.0f}x; "
+        f"  speed-up pgd/gn(original): wall {pgd.seconds / gn_o.seconds:.0f}x, cpu {pgd_cpu / gn_o_cpu:.0f}x; "
+        f"pgd/gn(full): wall {pgd.seconds / gn_f.seconds:.0f}x, cpu {pgd_cpu / gn_f_cpu:.0f}x; "
         f"gn original cost {'<=' if gn_o.final_original_cost <= pgd.final_original_cost else '>'} pgd's"
     )
     if gn_f.bias_rad_s is not None:
@@ -52,17 +73,19 @@ def compare(imu: ImuSamples, label: str, pgd_iterations: int = 1000) -> None:
 
 def all_sets() -> None:
     print("\nECE276A train sets, cost='original': final original cost (lower is better)")
-    print(f"  {'set':>4}{'T':>7}{'pgd-1000':>14}{'gn':>14}{'gn<=pgd':>9}{'pgd s':>8}{'gn s':>8}{'ratio':>7}")
+    print(
+        f"  {'set':>4}{'T':>7}{'pgd-1000':>14}{'gn':>14}{'gn<=pgd':>9}{'pgd cpu s':>11}{'gn cpu s':>10}{'ratio':>7}"
+    )
     ok = True
     for n in range(1, 10):
         imu = ece276a_imu(n)
-        pgd = solve(imu, "pgd", PGD_1000)
-        gn = solve(imu, "gn", SolverOptions(cost="original"))
+        pgd, pgd_cpu = timed(imu, "pgd", PGD_1000)
+        gn, gn_cpu = timed(imu, "gn", SolverOptions(cost="original"))
         better = gn.final_original_cost <= pgd.final_original_cost
         ok &= better
         print(
             f"  {n:>4}{imu.t_s.shape[0]:>7}{pgd.final_original_cost:>14.6f}{gn.final_original_cost:>14.6f}"
-            f"{'yes' if better else 'NO':>9}{pgd.seconds:>8.2f}{gn.seconds:>8.3f}{pgd.seconds / gn.seconds:>7.0f}"
+            f"{'yes' if better else 'NO':>9}{pgd_cpu:>11.2f}{gn_cpu:>10.3f}{pgd_cpu / gn_cpu:>7.0f}"
         )
     print(f"  GN <= PGD-1000 on every set: {ok}")
 
@@ -83,14 +106,17 @@ def synthetic(T: int, rate_hz: float = 100.0, seed: int = 0) -> ImuSamples:
 
 
 def scaling(max_t: int) -> None:
-    print("\nGN scaling, default cost='full' (bias state, Huber), synthetic 100 Hz")
-    print(f"  {'T':>9}{'iters':>6}{'seconds':>10}{'us/sample':>11}{'us/sample/iter':>16}")
+    print("\nGN scaling, default cost='full' (bias state, Cauchy gravity loss), synthetic 100 Hz")
+    print(f"  {'T':>9}{'iters':>6}{'wall s':>9}{'cpu s':>9}{'cpu us/sample':>15}{'per iter':>10}{'load':>6}")
     T = 1000
     while T <= max_t:
         imu = synthetic(T)
-        r = solve(imu, "gn")
-        per = r.seconds / T * 1e6
-        print(f"  {T:>9}{r.iterations:>6}{r.seconds:>10.3f}{per:>11.2f}{per / max(r.iterations, 1):>16.3f}")
+        r, cpu = timed(imu, "gn")
+        per = cpu / T * 1e6
+        print(
+            f"  {T:>9}{r.iterations:>6}{r.seconds:>9.3f}{cpu:>9.3f}{per:>15.2f}{per / max(r.iterations, 1):>10.3f}"
+            f"{os.getloadavg()[0]:>6.1f}"
+        )
         T *= 10
 
 
@@ -106,11 +132,14 @@ def main() -> None:
     if trials:
         imu, _ = broad_imu(trials[0])
         compare(imu, f"BROAD {trials[0].stem}", pgd_iterations=100 if args.quick else 1000)
-        t0 = time.perf_counter()
-        r = solve(imu, "gn")
-        print(
-            f"  BROAD gn full again: {r.seconds:.3f} s solve, {time.perf_counter() - t0:.3f} s incl. checks"
-        )
+        print("  other BROAD trials, gn full:")
+        for other in trials[1:]:
+            imu, _ = broad_imu(other)
+            r, cpu = timed(imu, "gn")
+            print(
+                f"  {other.stem:<45} T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, wall {r.seconds:.3f} s, "
+                f"cpu {cpu:.3f} s"
+            )
     if not args.skip_sets:
         all_sets()
     scaling(min(args.max_t, 100_000) if args.quick else args.max_t)
