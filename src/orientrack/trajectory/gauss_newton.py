@@ -60,6 +60,10 @@ class _Problem:
     omega_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of omega
     acc_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of acc
 
+    # Without a bias state φ_t, Exp(φ_t) and its matrix never change: computed once, on first use.
+    step_cache: Array | None = None
+    rot_cache: Array | None = None
+
     def __post_init__(self) -> None:
         self.omega_c = np.ascontiguousarray(self.omega.T)
         self.acc_c = np.ascontiguousarray(self.acc.T)
@@ -252,7 +256,12 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         b: bias (3,) constant, (3, T) random walk, or None.
     """
     phi = _phi(p, b)
-    step = _exp(phi)
+    if b is not None:
+        step = _exp(phi)
+    else:
+        if p.step_cache is None:
+            p.step_cache = _exp(phi)
+        step = p.step_cache
     e = _log(_qmul(_qconj(q[:, 1:]), _qmul(q[:, :-1], step)))
     cost = 0.5 * float(np.dot(p.w_gyro, np.einsum("in,in->n", e, e)))
     g_body = _gravity(q)
@@ -277,13 +286,22 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
 
 
+def _step_matrix(p: _Problem, ev: _Eval, b: Array | None) -> Array:
+    """Exp(φ_t) as (3, 3, T-1) matrices (cached when there is no bias state)."""
+    if b is not None:
+        return _rotmat(ev.step)
+    if p.rot_cache is None:
+        p.rot_cache = _rotmat(ev.step)
+    return p.rot_cache
+
+
 def _gradient_only(
     p: _Problem, ev: _Eval, b: Array | None
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
     """The gradient part of :func:`linearize` (same formulas, no normal-matrix blocks)."""
     T = ev.r.shape[1]
     e = ev.e
-    Re = np.einsum("ijn,jn->in", _rotmat(ev.step), e)
+    Re = np.einsum("ijn,jn->in", _step_matrix(p, ev, b), e)
     w = p.w_gyro
     grad = np.zeros((3, T))
     grad[:, :-1] += w * Re
@@ -345,7 +363,7 @@ def linearize(
     iso = 1.0 - kappa * theta2
     alpha = 1.0 - c * theta2
     beta = 2.0 * c + 0.25 - c * c * theta2
-    R = _rotmat(ev.step)
+    R = _step_matrix(p, ev, b)
     Re = np.einsum("ijn,jn->in", R, e)
     w = p.w_gyro
     wi, wk = w * iso, w * kappa
@@ -358,11 +376,12 @@ def linearize(
     bw = w * (1.0 - beta * theta2)
     aw = w * alpha
     betaw = w * beta
+    wkRe, wke, wag = wk * Re, wk * e, wa * g
     for i in range(3):
         for j in range(i, 3):
-            A[i, j, :-1] += wk * Re[i] * Re[j]
-            A[i, j, 1:] += wk * e[i] * e[j]
-            A[i, j] -= wa * g[i] * g[j]
+            A[i, j, :-1] += wkRe[i] * Re[j]
+            A[i, j, 1:] += wke[i] * e[j]
+            A[i, j] -= wag[i] * g[j]
             if i == j:
                 A[i, i, :-1] += wi
                 A[i, i, 1:] += wi

@@ -55,7 +55,7 @@ class SolverOptions:
     """
 
     max_iterations: int | None = None
-    tolerance: float = 1e-7
+    tolerance: float = 1e-6
     step_tolerance: float = 1e-10
     gradient_tolerance: float = 1e-10
     step_size: float = 1e-3
