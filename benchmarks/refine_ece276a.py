@@ -26,8 +26,9 @@ from orientrack.conventions import R_BODY_CAM
 from orientrack.dropouts import detect_gyro_dropouts
 from orientrack.evaluate import align_truth
 from orientrack.io import load_imu, load_vicon
+from orientrack.panorama import camera_from_fov, render_frames_from_equirect, stitch
+from orientrack.panorama import psnr as pano_psnr_db
 from orientrack.refine import RefineOptions, correct_trajectory, interpolate, refine_rotations
-from orientrack.refine._views import intrinsics, render_pinhole, stitch_equirect
 from orientrack.trajectory.integrate import integrate_gyro
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,11 +44,7 @@ def heading_error_rad(R_est: np.ndarray, R_true: np.ndarray) -> np.ndarray:
 
 
 def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
-    d = a.astype(float) - b.astype(float)
-    if mask is not None:
-        d = d[mask]
-    mse = float(np.mean(d**2))
-    return 10 * np.log10(255.0**2 / max(mse, 1e-12))
+    return pano_psnr_db(a, b, mask)
 
 
 def load_scene(width: int) -> np.ndarray:
@@ -74,11 +71,17 @@ def run_set(
     cam_t = np.arange(t_lo + 0.05, t_hi - 0.05, 1.0 / fps)
     R_true_body, ok = align_truth(cam_t, truth, interpolate=True)
     cam_t, R_true_body = cam_t[ok], R_true_body[ok]
-    R_true_cam = R_true_body @ R_BODY_CAM
-    q_true_cam = quat.from_matrix(R_true_cam)
-    K = intrinsics(W, H, np.deg2rad(HFOV_DEG))
-    frames = render_pinhole(scene, R_true_cam, K, W, H)
+    q_true_cam = quat.from_matrix(R_true_body @ R_BODY_CAM)
+    camera = camera_from_fov(
+        W, H, np.deg2rad(HFOV_DEG), 2 * np.arctan(np.tan(np.deg2rad(HFOV_DEG) / 2) * H / W)
+    )
+    K = camera.K
     q_bc = quat.from_matrix(R_BODY_CAM)
+
+    def body(q_world_cam: np.ndarray) -> np.ndarray:
+        return quat.multiply(q_world_cam, quat.conjugate(q_bc))
+
+    frames = render_frames_from_equirect(scene, quat.from_matrix(R_true_body), camera)
     q_init = quat.multiply(interpolate(t_imu, q_gyro, cam_t), q_bc)
 
     res = refine_rotations(frames, q_init, K, opt)
@@ -87,15 +90,18 @@ def run_set(
 
     def frame_psnr(q: np.ndarray) -> float:
         idx = np.arange(0, len(q), 5)
-        rr = render_pinhole(scene, quat.to_matrix(q[idx]), K, W, H)
+        rr = render_frames_from_equirect(scene, body(q[idx]), camera)
         return float(np.mean([psnr(rr[i], frames[j]) for i, j in enumerate(idx)]))
 
     mosaics = {}
     pano_psnr = {}
     for name, q in (("gyro", q_init), ("refined", res.q_world_cam), ("vicon", q_true_cam)):
-        mos, cover = stitch_equirect(frames, quat.to_matrix(q), K, PANO_W)
-        mosaics[name] = mos
-        pano_psnr[name] = psnr(mos, scene_pano, cover)
+        pano = stitch(
+            frames, body(q), camera, projection="equirect", method="warp", blend="feather", extent="full",
+            size=(PANO_W, PANO_W // 2),
+        )  # fmt: skip
+        mosaics[name] = pano.image
+        pano_psnr[name] = psnr(pano.image, scene_pano, pano.coverage)
     out.mkdir(parents=True, exist_ok=True)
     Image.fromarray(np.concatenate([mosaics["gyro"], mosaics["refined"], mosaics["vicon"]], axis=0)).save(
         out / f"refine_set{k}_gyro_refined_vicon.png"

@@ -12,6 +12,7 @@ import pytest
 from orientrack import quat, so3
 from orientrack.conventions import R_BODY_CAM
 from orientrack.errors import OrientrackError
+from orientrack.panorama import camera_from_focal, render_frames_from_equirect
 from orientrack.refine import (
     BundleProblem,
     RefineOptions,
@@ -24,7 +25,7 @@ from orientrack.refine import (
     refine_rotations,
     solve_bundle,
 )
-from orientrack.refine._views import intrinsics, render_pinhole
+from orientrack.refine._views import intrinsics
 from orientrack.refine.calib import estimate_focals
 from orientrack.refine.features import focals_from_homography
 
@@ -125,13 +126,13 @@ def rendered_sweep():
     Image.MAX_IMAGE_PIXELS = None
     path = _data_dir() / "images" / "equirect" / "huginsample_rhein3_rodenkirchen.jpg"
     eq = np.asarray(Image.open(path).convert("RGB").resize((1536, 768), Image.Resampling.LANCZOS))
-    K = intrinsics(240, 180, np.deg2rad(60.0))
+    camera = camera_from_focal(240, 180, float(intrinsics(240, 180, np.deg2rad(60.0))[0, 0]))
+    K = camera.K
     n = 24
     yaw = np.linspace(0.0, 2.1 * np.pi, n)  # a full turn and a bit: the last frames close the loop
     R_world_body = so3.from_rpy(np.stack([0.1 * np.sin(3 * yaw), 0.15 * np.cos(2 * yaw), yaw], -1))
-    R_world_cam = R_world_body @ R_BODY_CAM
-    frames = render_pinhole(eq, R_world_cam, K, 240, 180)
-    return frames, quat.from_matrix(R_world_cam), K
+    frames = render_frames_from_equirect(eq, quat.from_matrix(R_world_body), camera)
+    return frames, quat.from_matrix(R_world_body @ R_BODY_CAM), K
 
 
 def test_refine_recovers_rendered_frames_from_drifting_start(rendered_sweep) -> None:

@@ -1,6 +1,6 @@
-"""Private pinhole <-> equirectangular resampling used by the refine tests and benchmarks.
-
-A stop-gap until :mod:`orientrack.panorama` provides the shared camera model; it states its own convention:
+"""Private helpers for the refine benchmarks: pinhole intrinsics and an equirect mosaic with PER-FRAME intrinsics
+(photo sets whose frames differ in size or zoom, which :func:`orientrack.panorama.stitch` with its single camera
+does not cover). Same equirect convention as :mod:`orientrack.panorama.projection`:
 world direction d -> longitude atan2(d_y, d_x), latitude asin(d_z); equirect column
 (0.5 - lon / 2π) W - 0.5 (world +x at the centre, +y to the left), row (0.5 - lat / π) H - 0.5.
 """
@@ -33,35 +33,6 @@ def _bilinear(img: Array, x: Array, y: Array, wrap_x: bool) -> Array:
     top = img[ya, xa] * (1 - fx) + img[ya, xb] * fx
     bot = img[yb, xa] * (1 - fx) + img[yb, xb] * fx
     return top * (1 - fy) + bot * fy
-
-
-def render_pinhole(
-    equirect: NDArray[np.uint8], R_world_cam: ArrayLike, K_matrix: ArrayLike, width_px: int, height_px: int
-) -> NDArray[np.uint8]:
-    """Render pinhole frames of an equirectangular scene.
-
-    Args:
-        equirect: (He, We, 3) uint8 scene (already at a resolution close to the frames' angular resolution).
-        R_world_cam: (K, 3, 3) optical camera orientations.
-        K_matrix: (3, 3) intrinsics.
-        width_px, height_px: frame size.
-    Returns:
-        (K, H, W, 3) uint8 frames.
-    """
-    R = np.asarray(R_world_cam, dtype=float).reshape(-1, 3, 3)
-    He, We = equirect.shape[:2]
-    u, v = np.meshgrid(np.arange(width_px, dtype=float), np.arange(height_px, dtype=float))
-    hom = np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(np.asarray(K_matrix, float)).T
-    src = equirect.astype(np.float32)
-    out = np.empty((len(R), height_px, width_px, 3), dtype=np.uint8)
-    for k in range(len(R)):
-        d = hom @ R[k].T
-        lon = np.arctan2(d[..., 1], d[..., 0])
-        lat = np.arcsin(np.clip(d[..., 2] / np.linalg.norm(d, axis=-1), -1, 1))
-        x = (0.5 - lon / (2 * np.pi)) * We - 0.5
-        y = (0.5 - lat / np.pi) * He - 0.5
-        out[k] = np.clip(_bilinear(src, x, y, wrap_x=True) + 0.5, 0, 255).astype(np.uint8)
-    return out
 
 
 def equirect_directions(width_px: int, height_px: int) -> Array:

@@ -91,7 +91,8 @@ class RefineResult:
         pairs_used: (P, 2) int frame index pairs (i < j) whose matches entered the adjustment.
         inlier_counts: (P,) int RANSAC inliers of each used pair.
         rejected_frames: (R,) int frames with no verified link to the main group of frames.
-        cost_history: robust cost after each accepted Levenberg-Marquardt step (first entry: at the start).
+        cost_history: robust cost of the final adjustment (the one after the last loop-closure search) after
+            each accepted Levenberg-Marquardt step; the first entry is its starting cost.
         seconds: wall-clock time of the whole refinement.
         rms_px: (P,) RMS length of the image residual vectors of each used pair after refinement, pixels.
     """
@@ -498,7 +499,7 @@ def refine_rotations(
         if opt.prior_weight == 0.0:
             free &= in_pair
         R, hist = solve_bundle(R, problem, free, opt.huber_px, opt.prior_huber_px, opt.max_iterations)
-        history.extend(hist if not history else hist[1:])
+        history = hist
         report("adjust", (rnd + 1) / 2)
         if not opt.loop_closures or rnd == 1:
             break
