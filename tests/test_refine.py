@@ -23,6 +23,7 @@ from orientrack.refine import (
     prior_residuals,
     ransac_rotation,
     refine_rotations,
+    refine_trajectory,
     solve_bundle,
 )
 from orientrack.refine._views import intrinsics
@@ -232,6 +233,24 @@ def test_estimate_focals_on_rendered_frames(rendered_sweep) -> None:
     frames, _, K = rendered_sweep
     f = estimate_focals(frames[:6], max_pair_gap=1)
     assert np.all(np.abs(f / K[0, 0] - 1.0) < 0.03), (f, K[0, 0])
+
+
+def test_refine_trajectory_recovers_imu_heading_loss(rendered_sweep) -> None:
+    frames, q_true_cam, K = rendered_sweep
+    n = len(frames)
+    q_bc = quat.from_matrix(R_BODY_CAM)
+    cam_t = np.arange(n, dtype=float)
+    t = np.linspace(0.0, n - 1.0, 20 * (n - 1) + 1)
+    q_true = interpolate(cam_t, quat.multiply(q_true_cam, quat.conjugate(q_bc)), t)
+    # A gyro lock-up between frames 11 and 12 loses 25 deg of heading for the rest of the run.
+    lost = np.deg2rad(25.0) * np.clip(t - 11.0, 0.0, 1.0)
+    q_imu = quat.multiply(quat.from_rotvec(np.stack([0 * t, 0 * t, lost], -1)), q_true)
+    q_corr, res = refine_trajectory(t, q_imu, cam_t, frames, K)
+    before = np.rad2deg(quat.angle_between(q_imu, q_true))
+    after = np.rad2deg(quat.angle_between(q_corr, q_true))
+    assert before[t >= 12.0].min() > 24.0
+    assert after.max() < 0.5, after.max()
+    assert len(res.rejected_frames) == 0
 
 
 def test_bad_input_messages() -> None:

@@ -15,7 +15,7 @@ from orientrack.refine.bundle import (
     solve_bundle,
 )
 from orientrack.refine.calib import estimate_focals
-from orientrack.refine.correct import correct_trajectory, interpolate
+from orientrack.refine.correct import correct_trajectory, interpolate, refine_trajectory
 from orientrack.refine.features import (
     FrameFeatures,
     PairMatch,
@@ -45,6 +45,7 @@ __all__ = [
     "prior_residuals",
     "ransac_rotation",
     "refine_rotations",
+    "refine_trajectory",
     "robust_cost",
     "solve_bundle",
 ]

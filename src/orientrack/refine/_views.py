@@ -19,7 +19,7 @@ def intrinsics(width_px: int, height_px: int, hfov_rad: float) -> Array:
     return np.array([[f, 0.0, 0.5 * (width_px - 1)], [0.0, f, 0.5 * (height_px - 1)], [0.0, 0.0, 1.0]])
 
 
-def _bilinear(img: Array, x: Array, y: Array, wrap_x: bool) -> Array:
+def _bilinear(img: NDArray[np.floating], x: Array, y: Array, wrap_x: bool) -> Array:
     H, W = img.shape[:2]
     x0 = np.floor(x).astype(np.int64)
     y0 = np.floor(y).astype(np.int64)

@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from orientrack import quat
 from orientrack.conventions import R_BODY_CAM
 from orientrack.errors import OrientrackError
+from orientrack.refine.bundle import Progress, RefineOptions, RefineResult, refine_rotations
 
 Array = NDArray[np.float64]
 
@@ -91,3 +92,37 @@ def correct_trajectory(
         if np.dot(C[k], C[k - 1]) < 0:
             C[k] = -C[k]
     return quat.normalize(quat.multiply(interpolate(tc, C, t), q_imu))
+
+
+def refine_trajectory(
+    t_s: ArrayLike,
+    q_world_body: ArrayLike,
+    cam_t_s: ArrayLike,
+    images: NDArray[np.uint8] | list[NDArray[np.uint8]],
+    K_matrix: ArrayLike,
+    q_body_cam: ArrayLike | None = None,
+    options: RefineOptions | None = None,
+    progress: Progress | None = None,
+) -> tuple[Array, RefineResult]:
+    """``track --refine`` in one call: start the frames at the IMU orientation, refine, correct the trajectory.
+
+    Args:
+        t_s: (N,) IMU sample times, s.
+        q_world_body: (N, 4) wxyz IMU orientation estimate.
+        cam_t_s: (K,) frame times on the IMU clock, s.
+        images: (K, H, W, 3) uint8 RGB frames.
+        K_matrix: (3, 3) or (K, 3, 3) intrinsics, pixels.
+        q_body_cam: (4,) wxyz camera mounting; default :data:`orientrack.conventions.R_BODY_CAM`.
+        options: refinement options (the IMU prior is on by default).
+        progress: progress callback of :func:`refine_rotations`.
+    Returns:
+        ((N, 4) corrected q_world_body, the refinement result with the frames' q_world_cam).
+    """
+    q_bc = (
+        quat.from_matrix(R_BODY_CAM) if q_body_cam is None else quat.normalize(np.asarray(q_body_cam, float))
+    )
+    q_init = quat.multiply(interpolate(t_s, q_world_body, cam_t_s), q_bc)
+    res = refine_rotations(images, q_init, K_matrix, options, progress)
+    valid = np.ones(len(q_init), dtype=bool)
+    valid[res.rejected_frames] = False
+    return correct_trajectory(t_s, q_world_body, cam_t_s, res.q_world_cam, q_bc, valid), res
