@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,20 +14,7 @@ from orientrack import bench
 from orientrack.bench import COLUMNS, METHODS, BenchResult, run_bench
 from orientrack.errors import OrientrackError
 
-REPO = Path(__file__).resolve().parents[1]
-
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
-
-
-def _data_dir() -> Path:
-    """Same rule as the shared ``data_dir`` fixture: fail if ORIENTRACK_REQUIRE_DATA=1, else skip."""
-    path = Path(os.environ.get("ORIENTRACK_DATA", REPO / ".." / "shared" / "data"))
-    if not (path / "ece276a").is_dir() or not (path / "broad").is_dir():
-        message = f"real data not found at {path} (set ORIENTRACK_DATA)"
-        if os.environ.get("ORIENTRACK_REQUIRE_DATA") == "1":
-            pytest.fail(message)
-        pytest.skip(message)
-    return path
 
 
 def _row(dataset: str, recording: str, method: str, value: float) -> dict:
@@ -95,8 +81,11 @@ def test_bad_arguments_raise(tmp_path: Path) -> None:
         bench.run_method("kalman", None)  # type: ignore[arg-type]
 
 
-def test_quick_run_on_real_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    data_dir = _data_dir()
+def test_quick_run_on_real_data(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, data_dir: Path, require_data
+) -> None:
+    require_data("ece276a/trainset")  # skip, or fail with ORIENTRACK_REQUIRE_DATA=1, if missing
+    require_data("broad/data_mat")
     from orientrack import calibration_fit
 
     # Spy on the calibration fit: the evaluated sets' recordings must never be among its inputs.
