@@ -2,10 +2,10 @@
 
 durlach_saumarkt: 25 photos (1280x960, fx = 924.5 px from Hugin's HFOV), full sphere. Rotations start at the
 identity (or a rough guess: Hugin's angles plus 15 deg noise); after one global alignment the per-photo angle
-to Hugin's solved orientation is reported, and the mosaic (in Hugin's frame) is compared with Hugin's published
-equirectangular panorama. weir_1..3 + the unrelated weir_noise: the focal length is unknown, so the HFOV is
-picked by the largest inlier support; weir_noise must be rejected. Both sets are also given to
-cv2.Stitcher (PANORAMA mode) and the two results are saved side by side.
+to Hugin's solved orientation is reported, and the mosaic (in Hugin's frame) is compared with the same mosaic
+drawn with Hugin's angles (PSNR over the common coverage). weir_1..3 + the unrelated weir_noise: the focal
+lengths are unknown, so they are self-calibrated first (estimate_focals); weir_noise must be rejected. Both
+sets are also given to cv2.Stitcher (PANORAMA mode) and the two results are saved side by side (PNG).
 
     python benchmarks/refine_photos.py [--out benchmarks/refine_out] [--skip-opencv]
 """
@@ -29,6 +29,7 @@ from orientrack.refine.calib import estimate_focals
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("ORIENTRACK_DATA", REPO.parent / "shared" / "data"))
 DURLACH_FX_PX = 924.5
+PANO_W = 2048
 
 
 def hugin_table() -> dict[str, tuple[float, float, float]]:
@@ -63,21 +64,6 @@ def align_global(R_est: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
 def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     d = a.astype(float)[mask] - b.astype(float)[mask]
     return 10 * np.log10(255.0**2 / max(float(np.mean(d**2)), 1e-12))
-
-
-def shifted_psnr(mos: np.ndarray, cover: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
-    """PSNR after the best circular column shift (the published panorama's yaw origin is arbitrary)."""
-    f = 4
-    g = mos[::f, ::f].astype(float).mean(-1)
-    r = ref[::f, ::f].astype(float).mean(-1)
-    m = (cover & mask)[::f, ::f]
-    errs = [np.mean((np.roll(g, k, axis=1) - r)[np.roll(m, k, axis=1)] ** 2) for k in range(g.shape[1])]
-    k0 = int(np.argmin(errs)) * f
-    best = max(
-        (psnr(np.roll(mos, k, axis=1), ref, np.roll(cover & mask, k, axis=1)), k)
-        for k in range(k0 - f, k0 + f + 1)
-    )
-    return best
 
 
 def opencv_stitch(images: list[np.ndarray]) -> tuple[np.ndarray | None, str, float]:
@@ -131,55 +117,42 @@ def durlach(out: Path, run_opencv: bool) -> None:
         "\ndurlach_saumarkt: 25 photos 1280x960, fx 924.5 px, no prior; angle to Hugin after one global alignment"
     )
     print(
-        "| start | feature | pairs | rejected | mean deg | median | max | roll sign | refine s | mosaic PSNR vs Hugin |"
+        "| start | feature | pairs | rejected | mean deg | median | max | roll sign | refine s | PSNR vs Hugin mosaic |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
-    hugin_pano = np.asarray(
-        Image.open(DATA / "images" / "equirect" / "huginsample_durlach_saumarkt.jpg")
-        .convert("RGB")
-        .resize((2048, 1024), Image.Resampling.LANCZOS)
-    )
+    hugin_mosaics = {s: stitch_equirect(imgs, Rh, K, PANO_W) for s, Rh in R_hugin.items()}
     best_mosaic = None
-    for start_name, q0 in starts.items():
-        for feature in ("sift", "orb"):
-            opt = RefineOptions(prior_weight=0.0, feature=feature, n_features=2000, max_loops_per_frame=None)
-            res = refine_rotations(imgs, q0, K, opt)
-            R = quat.to_matrix(res.q_world_cam)
-            ok = np.setdiff1d(np.arange(len(names)), res.rejected_frames)
-            best = None
-            for s, Rh in R_hugin.items():
-                Ra = align_global(R[ok], Rh[ok])
-                err = np.rad2deg(so3.angle(np.swapaxes(Rh[ok], -1, -2) @ Ra))
-                if best is None or err.mean() < best[1].mean():
-                    best = (s, err, Ra)
-            s, err, Ra = best
-            R_al = R.copy()
-            R_al[ok] = Ra
-            mos, cover = stitch_equirect([imgs[i] for i in ok], R_al[ok], K, 2048)
-            # Hugin retouched the nadir: score only latitudes above -60 deg.
-            lat_ok = np.zeros_like(cover)
-            lat_ok[: int(1024 * (90 + 60) / 180)] = True
-            p, _ = shifted_psnr(mos, cover, hugin_pano, lat_ok)
-            print(
-                f"| {start_name} | {feature} | {len(res.pairs_used)} | {len(res.rejected_frames)} "
-                f"| {err.mean():.2f} | {np.median(err):.2f} | {err.max():.2f} | {s:+.0f} | {res.seconds:.0f} "
-                f"| {p:.1f} dB |"
-            )
-            if best_mosaic is None and feature == "sift":
-                best_mosaic = mos
-                mos_h, cov_h = stitch_equirect(imgs, R_hugin[s], K, 2048)
-                p_h, shift = shifted_psnr(mos_h, cov_h, hugin_pano, lat_ok)
-                deg = shift * 360 / 2048
-                print(
-                    f"  (reference: the same stitcher with Hugin's own angles: {p_h:.1f} dB, yaw origin {deg:.1f} deg)"
-                )
+    runs = [("identity", "sift"), ("rough (Hugin + 15 deg noise)", "sift"), ("identity", "orb")]
+    for start_name, feature in runs:
+        opt = RefineOptions(prior_weight=0.0, feature=feature, n_features=2000, max_loops_per_frame=None)
+        res = refine_rotations(imgs, starts[start_name], K, opt)
+        R = quat.to_matrix(res.q_world_cam)
+        ok = np.setdiff1d(np.arange(len(names)), res.rejected_frames)
+        best = None
+        for s, Rh in R_hugin.items():
+            Ra = align_global(R[ok], Rh[ok])
+            err = np.rad2deg(so3.angle(np.swapaxes(Rh[ok], -1, -2) @ Ra))
+            if best is None or err.mean() < best[1].mean():
+                best = (s, err, Ra)
+        s, err, Ra = best
+        mos, cover = stitch_equirect([imgs[i] for i in ok], Ra, K, PANO_W)
+        mos_h, cov_h = hugin_mosaics[s]
+        p = psnr(mos, mos_h, cover & cov_h)
+        print(
+            f"| {start_name} | {feature} | {len(res.pairs_used)} | {len(res.rejected_frames)} "
+            f"| {err.mean():.2f} | {np.median(err):.2f} | {err.max():.2f} | {s:+.0f} | {res.seconds:.0f} "
+            f"| {p:.1f} dB |",
+            flush=True,
+        )
+        if best_mosaic is None:
+            best_mosaic = mos
     out.mkdir(parents=True, exist_ok=True)
     cv_pano, status, dt = opencv_stitch(imgs) if run_opencv else (None, "skipped", 0.0)
     size = f", output {cv_pano.shape[1]}x{cv_pano.shape[0]}" if cv_pano is not None else ""
     print(f"cv2.Stitcher on durlach: {status} in {dt:.0f} s{size}")
     assert best_mosaic is not None
     Image.fromarray(side_by_side(best_mosaic, cv_pano, 600)).save(
-        out / "refine_durlach_orientrack_vs_opencv.jpg", quality=88
+        out / "refine_durlach_orientrack_vs_opencv.png"
     )
 
 
@@ -224,9 +197,7 @@ def weir(out: Path, run_opencv: bool) -> None:
     size = f", output {cv_pano.shape[1]}x{cv_pano.shape[0]}" if cv_pano is not None else ""
     print(f"cv2.Stitcher on weir (with weir_noise): {status} in {dt:.0f} s{size}")
     out.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(side_by_side(mos, cv_pano, 500)).save(
-        out / "refine_weir_orientrack_vs_opencv.jpg", quality=88
-    )
+    Image.fromarray(side_by_side(mos, cv_pano, 500)).save(out / "refine_weir_orientrack_vs_opencv.png")
 
 
 def main() -> None:

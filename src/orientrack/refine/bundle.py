@@ -53,6 +53,8 @@ class RefineOptions:
         ransac_threshold_px: rotation-model inlier threshold, pixels.
         min_inliers: a pair with fewer inliers is rejected.
         max_matches_per_pair: inliers kept per pair (strided), bounds the problem size.
+        max_pair_rms_px: after a solve, pairs whose RMS residual exceeds this (and 3x the median pair) are
+            dropped as false (consistently wrong) matches and the adjustment is redone.
         max_side_px: frames are downscaled to this longest side for detection only.
         init: "graph" re-initialises from a maximum spanning tree of the verified pairs (needed when the initial
             rotations are far off, e.g. identity or an IMU dropout); "given" starts from q_world_cam_init.
@@ -75,6 +77,7 @@ class RefineOptions:
     ransac_threshold_px: float = 3.0
     min_inliers: int = 15
     max_matches_per_pair: int = 200
+    max_pair_rms_px: float = 3.0
     max_side_px: int = 1000
     init: str = "graph"
     anchor: int = 0
@@ -467,11 +470,18 @@ def refine_rotations(
             _loop_candidates(R_init, tried, loop_angle, opt.max_pair_gap, opt.max_loops_per_frame), "loops"
         )
 
-    R = R_init.copy()
-    history: list[float] = []
-    placed = np.zeros(n, dtype=bool)
-    main = np.zeros(n, dtype=bool)
-    for rnd in range(2):
+    def pair_rms(R_now: Array, ps: list[PairMatch]) -> Array:
+        empty = (prior_edges[:0], Z_prior[:0], 0.0)
+        return np.array(
+            [
+                float(np.sqrt(3.0 * np.mean(image_residuals(R_now, _problem([p], Ks, *empty))[0] ** 2)))
+                for p in ps
+            ]
+        )
+
+    def solve_round(
+        R_start: Array, placed: NDArray[np.bool_]
+    ) -> tuple[Array, list[float], NDArray[np.bool_]]:
         link_edges = [(p.i, p.j) for p in pairs] + [tuple(e) for e in prior_edges.tolist()]
         labels = _components(n, link_edges)
         in_pair = np.zeros(n, dtype=bool)
@@ -480,28 +490,55 @@ def refine_rotations(
             in_pair[[p.i, p.j]] = True
             counts[[p.i, p.j]] += p.n_inliers
         if not in_pair.any():
-            break
+            return R_start, [], np.zeros(n, dtype=bool)
         sizes = np.bincount(labels[in_pair], minlength=labels.max() + 1)
         if in_pair[opt.anchor] and sizes[labels[opt.anchor]] == sizes.max():
             anchor = opt.anchor
         else:
-            best_label = int(np.argmax(sizes))
-            anchor = int(np.argmax(np.where(labels == best_label, counts, -1.0)))
+            anchor = int(np.argmax(np.where(labels == int(np.argmax(sizes)), counts, -1.0)))
         main = labels == labels[anchor]
+        R_now = R_start
         if opt.init == "graph":
             keep = placed & main
             keep[anchor] = True
-            R = _tree_init(R, keep, [p for p in pairs if main[p.i]], prior_edges, Z_prior, anchor)
-        placed |= main
+            R_base = R_init.copy()
+            R_base[keep] = R_start[keep]
+            R_now = _tree_init(R_base, keep, [p for p in pairs if main[p.i]], prior_edges, Z_prior, anchor)
         problem = _problem([p for p in pairs if main[p.i]], Ks, prior_edges, Z_prior, opt.prior_weight)
         free = main.copy()
         free[anchor] = False
         if opt.prior_weight == 0.0:
             free &= in_pair
-        R, hist = solve_bundle(R, problem, free, opt.huber_px, opt.prior_huber_px, opt.max_iterations)
-        history = hist
+        R_now, hist = solve_bundle(R_now, problem, free, opt.huber_px, opt.prior_huber_px, opt.max_iterations)
+        return R_now, hist, main
+
+    def solve_and_prune(
+        R_start: Array, placed: NDArray[np.bool_]
+    ) -> tuple[Array, list[float], NDArray[np.bool_]]:
+        # A pair whose matches agree on a wrong rotation (repetitive facades) survives RANSAC but not the loop
+        # consistency of the whole graph: drop pairs with a large residual after the solve and solve again.
+        for _ in range(3):
+            R_now, hist, main = solve_round(R_start, placed)
+            used_now = [p for p in pairs if main[p.i]]
+            if not used_now:
+                return R_now, hist, main
+            rms_now = pair_rms(R_now, used_now)
+            bad = rms_now > max(opt.max_pair_rms_px, 3.0 * float(np.median(rms_now)))
+            if not bad.any():
+                return R_now, hist, main
+            drop = {id(p) for p, b in zip(used_now, bad, strict=True) if b}
+            pairs[:] = [p for p in pairs if id(p) not in drop]
+            placed = np.zeros(n, dtype=bool)
+            R_start = R_init.copy()
+        return solve_round(R_start, placed)
+
+    R = R_init.copy()
+    history: list[float] = []
+    main = np.zeros(n, dtype=bool)
+    for rnd in range(2):
+        R, history, main = solve_and_prune(R, main if rnd else np.zeros(n, dtype=bool))
         report("adjust", (rnd + 1) / 2)
-        if not opt.loop_closures or rnd == 1:
+        if not opt.loop_closures or rnd == 1 or not main.any():
             break
         cands = _loop_candidates(R, tried, loop_angle, opt.max_pair_gap, opt.max_loops_per_frame)
         if try_pairs(cands, "loops") == 0:
@@ -512,19 +549,7 @@ def refine_rotations(
     for p in used:
         in_pair[[p.i, p.j]] = True
     rejected = np.flatnonzero(~(in_pair & main))
-    rms = np.array(
-        [
-            float(
-                np.sqrt(
-                    3.0
-                    * np.mean(
-                        image_residuals(R, _problem([p], Ks, prior_edges[:0], Z_prior[:0], 0.0))[0] ** 2
-                    )
-                )
-            )
-            for p in used
-        ]
-    )
+    rms = pair_rms(R, used)
     return RefineResult(
         q_world_cam=quat.canonical(quat.from_matrix(R)),
         pairs_used=np.array([(p.i, p.j) for p in used], dtype=np.int64).reshape(-1, 2),
