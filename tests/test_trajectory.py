@@ -9,7 +9,7 @@ import pytest
 from orientrack import quat
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.trajectory import SolverOptions, banded, integrate_gyro, original_cost, solve
+from orientrack.trajectory import SolverOptions, banded, detect_rest, integrate_gyro, original_cost, solve
 from orientrack.trajectory import gauss_newton as gn
 from orientrack.trajectory.cost import (
     gravity_jacobian,
@@ -301,6 +301,8 @@ def test_normal_equation_gradient_matches_central_differences(options: SolverOpt
     mask = np.zeros(7, bool)
     mask[3] = True  # one dropout step
     p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
+    if p.bias != "none":
+        p.w_rest = np.array([3.0, 0, 0, 1.0, 0, 0, 2.0])  # zero-rate pseudo-measurements on three samples
     rng = np.random.default_rng(9)
     q = _perturb(q, rng.normal(0, 0.05, (7, 3)))
     if p.bias == "constant":
@@ -575,3 +577,40 @@ def test_real_ece276a_set1_gn_beats_pgd_and_tracks_tilt(require_data) -> None:
     tilt_full = _tilt_rms_deg(full.q_world_body, R_true, ok)
     assert tilt_full < 5.0
     assert tilt_full < 0.5 * tilt_gyro
+
+
+def test_detect_rest_finds_standstill_and_ignores_locked_gyro() -> None:
+    rng = np.random.default_rng(20)
+    T = 1000
+    t = np.arange(T) / RATE_HZ
+    omega = rng.normal(0, 0.005, (T, 3))
+    acc = np.tile([0.0, 0.0, 1.0], (T, 1)) + rng.normal(0, 0.003, (T, 3))
+    omega[400:600, 2] = 1.0  # rotating
+    acc[700:900] += 0.2 * np.sin(np.arange(200) / 5.0)[:, None]  # moving with a locked (zero) gyro
+    rest = detect_rest(t, omega, acc)
+    assert rest[:400].all() and rest[600:700].all() and rest[900:].all()
+    assert not rest[400:600].any() and not rest[700:900].any()
+    assert not detect_rest(t, omega, acc, invalid=np.ones(T, bool)).any()
+
+
+def test_rest_pseudo_measurement_recovers_the_bias_along_gravity() -> None:
+    """A level body turning only about z: the z bias is invisible to the accelerometer, so only the
+    standstill at the start can reveal it (and with it the heading)."""
+    T = 3000
+    t = np.arange(T) / RATE_HZ
+    yaw = np.where(t < 3.0, 0.0, 0.8 * (1 - np.cos(2 * np.pi * 0.1 * (t - 3.0))))
+    q_true = quat.from_rotvec(np.stack([np.zeros(T), np.zeros(T), yaw], -1))
+    omega = np.zeros((T, 3))
+    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q_true[:-1]), q_true[1:])) * RATE_HZ
+    rng = np.random.default_rng(21)
+    bias = np.array([0.0, 0.0, 0.01])
+    imu = ImuSamples(
+        t,
+        omega + bias + rng.normal(0, 0.005, (T, 3)),
+        np.tile([0.0, 0.0, 1.0], (T, 1)) + rng.normal(0, 0.005, (T, 3)),
+    )
+    with_rest = solve(imu, "gn")
+    without = solve(imu, "gn", SolverOptions(rest_detection=False))
+    assert abs(with_rest.bias_rad_s[2] - bias[2]) < 1e-3
+    assert abs(without.bias_rad_s[2] - bias[2]) > 5e-3
+    assert _err_deg(with_rest.q_world_body, q_true).max() < 0.5 * _err_deg(without.q_world_body, q_true).max()

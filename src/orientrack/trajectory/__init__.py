@@ -24,10 +24,12 @@ from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquard
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import COSTS, ROBUST_LOSSES, SOLVERS, SolveResult, SolverOptions
 from orientrack.trajectory.pgd import projected_gradient_descent
+from orientrack.trajectory.rest import detect_rest
 
 __all__ = [
     "SolveResult",
     "SolverOptions",
+    "detect_rest",
     "integrate_gyro",
     "original_cost",
     "solve",
@@ -52,6 +54,7 @@ def _check_options(options: SolverOptions) -> None:
         "dropout_rate_sigma_rad_s": options.dropout_rate_sigma_rad_s,
         "heading_prior_rad": options.heading_prior_rad,
         "tilt_prior_rad": options.tilt_prior_rad,
+        "rest_window_s": options.rest_window_s,
     }
     if options.bias_random_walk_rad_s2 is not None:
         positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2

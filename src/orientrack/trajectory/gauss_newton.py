@@ -35,6 +35,7 @@ from orientrack.trajectory import banded
 from orientrack.trajectory.cost import gravity_direction_to_quat, robust_rho_weight
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import SolverOptions
+from orientrack.trajectory.rest import detect_rest
 
 Array = NDArray[np.float64]
 
@@ -60,6 +61,7 @@ class _Problem:
     omega_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of omega
     acc_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of acc
 
+    w_rest: Array | None = None  # (T,) 1/σ_ω² on rest samples (zero-rate pseudo-measurement ω_t - b = 0)
     # Without a bias state φ_t, Exp(φ_t) and its matrix never change: computed once, on first use.
     step_cache: Array | None = None
     rot_cache: Array | None = None
@@ -124,7 +126,13 @@ def build_problem(
     if bias == "random_walk":
         assert options.bias_random_walk_rad_s2 is not None
         w_rw = 1.0 / (options.bias_random_walk_rad_s2**2 * dt)
+    w_rest = None
+    if bias != "none" and options.rest_detection:
+        rest = detect_rest(t_s, omega, acc, window_s=options.rest_window_s, invalid=~np.append(gyro_ok, True))
+        if rest.any():
+            w_rest = rest / options.gyro_noise_rad_s**2
     problem = _Problem(
+        w_rest=w_rest,
         dt=dt, omega=omega_eff, gyro_valid=gyro_ok, w_gyro=w_gyro, acc=acc_unit, w_acc=w_acc,
         loss=options.robust_loss, loss_scale=options.robust_scale, fix_q0=False, q_ref=q_ref, prior_info=info,
         bias=bias, bias_info=1.0 / options.bias_prior_rad_s**2, w_rw=w_rw,
@@ -283,7 +291,22 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         if b.ndim == 2 and p.w_rw is not None:
             db = np.diff(b, axis=1)
             cost += 0.5 * float(np.dot(p.w_rw, np.einsum("in,in->n", db, db)))
+        if p.w_rest is not None:
+            res = p.omega_c - (b[:, None] if b.ndim == 1 else b)
+            cost += 0.5 * float(np.dot(p.w_rest, np.einsum("in,in->n", res, res)))
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
+
+
+def _rest_terms(p: _Problem, b: Array) -> tuple[Array, Any]:
+    """Gradient and (isotropic) Hessian of ½ Σ w_rest |ω_t - b|² with respect to the bias.
+
+    Returns (3,) and a float for a constant bias, (3, T) and (T,) for a random walk; zeros without rest.
+    """
+    if p.w_rest is None:
+        return (np.zeros(3), 0.0) if b.ndim == 1 else (np.zeros_like(b), np.zeros(b.shape[1]))
+    if b.ndim == 1:
+        return -(p.omega_c - b[:, None]) @ p.w_rest, float(np.sum(p.w_rest))
+    return -(p.omega_c - b) * p.w_rest, p.w_rest
 
 
 def _step_matrix(p: _Problem, ev: _Eval, b: Array | None) -> Array:
@@ -322,8 +345,10 @@ def _gradient_only(
     # J_rᵀ e = (1 - b|φ|²) e + a φ × e + b φ (φ·e)   (J_rᵀ = I + aΦ + bΦ²)
     Jte = (1.0 - b_c * p2) * e + a_c * _cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
     g_t = -wdt * Jte
+    g_rest, _ = _rest_terms(p, b)
     if b.ndim == 1:
-        return empty, empty, grad, empty, np.vstack([np.zeros((3, 3)), g_t.sum(axis=-1) + p.bias_info * b])
+        g_b = g_t.sum(axis=-1) + p.bias_info * b + g_rest
+        return empty, empty, grad, empty, np.vstack([np.zeros((3, 3)), g_b])
     g6 = np.zeros((6, T))
     g6[:3] = grad
     g6[3:, :-1] = g_t
@@ -332,6 +357,7 @@ def _gradient_only(
     g6[3:, :-1] -= db
     g6[3:, 1:] += db
     g6[3:, 0] += p.bias_info * b[:, 0]
+    g6[3:] += g_rest
     return empty, empty, g6, None, None
 
 
@@ -453,8 +479,9 @@ def linearize(
         C = np.zeros((3, 3, T))
         C[:, :, :-1] += C_a
         C[:, :, 1:] += C_b
-        D = (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T + (float(np.sum(d_ii)) + p.bias_info) * eye
-        g_b = g_t.sum(axis=-1) + p.bias_info * b
+        g_rest, h_rest = _rest_terms(p, b)
+        D = (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T + (float(np.sum(d_ii)) + p.bias_info + h_rest) * eye
+        g_b = g_t.sum(axis=-1) + p.bias_info * b + g_rest
         return A, B, grad, C, np.vstack([D, g_b])
     # Random walk: per-sample 6x6 blocks [δ_t, b_t].
     assert p.w_rw is not None
@@ -481,6 +508,10 @@ def linearize(
         U6[i, i] = -p.w_rw
         A6[i, i, 0] += p.bias_info
     g6[3:, 0] += p.bias_info * b[:, 0]
+    g_rest, h_rest = _rest_terms(p, b)
+    g6[3:] += g_rest
+    for i in range(3, 6):
+        A6[i, i] += h_rest
     return A6, U6, g6, None, None
 
 

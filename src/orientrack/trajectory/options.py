@@ -46,6 +46,11 @@ class SolverOptions:
             does not excite every axis).
         bias_random_walk_rad_s2: None for a constant bias; otherwise σ of a bias random walk (rad/s per √s),
             which makes the bias a per-sample state.
+        rest_detection: with a bias state, detect standstill windows (:func:`detect_rest`: |ω| < 0.04 rad/s
+            and accelerometer std < 0.02 g over ``rest_window_s``) and add the zero-rate pseudo-measurement
+            ω_t - b = 0 (σ = gyro_noise_rad_s) there: the only information on the bias component along
+            gravity when the body does not rotate.
+        rest_window_s: window of the rest detector, s.
         dropout_rate_sigma_rad_s: across gyro dropouts the gyro residual is replaced by a zero-rotation prior
             Log(q_{t+1}* q_t) with σ = this × Δt; weak, so the accelerometer carries the tilt through the gap
             while the heading is interpolated.
@@ -68,6 +73,8 @@ class SolverOptions:
     estimate_bias: bool = True
     bias_prior_rad_s: float = 0.005
     bias_random_walk_rad_s2: float | None = None
+    rest_detection: bool = True
+    rest_window_s: float = 0.5
     dropout_rate_sigma_rad_s: float = 1.0
     heading_prior_rad: float = 1e-3
     tilt_prior_rad: float = 1.0
