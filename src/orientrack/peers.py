@@ -19,8 +19,9 @@ ahrs' IMU update uses the reference gravity [0, 0, 1]; imufusion's NWU is z-up),
 change is needed beyond a sign canonicalisation.
 
 Initial orientation: our solvers start at q0 = identity on the first sample; the peers find their
-initial tilt from the accelerometer (ahrs from the first sample, VQF and imufusion by converging from
-identity within their first samples/seconds) and keep their own heading. Scores that remove a heading
+initial tilt from the accelerometer (ahrs and VQF from the first sample; imufusion converges from identity
+during its 3 s start-up ramp, e.g. 2.9° -> 20° -> 30° after 1, 11, 101 samples of a +30° roll, and holds its
+heading at zero meanwhile) and keep their own heading. Scores that remove a heading
 offset (``rms_heading_aligned_deg``) are unaffected; pass ``q0`` to rotate a peer's output about world z
 so that its first sample has q0's heading (the tilt always stays the peer's own).
 
@@ -116,7 +117,7 @@ def _timed_gyro(omega: Array, timing: str) -> Array:
     if timing == "native":
         return omega
     shifted = np.empty_like(omega)
-    shifted[0] = 0.0  # peers either skip sample 0 (ahrs) or start converging from it (VQF, Fusion)
+    shifted[0] = 0.0  # no rate is known before sample 0; ahrs skips it, VQF and Fusion start from it
     shifted[1:] = omega[:-1]
     return shifted
 
