@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run_bench(
         args.data, args.out, methods=args.methods.split(","), quick=args.quick, progress=progress
     )
+    print(result.summary_markdown())
     print(result.to_markdown())
     print("## Targets (issue 4)\n")
     print(format_targets(check_targets(result)))

@@ -58,6 +58,12 @@ def test_markdown_and_csv_hold_every_number() -> None:
     assert "| set1 | 1.23 |" in md and "| **median** | 2.50 |" in md
     assert "### broad: rms_segment_aligned_deg" not in md  # all NaN for BROAD: no table
     assert "- a note" in md
+    summary = res.summary_markdown()
+    assert "| method | ece276a rms | ece276a rms_heading_aligned |" in summary
+    assert "broad rms_segment_aligned" not in summary
+    assert "| gn | 1.23 | 0.62 | 0.41 | 0.31 | 2.50 | 1.25 | 0.62 |" in summary
+    with pytest.raises(OrientrackError, match="statistic"):
+        res.summary_markdown("max")
     parsed = list(csv.DictReader(io.StringIO(res.to_csv())))
     assert tuple(parsed[0].keys()) == COLUMNS
     assert len(parsed) == len(rows)

@@ -99,6 +99,38 @@ class BenchResult:
             writer.writerow([_csv_value(r[c]) for c in COLUMNS])
         return buf.getvalue()
 
+    def summary_markdown(self, statistic: str = "median") -> str:
+        """One compact table: a row per method, the ``statistic`` ("median" or "mean") of every score per dataset.
+
+        Args:
+            statistic: which summary row to show.
+        Returns:
+            Markdown text.
+        """
+        if statistic not in ("median", "mean"):
+            raise OrientrackError(f"expected statistic 'median' or 'mean', got {statistic!r}")
+        datasets = list(dict.fromkeys(r["dataset"] for r in self.rows))
+        cols: list[tuple[str, str]] = []
+        for d in datasets:
+            for key in SCORE_KEYS:
+                vals = [r[key] for r in self.rows if r["dataset"] == d and r["recording"] == statistic]
+                if any(math.isfinite(v) for v in vals):
+                    cols.append((d, key))
+        head = [f"{d} {k.removesuffix('_deg')}" for d, k in cols]
+        out = [f"{statistic} over recordings, degrees\n", "| method | " + " | ".join(head) + " |"]
+        out.append("|---|" + "---:|" * len(cols))
+        for m in self.methods:
+            cells = []
+            for d, k in cols:
+                hit = [
+                    r
+                    for r in self.rows
+                    if r["dataset"] == d and r["recording"] == statistic and r["method"] == m
+                ]
+                cells.append(_md_value(hit[0][k]) if hit else "")
+            out.append(f"| {m} | " + " | ".join(cells) + " |")
+        return "\n".join(out) + "\n"
+
     def to_markdown(self) -> str:
         """One table per dataset and score: recordings down, methods across, mean and median at the bottom."""
         out: list[str] = []
