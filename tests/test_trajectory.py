@@ -614,3 +614,16 @@ def test_rest_pseudo_measurement_recovers_the_bias_along_gravity() -> None:
     assert abs(with_rest.bias_rad_s[2] - bias[2]) < 1e-3
     assert abs(without.bias_rad_s[2] - bias[2]) > 5e-3
     assert _err_deg(with_rest.q_world_body, q_true).max() < 0.5 * _err_deg(without.q_world_body, q_true).max()
+
+
+def test_backward_gyro_timing_matches_sensors_that_report_the_past_interval() -> None:
+    imu, q_true = _imu(T=1500, gyro_noise=0.0, acc_noise=0.002, seed=22)
+    late = np.concatenate(
+        [imu.omega_body_rad_s[:1], imu.omega_body_rad_s[:-1]], axis=0
+    )  # ω_{t+1} spans [t, t+1]
+    shifted = ImuSamples(imu.t_s, late, imu.acc_body_g)
+    backward = solve(shifted, "gn", SolverOptions(gyro_timing="backward"))
+    forward = solve(shifted, "gn", SolverOptions(gyro_timing="forward"))
+    assert _err_deg(backward.q_world_body, q_true).max() < 0.5 * _err_deg(forward.q_world_body, q_true).max()
+    with pytest.raises(OrientrackError, match="expected gyro_timing"):
+        solve(shifted, "gn", SolverOptions(gyro_timing="centred"))

@@ -22,7 +22,14 @@ from orientrack.errors import OrientrackError
 from orientrack.trajectory.cost import original_cost, tangent_gradient
 from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
-from orientrack.trajectory.options import COSTS, ROBUST_LOSSES, SOLVERS, SolveResult, SolverOptions
+from orientrack.trajectory.options import (
+    COSTS,
+    GYRO_TIMINGS,
+    ROBUST_LOSSES,
+    SOLVERS,
+    SolveResult,
+    SolverOptions,
+)
 from orientrack.trajectory.pgd import projected_gradient_descent
 from orientrack.trajectory.rest import detect_rest
 
@@ -41,6 +48,8 @@ Array = NDArray[np.float64]
 def _check_options(options: SolverOptions) -> None:
     if options.cost not in COSTS:
         raise OrientrackError(f"expected cost in {COSTS}, got {options.cost!r}")
+    if options.gyro_timing not in GYRO_TIMINGS:
+        raise OrientrackError(f"expected gyro_timing in {GYRO_TIMINGS}, got {options.gyro_timing!r}")
     if options.robust_loss not in ROBUST_LOSSES:
         raise OrientrackError(f"expected robust_loss in {ROBUST_LOSSES}, got {options.robust_loss!r}")
     if options.max_iterations is not None and options.max_iterations < 0:
@@ -126,7 +135,10 @@ def solve(
     if solver == "pgd" and options.cost != "original":
         options = replace(options, cost="original")
     problem, q_init, n_gyro_skip, n_acc_skip = build_problem(t, w, a, options, mask)
-    omega_eff = problem.omega
+    # Rates as the original cost and integration see them: non-finite and dropout samples zeroed.
+    omega_eff = np.where(np.isfinite(w), w, 0.0)
+    if mask is not None:
+        omega_eff[mask] = 0.0
     notes = []
     if n_gyro_skip:
         notes.append(f"{n_gyro_skip} gyro samples skipped (dropout or non-finite)")

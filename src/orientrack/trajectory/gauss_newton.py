@@ -102,6 +102,13 @@ def build_problem(
         q_init = integrate_gyro(t_s, omega_eff)
         return problem, q_init, n_gyro_skip, n_acc_skip
 
+    if options.gyro_timing == "backward":
+        # The sample at t+1 describes the interval [t, t+1] (BROAD's gyro): shift rates and validity by one.
+        omega_eff = np.concatenate([omega_eff[1:], omega_eff[-1:]], axis=0)
+        shifted_ok = finite_w[1:].copy()
+        if dropout_mask is not None:
+            shifted_ok &= ~dropout_mask[1:]
+        gyro_ok = shifted_ok
     sigma_w = options.gyro_noise_rad_s * dt
     sigma_d = options.dropout_rate_sigma_rad_s * dt
     w_gyro = np.where(gyro_ok, 1.0 / sigma_w**2, 1.0 / sigma_d**2)

@@ -12,6 +12,7 @@ Array = NDArray[np.float64]
 COSTS = ("original", "full")
 SOLVERS = ("gyro", "pgd", "gn")
 ROBUST_LOSSES = ("huber", "cauchy", None)
+GYRO_TIMINGS = ("forward", "backward")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,9 @@ class SolverOptions:
             ω_t - b = 0 (σ = gyro_noise_rad_s) there: the only information on the bias component along
             gravity when the body does not rotate.
         rest_window_s: window of the rest detector, s.
+        gyro_timing: "full" cost only. "forward" integrates ω_t over [t, t+1] (the original project's
+            zero-order hold); "backward" uses ω_{t+1} there, for sensors whose sample describes the interval
+            ending at it (BROAD). The original cost and integrate_gyro always use "forward".
         dropout_rate_sigma_rad_s: across gyro dropouts the gyro residual is replaced by a zero-rotation prior
             Log(q_{t+1}* q_t) with σ = this × Δt; weak, so the accelerometer carries the tilt through the gap
             while the heading is interpolated.
@@ -74,6 +78,7 @@ class SolverOptions:
     bias_prior_rad_s: float = 0.005
     bias_random_walk_rad_s2: float | None = None
     rest_detection: bool = True
+    gyro_timing: str = "forward"
     rest_window_s: float = 0.5
     dropout_rate_sigma_rad_s: float = 1.0
     heading_prior_rad: float = 1e-3
