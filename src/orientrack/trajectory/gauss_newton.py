@@ -40,6 +40,8 @@ from orientrack.trajectory.rest import detect_rest
 Array = NDArray[np.float64]
 
 _MAX_DAMPING = 1e12
+_DAMPING_UP = 10.0  # after a rejected step
+_DAMPING_DOWN = 3.0  # after an accepted step (slower than up: fewer rejections on kinks)
 
 
 @dataclass
@@ -604,7 +606,7 @@ def levenberg_marquardt(
             if np.isfinite(ev_new.cost) and ev_new.cost <= ev.cost:
                 accepted = True
                 break
-            damping *= 10.0
+            damping *= _DAMPING_UP
         if not accepted:
             message = "no decrease even with the largest damping (at a minimum up to rounding)"
             converged = True
@@ -616,7 +618,7 @@ def levenberg_marquardt(
             step_max = max(step_max, float(np.max(np.abs(db))))
         old_cost = ev.cost
         q, b, ev = q_new, b_new, ev_new
-        damping = max(damping / 10.0, 1e-15)
+        damping = max(damping / _DAMPING_DOWN, 1e-15)
         history.append(ev.cost)
         if progress is not None:
             progress(it, max_it, ev.cost)
