@@ -56,7 +56,6 @@ def _check_options(options: SolverOptions) -> None:
         raise OrientrackError(f"expected max_iterations >= 0 or None, got {options.max_iterations}")
     positive = {
         "step_size": options.step_size,
-        "gyro_noise_rad_s": options.gyro_noise_rad_s,
         "acc_noise_g": options.acc_noise_g,
         "robust_scale": options.robust_scale,
         "bias_prior_rad_s": options.bias_prior_rad_s,
@@ -67,6 +66,8 @@ def _check_options(options: SolverOptions) -> None:
     }
     if options.bias_random_walk_rad_s2 is not None:
         positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2
+    if options.gyro_noise_rad_s is not None:
+        positive["gyro_noise_rad_s"] = options.gyro_noise_rad_s
     for name, value in positive.items():
         if not (np.isfinite(value) and value > 0):
             raise OrientrackError(f"expected SolverOptions.{name} > 0, got {value!r}")

@@ -73,6 +73,28 @@ class _Problem:
         self.acc_c = np.ascontiguousarray(self.acc.T)
 
 
+_NOISE_PER_REST_STD = 2.5
+_NOISE_FALLBACK_RAD_S = 0.02
+
+
+def gyro_noise_from_rest(omega: Array, rest: NDArray[np.bool_] | None) -> float:
+    """The gyro weight's σ_ω when not given: 2.5 × the gyro standard deviation on rest samples (median over
+    axes), clamped to [0.002, 0.05] rad/s; 0.02 rad/s without enough rest samples.
+
+    The factor 2.5 is what the real-data tuning found best on both ECE276A (rest std 0.010 rad/s, best σ_ω
+    0.02-0.025) and BROAD (rest std 0.002 rad/s, best σ_ω 0.005): the residual covers more than white noise
+    (quantisation, scale and timing errors), roughly in proportion to it.
+    """
+    if rest is None or rest.sum() < 20:
+        return _NOISE_FALLBACK_RAD_S
+    w = omega[rest]
+    w = w[np.all(np.isfinite(w), axis=-1)]
+    if w.shape[0] < 20:
+        return _NOISE_FALLBACK_RAD_S
+    std = float(np.median(np.std(w, axis=0)))
+    return float(np.clip(_NOISE_PER_REST_STD * std, 0.002, 0.05))
+
+
 def build_problem(
     t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: NDArray[np.bool_] | None
 ) -> tuple[_Problem, Array, int, int]:
@@ -111,7 +133,13 @@ def build_problem(
         if dropout_mask is not None:
             shifted_ok &= ~dropout_mask[1:]
         gyro_ok = shifted_ok
-    sigma_w = options.gyro_noise_rad_s * dt
+    rest = None
+    if options.rest_detection:
+        rest = detect_rest(t_s, omega, acc, window_s=options.rest_window_s, invalid=~np.append(gyro_ok, True))
+    sigma_rate = (
+        gyro_noise_from_rest(omega, rest) if options.gyro_noise_rad_s is None else options.gyro_noise_rad_s
+    )
+    sigma_w = sigma_rate * dt
     sigma_d = options.dropout_rate_sigma_rad_s * dt
     w_gyro = np.where(gyro_ok, 1.0 / sigma_w**2, 1.0 / sigma_d**2)
     acc_unit = np.where(acc_ok[:, None], acc_safe / np.where(acc_ok, acc_norm, 1.0)[:, None], 0.0)
@@ -136,10 +164,8 @@ def build_problem(
         assert options.bias_random_walk_rad_s2 is not None
         w_rw = 1.0 / (options.bias_random_walk_rad_s2**2 * dt)
     w_rest = None
-    if bias != "none" and options.rest_detection:
-        rest = detect_rest(t_s, omega, acc, window_s=options.rest_window_s, invalid=~np.append(gyro_ok, True))
-        if rest.any():
-            w_rest = rest / options.gyro_noise_rad_s**2
+    if bias != "none" and rest is not None and rest.any():
+        w_rest = rest / sigma_rate**2
     problem = _Problem(
         w_rest=w_rest,
         dt=dt, omega=omega_eff, gyro_valid=gyro_ok, w_gyro=w_gyro, acc=acc_unit, w_acc=w_acc,

@@ -35,8 +35,10 @@ class SolverOptions:
         cost: "original" (the ECE276A cost exactly: unit weights, no robust loss, no bias, q_0 = identity
             fixed) or "full" (weights, robust gravity loss, bias state, prior on q_0). "pgd" always minimises
             the original cost.
-        gyro_noise_rad_s: white gyro rate noise per sample (rad/s); the gyro residual over Δt is weighted by
-            1/(σ_ω Δt). Larger than the sensor noise on purpose, to cover scale and timing errors.
+        gyro_noise_rad_s: gyro rate noise per sample σ_ω (rad/s); the gyro residual over Δt is weighted by
+            1/(σ_ω Δt). None (default): 2.5 × the gyro std on detected rest samples, clamped to
+            [0.002, 0.05] (0.02 when no rest is found), see ``gauss_newton.gyro_noise_from_rest``; larger than
+            the sensor noise on purpose, to cover quantisation, scale and timing errors.
         acc_noise_g: accelerometer noise per sample (g), gravity residual weight 1/σ_a.
         robust_loss: "huber", "cauchy" or None, applied to the whitened gravity residual (IRLS).
         robust_scale: robust threshold in whitened units (multiples of the effective σ_a).
@@ -69,7 +71,7 @@ class SolverOptions:
     gradient_tolerance: float = 1e-10
     step_size: float = 1e-3
     cost: str = "full"
-    gyro_noise_rad_s: float = 0.02
+    gyro_noise_rad_s: float | None = None
     acc_noise_g: float = 0.03
     robust_loss: str | None = "cauchy"
     robust_scale: float = 2.0
