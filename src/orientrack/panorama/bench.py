@@ -4,9 +4,11 @@ A real 360° photo is the scene. Camera frames (320 x 240, 60° x 45°, 20 Hz) a
 real rotation trajectory (VICON of ECE276A train sets 1, 2, 8, 9), then stitched back with orientations from
 several pluggable *orientation sources* (VICON itself, gyro integration, PGD, GN, ...), each with the original
 splat and with warp + feather. The IMU-based orientations are aligned to VICON by the best constant yaw first
-(heading is unobservable). Each panorama is scored against the photo over its covered region: PSNR, SSIM,
-coverage, holes inside the covered region, and the seam error (grey-level disagreement of overlapping frames
-before blending).
+(heading is unobservable). Each panorama is scored against the photo over the region the frames cover (the
+union of their footprints, i.e. the warp's coverage, the same for both methods, so the splat's missed pixels
+count as errors; ``psnr_own_db`` scores each over its own coverage): PSNR, SSIM, coverage, holes inside the
+covered region (:func:`orientrack.panorama.quality.hole_mask`), and the seam error (grey-level disagreement
+of overlapping frames before blending).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ Progress = Callable[[str, int, int], None]
 DEFAULT_PHOTO = "huginsample_rhein3_rodenkirchen.jpg"
 DEFAULT_SETS = (1, 2, 8, 9)
 DEFAULT_SIZES = ((2048, 1024), (4096, 2048))
-METHODS = (("splat", "overwrite"), ("warp", "feather"))
+METHODS = (("warp", "feather"), ("splat", "overwrite"))  # warp first: its coverage is the scored region
 COLUMNS = (
     "set",
     "source",
@@ -44,6 +46,7 @@ COLUMNS = (
     "method",
     "psnr_db",
     "ssim",
+    "psnr_own_db",
     "coverage",
     "holes_px",
     "seam_error",
@@ -224,7 +227,7 @@ def run_pano_bench(
     photo: str = DEFAULT_PHOTO,
     rate_hz: float | None = None,
     max_frames: int | None = None,
-    scene_size: tuple[int, int] = (4096, 2048),
+    scene_size: tuple[int, int] = (2048, 1024),
     seam_max_width: int = 2048,
     progress: Progress | None = None,
 ) -> PanoBenchResult:
@@ -243,7 +246,9 @@ def run_pano_bench(
         photo: file name under ``images/equirect/``.
         rate_hz: frame rate (default 20 Hz; quick: 2 Hz).
         max_frames: cap on the number of frames per set.
-        scene_size: the photo is resized to this before rendering the frames.
+        scene_size: the photo is resized (Lanczos) to this before rendering the frames; 2048 x 1024 is
+            326 px/rad, just above the camera's 277 px/rad, so it acts as the camera's anti-aliasing
+            (pixels integrate light): frames point-sampled from a much finer scene would alias.
         seam_max_width: the seam error is measured on panoramas at most this wide (it is a property of the
             orientations and the method, nearly independent of the size); larger sizes reuse the value
             measured at the largest size below it, or measure it when there is none.
@@ -266,7 +271,8 @@ def run_pano_bench(
     result = PanoBenchResult()
     result.notes.append(
         f"scene: {photo} resized to {scene_size[0]}x{scene_size[1]}; frames 320x240, 60x45 deg, {rate_hz:g} Hz; "
-        "reference: the photo resized (Lanczos) to the panorama size; scores over each panorama's coverage"
+        "reference: the photo resized (Lanczos) to the panorama size; psnr_db and ssim over the union of the "
+        "frames' footprints (warp coverage; splat's missed pixels count), psnr_own_db over each one's coverage"
     )
     result.notes.append("IMU-based sources are aligned to VICON by the best constant yaw before stitching")
     total = len(sets) * len(sources)
@@ -297,6 +303,7 @@ def run_pano_bench(
             orient_rms = float(np.degrees(np.sqrt(np.mean(err**2))))
             seams: dict[str, float | None] = {}
             for size in sorted(sizes):
+                region = None
                 for method, blend in METHODS:
                     measure = size[0] <= seam_max_width or method not in seams
                     res = stitch(
@@ -312,7 +319,9 @@ def run_pano_bench(
                     )
                     if measure:
                         seams[method] = res.seam_error
-                    s = score_panorama(res.image, res.coverage, refs[size])
+                    if region is None:
+                        region = res.coverage  # the union of the frames' footprints (warp has no holes)
+                    s = score_panorama(res.image, res.coverage, refs[size], region=region)
                     result.rows.append(
                         {
                             "set": n,

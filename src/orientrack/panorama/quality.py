@@ -72,41 +72,61 @@ def coverage_fraction(coverage: NDArray[np.bool_]) -> float:
     return float(np.mean(np.asarray(coverage, bool)))
 
 
-def hole_mask(coverage: NDArray[np.bool_], wraps: bool = True) -> NDArray[np.bool_]:
-    """Uncovered pixels enclosed by covered ones (holes inside the covered region).
+def hole_mask(coverage: NDArray[np.bool_], wraps: bool = True, max_hole_px: int = 64) -> NDArray[np.bool_]:
+    """Holes inside the covered region: small uncovered islands enclosed by covered pixels.
 
-    Uncovered regions touching the top or bottom edge are outside, not holes; with ``wraps`` the left and
-    right edges join (a 360° panorama), otherwise they count as outside too.
+    A hole is a 4-connected component of uncovered pixels of at most ``max_hole_px`` pixels that touches
+    neither the top nor the bottom edge (nor the left/right edge unless the panorama wraps): the pinholes
+    and cracks a forward splat leaves between its samples. Large uncovered areas are a matter of coverage.
 
     Args:
         coverage: (H, W) bool.
-        wraps: whether columns wrap around.
+        wraps: whether columns wrap around (a 360° panorama).
+        max_hole_px: largest island counted as a hole.
     Returns:
         (H, W) bool holes.
     """
     from scipy import ndimage
 
     c = np.asarray(coverage, bool)
-    if wraps:
-        # Three copies side by side: a region is enclosed iff it is in the middle copy's fill.
-        tiled = np.concatenate([c, c, c], axis=1)
-        filled = ndimage.binary_fill_holes(tiled)[:, c.shape[1] : 2 * c.shape[1]]
-    else:
-        filled = ndimage.binary_fill_holes(c)
-    return filled & ~c
+    labels, n = ndimage.label(~c)
+    if n == 0:
+        return np.zeros_like(c)
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    outside = np.zeros(n + 1, bool)
+    outside[0] = True  # label 0 is the covered pixels
+    edges = [labels[0], labels[-1]] + ([] if wraps else [labels[:, 0], labels[:, -1]])
+    for e in edges:
+        outside[np.unique(e)] = True
+    is_hole = (sizes <= max_hole_px) & ~outside
+    return is_hole[labels]
 
 
 def score_panorama(
-    image: NDArray[np.uint8], coverage: NDArray[np.bool_], reference: NDArray[np.uint8], wraps: bool = True
+    image: NDArray[np.uint8],
+    coverage: NDArray[np.bool_],
+    reference: NDArray[np.uint8],
+    wraps: bool = True,
+    region: NDArray[np.bool_] | None = None,
 ) -> dict:
-    """PSNR, SSIM, coverage fraction and hole count of a panorama against its reference, over its coverage.
+    """PSNR, SSIM, coverage fraction and holes of a panorama against its reference.
 
+    Args:
+        image: (H, W, 3) uint8 panorama; coverage: its (H, W) bool coverage.
+        reference: (H, W, 3) uint8 known answer.
+        wraps: whether columns wrap around.
+        region: optional (H, W) bool region to score PSNR / SSIM on (e.g. the union of the frames'
+            footprints, the same for every method, so that uncovered pixels inside it count as errors);
+            default: the panorama's own coverage.
     Returns:
-        dict with psnr_db, ssim, coverage, holes_px (uncovered pixels enclosed by covered ones).
+        dict with psnr_db, ssim (over region), psnr_own_db (over the panorama's own coverage), coverage
+        (fraction of all pixels) and holes_px (:func:`hole_mask`).
     """
+    r = coverage if region is None else region
     return {
-        "psnr_db": psnr(image, reference, coverage),
-        "ssim": ssim(image, reference, coverage),
+        "psnr_db": psnr(image, reference, r),
+        "ssim": ssim(image, reference, r),
+        "psnr_own_db": psnr(image, reference, coverage),
         "coverage": coverage_fraction(coverage),
         "holes_px": int(np.sum(hole_mask(coverage, wraps))),
     }
