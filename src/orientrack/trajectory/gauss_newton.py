@@ -7,6 +7,7 @@ Residuals (see :mod:`orientrack.trajectory.cost`), all optional pieces used by t
     gravity   r_t = â_t - R_t^T e_z,  robust ρ(‖r_t‖/σ_t) via IRLS, σ_t² = σ_a² + (κ(‖a_t‖ - 1))²
     q_0 prior Λ^{1/2} Log(q_ref* q_0), Λ = n nᵀ/σ_h² + (I - n nᵀ)/σ_tilt², n = R_ref^T e_z (heading axis)
     bias      b/σ_b (constant), or b_0/σ_b and (b_{t+1} - b_t)/(σ_rw √Δt_t) (random walk)
+    rest      (ω_t - b_t)/σ_ω on detected standstill samples (zero-rate pseudo-measurement)
 
 With cost="original" every weight is 1, the accelerometer is used raw, q_0 = identity is held fixed and
 there is no bias: the objective is exactly :func:`orientrack.trajectory.cost.original_cost`.
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -63,6 +64,7 @@ class _Problem:
     omega_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of omega
     acc_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of acc
 
+    b_init: Array = field(default_factory=lambda: np.zeros(3))  # (3,) starting bias
     w_rest: Array | None = None  # (T,) 1/σ_ω² on rest samples (zero-rate pseudo-measurement ω_t - b = 0)
     # Without a bias state φ_t, Exp(φ_t) and its matrix never change: computed once, on first use.
     step_cache: Array | None = None
@@ -172,7 +174,14 @@ def build_problem(
         loss=options.robust_loss, loss_scale=options.robust_scale, fix_q0=False, q_ref=q_ref, prior_info=info,
         bias=bias, bias_info=1.0 / options.bias_prior_rad_s**2, w_rw=w_rw,
     )  # fmt: skip
-    q_init = integrate_gyro(t_s, omega_eff, q0=q_ref, dropout_mask=None)
+    # Start the bias at the mean rate over rest samples (when there are any): the initial trajectory is then
+    # integrated with corrected rates, far closer to the optimum than with b = 0 (fewer iterations).
+    if w_rest is not None:
+        rest_rates = omega[w_rest > 0]
+        problem.b_init = rest_rates[np.all(np.isfinite(rest_rates), axis=-1)].mean(axis=0)
+    start_rates = omega_eff - problem.b_init
+    start_rates[:-1][~gyro_ok] = 0.0
+    q_init = integrate_gyro(t_s, start_rates, q0=q_ref, dropout_mask=None)
     return problem, q_init, n_gyro_skip, n_acc_skip
 
 
@@ -598,9 +607,9 @@ def levenberg_marquardt(
     T = q_init.shape[0]
     q = np.ascontiguousarray(q_init.T)
     if p.bias == "constant":
-        b: Array | None = np.zeros(3)
+        b: Array | None = p.b_init.copy()
     elif p.bias == "random_walk":
-        b = np.zeros((3, T))
+        b = np.tile(p.b_init[:, None], (1, T))
     else:
         b = None
     ev = evaluate(p, q, b)
