@@ -450,7 +450,7 @@ def test_quality_metrics():
     assert 0.5 < s["ssim"] < 1.0
     assert s["holes_px"] == 1
     big = cov.copy()
-    big[20:40, 40:80] = False  # an 800-pixel uncovered island is missing coverage, not a hole
+    big[12:30, 25:55] = False  # a 540-pixel uncovered island is missing coverage, not a hole
     assert hole_mask(big).sum() == 1
     region = np.ones_like(cov)
     assert score_panorama(noisy, cov, scene, region=region)["psnr_db"] < s["psnr_db"] - 5  # black counts
