@@ -452,8 +452,10 @@ def test_quality_metrics():
     big = cov.copy()
     big[12:30, 25:55] = False  # a 540-pixel uncovered island is missing coverage, not a hole
     assert hole_mask(big).sum() == 1
+    holed = noisy.copy()
+    holed[~cov] = 0  # what a panorama shows where it has no data
     region = np.ones_like(cov)
-    assert score_panorama(noisy, cov, scene, region=region)["psnr_db"] < s["psnr_db"] - 5  # black counts
+    assert score_panorama(holed, cov, scene, region=region)["psnr_db"] < s["psnr_db"] - 5  # black counts
     assert s["coverage"] == pytest.approx(cov.mean())
     assert psnr(scene, scene) == float("inf")
     with pytest.raises(OrientrackError, match="expected image and reference"):
