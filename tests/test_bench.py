@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orientrack import bench
+from orientrack import bench, calibration_fit
 from orientrack.bench import COLUMNS, METHODS, BenchResult, run_bench
 from orientrack.errors import OrientrackError
 
@@ -160,7 +160,7 @@ def test_truth_for_scoring_is_levelled_and_on_regular_stamps() -> None:
 
     tilt = so3.exp(np.array([0.01, -0.004, 0.0]))  # the VICON world's up is tilt @ z
     learned = SimpleNamespace(up_vicon_world=tilt @ np.array([0.0, 0.0, 1.0]))
-    R_level = bench._up_alignment(learned.up_vicon_world)
+    R_level = calibration_fit.level_rotation(learned.up_vicon_world)
     np.testing.assert_allclose(R_level @ learned.up_vicon_world, [0.0, 0.0, 1.0], atol=1e-12)
     assert np.rad2deg(so3.angle(R_level)) == pytest.approx(
         np.rad2deg(np.linalg.norm([0.01, 0.004])), rel=1e-6
@@ -168,7 +168,7 @@ def test_truth_for_scoring_is_levelled_and_on_regular_stamps() -> None:
     rng = np.random.default_rng(1)
     t = 100.0 + np.arange(200) * 0.01 + rng.normal(0.0, 0.003, 200)
     R = np.repeat(tilt[None], 200, axis=0)
-    out = bench.ece_truth_for_scoring(GroundTruth(np.sort(t), R), learned)
+    out = calibration_fit.truth_for_scoring(GroundTruth(np.sort(t), R), learned)
     np.testing.assert_allclose(np.diff(out.t_s), np.diff(out.t_s)[0], atol=1e-9)  # regular grid
     assert abs(np.median(out.t_s - np.sort(t))) < 1e-3
     np.testing.assert_allclose(out.R_world_body[:, :, 2] @ [0, 0, 1.0], 1.0, atol=1e-12)  # body z is up again

@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import so3
 from orientrack.data import GroundTruth, ImuSamples, RawImu
 from orientrack.errors import OrientrackError
 from orientrack.peers import GYRO_TIMINGS, PEERS, run_peer
@@ -378,39 +377,6 @@ def _score_row(scores: Any, dataset: str) -> dict[str, float]:
     return row
 
 
-def _up_alignment(up_world: Array) -> Array:
-    """The smallest rotation taking the unit vector ``up_world`` to +z (turns a tilted truth world level)."""
-    u = np.asarray(up_world, dtype=float)
-    u = u / np.linalg.norm(u)
-    axis = np.cross(u, [0.0, 0.0, 1.0])
-    s, c = float(np.linalg.norm(axis)), float(u[2])
-    if s < 1e-12:
-        return np.eye(3)
-    return so3.exp(axis / s * np.arctan2(s, c))
-
-
-def ece_truth_for_scoring(truth: GroundTruth, learned: Any) -> GroundTruth:
-    """The VICON truth as the benchmark scores it: regular stamps and a level world.
-
-    The learned clock offsets refer to VICON stamps regularised by
-    :func:`orientrack.calibration_fit.regularize_times` (the raw stamps jitter by 3-5 ms), so the truth is put
-    on that grid; and the VICON world, whose up direction the fit finds slightly tilted
-    (``learned.up_vicon_world``, fitted on the training sets), is turned so that its z is up, as the scores
-    assume.
-
-    Args:
-        truth: the VICON ground truth.
-        learned: the learned calibration (fitted on other recordings).
-    Returns:
-        GroundTruth with (M,) regular t_s and (M, 3, 3) R_world_body in a z-up world.
-    """
-    from orientrack import calibration_fit
-
-    R_level = _up_alignment(getattr(learned, "up_vicon_world", np.array([0.0, 0.0, 1.0])))
-    R = np.einsum("ij,njk->nik", R_level, np.asarray(truth.R_world_body, dtype=float))
-    return GroundTruth(calibration_fit.regularize_times(truth.t_s), R, truth.source)
-
-
 # --------------------------------------------------------------------------------------------------- the run
 
 CLOCK_OFFSETS: tuple[str, ...] = ("learned", "per_recording")
@@ -614,7 +580,7 @@ def _bench_ece(
         learned = fitted[key]
         held = loaded[number]
         raw = _truncate_raw(held.raw, setup.ece_seconds)
-        truth = ece_truth_for_scoring(held.truth, learned)
+        truth = calibration_fit.truth_for_scoring(held.truth, learned)
         if setup.ece_seconds is not None:
             truth = _truncate_truth(truth, float(raw.t_s[-1]) + 1.0)
         intervals = [(a, min(b, len(raw.t_s))) for a, b in held.dropouts if a < len(raw.t_s)]

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -708,3 +709,40 @@ def gyro_rate_residual(
             out["rms_all_rad_s"] = float(np.sqrt(np.mean(r**2)))
             out["median_rad_s"] = float(np.median(r))
     return out
+
+
+def level_rotation(up_world: Array) -> Array:
+    """The smallest rotation taking the unit vector ``up_world`` to +z (turns a tilted truth world level).
+
+    Args:
+        up_world: (3,) up direction in the truth's world frame.
+    Returns:
+        (3, 3) R_level_world.
+    """
+    u = np.asarray(up_world, dtype=float)
+    u = u / np.linalg.norm(u)
+    axis = np.cross(u, [0.0, 0.0, 1.0])
+    s, c = float(np.linalg.norm(axis)), float(u[2])
+    if s < 1e-12:
+        return np.eye(3)
+    return so3.exp(axis / s * np.arctan2(s, c))
+
+
+def truth_for_scoring(truth: GroundTruth, learned: Any) -> GroundTruth:
+    """The VICON truth as the benchmark scores it: regular stamps and a level world.
+
+    The learned clock offsets refer to VICON stamps regularised by
+    :func:`orientrack.regularize_times` (the raw stamps jitter by 3-5 ms), so the truth is put
+    on that grid; and the VICON world, whose up direction the fit finds slightly tilted
+    (``learned.up_vicon_world``, fitted on the training sets), is turned so that its z is up, as the scores
+    assume.
+
+    Args:
+        truth: the VICON ground truth.
+        learned: the learned calibration (fitted on other recordings).
+    Returns:
+        GroundTruth with (M,) regular t_s and (M, 3, 3) R_world_body in a z-up world.
+    """
+    R_level = level_rotation(getattr(learned, "up_vicon_world", np.array([0.0, 0.0, 1.0])))
+    R = np.einsum("ij,njk->nik", R_level, np.asarray(truth.R_world_body, dtype=float))
+    return GroundTruth(regularize_times(truth.t_s), R, truth.source)

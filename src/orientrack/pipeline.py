@@ -217,8 +217,15 @@ def track(
         metrics[name] = _result_metrics(result)
 
     if truth is not None:
-        clock_offset = float(getattr(learned, "clock_offset_s", 0.0) or 0.0) if learned is not None else 0.0
-        R_body_truth = getattr(learned, "R_body_truth", None) if learned is not None else None
+        clock_offset, R_body_truth = 0.0, None
+        if learned is not None:
+            from orientrack import calibration_fit
+
+            # The learned clock offset refers to regularised VICON stamps, in a levelled VICON world.
+            truth = calibration_fit.truth_for_scoring(truth, learned)
+            outputs.truth = truth
+            clock_offset = float(learned.clock_offset_s)
+            R_body_truth = learned.R_body_vicon
         for name, result in results.items():
             scores = evaluate.score_trajectory(
                 imu.t_s,
