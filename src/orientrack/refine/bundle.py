@@ -52,6 +52,8 @@ class RefineOptions:
         ratio: Lowe ratio test threshold.
         ransac_threshold_px: rotation-model inlier threshold, pixels.
         min_inliers: a pair with fewer inliers is rejected.
+        verify_beta: a pair also needs more than 8 + verify_beta × (ratio-test matches) inliers (Brown & Lowe's
+            0.3; lower it for wide-baseline photo sets where most matches fall outside the overlap).
         max_matches_per_pair: inliers kept per pair (strided), bounds the problem size.
         max_pair_rms_px: after a solve, pairs whose RMS residual exceeds this (and 3x the median pair) are
             dropped as false (consistently wrong) matches and the adjustment is redone.
@@ -76,6 +78,7 @@ class RefineOptions:
     ratio: float = 0.8
     ransac_threshold_px: float = 3.0
     min_inliers: int = 15
+    verify_beta: float = 0.3
     max_matches_per_pair: int = 200
     max_pair_rms_px: float = 3.0
     max_side_px: int = 1000
@@ -455,7 +458,7 @@ def refine_rotations(
             tried.add((i, j))
             m = match_pair(
                 feats[i], feats[j], Ks[i], Ks[j], i, j, opt.ransac_threshold_px, opt.min_inliers, opt.ratio,
-                opt.max_matches_per_pair, rng,
+                opt.max_matches_per_pair, rng, opt.verify_beta,
             )  # fmt: skip
             if m is not None:
                 pairs.append(m)
@@ -526,7 +529,18 @@ def refine_rotations(
             bad = rms_now > max(opt.max_pair_rms_px, 3.0 * float(np.median(rms_now)))
             if not bad.any():
                 return R_now, hist, main
-            drop = {id(p) for p, b in zip(used_now, bad, strict=True) if b}
+            # Worst first, and never the last pair of a frame (that would only turn it into a rejected frame).
+            degree = np.zeros(n, dtype=int)
+            for p in used_now:
+                degree[[p.i, p.j]] += 1
+            drop = set()
+            for t in np.argsort(-rms_now):
+                p = used_now[int(t)]
+                if bad[t] and degree[p.i] > 1 and degree[p.j] > 1:
+                    drop.add(id(p))
+                    degree[[p.i, p.j]] -= 1
+            if not drop:
+                return R_now, hist, main
             pairs[:] = [p for p in pairs if id(p) not in drop]
             placed = np.zeros(n, dtype=bool)
             R_start = R_init.copy()

@@ -245,10 +245,11 @@ def match_pair(
     ratio: float = 0.8,
     max_matches: int = 300,
     rng: np.random.Generator | None = None,
+    verify_beta: float = 0.3,
 ) -> PairMatch | None:
     """Match two frames and verify them with the rotation-only model.
 
-    A pair is accepted when it has at least ``min_inliers`` inliers and more than 8 + 0.3 × matches
+    A pair is accepted when it has at least ``min_inliers`` inliers and more than 8 + verify_beta × matches
     (the probabilistic verification of Brown & Lowe, IJCV 2007, sec. 3.2), so an unrelated frame is rejected.
 
     Args:
@@ -260,6 +261,7 @@ def match_pair(
         ratio: Lowe ratio.
         max_matches: at most this many inliers are kept (evenly strided), to bound the adjustment size.
         rng: random generator for RANSAC.
+        verify_beta: inlier fraction of the verification test (0.3 in Brown & Lowe).
     Returns:
         The verified match, or None.
     """
@@ -271,7 +273,7 @@ def match_pair(
     f_px = float(np.asarray(K_i, dtype=float)[0, 0])
     R, inl = ransac_rotation(bi, bj, threshold_px / f_px, rng=rng)
     n_inl = int(inl.sum())
-    if n_inl < min_inliers or n_inl <= 8 + 0.3 * len(idx):
+    if n_inl < min_inliers or n_inl <= 8 + verify_beta * len(idx):
         return None
     bi, bj = bi[inl], bj[inl]
     if n_inl > max_matches:
