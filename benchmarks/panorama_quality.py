@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from orientrack.panorama.bench import DEFAULT_SETS, default_sources, run_pano_bench
+from orientrack.panorama.bench import ALL_SETS, default_sources, run_pano_bench
 
 
 def check_targets(rows: list[dict]) -> list[str]:
@@ -40,7 +40,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
     ap.add_argument("--out", type=Path, default=Path("pano_bench_out"))
-    ap.add_argument("--sets", type=int, nargs="+", default=list(DEFAULT_SETS))
+    ap.add_argument("--sets", type=int, nargs="+", default=list(ALL_SETS))
     ap.add_argument("--sizes", nargs="+", default=["2048x1024", "4096x2048"])
     ap.add_argument("--sources", nargs="+", default=None, help=f"subset of {list(default_sources())}")
     ap.add_argument("--max-frames", type=int, default=None)

@@ -36,7 +36,10 @@ Array = NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
 
 DEFAULT_PHOTO = "huginsample_rhein3_rodenkirchen.jpg"
-DEFAULT_SETS = (1, 2, 8, 9)
+DEFAULT_SETS = (1,)
+"""Set 1 (the longest, with views of both poles) keeps the default run to a few minutes; the script
+``benchmarks/panorama_quality.py`` runs sets 1, 2, 8 and 9."""
+ALL_SETS = (1, 2, 8, 9)
 DEFAULT_SIZES = ((2048, 1024), (4096, 2048))
 METHODS = (("warp", "feather"), ("splat", "overwrite"))  # warp first: its coverage is the scored region
 COLUMNS = (
@@ -239,10 +242,12 @@ def run_pano_bench(
             (None: write nothing).
         quick: a smoke-test configuration: set 1, a 512 x 256 panorama, 2 Hz frames (at most 60), sources
             vicon and gyro.
-        sets: ECE276A train sets whose VICON trajectory drives the camera (default 1, 2, 8, 9).
+        sets: ECE276A train sets whose VICON trajectory drives the camera (default set 1; the camera sets
+            are 1, 2, 8, 9).
         sizes: panorama sizes (default 2048 x 1024 and 4096 x 2048).
-        sources: orientation sources by name (default :func:`default_sources`); a source that fails (e.g. a
-            module not installed) is reported in the notes and skipped.
+        sources: orientation sources by name (default: vicon, gyro, pgd, gn_learned of
+            :func:`default_sources`); a source that fails (e.g. a module not installed) is reported in the notes
+            and skipped.
         photo: file name under ``images/equirect/``.
         rate_hz: frame rate (default 20 Hz; quick: 2 Hz).
         max_frames: cap on the number of frames per set.
@@ -263,7 +268,8 @@ def run_pano_bench(
     max_frames = max_frames if max_frames is not None else (60 if quick else None)
     if sources is None:
         all_sources = default_sources()
-        sources = {k: all_sources[k] for k in (("vicon", "gyro") if quick else all_sources)}
+        names = ("vicon", "gyro") if quick else ("vicon", "gyro", "pgd", "gn_learned")
+        sources = {k: all_sources[k] for k in names}
     cam = camera_from_fov(320, 240, math.radians(60.0), math.radians(45.0))
     src_photo = _load_photo(data_dir / "images" / "equirect" / photo)
     scene = _resize(src_photo, scene_size)
