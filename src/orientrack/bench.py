@@ -26,7 +26,7 @@ import math
 import re
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -608,10 +608,14 @@ def _bench_ece(
 
 def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[str, Any]]:
     from orientrack import io
+    from orientrack.trajectory import SolverOptions
 
     trial = _truncate_broad(io.load_broad(path), setup.broad_seconds)
     movement = np.asarray(trial.movement, dtype=bool)
     extra["broad"][path.stem] = {"samples": len(trial.imu.t_s), "movement_samples": int(movement.sum())}
+    # Our solvers integrate BROAD's gyro the way its sensor reports it, as the peers' native timing does.
+    options = replace(setup.options or SolverOptions(), gyro_timing=io.BROAD_GYRO_TIMING)
+    setup = replace(setup, options=options)
     return _score_methods(
         path.stem, "broad", trial.imu, trial.truth, setup, setup.broad_peer_timing, None, dict(mask=movement)
     )

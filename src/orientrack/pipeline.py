@@ -82,10 +82,12 @@ class TrackOutputs:
     notes: list[str] = field(default_factory=list)
 
 
-def _solver_options(config: TrackConfig) -> trajectory.SolverOptions:
+def _solver_options(config: TrackConfig, broad: bool = False) -> trajectory.SolverOptions:
     options = config.options or trajectory.SolverOptions()
     if config.cost != options.cost:
         options = replace(options, cost=config.cost)
+    if broad:
+        options = replace(options, gyro_timing=io.BROAD_GYRO_TIMING)
     return options
 
 
@@ -94,12 +96,13 @@ def _solve_all(
     config: TrackConfig,
     dropout_mask: NDArray[np.bool_] | None,
     progress: Progress | None,
+    broad: bool = False,
 ) -> dict[str, trajectory.SolveResult]:
     if config.solver not in SOLVERS:
         raise OrientrackError(f"expected solver in {SOLVERS}, got {config.solver!r}")
     names = list(SOLVERS) if config.compare else ["gyro", config.solver]
     names = list(dict.fromkeys(names))
-    options = _solver_options(config)
+    options = _solver_options(config, broad)
     results = {}
     for name in names:
         cb = None
@@ -187,7 +190,7 @@ def track(
         truth = io.load_vicon(Path(vicon_path)) if vicon_path is not None else None
 
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
-    results = _solve_all(imu, config, mask, progress)
+    results = _solve_all(imu, config, mask, progress, broad=movement is not None)
     t_rel = imu.t_s - imu.t_s[0]
     metrics: dict[str, Any] = {
         "source": str(imu_path),

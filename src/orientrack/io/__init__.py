@@ -7,7 +7,7 @@ what came; data that load but deserve attention (repaired timestamps, ADC satura
 
 from orientrack.io._files import DataWarning, load_container
 from orientrack.io.atomic import atomic_save_png, atomic_write_bytes, atomic_write_text, atomic_write_with
-from orientrack.io.broad import is_broad_file, load_broad
+from orientrack.io.broad import BROAD_GYRO_TIMING, is_broad_file, load_broad
 from orientrack.io.camera import load_camera, load_image
 from orientrack.io.ece276a import ADC_MAX_COUNTS, load_imu, load_vicon
 from orientrack.io.safe_pickle import (
@@ -28,6 +28,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_with",
+    "BROAD_GYRO_TIMING",
     "is_broad_file",
     "load_broad",
     "load_camera",
