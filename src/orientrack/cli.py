@@ -216,6 +216,13 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
             v = m[name].get(c)
             vals.append(f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}")
         print(f"{name:<6} " + " ".join(vals) + f" {r.iterations:>10d} {r.seconds:8.3f}")
+    refined = m.get("refined")
+    if refined:
+        vals = []
+        for c in cols:
+            v = refined.get(c)
+            vals.append(f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}")
+        print(f"{'refine':<6} " + " ".join(vals) + f" {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
     for note in outputs.notes:
         print(f"note: {note}")
     print("wrote:")

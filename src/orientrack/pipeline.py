@@ -79,6 +79,8 @@ class TrackOutputs:
     truth_R_at_imu: Array | None = None
     truth_valid: NDArray[np.bool_] | None = None
     panorama: Any = None
+    refined: Array | None = None
+    R_body_truth: Array | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -229,6 +231,8 @@ def track(
             outputs.truth = truth
             clock_offset = float(learned.clock_offset_s)
             R_body_truth = learned.R_body_vicon
+        outputs.R_body_truth = R_body_truth
+        metrics["clock_offset_s"] = clock_offset
         for name, result in results.items():
             scores = evaluate.score_trajectory(
                 imu.t_s,
@@ -248,10 +252,11 @@ def track(
 
     if cam_path is not None:
         frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
-        best = results[config.solver]
-        outputs.panorama = build_panorama(
-            frames, Trajectory(imu.t_s, best.q_world_body, config.solver), config, progress
-        )
+        q_traj = results[config.solver].q_world_body
+        if config.refine:
+            q_traj = _refine(outputs, frames, q_traj, config, progress, movement, intervals)
+        traj = Trajectory(imu.t_s, q_traj, config.solver)
+        outputs.panorama = build_panorama(frames, traj, config, progress)
         metrics["panorama"] = {
             "frames": int(len(frames.t_s)),
             "size": list(outputs.panorama.image.shape[1::-1]),
@@ -263,6 +268,55 @@ def track(
         }
     metrics["notes"] = notes
     return outputs
+
+
+def _camera(frames: Any, config: TrackConfig) -> Any:
+    from orientrack import panorama
+
+    h, w = frames.images.shape[1:3]
+    return panorama.camera_from_fov(w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1]))
+
+
+def _refine(
+    outputs: TrackOutputs,
+    frames: Any,
+    q_world_body: Array,
+    config: TrackConfig,
+    progress: Progress | None,
+    movement: NDArray[np.bool_] | None,
+    intervals: list[tuple[int, int]],
+) -> Array:
+    """Correct the IMU trajectory by the camera frames (rotation-only bundle adjustment with an IMU prior)."""
+    from orientrack import refine
+
+    def cb(done: int, total: int) -> None:
+        if progress is not None:
+            progress("refine", done, total)
+
+    imu = outputs.imu
+    q_refined, res = refine.refine_trajectory(
+        imu.t_s, q_world_body, frames.t_s, frames.images, _camera(frames, config).K, progress=cb
+    )
+    outputs.refined = q_refined
+    info: dict[str, Any] = {
+        "pairs_used": int(len(res.pairs_used)),
+        "rejected_frames": [int(k) for k in res.rejected_frames],
+        "median_pair_rms_px": float(np.median(res.rms_px)) if len(res.rms_px) else math.nan,
+        "seconds": float(res.seconds),
+    }
+    if outputs.truth is not None:
+        scores = evaluate.score_trajectory(
+            imu.t_s,
+            q_refined,
+            outputs.truth,
+            clock_offset_s=outputs.metrics.get("clock_offset_s", 0.0),
+            R_body_truth=outputs.R_body_truth,
+            mask=movement,
+            dropouts=intervals or None,
+        )
+        info.update(scores.to_dict())
+    outputs.metrics["refined"] = info
+    return q_refined
 
 
 def build_panorama(
@@ -280,17 +334,8 @@ def build_panorama(
     """
     from orientrack import panorama
 
-    k, h, w = frames.images.shape[:3]
-    cam = panorama.camera_from_fov(w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1]))
+    cam = _camera(frames, config)
     q_frames = panorama.frame_orientations(frames.t_s, traj.t_s, traj.q_world_body, rule="past")
-    if config.refine:
-        from orientrack import refine
-        from orientrack.conventions import R_BODY_CAM
-
-        q_body_cam = quat.from_matrix(R_BODY_CAM)
-        q_world_cam = quat.multiply(q_frames, q_body_cam)
-        res = refine.refine_rotations(frames.images, q_world_cam, cam.K if hasattr(cam, "K") else None)
-        q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
 
     def cb(done: int, total: int) -> None:
         if progress is not None:
@@ -404,6 +449,7 @@ TRACK_FILES = (
     "error.png",
     "cost.png",
     "panorama.png",
+    "trajectory_refined.csv",
 )
 
 
@@ -431,11 +477,15 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
     put_text("calibration.json", _json(outputs.calibration_summary))
     put_text("trajectory.csv", trajectory_csv(t, outputs.results[main].q_world_body))
     put_text("trajectory_gyro.csv", trajectory_csv(t, outputs.results["gyro"].q_world_body))
+    if outputs.refined is not None:
+        put_text("trajectory_refined.csv", trajectory_csv(t, outputs.refined))
     put_text("metrics.json", _json(outputs.metrics))
 
     t_rel = t - t[0]
     drop_s = [tuple(x) for x in outputs.metrics["gyro_dropouts"]]
     estimates = {name: r.q_world_body for name, r in outputs.results.items()}
+    if outputs.refined is not None:
+        estimates["refined"] = outputs.refined
     truth_curve = None
     if outputs.truth_R_at_imu is not None:
         q_truth = np.full((len(t), 4), np.nan)

@@ -1,0 +1,143 @@
+"""The command line end to end: main([...]) on synthetic and real files, checking what it writes."""
+
+import json
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from orientrack import pipeline, quat, synth
+from orientrack.cli import main
+
+TRACK_OUTPUTS = ["calibration.json", "trajectory.csv", "trajectory_gyro.csv", "metrics.json", "rpy.png", "error.png",
+                 "cost.png"]
+
+
+@pytest.fixture(scope="module")
+def synthetic_files(tmp_path_factory):
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=16.0, cam_rate_hz=5.0, dropouts=((9.0, 1.2),), cam_size=(96, 72), seed=5)
+    )
+    return rec, pipeline.write_synthetic_files(rec, tmp_path_factory.mktemp("synth"))
+
+
+def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
+    rec, files = synthetic_files
+    out = tmp_path / "out"
+    status = main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--cam", str(files["cam"]),
+                   "--out", str(out), "--pixels-per-rad", "80", "--compare"])
+    assert status == 0, capsys.readouterr().err
+    for name in [*TRACK_OUTPUTS, "panorama.png"]:
+        assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    for solver in ("gyro", "pgd", "gn"):
+        m = metrics[solver]
+        for key in ("rms_deg", "tilt_rms_deg", "rms_heading_aligned_deg", "valid_samples", "skipped_samples",
+                    "final_cost", "iterations", "seconds"):
+            assert key in m and m[key] is not None and math.isfinite(m[key]), (solver, key)
+    assert len(metrics["gyro_dropouts"]) == 1
+    a, b = metrics["gyro_dropouts"][0]
+    assert abs(a - 9.0) < 0.3 and abs(b - 10.2) < 0.3
+    # The known answer: tilt is recovered through the dropout, heading up to one offset per stretch between
+    # dropouts (the heading change inside a dropout is unobservable).
+    assert metrics["gn"]["tilt_rms_deg"] < 1.0
+    assert metrics["gn"]["rms_segment_aligned_deg"] < 2.0
+    assert metrics["gyro"]["tilt_rms_deg"] > 5.0, "integrating through the dropout must visibly hurt"
+    traj = pipeline.read_trajectory_csv(out / "trajectory.csv")
+    assert traj.q_world_body.shape == (len(rec.raw.t_s), 4)
+    np.testing.assert_allclose(np.linalg.norm(traj.q_world_body, axis=1), 1.0, atol=1e-6)
+    before = (rec.raw.t_s - rec.raw.t_s[0]) < 9.0
+    err = np.degrees(quat.angle_between(traj.q_world_body[before], rec.q_world_body_true[before]))
+    assert np.sqrt(np.mean(err**2)) < 2.0, "before the dropout the whole orientation, heading included, is known"
+    assert "wrote:" in capsys.readouterr().out
+
+
+def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, capsys):
+    _, files = synthetic_files
+    out = tmp_path / "out"
+    assert main(["track", str(files["imu"]), "--out", str(out), "--solver", "gyro"]) == 0
+    capsys.readouterr()
+    assert main(["track", str(files["imu"]), "--out", str(out), "--solver", "gyro"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--force" in err
+    assert main(["track", str(files["imu"]), "--out", str(out), "--solver", "gyro", "--force"]) == 0
+
+
+def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
+    bad = tmp_path / "imuRawBad.p"
+    bad.write_bytes(pickle.dumps(np.zeros((6, 3)), protocol=4))
+    assert main(["track", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "imuRawBad.p" in err and "Traceback" not in err
+    assert main(["track", str(tmp_path / "missing.p"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing.p" in capsys.readouterr().err
+
+
+def test_panorama_from_trajectory_csv(synthetic_files, tmp_path, capsys):
+    rec, files = synthetic_files
+    csv_path = tmp_path / "truth.csv"
+    csv_path.write_text(pipeline.trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
+    png = tmp_path / "pano.png"
+    status = main(["panorama", str(files["cam"]), "--trajectory", str(csv_path), "--out", str(png),
+                   "--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp",
+                   "--blend", "feather"])
+    assert status == 0, capsys.readouterr().err
+    from PIL import Image
+
+    img = np.asarray(Image.open(png))
+    assert img.shape == (200, 400, 3)
+    assert img.std() > 10
+
+
+def test_demo_runs_everything(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--duration-s", "12"]) == 0, capsys.readouterr().err
+    for name in [*TRACK_OUTPUTS, "panorama.png"]:
+        assert (out / name).exists(), name
+    printed = capsys.readouterr().out
+    assert str(out / "metrics.json") in printed
+
+
+def test_track_real_set_with_nan_truth(data_dir, tmp_path, capsys):
+    """Set 6 has 129 all-NaN VICON frames: every metric is still finite and the skipped frames are counted."""
+    root = data_dir / "ece276a" / "trainset"
+    out = tmp_path / "set6"
+    status = main(["track", str(root / "imu" / "imuRaw6.p"), "--vicon", str(root / "vicon" / "viconRot6.p"),
+                   "--out", str(out)])
+    assert status == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    for solver in ("gyro", "gn"):
+        assert math.isfinite(metrics[solver]["rms_deg"])
+        assert metrics[solver]["skipped_samples"] > 0
+    assert metrics["gn"]["tilt_rms_deg"] < 5.0
+
+
+def test_track_broad_trial(data_dir, tmp_path, capsys):
+    trial = data_dir / "broad" / "data_mat" / "01_undisturbed_slow_rotation_A.mat"
+    out = tmp_path / "broad"
+    assert main(["track", str(trial), "--out", str(out)]) == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    calib = json.loads((out / "calibration.json").read_text())
+    assert "skipped" in calib["stage"]
+    assert metrics["gn"]["rms_heading_aligned_deg"] < 5.0
+    assert metrics["gn"]["valid_samples"] < metrics["samples"]  # scored on the movement mask only
+
+
+def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
+    """The frames see the heading that the locked gyro missed: --refine brings the whole trajectory back."""
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=12.0, cam_rate_hz=4.0, dropouts=((7.0, 1.2),), cam_size=(160, 120), seed=7)
+    )
+    files = pipeline.write_synthetic_files(rec, tmp_path / "data")
+    out = tmp_path / "out"
+    status = main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--cam", str(files["cam"]),
+                   "--out", str(out), "--refine", "--pixels-per-rad", "100"])
+    assert status == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["gn"]["rms_heading_aligned_deg"] > 10.0, "the dropout loses heading without the frames"
+    assert metrics["refined"]["rms_heading_aligned_deg"] < 2.0
+    assert metrics["refined"]["pairs_used"] > 20
+    refined = pipeline.read_trajectory_csv(out / "trajectory_refined.csv")
+    err = np.degrees(quat.angle_between(refined.q_world_body, rec.q_world_body_true))
+    assert np.sqrt(np.mean(err**2)) < 2.0
