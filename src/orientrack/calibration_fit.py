@@ -187,6 +187,52 @@ class LearnedCalibration:
         return out
 
 
+def format_learned_calibration(cal: LearnedCalibration) -> str:
+    """A printable table of a learned calibration: every fitted parameter and the fit residuals."""
+
+    def vec(v: ArrayLike, fmt: str) -> str:
+        return "[" + ", ".join(format(float(x), fmt) for x in np.ravel(v)) + "]"
+
+    G = np.asarray(cal.gyro_matrix_rad_s_per_count)
+    rows = [
+        ("recordings", str(len(cal.sources))),
+        ("gyro scale / datasheet", vec(cal.gyro_scale_ratio, ".4f")),
+        ("gyro matrix row 1 (mrad/s/count)", vec(1e3 * G[0], "+.4f")),
+        ("gyro matrix row 2 (mrad/s/count)", vec(1e3 * G[1], "+.4f")),
+        ("gyro matrix row 3 (mrad/s/count)", vec(1e3 * G[2], "+.4f")),
+        ("acc sensitivity (mV/g)", vec(1e3 * cal.acc_sensitivity_v_per_g, ".1f")),
+        ("acc bias (counts)", vec(cal.acc_bias_counts, ".2f")),
+        ("R_body_vicon rotvec (deg)", vec(np.degrees(so3.log(cal.R_body_vicon)), "+.3f")),
+        ("clock offset (ms), median", f"{1e3 * cal.clock_offset_s:+.1f}"),
+        ("clock offsets (ms)", vec(1e3 * np.asarray(cal.clock_offsets_s), "+.1f")),
+        ("VICON world up", vec(cal.up_vicon_world, "+.5f")),
+        ("gyro residual rms (rad/s)", f"{cal.gyro_residual_rms_rad_s:.4f} over {cal.n_windows} windows"),
+        ("acc residual rms (g)", f"{cal.acc_residual_rms_g:.4f} over {cal.n_still} still samples"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+BUILTIN_CALIBRATIONS = {"ece276a": "ece276a.json"}
+"""Calibrations shipped with the package, by name (``--calibration ece276a``): fitted by ``orientrack calibrate``
+on all nine ECE276A train sets, for the test sets and for other recordings of the same rig. (The
+leave-one-out benchmark never uses it: it refits on the other eight sets each time.)"""
+
+
+def resolve_calibration_path(name_or_path: str | Path) -> Path:
+    """A built-in calibration's file for its name, or the path itself.
+
+    Args:
+        name_or_path: a key of :data:`BUILTIN_CALIBRATIONS` or a JSON file path.
+    Returns:
+        The JSON file to load.
+    """
+    key = str(name_or_path)
+    if key in BUILTIN_CALIBRATIONS and not Path(key).exists():
+        return Path(__file__).parent / "calibrations" / BUILTIN_CALIBRATIONS[key]
+    return Path(name_or_path)
+
+
 def save_calibration(path: str | Path, cal: LearnedCalibration) -> None:
     """Write a learned calibration as JSON (plain write; the CLI uses its atomic writer with to_dict())."""
     Path(path).write_text(json.dumps(cal.to_dict(), indent=2) + "\n", encoding="utf-8")

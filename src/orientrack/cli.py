@@ -89,7 +89,10 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step-size", type=float, default=None, help="PGD step size (default 1e-3)")
     p.add_argument("--max-static-s", type=float, default=5.0, help="cap on the initial static interval, s")
     p.add_argument(
-        "--calibration", type=Path, default=None, help="learned calibration JSON (orientrack calibrate)"
+        "--calibration",
+        type=Path,
+        default=None,
+        help="learned calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
     p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
 

@@ -182,7 +182,9 @@ def track(
         if config.calibration_path is not None:
             from orientrack import calibration_fit
 
-            learned = calibration_fit.load_calibration(Path(config.calibration_path))
+            learned = calibration_fit.load_calibration(
+                calibration_fit.resolve_calibration_path(config.calibration_path)
+            )
             cal = calibration_fit.calibration_from_learned(learned, raw, max_static_s=config.max_static_s)
         else:
             cal = calibration.calibrate_datasheet(raw, max_static_s=config.max_static_s)
