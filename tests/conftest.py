@@ -15,7 +15,7 @@ from pathlib import Path  # noqa: E402
 import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-DATA_DIR = Path(os.environ.get("ORIENTRACK_DATA", REPO / ".." / "shared" / "data"))
+DATA_DIR = Path(os.environ.get("ORIENTRACK_DATA", REPO / ".." / "shared" / "data")).resolve()
 
 
 def require_data(path: str | os.PathLike[str]) -> Path:
