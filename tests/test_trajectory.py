@@ -292,8 +292,9 @@ def _state_cost(p, q, b, dx):
         SolverOptions(cost="full", robust_loss="huber", robust_scale=0.5),
         SolverOptions(cost="full", robust_loss="cauchy", robust_scale=0.5),
         SolverOptions(cost="full", bias_random_walk_rad_s2=0.01),
+        SolverOptions(cost="full", gyro_scale_sigma=0.05, acc_local_std_factor=3.0),
     ],
-    ids=["original", "full-l2", "full-huber", "full-cauchy", "full-random-walk"],
+    ids=["original", "full-l2", "full-huber", "full-cauchy", "full-random-walk", "full-scale-local"],
 )
 def test_normal_equation_gradient_matches_central_differences(options: SolverOptions) -> None:
     """The assembled Jᵀ W r (IRLS weights included) is the exact gradient of the cost on the manifold."""
@@ -627,3 +628,50 @@ def test_backward_gyro_timing_matches_sensors_that_report_the_past_interval() ->
     assert _err_deg(backward.q_world_body, q_true).max() < 0.5 * _err_deg(forward.q_world_body, q_true).max()
     with pytest.raises(OrientrackError, match="expected gyro_timing"):
         solve(shifted, "gn", SolverOptions(gyro_timing="centred"))
+
+
+def test_gyro_scale_sigma_weights_fast_steps_less_and_rescues_a_miscalibrated_gyro() -> None:
+    """σ_t² = σ_ω² + (s ‖ω̄_t‖)²: with a gyro 10 % too sensitive (a datasheet calibration), trusting fast
+    steps less lets the accelerometer hold the tilt."""
+    imu, q_true = _imu(T=3000, seed=31)
+    scaled = ImuSamples(imu.t_s, 1.1 * imu.omega_body_rad_s, imu.acc_body_g, source="synthetic")
+    base = SolverOptions(gyro_noise_rad_s=0.005, estimate_bias=False)
+    p0, _, _, _ = gn.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, base, None)
+    opt = SolverOptions(gyro_noise_rad_s=0.005, estimate_bias=False, gyro_scale_sigma=0.05)
+    p1, _, _, _ = gn.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, opt, None)
+    assert np.allclose(p0.w_gyro, 1.0 / (0.005 * np.diff(imu.t_s)) ** 2)
+    assert np.all(p1.w_gyro <= p0.w_gyro) and np.median(p1.w_gyro) < 0.2 * np.median(p0.w_gyro)
+    err0 = _err_deg(solve(scaled, "gn", base).q_world_body, q_true).mean()
+    err1 = _err_deg(solve(scaled, "gn", opt).q_world_body, q_true).mean()
+    assert err1 < 0.6 * err0  # 10.9 -> 5.7 deg (the heading drift of the scale error is unobservable)
+    with pytest.raises(OrientrackError, match="gyro_scale_sigma >= 0"):
+        solve(imu, "gn", SolverOptions(gyro_scale_sigma=-0.1))
+
+
+def test_acc_local_std_factor_distrusts_a_vibrating_accelerometer() -> None:
+    """Zero-mean vibration on the accelerometer (0.3 g at 40 Hz for 10 s): inflating σ_a by the local spread
+    keeps it from dragging the tilt, and costs the quiet samples far less weight."""
+    imu, q_true = _imu(T=3000, seed=32)
+    acc = imu.acc_body_g.copy()
+    t = imu.t_s
+    shake = (t > 5.0) & (t < 15.0)
+    acc[shake] += 0.3 * np.sign(np.sin(2 * np.pi * 40.0 * t[shake]))[:, None] * np.array([1.0, -0.5, 0.3])
+    shaken = ImuSamples(t, imu.omega_body_rad_s, acc, source="synthetic")
+    base = SolverOptions(
+        gyro_noise_rad_s=0.02, estimate_bias=False, acc_magnitude_sigma=None, robust_loss=None
+    )
+    opt = SolverOptions(
+        gyro_noise_rad_s=0.02, estimate_bias=False, acc_magnitude_sigma=None, robust_loss=None,
+        acc_local_std_factor=3.0,
+    )  # fmt: skip
+    p0, _, _, _ = gn.build_problem(t, shaken.omega_body_rad_s, acc, base, None)
+    p1, _, _, _ = gn.build_problem(t, shaken.omega_body_rad_s, acc, opt, None)
+    quiet = (t > 20.0) & (t < 29.0)
+    ratio_quiet = np.median(p1.w_acc[quiet] / p0.w_acc[quiet])  # the sensor noise itself counts a little
+    assert ratio_quiet > 0.15
+    assert np.median(p1.w_acc[shake] / p0.w_acc[shake]) < 0.02 * ratio_quiet
+    err0 = _err_deg(solve(shaken, "gn", base).q_world_body, q_true)[shake].mean()
+    err1 = _err_deg(solve(shaken, "gn", opt).q_world_body, q_true)[shake].mean()
+    assert err1 < 0.5 * err0
+    with pytest.raises(OrientrackError, match="acc_local_std_factor >= 0"):
+        solve(imu, "gn", SolverOptions(acc_local_std_factor=-1.0))

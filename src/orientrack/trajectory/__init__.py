@@ -68,6 +68,10 @@ def _check_options(options: SolverOptions) -> None:
         positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2
     if options.gyro_noise_rad_s is not None:
         positive["gyro_noise_rad_s"] = options.gyro_noise_rad_s
+    for name in ("gyro_scale_sigma", "acc_local_std_factor"):
+        value = getattr(options, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise OrientrackError(f"expected SolverOptions.{name} >= 0, got {value!r}")
     for name, value in positive.items():
         if not (np.isfinite(value) and value > 0):
             raise OrientrackError(f"expected SolverOptions.{name} > 0, got {value!r}")

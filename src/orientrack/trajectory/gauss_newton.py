@@ -2,9 +2,9 @@
 
 Residuals (see :mod:`orientrack.trajectory.cost`), all optional pieces used by the "full" cost only:
 
-    gyro      e_t = Log(q_{t+1}* q_t Exp((ω_t - b_t) Δt_t)),      weight 1/(σ_ω Δt_t)²
+    gyro      e_t = Log(q_{t+1}* q_t Exp((ω_t - b_t) Δt_t)),      weight 1/(σ_t Δt_t)², σ_t² = σ_ω² + (s‖ω_t‖)²
     dropout   e_t = Log(q_{t+1}* q_t)  over invalid gyro samples,  weight 1/(σ_drop Δt_t)²
-    gravity   r_t = â_t - R_t^T e_z,  robust ρ(‖r_t‖/σ_t) via IRLS, σ_t² = σ_a² + (κ(‖a_t‖ - 1))²
+    gravity   r_t = â_t - R_t^T e_z,  robust ρ(‖r_t‖/σ_t) via IRLS, σ_t² = σ_a² + (κ(‖a_t‖ - 1))² + (k sd_t)²
     q_0 prior Λ^{1/2} Log(q_ref* q_0), Λ = n nᵀ/σ_h² + (I - n nᵀ)/σ_tilt², n = R_ref^T e_z (heading axis)
     bias      b/σ_b (constant), or b_0/σ_b and (b_{t+1} - b_t)/(σ_rw √Δt_t) (random walk)
     rest      (ω_t - b_t)/σ_ω on detected standstill samples (zero-rate pseudo-measurement)
@@ -97,6 +97,29 @@ def gyro_noise_from_rest(omega: Array, rest: NDArray[np.bool_] | None) -> float:
     return float(np.clip(_NOISE_PER_REST_STD * std, 0.002, 0.05))
 
 
+_SCALE_WINDOW_S = 1.0  # the scale term uses the rate averaged over this window (vibration averages out)
+_ACC_LOCAL_WINDOW_S = 0.2  # window of the local accelerometer spread
+
+
+def _moving_average(x: Array, dt: Array, window_s: float) -> Array:
+    """Centred moving average of (N, 3) rates over about ``window_s`` (edges use the samples available)."""
+    n = max(1, int(round(window_s / float(np.median(dt)))))
+    if n <= 1:
+        return x
+    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    idx = np.arange(x.shape[0])
+    lo = np.clip(idx - n // 2, 0, x.shape[0])
+    hi = np.clip(idx - n // 2 + n, 0, x.shape[0])
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
+def _local_spread(x: Array, dt: Array, window_s: float) -> Array:
+    """(T,) RMS deviation of (T, 3) samples from their centred moving average, averaged over ``window_s``."""
+    mean = np.concatenate([_moving_average(x[:-1], dt, window_s), x[-1:]])
+    dev2 = np.sum((x - mean) ** 2, axis=-1)
+    return np.sqrt(np.concatenate([_moving_average(dev2[:-1, None], dt, window_s)[:, 0], dev2[-1:]]))
+
+
 def build_problem(
     t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: NDArray[np.bool_] | None
 ) -> tuple[_Problem, Array, int, int]:
@@ -141,7 +164,11 @@ def build_problem(
     sigma_rate = (
         gyro_noise_from_rest(omega, rest) if options.gyro_noise_rad_s is None else options.gyro_noise_rad_s
     )
-    sigma_w = sigma_rate * dt
+    var_rate = np.full(T - 1, sigma_rate**2)
+    if options.gyro_scale_sigma > 0.0:
+        rate_norm = np.linalg.norm(_moving_average(omega_eff[:-1], dt, _SCALE_WINDOW_S), axis=-1)
+        var_rate = var_rate + (options.gyro_scale_sigma * rate_norm) ** 2
+    sigma_w = np.sqrt(var_rate) * dt
     sigma_d = options.dropout_rate_sigma_rad_s * dt
     w_gyro = np.where(gyro_ok, 1.0 / sigma_w**2, 1.0 / sigma_d**2)
     acc_unit = np.where(acc_ok[:, None], acc_safe / np.where(acc_ok, acc_norm, 1.0)[:, None], 0.0)
@@ -149,6 +176,8 @@ def build_problem(
     if options.acc_magnitude_sigma is not None:
         dev = np.where(acc_ok, acc_norm - 1.0, 0.0)
         var = var + (options.acc_magnitude_sigma * dev) ** 2
+    if options.acc_local_std_factor > 0.0:
+        var = var + (options.acc_local_std_factor * _local_spread(acc_safe, dt, _ACC_LOCAL_WINDOW_S)) ** 2
     w_acc = np.where(acc_ok, 1.0 / var, 0.0)
     first = int(np.argmax(acc_ok)) if acc_ok.any() else 0
     q_ref = gravity_direction_to_quat(acc_safe[first]) if acc_ok.any() else quat.identity()

@@ -39,11 +39,20 @@ class SolverOptions:
             1/(σ_ω Δt). None (default): 2.5 × the gyro std on detected rest samples, clamped to
             [0.002, 0.05] (0.02 when no rest is found), see ``gauss_newton.gyro_noise_from_rest``; larger than
             the sensor noise on purpose, to cover quantisation, scale and timing errors.
+        gyro_scale_sigma: relative gyro scale / misalignment uncertainty s (dimensionless): the gyro residual
+            of step t gets σ_t² = σ_ω² + (s ‖ω_t‖)², so fast rotations, where a scale error of a few percent
+            dominates the rate error, are trusted less and the accelerometer can correct them (a datasheet
+            calibration is often 5-10 % off). ‖ω_t‖ is taken of the rate averaged over 1 s, so vibration
+            (large, zero-mean rates) does not count as scale uncertainty. 0 disables it.
         acc_noise_g: accelerometer noise per sample (g), gravity residual weight 1/σ_a.
         robust_loss: "huber", "cauchy" or None, applied to the whitened gravity residual (IRLS).
         robust_scale: robust threshold in whitened units (multiples of the effective σ_a).
         acc_magnitude_sigma: samples whose |a| deviates from 1 g get σ_eff² = σ_a² + (κ (|a| - 1))², κ this
             value (g per g); None disables it. A reading of 1.2 g is then trusted about 20 κ/σ_a times less.
+        acc_local_std_factor: k; the gravity residual variance gets (k sd_t)², sd_t the RMS deviation of the
+            accelerometer from its 0.2 s moving average around t (vibration, taps, jerky translation): there
+            the specific force is not gravity and the per-sample white-noise model would over-trust it.
+            0 disables it.
         estimate_bias: estimate the gyro bias as a state ("full" only).
         bias_prior_rad_s: σ of a zero-mean prior on the bias correction (keeps it well posed when the motion
             does not excite every axis).
@@ -72,10 +81,12 @@ class SolverOptions:
     step_size: float = 1e-3
     cost: str = "full"
     gyro_noise_rad_s: float | None = None
+    gyro_scale_sigma: float = 0.0
     acc_noise_g: float = 0.03
     robust_loss: str | None = "cauchy"
     robust_scale: float = 2.0
     acc_magnitude_sigma: float | None = 5.0
+    acc_local_std_factor: float = 0.0
     estimate_bias: bool = True
     bias_prior_rad_s: float = 0.005
     bias_random_walk_rad_s2: float | None = None
