@@ -246,7 +246,7 @@ def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
 
 
 def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
-    from orientrack import io, panorama, pipeline
+    from orientrack import io, pipeline
 
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
@@ -257,37 +257,32 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         config = pipeline.TrackConfig(solver=args.solver)
         out = pipeline.track(args.imu, config=config, progress=bar)
         traj = pipeline.Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
-    k, h, w = frames.images.shape[:3]
-    fov = _fov(args.fov_deg)
-    cam = panorama.camera_from_fov(w, h, math.radians(fov[0]), math.radians(fov[1]))
-    q = panorama.frame_orientations(
-        frames.t_s, traj.t_s, traj.q_world_body, rule=args.time_rule, offset_s=args.time_offset_s
-    )
-    if args.refine:
-        from orientrack import quat, refine
-        from orientrack.conventions import R_BODY_CAM
-
-        q_body_cam = quat.from_matrix(R_BODY_CAM)
-        res = refine.refine_rotations(frames.images, quat.multiply(q, q_body_cam), cam.K)
-        q = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
-    result = panorama.stitch(
-        frames.images,
-        q,
-        cam,
+    config = pipeline.TrackConfig(
+        fov_deg=_fov(args.fov_deg),
+        pixels_per_rad=args.pixels_per_rad,
         projection=args.projection,
         method=args.method,
         blend=args.blend,
+    )
+    result = pipeline.build_panorama(
+        frames,
+        traj,
+        config,
+        bar,
         extent=args.extent,
         size=tuple(args.size) if args.size else None,
-        pixels_per_rad=args.pixels_per_rad,
+        time_rule=args.time_rule,
+        time_offset_s=args.time_offset_s,
         gain_compensation=args.gain_compensation,
-        progress=lambda d, t: bar("panorama", d, t),
+        refine_frames=args.refine,
     )
     bar.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     io.atomic_save_png(args.out, result.image)
     hp, wp = result.image.shape[:2]
-    print(f"panorama {wp}x{hp} from {k} frames, coverage {100 * result.coverage.mean():.1f}%: {args.out}")
+    print(
+        f"panorama {wp}x{hp} from {len(frames.t_s)} frames, coverage {100 * result.coverage.mean():.1f}%: {args.out}"
+    )
     return 0
 
 

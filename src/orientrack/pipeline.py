@@ -322,22 +322,47 @@ def _refine(
 
 
 def build_panorama(
-    frames: Any, traj: Trajectory, config: TrackConfig, progress: Progress | None = None
+    frames: Any,
+    traj: Trajectory,
+    config: TrackConfig,
+    progress: Progress | None = None,
+    *,
+    extent: str = "auto",
+    size: tuple[int, int] | None = None,
+    time_rule: str = "past",
+    time_offset_s: float = 0.0,
+    gain_compensation: bool = False,
+    refine_frames: bool = False,
 ) -> Any:
-    """Stitch camera frames with orientations looked up in a trajectory (closest in the past).
+    """Stitch camera frames with orientations looked up in a trajectory.
 
     Args:
         frames: CameraFrames.
         traj: the IMU trajectory (q_world_body at IMU times).
-        config: panorama options.
+        config: projection, method, blend, resolution and field of view.
         progress: optional progress callback.
+        extent, size: panorama extent ("auto" from the data, "full" sphere/cylinder) and size (W, H) in pixels.
+        time_rule, time_offset_s: frame orientation lookup ("past": closest in the past, "slerp"), and the
+            camera clock minus the IMU clock, s.
+        gain_compensation: equalise per-frame exposure before blending.
+        refine_frames: refine the frame rotations by matching the frames (``track --refine`` corrects the
+            trajectory instead, before it gets here).
     Returns:
         orientrack.panorama.PanoramaResult.
     """
     from orientrack import panorama
 
     cam = _camera(frames, config)
-    q_frames = panorama.frame_orientations(frames.t_s, traj.t_s, traj.q_world_body, rule="past")
+    q_frames = panorama.frame_orientations(
+        frames.t_s, traj.t_s, traj.q_world_body, rule=time_rule, offset_s=time_offset_s
+    )
+    if refine_frames:
+        from orientrack import refine
+        from orientrack.conventions import R_BODY_CAM
+
+        q_body_cam = quat.from_matrix(R_BODY_CAM)
+        res = refine.refine_rotations(frames.images, quat.multiply(q_frames, q_body_cam), cam.K)
+        q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
 
     def cb(done: int, total: int) -> None:
         if progress is not None:
@@ -350,7 +375,10 @@ def build_panorama(
         projection=config.projection,
         method=config.method,
         blend=config.blend,
+        extent=extent,
+        size=size,
         pixels_per_rad=config.pixels_per_rad,
+        gain_compensation=gain_compensation,
         progress=cb,
     )
 
