@@ -99,7 +99,8 @@ class Calibration:
     meta: dict = field(default_factory=dict)
 
 
-def _check_raw(raw: RawImu) -> tuple[Array, Array, Array]:
+def check_raw_imu(raw: RawImu) -> tuple[Array, Array, Array]:
+    """Validate a RawImu's shapes; return (t_s (N,), acc_counts (N, 3), gyro_counts (N, 3)) as float arrays."""
     if not isinstance(raw, RawImu):
         raise OrientrackError(f"expected a RawImu, got {type(raw).__name__}")
     t = np.asarray(raw.t_s, dtype=float)
@@ -168,7 +169,7 @@ def detect_static_interval(
     Returns:
         The static interval (samples [0, n_samples)).
     """
-    t, acc, gyro = _check_raw(raw)
+    t, acc, gyro = check_raw_imu(raw)
     if max_duration_s <= 0:
         raise OrientrackError(f"expected max_duration_s > 0, got {max_duration_s}")
     n = t.shape[0]
@@ -218,7 +219,7 @@ def static_biases(raw: RawImu, static: StaticInterval, acc_scale_g_per_count: Ar
     Returns:
         (acc_bias_counts (3,), gyro_bias_counts (3,)).
     """
-    _, acc, gyro = _check_raw(raw)
+    _, acc, gyro = check_raw_imu(raw)
     k = static.n_samples
     scale = np.broadcast_to(np.asarray(acc_scale_g_per_count, dtype=float), (3,))
     acc_bias = acc[:k].mean(axis=0) - _GRAVITY_BODY_AT_REST_G / scale
@@ -269,7 +270,7 @@ def apply_calibration(raw: RawImu, cal: Calibration) -> ImuSamples:
     Returns:
         ImuSamples with omega_body_rad_s = G (w - b_w) and acc_body_g = s ⊙ (a - b_a), (N, 3) each.
     """
-    t, acc, gyro = _check_raw(raw)
+    t, acc, gyro = check_raw_imu(raw)
     G = np.asarray(cal.gyro_matrix_rad_s_per_count, dtype=float)
     if G.shape != (3, 3):
         raise OrientrackError(f"expected gyro_matrix_rad_s_per_count of shape (3, 3), got {G.shape}")

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from orientrack.calibration import check_raw_imu
 from orientrack.data import RawImu
 from orientrack.errors import OrientrackError
 
@@ -76,17 +77,8 @@ def detect_gyro_dropouts(
     Returns:
         Sorted, disjoint [start, end) index ranges.
     """
-    if not isinstance(raw, RawImu):
-        raise OrientrackError(f"expected a RawImu, got {type(raw).__name__}")
-    t = np.asarray(raw.t_s, dtype=float)
-    gyro = np.asarray(raw.gyro_counts, dtype=float)
-    acc = np.asarray(raw.acc_counts, dtype=float)
-    n = t.shape[0] if t.ndim == 1 else -1
-    if t.ndim != 1 or gyro.shape != (n, 3) or acc.shape != (n, 3):
-        raise OrientrackError(
-            f"expected RawImu with t_s (N,), acc_counts (N, 3), gyro_counts (N, 3), got {t.shape}, "
-            f"{acc.shape}, {gyro.shape}"
-        )
+    t, acc, gyro = check_raw_imu(raw)
+    n = t.shape[0]
     if n < 2:
         return []
     period = float(np.median(np.diff(t)))
