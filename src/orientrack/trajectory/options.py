@@ -25,6 +25,12 @@ class SolverOptions:
     translation / tapping trials, and a tight bias prior keeps the weakly observable bias component along
     gravity from drifting the heading when the body mostly translates.
 
+    For a gyro whose scale may be off (a datasheet calibration) or a vibrating accelerometer, try
+    ``gyro_scale_sigma=0.05, acc_local_std_factor=6.0``: on BROAD (backward timing) the median tilt error
+    drops from 0.89 to 0.64 deg, on ECE276A set 6 with the datasheet calibration (scales 9-12 % off) from
+    12.5 to 3.9 deg. Both are off by default: on the calibrated ECE276A leave-one-out runs they raise the
+    set 5 / set 9 tilt error (1.80 -> 2.14, 0.53 -> 0.87 deg), and with an exact gyro they cost bias precision.
+
     Attributes:
         max_iterations: iteration cap; None means 1000 for "pgd" and 50 for "gn".
         tolerance: stop when the cost decrease is below this: absolute |Δc| for "pgd" (as in the original
