@@ -608,14 +608,17 @@ def _bench_ece(
 
 def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[str, Any]]:
     from orientrack import io
-    from orientrack.trajectory import SolverOptions
+    from orientrack.pipeline import preset_options
 
     trial = _truncate_broad(io.load_broad(path), setup.broad_seconds)
     movement = np.asarray(trial.movement, dtype=bool)
     extra["broad"][path.stem] = {"samples": len(trial.imu.t_s), "movement_samples": int(movement.sum())}
-    # Our solvers integrate BROAD's gyro the way its sensor reports it, as the peers' native timing does.
-    options = replace(setup.options or SolverOptions(), gyro_timing=io.BROAD_GYRO_TIMING)
-    setup = replace(setup, options=options)
+    # Our solvers run with what is known of BROAD's sensor (gyro timing, vibration), variants included.
+    setup = replace(
+        setup,
+        options=preset_options(setup.options, "broad"),
+        variants={k: preset_options(v, "broad") for k, v in setup.variants.items()},
+    )
     return _score_methods(
         path.stem, "broad", trial.imu, trial.truth, setup, setup.broad_peer_timing, None, dict(mask=movement)
     )

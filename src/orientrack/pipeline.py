@@ -84,13 +84,39 @@ class TrackOutputs:
     notes: list[str] = field(default_factory=list)
 
 
-def _solver_options(config: TrackConfig, broad: bool = False) -> trajectory.SolverOptions:
+SOLVER_PRESETS: dict[str, dict[str, Any]] = {
+    # Datasheet scales are 5-10 % off on the ECE276A rig (a fit against VICON gives 0.92, 0.95, 1.03): the
+    # gyro residual's sigma grows with the rate, so the accelerometer may correct fast turns (set 6 tilt
+    # 11.9 -> 1.6 deg).
+    "datasheet": {"gyro_scale_sigma": 0.05},
+    # A calibration learned from motion capture leaves the defaults as they are.
+    "learned": {},
+    # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
+    # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
+    # tilt over the 8 trials 0.89 -> 0.64 deg).
+    "broad": {"gyro_timing": io.BROAD_GYRO_TIMING, "gyro_scale_sigma": 0.05, "acc_local_std_factor": 6.0},
+}
+"""Solver settings that follow from what is known about the input (calibration source, sensor), applied on
+top of the user's options by ``track`` and ``bench``; ``orientrack.trajectory.SolverOptions`` holds the rest."""
+
+
+def preset_options(options: trajectory.SolverOptions | None, kind: str) -> trajectory.SolverOptions:
+    """The options for one kind of input: the preset's fields over ``options`` (or the defaults).
+
+    Args:
+        options: the user's options (None: defaults).
+        kind: a key of :data:`SOLVER_PRESETS`.
+    Returns:
+        SolverOptions.
+    """
+    return replace(options or trajectory.SolverOptions(), **SOLVER_PRESETS[kind])
+
+
+def _solver_options(config: TrackConfig, kind: str) -> trajectory.SolverOptions:
     options = config.options or trajectory.SolverOptions()
     if config.cost != options.cost:
         options = replace(options, cost=config.cost)
-    if broad:
-        options = replace(options, gyro_timing=io.BROAD_GYRO_TIMING)
-    return options
+    return preset_options(options, kind)
 
 
 def _solve_all(
@@ -98,13 +124,13 @@ def _solve_all(
     config: TrackConfig,
     dropout_mask: NDArray[np.bool_] | None,
     progress: Progress | None,
-    broad: bool = False,
+    kind: str,
 ) -> dict[str, trajectory.SolveResult]:
     if config.solver not in SOLVERS:
         raise OrientrackError(f"expected solver in {SOLVERS}, got {config.solver!r}")
     names = list(SOLVERS) if config.compare else ["gyro", config.solver]
     names = list(dict.fromkeys(names))
-    options = _solver_options(config, broad)
+    options = _solver_options(config, kind)
     results = {}
     for name in names:
         cb = None
@@ -194,7 +220,8 @@ def track(
         truth = io.load_vicon(Path(vicon_path)) if vicon_path is not None else None
 
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
-    results = _solve_all(imu, config, mask, progress, broad=movement is not None)
+    kind = "broad" if movement is not None else ("learned" if learned is not None else "datasheet")
+    results = _solve_all(imu, config, mask, progress, kind)
     t_rel = imu.t_s - imu.t_s[0]
     metrics: dict[str, Any] = {
         "source": str(imu_path),
