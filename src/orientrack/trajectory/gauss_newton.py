@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from orientrack import quat
 from orientrack.so3 import right_jacobian_inv
 from orientrack.trajectory import banded
-from orientrack.trajectory.cost import gravity_direction_to_quat, robust_rho_weight
+from orientrack.trajectory.cost import _jr_coeffs, _jr_inv_coeff, gravity_direction_to_quat, robust_rho_weight
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import SolverOptions
 from orientrack.trajectory.rest import detect_rest
@@ -285,22 +285,6 @@ def _matmul(a: Array, b: Array) -> Array:
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
     return out
-
-
-def _jr_inv_coeff(theta: Array) -> Array:
-    small = theta < 1e-4
-    t = np.where(small, 1.0, theta)
-    return np.where(
-        small, 1.0 / 12.0 + theta**2 / 720.0, 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
-    )
-
-
-def _jr_coeffs(theta: Array) -> tuple[Array, Array]:
-    small = theta < 1e-4
-    t = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
-    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
-    return a, b
 
 
 # ---------------------------------------------------------------- residuals, cost, normal equations
