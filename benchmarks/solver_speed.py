@@ -130,11 +130,11 @@ def main() -> None:
     compare(ece276a_imu(1), "ECE276A set 1")
     trials = broad_trials()
     if trials:
-        imu, _ = broad_imu(trials[0])
+        imu = broad_imu(trials[0])
         compare(imu, f"BROAD {trials[0].stem}", pgd_iterations=100 if args.quick else 1000)
         print("  other BROAD trials, gn full:")
         for other in trials[1:]:
-            imu, _ = broad_imu(other)
+            imu = broad_imu(other)
             r, cpu = timed(imu, "gn")
             print(
                 f"  {other.stem:<45} T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, wall {r.seconds:.3f} s, "
