@@ -33,7 +33,10 @@ def main(out: Path) -> None:
     n_frames = len(rec_cam.camera.t_s)
     print(f"camera: {n_frames} frames -> {cam_files['cam']} ({time.perf_counter() - t0:.1f} s)")
     print("measure with:")
-    print(f"  /usr/bin/time -v orientrack track {files['imu']} --vicon {files['vicon']} --out {out / 'out_imu'} --force")
+    print(
+        f"  /usr/bin/time -v orientrack track {files['imu']} --vicon {files['vicon']} "
+        f"--out {out / 'out_imu'} --force"
+    )
     print(
         f"  /usr/bin/time -v orientrack panorama {cam_files['cam']} --trajectory {out / 'cam' / 'truth.csv'} "
         f"--out {out / 'pano.png'} --force"

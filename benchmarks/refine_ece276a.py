@@ -28,7 +28,7 @@ from orientrack.evaluate import align_truth
 from orientrack.io import load_imu, load_vicon
 from orientrack.panorama import camera_from_fov, render_frames_from_equirect, stitch
 from orientrack.panorama import psnr as pano_psnr_db
-from orientrack.refine import RefineOptions, correct_trajectory, interpolate, refine_rotations
+from orientrack.refine import RefineOptions, correct_trajectory, refine_rotations
 from orientrack.trajectory.integrate import integrate_gyro
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,7 +82,7 @@ def run_set(
         return quat.multiply(q_world_cam, quat.conjugate(q_bc))
 
     frames = render_frames_from_equirect(scene, quat.from_matrix(R_true_body), camera)
-    q_init = quat.multiply(interpolate(t_imu, q_gyro, cam_t), q_bc)
+    q_init = quat.multiply(quat.interpolate(t_imu, q_gyro, cam_t), q_bc)
 
     res = refine_rotations(frames, q_init, K, opt)
     err0 = np.rad2deg(quat.angle_between(q_init, q_true_cam))

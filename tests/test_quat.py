@@ -93,3 +93,14 @@ def test_slerp_end_points_and_midpoint():
 def test_angle_between_is_accurate_for_tiny_angles():
     q = quat.from_rotvec(np.array([1e-9, 0.0, 0.0]))
     np.testing.assert_allclose(quat.angle_between(quat.identity(), q), 1e-9, rtol=1e-6)
+
+
+def test_interpolate_hits_samples_midpoints_and_clamps():
+    t = np.array([0.0, 1.0, 1.0, 3.0])
+    q = random_quats((4,), 9)
+    out = quat.interpolate(t, q, np.array([-1.0, 0.0, 0.5, 1.0, 2.0, 3.0, 5.0]))
+    np.testing.assert_allclose(quat.angle_between(out[[0, 1]], q[0]), 0.0, atol=1e-7)
+    np.testing.assert_allclose(quat.angle_between(out[2], quat.slerp(q[0], q[1], 0.5)), 0.0, atol=1e-7)
+    np.testing.assert_allclose(quat.angle_between(out[4], quat.slerp(q[2], q[3], 0.5)), 0.0, atol=1e-7)
+    np.testing.assert_allclose(quat.angle_between(out[[5, 6]], q[3]), 0.0, atol=1e-7)
+    np.testing.assert_allclose(quat.interpolate(t[:1], q[:1], np.array([2.0, -2.0])), q[[0, 0]])

@@ -19,7 +19,6 @@ from orientrack.refine import (
     correct_trajectory,
     fit_rotation,
     image_residuals,
-    interpolate,
     prior_residuals,
     ransac_rotation,
     refine_rotations,
@@ -210,7 +209,7 @@ def test_correct_trajectory_removes_a_heading_step() -> None:
     q_imu = quat.multiply(quat.from_rotvec(np.stack([0 * t, 0 * t, step], -1)), q_true)
     cam_t = np.arange(0.05, 10.0, 0.1)
     q_bc = quat.from_matrix(R_BODY_CAM)
-    q_frames = quat.multiply(interpolate(t, q_true, cam_t), q_bc)
+    q_frames = quat.multiply(quat.interpolate(t, q_true, cam_t), q_bc)
     q_corr = correct_trajectory(t, q_imu, cam_t, q_frames)
     err = np.rad2deg(quat.angle_between(q_corr, q_true))
     away = np.abs(t - 4.0) > 0.1
@@ -241,7 +240,7 @@ def test_refine_trajectory_recovers_imu_heading_loss(rendered_sweep) -> None:
     q_bc = quat.from_matrix(R_BODY_CAM)
     cam_t = np.arange(n, dtype=float)
     t = np.linspace(0.0, n - 1.0, 20 * (n - 1) + 1)
-    q_true = interpolate(cam_t, quat.multiply(q_true_cam, quat.conjugate(q_bc)), t)
+    q_true = quat.interpolate(cam_t, quat.multiply(q_true_cam, quat.conjugate(q_bc)), t)
     # A gyro lock-up between frames 11 and 12 loses 25 deg of heading for the rest of the run.
     lost = np.deg2rad(25.0) * np.clip(t - 11.0, 0.0, 1.0)
     q_imu = quat.multiply(quat.from_rotvec(np.stack([0 * t, 0 * t, lost], -1)), q_true)

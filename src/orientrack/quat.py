@@ -175,10 +175,42 @@ def from_matrix(R_a_b: ArrayLike) -> Array:
     # Four candidate formulas; each is well conditioned where its pivot is the largest.
     cands = np.stack(
         [
-            np.stack([1 + tr, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
-            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
+            np.stack(
+                [
+                    1 + tr,
+                    R[..., 2, 1] - R[..., 1, 2],
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 1, 0] - R[..., 0, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 2, 1] - R[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    R[..., 0, 1] + R[..., 1, 0],
+                    R[..., 0, 2] + R[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 0, 1] + R[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    R[..., 1, 2] + R[..., 2, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 1, 0] - R[..., 0, 1],
+                    R[..., 0, 2] + R[..., 2, 0],
+                    R[..., 1, 2] + R[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
         ],
         axis=-2,
     )
@@ -236,3 +268,24 @@ def slerp(q0: ArrayLike, q1: ArrayLike, tau: ArrayLike) -> Array:
     tau = np.asarray(tau, dtype=float)[..., None]
     delta = to_rotvec(multiply(conjugate(q0), q1))
     return multiply(q0, from_rotvec(tau * delta))
+
+
+def interpolate(t_s: ArrayLike, q: ArrayLike, t_query_s: ArrayLike) -> Array:
+    """Slerp a trajectory at query times, held at its first/last sample outside its time span.
+
+    Args:
+        t_s: (N,) non-decreasing sample times, s; N >= 1 (at a repeated time the later sample holds).
+        q: (N, 4) wxyz unit quaternions at t_s.
+        t_query_s: (M,) query times, s.
+    Returns:
+        (M, 4) wxyz unit quaternions.
+    """
+    t = np.asarray(t_s, dtype=float)
+    qq = np.asarray(q, dtype=float)
+    tq = np.clip(np.asarray(t_query_s, dtype=float), t[0], t[-1])
+    if len(t) == 1:
+        return np.broadcast_to(qq[0], (len(tq), 4)).copy()
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
+    dt = t[k + 1] - t[k]
+    tau = np.where(dt > 0, (tq - t[k]) / np.where(dt > 0, dt, 1.0), 0.0)
+    return normalize(slerp(qq[k], qq[k + 1], tau))

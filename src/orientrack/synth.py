@@ -210,7 +210,7 @@ def make_recording(
     # Motion capture: its own regular clock, offset from the IMU's, sampling the same motion.
     m = int(np.floor(config.duration_s * config.truth_rate_hz)) + 1
     t_truth_rel = np.arange(m) / config.truth_rate_hz
-    q_truth = _interpolate(t_rel, q_true, t_truth_rel)
+    q_truth = quat.interpolate(t_rel, q_true, t_truth_rel)
     truth = GroundTruth(
         t_s=epoch + t_truth_rel + config.truth_clock_offset_s,
         R_world_body=quat.to_matrix(q_truth),
@@ -226,7 +226,7 @@ def make_recording(
         used_scene = procedural_scene(seed=config.seed) if scene is None else scene
         k = int(np.floor((config.duration_s - 0.01) * config.cam_rate_hz)) + 1
         t_cam_rel = np.arange(k) / config.cam_rate_hz
-        q_cam_body = _interpolate(t_rel, q_true, t_cam_rel)
+        q_cam_body = quat.interpolate(t_rel, q_true, t_cam_rel)
         w, h = config.cam_size
         cam = panorama.camera_from_fov(
             w, h, np.radians(config.cam_fov_deg[0]), np.radians(config.cam_fov_deg[1])
@@ -244,13 +244,6 @@ def make_recording(
         scene=used_scene,
         dropout_intervals=intervals,
     )
-
-
-def _interpolate(t_s: Array, q: Array, t_query_s: Array) -> Array:
-    """Slerp a trajectory (N,) / (N, 4) to query times (M,) (clamped at the ends). Returns (M, 4)."""
-    i = np.clip(np.searchsorted(t_s, t_query_s, side="right") - 1, 0, len(t_s) - 2)
-    tau = np.clip((t_query_s - t_s[i]) / (t_s[i + 1] - t_s[i]), 0.0, 1.0)
-    return quat.slerp(q[i], q[i + 1], tau)
 
 
 def procedural_scene(width: int = 2048, height: int = 1024, seed: int = 0) -> NDArray[np.uint8]:

@@ -54,12 +54,4 @@ def frame_orientations(
     if rule == "past":
         idx = np.clip(np.searchsorted(t, t_cam, side="right") - 1, 0, n - 1)
         return q[idx].copy()
-    hi = np.clip(np.searchsorted(t, t_cam, side="right"), 1, max(n - 1, 1))
-    lo = hi - 1
-    if n == 1:
-        return np.repeat(q[:1], len(t_cam), axis=0)
-    dt = t[hi] - t[lo]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau = np.where(dt > 0, (t_cam - t[lo]) / dt, 0.0)
-    tau = np.clip(tau, 0.0, 1.0)
-    return quat.normalize(quat.slerp(q[lo], q[hi], tau))
+    return quat.interpolate(t, q, t_cam)

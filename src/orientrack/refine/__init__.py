@@ -15,7 +15,7 @@ from orientrack.refine.bundle import (
     solve_bundle,
 )
 from orientrack.refine.calib import estimate_focals
-from orientrack.refine.correct import correct_trajectory, interpolate, refine_trajectory
+from orientrack.refine.correct import correct_trajectory, refine_trajectory
 from orientrack.refine.features import (
     FrameFeatures,
     PairMatch,
@@ -40,7 +40,6 @@ __all__ = [
     "fit_rotation",
     "focals_from_homography",
     "image_residuals",
-    "interpolate",
     "match_pair",
     "prior_residuals",
     "ransac_rotation",

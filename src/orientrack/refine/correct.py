@@ -18,27 +18,6 @@ from orientrack.refine.bundle import Progress, RefineOptions, RefineResult, refi
 Array = NDArray[np.float64]
 
 
-def interpolate(t_s: ArrayLike, q: ArrayLike, t_query_s: ArrayLike) -> Array:
-    """Slerp a trajectory at query times (held constant outside its time span).
-
-    Args:
-        t_s: (N,) non-decreasing sample times, s.
-        q: (N, 4) wxyz unit quaternions.
-        t_query_s: (M,) query times, s.
-    Returns:
-        (M, 4) wxyz.
-    """
-    t = np.asarray(t_s, dtype=float)
-    qq = np.asarray(q, dtype=float)
-    tq = np.clip(np.asarray(t_query_s, dtype=float), t[0], t[-1])
-    if len(t) == 1:
-        return np.broadcast_to(qq[0], (len(tq), 4)).copy()
-    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
-    dt = t[k + 1] - t[k]
-    tau = np.where(dt > 0, (tq - t[k]) / np.where(dt > 0, dt, 1.0), 0.0)
-    return quat.slerp(qq[k], qq[k + 1], tau)
-
-
 def correct_trajectory(
     t_s: ArrayLike,
     q_world_body: ArrayLike,
@@ -85,13 +64,13 @@ def correct_trajectory(
     )
     tc, q_ref = tc[mask], quat.normalize(q_ref[mask])
     q_ref_body = quat.multiply(q_ref, quat.conjugate(q_bc))
-    C = quat.multiply(q_ref_body, quat.conjugate(interpolate(t, q_imu, tc)))
+    C = quat.multiply(q_ref_body, quat.conjugate(quat.interpolate(t, q_imu, tc)))
     # Make consecutive corrections share a hemisphere so the slerp takes the short way.
     C = quat.canonical(C)
     for k in range(1, len(C)):
         if np.dot(C[k], C[k - 1]) < 0:
             C[k] = -C[k]
-    return quat.normalize(quat.multiply(interpolate(tc, C, t), q_imu))
+    return quat.normalize(quat.multiply(quat.interpolate(tc, C, t), q_imu))
 
 
 def refine_trajectory(
@@ -121,7 +100,7 @@ def refine_trajectory(
     q_bc = (
         quat.from_matrix(R_BODY_CAM) if q_body_cam is None else quat.normalize(np.asarray(q_body_cam, float))
     )
-    q_init = quat.multiply(interpolate(t_s, q_world_body, cam_t_s), q_bc)
+    q_init = quat.multiply(quat.interpolate(t_s, q_world_body, cam_t_s), q_bc)
     res = refine_rotations(images, q_init, K_matrix, options, progress)
     valid = np.ones(len(q_init), dtype=bool)
     valid[res.rejected_frames] = False
