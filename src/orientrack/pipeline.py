@@ -81,6 +81,7 @@ class TrackOutputs:
     panorama: Any = None
     refined: Array | None = None
     R_body_truth: Array | None = None
+    movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -245,6 +246,7 @@ def track(
         metrics=metrics,
         dropout_intervals=intervals,
         truth=truth,
+        movement=movement,
         notes=notes,
     )
     for name, result in results.items():
@@ -263,16 +265,7 @@ def track(
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         for name, result in results.items():
-            scores = evaluate.score_trajectory(
-                imu.t_s,
-                result.q_world_body,
-                truth,
-                clock_offset_s=clock_offset,
-                R_body_truth=R_body_truth,
-                mask=movement,
-                dropouts=intervals or None,
-            )
-            metrics[name].update(scores.to_dict())
+            metrics[name].update(_score(outputs, result.q_world_body))
         R_true, valid = evaluate.align_truth(imu.t_s, truth, clock_offset_s=clock_offset)
         if R_body_truth is not None:
             R_true = R_true @ np.asarray(R_body_truth).T
@@ -283,7 +276,7 @@ def track(
         frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
         q_traj = results[config.solver].q_world_body
         if config.refine:
-            q_traj = _refine(outputs, frames, q_traj, config, progress, movement, intervals)
+            q_traj = _refine(outputs, frames, q_traj, config, progress)
         traj = Trajectory(imu.t_s, q_traj, config.solver)
         outputs.panorama = build_panorama(frames, traj, config, progress)
         metrics["panorama"] = {
@@ -306,14 +299,26 @@ def _camera(frames: Any, config: TrackConfig) -> Any:
     return panorama.camera_from_fov(w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1]))
 
 
+def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
+    """Scores of one trajectory against the run's truth, with the run's clock offset, alignment and masks."""
+    scores = evaluate.score_trajectory(
+        outputs.imu.t_s,
+        q_world_body,
+        outputs.truth,
+        clock_offset_s=outputs.metrics.get("clock_offset_s", 0.0),
+        R_body_truth=outputs.R_body_truth,
+        mask=outputs.movement,
+        dropouts=outputs.dropout_intervals or None,
+    )
+    return scores.to_dict()
+
+
 def _refine(
     outputs: TrackOutputs,
     frames: Any,
     q_world_body: Array,
     config: TrackConfig,
     progress: Progress | None,
-    movement: NDArray[np.bool_] | None,
-    intervals: list[tuple[int, int]],
 ) -> Array:
     """Correct the IMU trajectory by the camera frames (rotation-only bundle adjustment with an IMU prior)."""
     from orientrack import refine
@@ -334,16 +339,7 @@ def _refine(
         "seconds": float(res.seconds),
     }
     if outputs.truth is not None:
-        scores = evaluate.score_trajectory(
-            imu.t_s,
-            q_refined,
-            outputs.truth,
-            clock_offset_s=outputs.metrics.get("clock_offset_s", 0.0),
-            R_body_truth=outputs.R_body_truth,
-            mask=movement,
-            dropouts=intervals or None,
-        )
-        info.update(scores.to_dict())
+        info.update(_score(outputs, q_refined))
     outputs.metrics["refined"] = info
     return q_refined
 
