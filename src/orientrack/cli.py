@@ -213,19 +213,17 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
         print(f"gyro dropouts: {spans}")
     cols = ["rms_deg", "rms_heading_aligned_deg", "rms_segment_aligned_deg", "tilt_rms_deg"]
     print(f"{'solver':<6} " + " ".join(f"{c:>24}" for c in cols) + f" {'iterations':>10} {'seconds':>8}")
+
+    def row(label: str, scores: dict, count: int, seconds: float) -> str:
+        vals = [scores.get(c) for c in cols]
+        cells = [f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}" for v in vals]
+        return f"{label:<6} " + " ".join(cells) + f" {count:>10d} {seconds:8.3f}"
+
     for name, r in outputs.results.items():
-        vals = []
-        for c in cols:
-            v = m[name].get(c)
-            vals.append(f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}")
-        print(f"{name:<6} " + " ".join(vals) + f" {r.iterations:>10d} {r.seconds:8.3f}")
+        print(row(name, m[name], r.iterations, r.seconds))
     refined = m.get("refined")
-    if refined:
-        vals = []
-        for c in cols:
-            v = refined.get(c)
-            vals.append(f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}")
-        print(f"{'refine':<6} " + " ".join(vals) + f" {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
+    if refined:  # the count column holds the image pairs used
+        print(row("refine", refined, refined["pairs_used"], refined["seconds"]))
     for note in outputs.notes:
         print(f"note: {note}")
     print("wrote:")
