@@ -10,7 +10,6 @@ import csv
 import io as _text_io
 import json
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -665,8 +664,3 @@ def write_synthetic_files(rec: Any, out_dir: Path) -> dict[str, Path]:
         cam = {"cam": np.moveaxis(rec.camera.images, 0, -1).copy(), "ts": rec.camera.t_s[None, :]}
         io.atomic_write_bytes(paths["cam"], pickle.dumps(cam, protocol=4))
     return paths
-
-
-def now() -> float:
-    """Wall-clock seconds, for timing reports."""
-    return time.perf_counter()
