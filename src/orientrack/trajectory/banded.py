@@ -16,7 +16,7 @@ from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
-_pbsv = get_lapack_funcs("pbsv", dtype=np.float64)
+_pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
 
 def to_band(diag_blocks: Array, upper_blocks: Array) -> Array:
@@ -75,15 +75,23 @@ def solve_bordered(
         x (n,), y (k,).
     """
     n, k = border.shape
+    # Factor H = L Lᵀ once; only forward substitutions for the k border columns (Cᵀ H⁻¹ C = (L⁻¹C)ᵀ(L⁻¹C)),
+    # and a single backward substitution for x: 2.5 triangular sweeps instead of pbsv's 2 (k + 1).
+    factor, info = _pbtrf(ab, lower=1, overwrite_ab=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbtrf info={info})")
     X = np.empty((n, k + 1), order="F")
     X[:, 0] = rhs_x
     X[:, 1:] = border
-    sol = solve_band(ab, X, overwrite_rhs=False)
-    # Both operands Fortran-contiguous, so these products go to BLAS.
-    ct_sol = X[:, 1:].T @ sol  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
+    Y, info = _tbtrs(factor, X, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
+    if info != 0:
+        raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
+    # Both operands Fortran-contiguous, so this product goes to BLAS.
+    ct_sol = Y[:, 1:].T @ Y  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
     schur = corner - ct_sol[:, 1:]
     y = np.asarray(np.linalg.solve(schur, rhs_b - ct_sol[:, 0]), dtype=np.float64)
-    x = sol[:, 0].copy()
-    for j in range(k):
-        x -= sol[:, 1 + j] * y[j]
-    return x, y
+    z = Y[:, :1] - Y[:, 1:] @ y[:, None]  # L⁻¹ (rhs_x - C y)
+    x, info = _tbtrs(factor, z, uplo="L", trans="T", overwrite_b=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
+    return x[:, 0], y
