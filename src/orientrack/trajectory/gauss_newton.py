@@ -418,6 +418,120 @@ def _gradient_only(
     return empty, empty, g6, None, None
 
 
+_CHUNK = 8192  # samples per pass of linearize: its temporaries then stay in the CPU cache
+
+
+def _gyro_chunk(
+    p: _Problem, ev: _Eval, b: Array | None, lo: int, hi: int, R: Array, A: Array, B: Array, grad: Array
+) -> tuple[Array, ...] | None:
+    """Gyro residuals lo..hi-1 into A (both sides), B, grad (in place); with a bias, returns their bias pieces
+    (C_a, C_b, J_rᵀe, φ, d_jj, d_pp, d_ii, g_t) for :func:`linearize` to place."""
+    e = ev.e[:, lo:hi]
+    theta2 = np.einsum("in,in->n", e, e)
+    c = _jr_inv_coeff(np.sqrt(theta2))
+    ct2 = c * theta2
+    kappa = 2.0 * c - 0.25 - c * ct2
+    iso = 1.0 - kappa * theta2
+    alpha = 1.0 - ct2
+    beta = kappa + 0.5  # 2c + 1/4 - c²θ²
+    Re = np.einsum("ijn,jn->in", R, e)
+    w = p.w_gyro[lo:hi]
+    wi, wk = w * iso, w * kappa
+    bw = w * (1.0 - beta * theta2)
+    aw = w * alpha
+    betaw = w * beta
+    wkRe, wke, bRe = wk * Re, wk * e, betaw * Re
+    Aa, Ab = A[:, :, lo:hi], A[:, :, lo + 1 : hi + 1]
+    for i in range(3):
+        for j in range(i, 3):
+            Aa[i, j] += wkRe[i] * Re[j]
+            Ab[i, j] += wke[i] * e[j]
+        Aa[i, i] += wi
+        Ab[i, i] += wi
+    e0, e1, e2 = e
+    for i in range(3):
+        Ri0, Ri1, Ri2 = R[i]
+        # J_aᵀ J_b = -R_E (Mᵀ)² = -[(1 - βθ²) R_E - α R_E E + β (R_E e) eᵀ]; row i of R_E E is R_E[i, :] × e.
+        B[i, 0, lo:hi] = aw * (Ri1 * e2 - Ri2 * e1) - bw * Ri0 - bRe[i] * e0
+        B[i, 1, lo:hi] = aw * (Ri2 * e0 - Ri0 * e2) - bw * Ri1 - bRe[i] * e1
+        B[i, 2, lo:hi] = aw * (Ri0 * e1 - Ri1 * e0) - bw * Ri2 - bRe[i] * e2
+    grad[:, lo:hi] += w * Re
+    grad[:, lo + 1 : hi + 1] -= w * e
+    if b is None:
+        return None
+
+    # ∂e/∂b = -M J_r(φ) Δt on valid gyro samples (dropout residuals do not see the bias).
+    dt = p.dt[lo:hi]
+    wdt = w * dt * p.gyro_valid[lo:hi]
+    phi = ev.phi[:, lo:hi]
+    p2 = np.einsum("in,in->n", phi, phi)
+    a_c, b_c = _jr_coeffs(np.sqrt(p2))
+    n = hi - lo
+    Jr = np.empty((3, 3, n))
+    for i in range(3):
+        bp = b_c * phi[i]
+        for j in range(3):
+            Jr[i, j] = bp * phi[j]
+    diag = 1.0 - b_c * p2
+    for i in range(3):
+        Jr[i, i] += diag
+    a0, a1, a2 = a_c * phi[0], a_c * phi[1], a_c * phi[2]
+    Jr[0, 1] += a2
+    Jr[1, 0] -= a2
+    Jr[0, 2] -= a1
+    Jr[2, 0] += a1
+    Jr[1, 2] += a0
+    Jr[2, 1] -= a0
+    Jte = np.einsum("kjn,kn->jn", Jr, e)  # J_rᵀ e
+    # Border blocks, row by row on (n,) arrays:
+    # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
+    # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
+    C_a = np.empty((3, 3, n))
+    C_b = np.empty((3, 3, n))
+    wi_b = -wdt * iso
+    w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
+    kRe, bE = (-wdt * kappa) * Re, wb_b * e
+    for j in range(3):
+        J0, J1, J2 = Jr[0, j], Jr[1, j], Jr[2, j]
+        ej = (e1 * J2 - e2 * J1, e2 * J0 - e0 * J2, e0 * J1 - e1 * J0)
+        Jtej = Jte[j]
+        for i in range(3):
+            C_a[i, j] = wi_b * (R[i, 0] * J0 + R[i, 1] * J1 + R[i, 2] * J2) + kRe[i] * Jtej
+            C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+    # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
+    # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
+    gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
+    wdt2 = wdt * dt
+    d_jj = wdt2 * kappa
+    d_pp = wdt2 * iso * gamma
+    d_ii = wdt2 * iso * (1.0 - gamma * p2)
+    g_t = -wdt * Jte
+    return C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t
+
+
+def _gravity_chunk(p: _Problem, ev: _Eval, lo: int, hi: int, A: Array, grad: Array) -> None:
+    """Gravity residuals of samples lo..hi-1 into A (upper triangle) and grad, in place.
+
+    J = -hat(g), JᵀJ = |g|²I - ggᵀ, Jᵀr = g × r (IRLS weights applied)."""
+    g = ev.g_body[:, lo:hi]
+    r = ev.r[:, lo:hi]
+    wa = p.w_acc[lo:hi] * ev.irls[lo:hi]
+    wag = wa * g
+    Ag = A[:, :, lo:hi]
+    g0, g1, g2 = g
+    wg0, wg1, wg2 = wag
+    Ag[0, 0] += wg1 * g1 + wg2 * g2
+    Ag[1, 1] += wg0 * g0 + wg2 * g2
+    Ag[2, 2] += wg0 * g0 + wg1 * g1
+    Ag[0, 1] -= wg0 * g1
+    Ag[0, 2] -= wg0 * g2
+    Ag[1, 2] -= wg1 * g2
+    r0, r1, r2 = r
+    grad[0, lo:hi] += wg1 * r2 - wg2 * r1
+    grad[1, lo:hi] += wg2 * r0 - wg0 * r2
+    grad[2, lo:hi] += wg0 * r1 - wg1 * r0
+
+
 def linearize(
     p: _Problem, ev: _Eval, b: Array | None, hessian: bool = True
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
@@ -427,6 +541,9 @@ def linearize(
     J_a = M R_Eᵀ and J_b = -Mᵀ (:func:`orientrack.trajectory.cost.gyro_jacobians`):
     Me = Mᵀe = e;  MᵀM = MMᵀ = (1 - κθ²) I + κ eeᵀ, κ = 2c - 1/4 - c²θ²;
     (M^{±T})² = I ∓ αE + βE², α = 1 - cθ², β = 2c + 1/4 - c²θ².  Gravity: J = -hat(g), JᵀJ = |g|²I - ggᵀ.
+
+    Computed in chunks of samples (:func:`_gyro_chunk`, :func:`_gravity_chunk`) so that the many (n,)
+    temporaries stay in the CPU cache; with a random-walk bias in one chunk.
 
     Args:
         p, ev, b: the problem, its residuals at the current point, the current bias.
@@ -439,45 +556,32 @@ def linearize(
     if not hessian:
         return _gradient_only(p, ev, b)
     T = ev.r.shape[1]
-    e = ev.e
-    theta2 = np.einsum("in,in->n", e, e)
-    c = _jr_inv_coeff(np.sqrt(theta2))
-    kappa = 2.0 * c - 0.25 - c * c * theta2
-    iso = 1.0 - kappa * theta2
-    alpha = 1.0 - c * theta2
-    beta = 2.0 * c + 0.25 - c * c * theta2
-    R = _step_matrix(p, ev, b)
-    Re = np.einsum("ijn,jn->in", R, e)
-    w = p.w_gyro
-    wi, wk = w * iso, w * kappa
-    wa = p.w_acc * ev.irls
-    g = ev.g_body
-    gg = np.einsum("in,in->n", g, g)
     A = np.zeros((3, 3, T))
     B = np.empty((3, 3, T - 1))
-    REx = [_cross(R[i], e) for i in range(3)]  # row i of R_E E is R_E[i, :] × e
-    bw = w * (1.0 - beta * theta2)
-    aw = w * alpha
-    betaw = w * beta
-    wkRe, wke, wag = wk * Re, wk * e, wa * g
-    for i in range(3):
-        for j in range(i, 3):
-            A[i, j, :-1] += wkRe[i] * Re[j]
-            A[i, j, 1:] += wke[i] * e[j]
-            A[i, j] -= wag[i] * g[j]
-            if i == j:
-                A[i, i, :-1] += wi
-                A[i, i, 1:] += wi
-                A[i, i] += wa * gg
-            else:
-                A[j, i] = A[i, j]
-        for j in range(3):
-            # J_aᵀ J_b = -R_E (Mᵀ)² = -[(1 - βθ²) R_E - α R_E E + β (R_E e) eᵀ]
-            B[i, j] = aw * REx[i][j] - bw * R[i, j] - betaw * Re[i] * e[j]
     grad = np.zeros((3, T))
-    grad[:, :-1] += w * Re
-    grad[:, 1:] -= w * e
-    grad += wa * _cross(g, ev.r)
+    R_all = None if b is not None else _step_matrix(p, ev, b)
+    constant = b is not None and b.ndim == 1
+    C = np.zeros((3, 3, T)) if constant else None
+    D = np.zeros((3, 3))
+    g_b = np.zeros(3)
+    chunk = _CHUNK if b is None or constant else T
+    parts: tuple[Array, ...] | None = None
+    for lo in range(0, T - 1, chunk):
+        hi = min(lo + chunk, T - 1)
+        R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
+        parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad)
+        if C is not None and parts is not None:
+            C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
+            C[:, :, lo:hi] += C_a
+            C[:, :, lo + 1 : hi + 1] += C_b
+            D += (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T
+            D[np.diag_indices(3)] += float(np.sum(d_ii))
+            g_b += g_t.sum(axis=-1)
+    for lo in range(0, T, _CHUNK):
+        _gravity_chunk(p, ev, lo, min(lo + _CHUNK, T), A, grad)
+    for i in range(3):
+        for j in range(i + 1, 3):
+            A[j, i] = A[i, j]
     if ev.e_prior is not None and p.prior_info is not None:
         Jp = right_jacobian_inv(ev.e_prior)
         A[:, :, 0] += Jp.T @ p.prior_info @ Jp
@@ -488,58 +592,14 @@ def linearize(
         grad[:, 0] = 0.0
     if b is None:
         return A, B, grad, None, None
-
-    # ∂e/∂b = -M J_r(φ) Δt on valid gyro samples (dropout residuals do not see the bias).
-    wdt = w * p.dt * p.gyro_valid
-    phi = ev.phi
-    p2 = np.einsum("in,in->n", phi, phi)
-    a_c, b_c = _jr_coeffs(np.sqrt(p2))
-    Jr = np.empty((3, 3, T - 1))
-    for i in range(3):
-        for j in range(3):
-            Jr[i, j] = b_c * phi[i] * phi[j]
-        Jr[i, i] += 1.0 - b_c * p2
-    Jr[0, 1] += a_c * phi[2]
-    Jr[1, 0] -= a_c * phi[2]
-    Jr[0, 2] -= a_c * phi[1]
-    Jr[2, 0] += a_c * phi[1]
-    Jr[1, 2] += a_c * phi[0]
-    Jr[2, 1] -= a_c * phi[0]
-    Jte = np.einsum("kjn,kn->jn", Jr, e)  # J_rᵀ e
-    # Border blocks, row by row on (T-1,) arrays (no (3, 3, T) temporaries; this part is memory bound):
-    # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
-    # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
-    C_a = np.empty((3, 3, T - 1))
-    C_b = np.empty((3, 3, T - 1))
-    wi_b, wk_b = -wdt * iso, -wdt * kappa
-    w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
-    for j in range(3):
-        ej = (
-            e[1] * Jr[2, j] - e[2] * Jr[1, j],
-            e[2] * Jr[0, j] - e[0] * Jr[2, j],
-            e[0] * Jr[1, j] - e[1] * Jr[0, j],
-        )
-        for i in range(3):
-            rj = R[i, 0] * Jr[0, j] + R[i, 1] * Jr[1, j] + R[i, 2] * Jr[2, j]
-            C_a[i, j] = wi_b * rj + wk_b * Re[i] * Jte[j]
-            C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + wb_b * e[i] * Jte[j]
-    # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
-    # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
-    gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
-    wdt2 = wdt * p.dt
-    d_jj = wdt2 * kappa
-    d_pp = wdt2 * iso * gamma
-    d_ii = wdt2 * iso * (1.0 - gamma * p2)
-    g_t = -wdt * Jte
     eye = np.eye(3)
-    if b.ndim == 1:
-        C = np.zeros((3, 3, T))
-        C[:, :, :-1] += C_a
-        C[:, :, 1:] += C_b
+    if constant:
         g_rest, h_rest = _rest_terms(p, b)
-        D = (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T + (float(np.sum(d_ii)) + p.bias_info + h_rest) * eye
-        g_b = g_t.sum(axis=-1) + p.bias_info * b + g_rest
+        D += (p.bias_info + h_rest) * eye
+        g_b += p.bias_info * b + g_rest
         return A, B, grad, C, np.vstack([D, g_b])
+    assert parts is not None
+    C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
     # Random walk: per-sample 6x6 blocks [δ_t, b_t].
     assert p.w_rw is not None
     A6 = np.zeros((6, 6, T))
@@ -581,12 +641,13 @@ def _solve_step(
     ab[0] *= 1.0 + damping
     rhs = -grad.T.ravel()
     if C is None:
-        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T, None
+        return np.ascontiguousarray(banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T), None
     assert Dg is not None
     D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    border = C.transpose(2, 0, 1).reshape(T * 3, 3)
+    border = np.empty((T * 3, 3), order="F")
+    border.T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t], one pass
     dx, db = banded.solve_bordered(ab, border, D, rhs, -Dg[3])
-    return dx.reshape(T, m).T, db
+    return np.ascontiguousarray(dx.reshape(T, m).T), db
 
 
 def _gradient_norm(grad: Array, Dg: Array | None) -> float:
