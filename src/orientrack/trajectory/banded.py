@@ -16,28 +16,41 @@ from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
+_CHUNK = 8192  # samples per pass of to_band
+
 _pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
 
-def to_band(diag_blocks: Array, upper_blocks: Array) -> Array:
+def to_band(diag_blocks: Array, upper_blocks: Array, diag_scale: float = 1.0) -> Array:
     """Symmetric band storage (LAPACK lower form, Fortran order) of a block-tridiagonal matrix.
 
     Args:
         diag_blocks: (m, m, T) component-major symmetric diagonal blocks, diag_blocks[:, :, t] = H[t, t].
         upper_blocks: (m, m, T-1) off-diagonal blocks, upper_blocks[:, :, t] = H[t, t+1].
+        diag_scale: the diagonal of H is multiplied by this (Levenberg-Marquardt damping 1 + λ).
     Returns:
         (2m, T m) array ``ab`` with ab[i - j, j] = H[i, j] for i >= j (the lower form is measurably faster
         in LAPACK's unblocked band Cholesky than the upper one).
     """
     m, _, T = diag_blocks.shape
     ab = np.zeros((2 * m, T * m), order="F")
-    for k in range(m):
-        for col in range(k + 1):
-            ab[k - col, col::m] = diag_blocks[k, col]
-    for k in range(m):
-        for col in range(m):
-            # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
-            ab[m + k - col, col : (T - 1) * m : m] = upper_blocks[col, k]
+    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache.
+    for lo in range(0, T, _CHUNK):
+        hi = min(lo + _CHUNK, T)
+        part = ab[:, lo * m : hi * m]
+        for k in range(m):
+            part[0, k::m] = diag_blocks[k, k, lo:hi]
+            if diag_scale != 1.0:
+                part[0, k::m] *= diag_scale
+            for col in range(k):
+                part[k - col, col::m] = diag_blocks[k, col, lo:hi]
+        up = min(hi, T - 1) - lo  # blocks H[t, t+1] of this chunk
+        if up <= 0:
+            continue
+        for k in range(m):
+            for col in range(m):
+                # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
+                part[m + k - col, col : up * m : m] = upper_blocks[col, k, lo : lo + up]
     return ab
 
 

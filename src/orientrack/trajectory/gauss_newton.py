@@ -43,6 +43,7 @@ Array = NDArray[np.float64]
 _MAX_DAMPING = 1e12
 _DAMPING_UP = 10.0  # after a rejected step
 _DAMPING_DOWN = 3.0  # after an accepted step (slower than up: fewer rejections on kinks)
+_CHUNK = 8192  # samples per pass of evaluate / linearize / _retract: their temporaries stay in the CPU cache
 
 
 @dataclass
@@ -320,24 +321,36 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         q: (4, T) component-major wxyz unit quaternions q_world_body.
         b: bias (3,) constant, (3, T) random walk, or None.
     """
+    T = q.shape[1]
     phi = _phi(p, b)
-    if b is not None:
-        step = _exp(phi)
-    else:
-        if p.step_cache is None:
-            p.step_cache = _exp(phi)
-        step = p.step_cache
-    e = _log(_qmul(_qconj(q[:, 1:]), _qmul(q[:, :-1], step)))
-    cost = 0.5 * float(np.dot(p.w_gyro, np.einsum("in,in->n", e, e)))
-    g_body = _gravity(q)
-    r = p.acc_c - g_body
-    r2 = np.einsum("in,in->n", r, r)
-    if p.loss is None:
-        irls = np.ones_like(r2)
-        cost += 0.5 * float(np.dot(p.w_acc, r2))
-    else:
-        rho, irls = robust_rho_weight(np.sqrt(r2 * p.w_acc), p.loss, p.loss_scale)
-        cost += float(np.sum(rho))
+    cached = b is None and p.step_cache is not None
+    step = p.step_cache if cached else np.empty((4, T - 1))
+    e = np.empty((3, T - 1))
+    cost = 0.0
+    # In chunks of samples, so that the temporaries stay in the CPU cache.
+    for lo in range(0, T - 1, _CHUNK):
+        hi = min(lo + _CHUNK, T - 1)
+        if cached:
+            st = step[:, lo:hi]
+        else:
+            st = step[:, lo:hi] = _exp(phi[:, lo:hi])
+        ec = e[:, lo:hi] = _log(_qmul(_qconj(q[:, lo + 1 : hi + 1]), _qmul(q[:, lo:hi], st)))
+        cost += 0.5 * float(np.dot(p.w_gyro[lo:hi], np.einsum("in,in->n", ec, ec)))
+    if b is None:
+        p.step_cache = step
+    g_body = np.empty((3, T))
+    r = np.empty((3, T))
+    irls = np.ones(T)
+    for lo in range(0, T, _CHUNK):
+        hi = min(lo + _CHUNK, T)
+        g = g_body[:, lo:hi] = _gravity(q[:, lo:hi])
+        rc = r[:, lo:hi] = p.acc_c[:, lo:hi] - g
+        r2 = np.einsum("in,in->n", rc, rc)
+        if p.loss is None:
+            cost += 0.5 * float(np.dot(p.w_acc[lo:hi], r2))
+        else:
+            rho, irls[lo:hi] = robust_rho_weight(np.sqrt(r2 * p.w_acc[lo:hi]), p.loss, p.loss_scale)
+            cost += float(np.sum(rho))
     e_prior = None
     if p.q_ref is not None and p.prior_info is not None:
         e_prior = quat.to_rotvec(quat.multiply(quat.conjugate(p.q_ref), q[:, 0]))
@@ -416,9 +429,6 @@ def _gradient_only(
     g6[3:, 0] += p.bias_info * b[:, 0]
     g6[3:] += g_rest
     return empty, empty, g6, None, None
-
-
-_CHUNK = 8192  # samples per pass of linearize: its temporaries then stay in the CPU cache
 
 
 def _gyro_chunk(
@@ -637,8 +647,7 @@ def _solve_step(
 ) -> tuple[Array, Array | None]:
     """LM step (H + λ diag H) δ = -g. Returns δ as (m, T) and the bias step (3,) or None."""
     m, T = grad.shape
-    ab = banded.to_band(A, U)
-    ab[0] *= 1.0 + damping
+    ab = banded.to_band(A, U, diag_scale=1.0 + damping)
     rhs = -grad.T.ravel()
     if C is None:
         return np.ascontiguousarray(banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T), None
@@ -658,8 +667,12 @@ def _gradient_norm(grad: Array, Dg: Array | None) -> float:
 
 
 def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Array, Array | None]:
-    q_new = _qmul(q, _exp(dx[:3]))
-    q_new /= np.sqrt(np.einsum("in,in->n", q_new, q_new))
+    q_new = np.empty_like(q)
+    for lo in range(0, q.shape[1], _CHUNK):
+        hi = min(lo + _CHUNK, q.shape[1])
+        qc = _qmul(q[:, lo:hi], _exp(dx[:3, lo:hi]))
+        qc /= np.sqrt(np.einsum("in,in->n", qc, qc))
+        q_new[:, lo:hi] = qc
     if dx.shape[0] == 6:
         assert b is not None
         return q_new, b + dx[3:]
