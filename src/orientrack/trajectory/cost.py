@@ -178,19 +178,30 @@ def _hat(v: Array) -> Array:
     return out
 
 
+_SERIES_BELOW = 0.3  # rad; below, the coefficients below come from their Taylor series (error < 1e-14)
+
+
 def _jr_inv_coeff(theta: Array) -> Array:
-    small = theta < 1e-4
-    t = np.where(small, 1.0, theta)
-    return np.where(
-        small, 1.0 / 12.0 + theta**2 / 720.0, 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
-    )
+    """c(θ) = 1/θ² - (1 + cos θ)/(2θ sin θ) of J_r^{-1} = I + E/2 + cE² (series for small θ: no cancellation)."""
+    t2 = theta * theta
+    out = 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 * (1.0 / 1209600.0 + t2 / 47900160.0)))
+    big = theta >= _SERIES_BELOW
+    if np.any(big):
+        t = theta[big]
+        out[big] = 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
+    return out
 
 
 def _jr_coeffs(theta: Array) -> tuple[Array, Array]:
-    small = theta < 1e-4
-    t = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
-    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
+    """a(θ) = (1 - cos θ)/θ², b(θ) = (θ - sin θ)/θ³ of J_r (series for small θ: no cancellation)."""
+    t2 = theta * theta
+    a = 0.5 - t2 * (1.0 / 24.0 - t2 * (1.0 / 720.0 - t2 * (1.0 / 40320.0 - t2 / 3628800.0)))
+    b = 1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 * (1.0 / 5040.0 - t2 * (1.0 / 362880.0 - t2 / 39916800.0)))
+    big = theta >= _SERIES_BELOW
+    if np.any(big):
+        t = theta[big]
+        a[big] = (1.0 - np.cos(t)) / t**2
+        b[big] = (t - np.sin(t)) / t**3
     return a, b
 
 
