@@ -404,6 +404,21 @@ def test_full_gn_recovers_constant_bias_and_trajectory() -> None:
     assert _err_deg(no_bias.q_world_body, q_true).mean() > 2 * err.mean()
 
 
+def test_initial_bias_from_gravity_without_rest_samples() -> None:
+    """Without standstill, the starting bias comes from how the gravity direction turns against the gyro: close
+    to the true bias, and the initial trajectory integrated with it starts at a far lower cost than b = 0."""
+    bias = np.array([0.04, -0.03, 0.02])
+    imu, _ = _imu(T=6000, bias=tuple(bias), seed=3)
+    options = SolverOptions()
+    p, q_init, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
+    assert p.w_rest is None  # the motion never stops: no rest pseudo-measurement, no rest mean
+    assert np.abs(p.b_init - bias).max() < 2.5e-3
+    start = gn.evaluate(p, q_init.T.copy(), p.b_init).cost
+    zero_rates = np.where(np.isfinite(imu.omega_body_rad_s), imu.omega_body_rad_s, 0.0)
+    q_zero = integrate_gyro(imu.t_s, zero_rates, q0=q_init[0])
+    assert start < 0.2 * gn.evaluate(p, q_zero.T.copy(), np.zeros(3)).cost
+
+
 def test_full_gn_tracks_random_walk_bias() -> None:
     T = 3000
     imu, q_true = _imu(T=T, seed=12)

@@ -121,6 +121,67 @@ def _local_spread(x: Array, dt: Array, window_s: float) -> Array:
     return np.sqrt(np.concatenate([_moving_average(dev2[:-1, None], dt, window_s)[:, 0], dev2[-1:]]))
 
 
+_BIAS_WINDOWS_S = (2.0, 20.0)  # windows of the gravity-based initial bias estimate, one round each
+_BIAS_WINDOWS_PER_WINDOW = 8  # overlapping windows: a new one starts every window / 8
+_BIAS_INIT_ROUNDS = 3  # Cauchy IRLS rounds of that estimate
+_BIAS_INIT_MAX_RAD_S = 0.5  # larger estimates are not trusted (start from zero instead)
+
+
+def _bias_from_gravity(
+    dt: Array,
+    gyro_ok: NDArray[np.bool_],
+    acc_unit: Array,
+    w_acc: Array,
+    q_gyro: Array,
+    bias_info: float,
+    window_s: float,
+) -> Array:
+    """(3,) correction to the gyro bias that q_gyro was integrated with, from the accelerometer's gravity
+    direction over windows of ``window_s``; zeros when there are too few windows or the estimate is implausible.
+
+    Over a window [s, e) the gyro integration q_gyro predicts the gravity direction at e from the one measured
+    at s: ĝ_e = R_eᵀ R_s â_s. A bias correction b turns the end orientation by δ = -M b (body frame at e,
+    first order), M = R_eᵀ Σ_k R_{k+1} Δt_k over the window's valid gyro steps, so â_e ≈ ĝ_e - [ĝ_e]× M b:
+    linear least squares in b over overlapping windows (weights from the gravity weights of both ends,
+    a zero-mean prior of information ``bias_info``, Cauchy reweighting against windows with linear
+    acceleration). Only the solver's starting point; the solver itself then estimates the bias.
+
+    Args:
+        dt: (T-1,) s; gyro_ok: (T-1,) valid gyro steps; acc_unit: (T, 3) unit accelerometer directions;
+        w_acc: (T,) gravity weights (0 where skipped); q_gyro: (T, 4) wxyz gyro integration;
+        bias_info: 1/σ_b² (rad/s)⁻²; window_s: window length in s.
+    """
+    T = q_gyro.shape[0]
+    W = max(1, int(round(window_s / float(np.median(dt)))))
+    start = np.arange(0, T - W, max(1, W // _BIAS_WINDOWS_PER_WINDOW))
+    start = start[(w_acc[start] > 0) & (w_acc[start + W] > 0)]
+    if start.shape[0] < 3:
+        return np.zeros(3)
+    end = start + W
+    R = quat.to_matrix(q_gyro)
+    S = np.zeros((T, 3, 3))
+    np.cumsum(R[1:] * (dt * gyro_ok)[:, None, None], axis=0, out=S[1:])
+    g_world = np.einsum("nij,nj->ni", R[start], acc_unit[start])
+    g_hat = np.einsum("nji,nj->ni", R[end], g_world)
+    r0 = acc_unit[end] - g_hat
+    M = np.einsum("nji,njk->nik", R[end], S[end] - S[start])
+    J = np.cross(g_hat[:, :, None], M, axis=1)  # [ĝ]× M, column by column
+    # Each window stands for its W samples (the solver sees them all), shared by the overlapping windows.
+    share = W / max(1, W // _BIAS_WINDOWS_PER_WINDOW)
+    w = W / share / (1.0 / w_acc[start] + 1.0 / w_acc[end])
+    irls = np.ones_like(w)
+    b = np.zeros(3)
+    for _ in range(_BIAS_INIT_ROUNDS):
+        wi = w * irls
+        H = np.einsum("n,nki,nkj->ij", wi, J, J) + bias_info * np.eye(3)
+        b = -np.linalg.solve(H, np.einsum("n,nki,nk->i", wi, J, r0))
+        r = r0 + np.einsum("nij,j->ni", J, b)
+        irls = 1.0 / (1.0 + np.einsum("ni,ni->n", r, r) * w * share / (4.0 * W))  # Cauchy, scale 2 (whitened)
+    if not np.all(np.isfinite(b)) or np.max(np.abs(b)) > _BIAS_INIT_MAX_RAD_S:
+        return np.zeros(3)
+    return b
+
+
 def build_problem(
     t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: NDArray[np.bool_] | None
 ) -> tuple[_Problem, Array, int, int]:
@@ -206,9 +267,22 @@ def build_problem(
     )  # fmt: skip
     # Start the bias at the mean rate over rest samples (when there are any): the initial trajectory is then
     # integrated with corrected rates, far closer to the optimum than with b = 0 (fewer iterations).
+    # Without rest samples, estimate it from how the measured gravity direction turns relative to the
+    # integrated gyro (:func:`_bias_from_gravity`): a bias that starts far off otherwise costs many iterations.
     if w_rest is not None:
         rest_rates = omega[w_rest > 0]
         problem.b_init = rest_rates[np.all(np.isfinite(rest_rates), axis=-1)].mean(axis=0)
+    elif bias != "none":
+        # Short windows first (valid for a large bias), then long ones around that estimate (more precise).
+        b_est = np.zeros(3)
+        for window_s in _BIAS_WINDOWS_S:
+            rates = omega_eff - b_est
+            rates[:-1][~gyro_ok] = 0.0
+            q_gyro = integrate_gyro(t_s, rates, q0=q_ref, dropout_mask=None)
+            b_est = b_est + _bias_from_gravity(
+                dt, gyro_ok, acc_unit, w_acc, q_gyro, problem.bias_info, window_s
+            )
+        problem.b_init = b_est
     start_rates = omega_eff - problem.b_init
     start_rates[:-1][~gyro_ok] = 0.0
     q_init = integrate_gyro(t_s, start_rates, q0=q_ref, dropout_mask=None)
