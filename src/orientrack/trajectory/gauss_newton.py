@@ -570,6 +570,7 @@ def _gyro_chunk(
     # Border blocks, row by row on (n,) arrays:
     # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
     # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
+    # with R_E = Exp(φ): R_E J_r(φ) = J_l(φ) = J_r(φ)ᵀ (no 3x3 product needed).
     C_a = np.empty((3, 3, n))
     C_b = np.empty((3, 3, n))
     wi_b = -wdt * iso
@@ -580,7 +581,7 @@ def _gyro_chunk(
         ej = (e1 * J2 - e2 * J1, e2 * J0 - e0 * J2, e0 * J1 - e1 * J0)
         Jtej = Jte[j]
         for i in range(3):
-            C_a[i, j] = wi_b * (R[i, 0] * J0 + R[i, 1] * J1 + R[i, 2] * J2) + kRe[i] * Jtej
+            C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
             C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
     # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
     # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
