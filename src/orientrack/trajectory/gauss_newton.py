@@ -310,15 +310,23 @@ def _qconj(a: Array) -> Array:
     return a * np.array([1.0, -1.0, -1.0, -1.0])[:, None]
 
 
+_EXP_SERIES_BELOW = 0.1  # rad; below, Exp uses the Taylor series of cos(θ/2) and sin(θ/2)/θ (error < 1e-16)
+
+
 def _exp(phi: Array) -> Array:
     """Rotation vectors (3, N) -> unit quaternions (4, N) (as quat.from_rotvec)."""
     theta2 = np.einsum("in,in->n", phi, phi)
-    theta = np.sqrt(theta2)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    k = np.where(small, 0.5 - theta2 / 48.0, np.sin(0.5 * safe) / safe)
-    w = np.where(small, 1.0 - theta2 / 8.0, np.cos(0.5 * safe))
-    return np.concatenate([w[None], k * phi])
+    out = np.empty((4, phi.shape[1]))
+    # Gyro steps and solver updates are almost all small: polynomials instead of sqrt, sin and cos.
+    out[0] = 1.0 - theta2 * (1 / 8 - theta2 * (1 / 384 - theta2 * (1 / 46080 - theta2 * (1 / 10321920))))
+    k = 0.5 - theta2 * (1 / 48 - theta2 * (1 / 3840 - theta2 * (1 / 645120 - theta2 * (1 / 371589120))))
+    big = theta2 >= _EXP_SERIES_BELOW**2
+    if np.any(big):
+        theta = np.sqrt(theta2[big])
+        out[0, big] = np.cos(0.5 * theta)
+        k[big] = np.sin(0.5 * theta) / theta
+    np.multiply(k, phi, out=out[1:])
+    return out
 
 
 def _log(q: Array) -> Array:
@@ -341,13 +349,19 @@ def _gravity(q: Array) -> Array:
 
 def _rotmat(q: Array) -> Array:
     w, x, y, z = q
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-        ]
-    )
+    R = np.empty((3, 3, q.shape[1]))
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    R[0, 0] = 1 - 2 * (yy + zz)
+    R[0, 1] = 2 * (xy - wz)
+    R[0, 2] = 2 * (xz + wy)
+    R[1, 0] = 2 * (xy + wz)
+    R[1, 1] = 1 - 2 * (xx + zz)
+    R[1, 2] = 2 * (yz - wx)
+    R[2, 0] = 2 * (xz - wy)
+    R[2, 1] = 2 * (yz + wx)
+    R[2, 2] = 1 - 2 * (xx + yy)
+    return R
 
 
 def _cross(a: Array, b: Array) -> Array:
