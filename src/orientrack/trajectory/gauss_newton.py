@@ -122,6 +122,7 @@ def _local_spread(x: Array, dt: Array, window_s: float) -> Array:
 
 
 _BIAS_WINDOWS_S = (2.0, 20.0)  # windows of the gravity-based initial bias estimate, one round each
+_BIAS_FIRST_ROUNDS_SAMPLES = 200_000
 _BIAS_WINDOWS_PER_WINDOW = 8  # overlapping windows: a new one starts every window / 8
 _BIAS_INIT_ROUNDS = 3  # Cauchy IRLS rounds of that estimate
 _BIAS_INIT_MAX_RAD_S = 0.5  # larger estimates are not trusted (start from zero instead)
@@ -158,13 +159,14 @@ def _bias_from_gravity(
     if start.shape[0] < 3:
         return np.zeros(3)
     end = start + W
-    R = quat.to_matrix(q_gyro)
-    S = np.zeros((T, 3, 3))
-    np.cumsum(R[1:] * (dt * gyro_ok)[:, None, None], axis=0, out=S[1:])
-    g_world = np.einsum("nij,nj->ni", R[start], acc_unit[start])
-    g_hat = np.einsum("nji,nj->ni", R[end], g_world)
+    R = _rotmat(np.ascontiguousarray(q_gyro.T))  # (3, 3, T)
+    S = np.zeros((3, 3, T))  # S[:, :, t] = Σ_{k<t} R_{k+1} Δt_k
+    np.cumsum(R[:, :, 1:] * (dt * gyro_ok), axis=-1, out=S[:, :, 1:])
+    R_s, R_e = R[:, :, start].transpose(2, 0, 1), R[:, :, end].transpose(2, 0, 1)
+    g_world = np.einsum("nij,nj->ni", R_s, acc_unit[start])
+    g_hat = np.einsum("nji,nj->ni", R_e, g_world)
     r0 = acc_unit[end] - g_hat
-    M = np.einsum("nji,njk->nik", R[end], S[end] - S[start])
+    M = np.einsum("nji,jkn->nik", R_e, S[:, :, end] - S[:, :, start])
     J = np.cross(g_hat[:, :, None], M, axis=1)  # [ĝ]× M, column by column
     # Each window stands for its W samples (the solver sees them all), shared by the overlapping windows.
     share = W / max(1, W // _BIAS_WINDOWS_PER_WINDOW)
@@ -274,13 +276,15 @@ def build_problem(
         problem.b_init = rest_rates[np.all(np.isfinite(rest_rates), axis=-1)].mean(axis=0)
     elif bias != "none":
         # Short windows first (valid for a large bias), then long ones around that estimate (more precise).
+        # The first rounds only need a linearisation point for the last one: at most 2e5 samples.
         b_est = np.zeros(3)
-        for window_s in _BIAS_WINDOWS_S:
-            rates = omega_eff - b_est
-            rates[:-1][~gyro_ok] = 0.0
-            q_gyro = integrate_gyro(t_s, rates, q0=q_ref, dropout_mask=None)
+        for i, window_s in enumerate(_BIAS_WINDOWS_S):
+            n = T if i == len(_BIAS_WINDOWS_S) - 1 else min(T, _BIAS_FIRST_ROUNDS_SAMPLES)
+            rates = omega_eff[:n] - b_est
+            rates[:-1][~gyro_ok[: n - 1]] = 0.0
+            q_gyro = integrate_gyro(t_s[:n], rates, q0=q_ref, dropout_mask=None)
             b_est = b_est + _bias_from_gravity(
-                dt, gyro_ok, acc_unit, w_acc, q_gyro, problem.bias_info, window_s
+                dt[: n - 1], gyro_ok[: n - 1], acc_unit[:n], w_acc[:n], q_gyro, problem.bias_info, window_s
             )
         problem.b_init = b_est
     start_rates = omega_eff - problem.b_init
