@@ -483,15 +483,30 @@ def _step_matrix(p: _Problem, ev: _Eval, b: Array | None) -> Array:
 def _gradient_only(
     p: _Problem, ev: _Eval, b: Array | None
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
-    """The gradient part of :func:`linearize` (same formulas, no normal-matrix blocks)."""
+    """The gradient part of :func:`linearize` (same formulas, no normal-matrix blocks; in chunks)."""
     T = ev.r.shape[1]
-    e = ev.e
-    Re = np.einsum("ijn,jn->in", _step_matrix(p, ev, b), e)
-    w = p.w_gyro
     grad = np.zeros((3, T))
-    grad[:, :-1] += w * Re
-    grad[:, 1:] -= w * e
-    grad += (p.w_acc * ev.irls) * _cross(ev.g_body, ev.r)
+    g_t = np.empty((3, T - 1))  # bias gradient per gyro residual
+    R_all = None if b is not None else _step_matrix(p, ev, b)
+    for lo in range(0, T - 1, _CHUNK):
+        hi = min(lo + _CHUNK, T - 1)
+        e = ev.e[:, lo:hi]
+        R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
+        w = p.w_gyro[lo:hi]
+        grad[:, lo:hi] += w * np.einsum("ijn,jn->in", R, e)
+        grad[:, lo + 1 : hi + 1] -= w * e
+        if b is None:
+            continue
+        wdt = w * p.dt[lo:hi] * p.gyro_valid[lo:hi]
+        phi = ev.phi[:, lo:hi]
+        p2 = np.einsum("in,in->n", phi, phi)
+        a_c, b_c = _jr_coeffs(np.sqrt(p2))
+        # J_rᵀ e = (1 - b|φ|²) e + a φ × e + b φ (φ·e)   (J_rᵀ = I + aΦ + bΦ²)
+        Jte = (1.0 - b_c * p2) * e + a_c * _cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
+        g_t[:, lo:hi] = -wdt * Jte
+    for lo in range(0, T, _CHUNK):
+        hi = min(lo + _CHUNK, T)
+        grad[:, lo:hi] += (p.w_acc[lo:hi] * ev.irls[lo:hi]) * _cross(ev.g_body[:, lo:hi], ev.r[:, lo:hi])
     if ev.e_prior is not None and p.prior_info is not None:
         Jp = right_jacobian_inv(ev.e_prior)
         grad[:, 0] += Jp.T @ (p.prior_info @ ev.e_prior)
@@ -500,13 +515,6 @@ def _gradient_only(
     empty = np.zeros((0, 0, 0))
     if b is None:
         return empty, empty, grad, None, None
-    wdt = w * p.dt * p.gyro_valid
-    phi = ev.phi
-    p2 = np.einsum("in,in->n", phi, phi)
-    a_c, b_c = _jr_coeffs(np.sqrt(p2))
-    # J_rᵀ e = (1 - b|φ|²) e + a φ × e + b φ (φ·e)   (J_rᵀ = I + aΦ + bΦ²)
-    Jte = (1.0 - b_c * p2) * e + a_c * _cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
-    g_t = -wdt * Jte
     g_rest, _ = _rest_terms(p, b)
     if b.ndim == 1:
         g_b = g_t.sum(axis=-1) + p.bias_info * b + g_rest
