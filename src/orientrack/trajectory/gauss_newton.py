@@ -300,18 +300,24 @@ def build_problem(
 def _qmul(a: Array, b: Array) -> Array:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[0] = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    out[1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    out[2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    out[3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    return out
 
 
-def _qconj(a: Array) -> Array:
-    return a * np.array([1.0, -1.0, -1.0, -1.0])[:, None]
+def _qconj_mul(a: Array, b: Array) -> Array:
+    """a* ⊗ b without forming a*."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[0] = w1 * w2 + x1 * x2 + y1 * y2 + z1 * z2
+    out[1] = w1 * x2 - x1 * w2 - y1 * z2 + z1 * y2
+    out[2] = w1 * y2 + x1 * z2 - y1 * w2 - z1 * x2
+    out[3] = w1 * z2 - x1 * y2 + y1 * x2 - z1 * w2
+    return out
 
 
 _EXP_SERIES_BELOW = 0.1  # rad; below, Exp uses the Taylor series of cos(θ/2) and sin(θ/2)/θ (error < 1e-16)
@@ -333,16 +339,31 @@ def _exp(phi: Array) -> Array:
     return out
 
 
+_LOG_SERIES_BELOW = 0.03  # |v|/|w| below which Log uses the series of atan(x)/x (error < 1e-16)
+
+
 def _log(q: Array) -> Array:
     """Unit quaternions (4, N) -> rotation vectors (3, N), angle in [0, π] (as quat.to_rotvec)."""
     w = q[0]
     v = q[1:]
-    s = np.sqrt(np.einsum("in,in->n", v, v))
-    aw = np.abs(w)
-    small = s < 1e-6
-    safe = np.where(small, 1.0, s)
-    k = np.where(small, 2.0 / np.maximum(aw, 0.5) * (1.0 - s * s / 3.0), 2.0 * np.arctan2(safe, aw) / safe)
-    return np.where(w < 0.0, -k, k) * v
+    s2 = np.einsum("in,in->n", v, v)
+    # Residual rotations are almost all tiny: 2 atan(x)/x / w with x = |v|/|w| from its series (no atan2).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_w = 1.0 / w
+        x2 = s2 * inv_w * inv_w
+        k = (2.0 * inv_w) * (1.0 - x2 * (1 / 3 - x2 * (1 / 5 - x2 * (1 / 7 - x2 / 9))))
+    big = ~(x2 < _LOG_SERIES_BELOW**2)
+    if np.any(big):
+        s = np.sqrt(s2[big])
+        wb = w[big]
+        aw = np.abs(wb)
+        small = s < 1e-6
+        safe = np.where(small, 1.0, s)
+        kb = np.where(
+            small, 2.0 / np.maximum(aw, 0.5) * (1.0 - s * s / 3.0), 2.0 * np.arctan2(safe, aw) / safe
+        )
+        k[big] = np.where(wb < 0.0, -kb, kb)
+    return k * v
 
 
 def _gravity(q: Array) -> Array:
@@ -426,7 +447,7 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
             st = step[:, lo:hi]
         else:
             st = step[:, lo:hi] = _exp(phi[:, lo:hi])
-        ec = e[:, lo:hi] = _log(_qmul(_qconj(q[:, lo + 1 : hi + 1]), _qmul(q[:, lo:hi], st)))
+        ec = e[:, lo:hi] = _log(_qconj_mul(q[:, lo + 1 : hi + 1], _qmul(q[:, lo:hi], st)))
         cost += 0.5 * float(np.dot(p.w_gyro[lo:hi], np.einsum("in,in->n", ec, ec)))
     if b is None:
         p.step_cache = step
