@@ -99,11 +99,11 @@ def solve_bordered(
     Y, info = _tbtrs(factor, X, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
     if info != 0:
         raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
-    # Both operands Fortran-contiguous, so this product goes to BLAS.
-    ct_sol = Y[:, 1:].T @ Y  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
+    # einsum, not BLAS: threaded BLAS on these thin products costs more in thread overhead than it saves.
+    ct_sol = np.einsum("nk,nl->kl", Y[:, 1:], Y)  # [C^T H^{-1} rhs_x, C^T H^{-1} C]
     schur = corner - ct_sol[:, 1:]
     y = np.asarray(np.linalg.solve(schur, rhs_b - ct_sol[:, 0]), dtype=np.float64)
-    z = Y[:, :1] - Y[:, 1:] @ y[:, None]  # L⁻¹ (rhs_x - C y)
+    z = Y[:, :1] - np.einsum("nk,k->n", Y[:, 1:], y)[:, None]  # L⁻¹ (rhs_x - C y)
     x, info = _tbtrs(factor, z, uplo="L", trans="T", overwrite_b=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")

@@ -14,7 +14,10 @@ there is no bias: the objective is exactly :func:`orientrack.trajectory.cost.ori
 
 Speed. Everything per sample is written out component-wise on component-major arrays ((4, T) quaternions,
 (3, T) vectors, (3, 3, T) blocks), so NumPy's inner loops run over T rather than over axes of length 3
-(several times slower), and the 3x3 algebra uses closed forms instead of batched matrix products.
+(several times slower), and the 3x3 algebra uses closed forms instead of batched matrix products. The passes
+run over chunks of samples (``_CHUNK``) so that their temporaries stay in the CPU cache; small angles use
+Taylor series instead of sin/cos/atan2; and long reductions use einsum, not BLAS (threaded BLAS on such thin
+products costs more in thread overhead than it saves, badly so on a busy machine).
 The Jacobians are those of :func:`orientrack.trajectory.cost.gyro_jacobians` and
 :func:`orientrack.trajectory.cost.gravity_jacobian`; tests check the assembled system against central
 differences of the cost.
@@ -448,7 +451,7 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         else:
             st = step[:, lo:hi] = _exp(phi[:, lo:hi])
         ec = e[:, lo:hi] = _log(_qconj_mul(q[:, lo + 1 : hi + 1], _qmul(q[:, lo:hi], st)))
-        cost += 0.5 * float(np.dot(p.w_gyro[lo:hi], np.einsum("in,in->n", ec, ec)))
+        cost += 0.5 * float(np.einsum("n,in,in->", p.w_gyro[lo:hi], ec, ec))
     if b is None:
         p.step_cache = step
     g_body = np.empty((3, T))
@@ -460,7 +463,7 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         rc = r[:, lo:hi] = p.acc_c[:, lo:hi] - g
         r2 = np.einsum("in,in->n", rc, rc)
         if p.loss is None:
-            cost += 0.5 * float(np.dot(p.w_acc[lo:hi], r2))
+            cost += 0.5 * float(np.einsum("n,n->", p.w_acc[lo:hi], r2))
         else:
             rho, irls[lo:hi] = robust_rho_weight(np.sqrt(r2 * p.w_acc[lo:hi]), p.loss, p.loss_scale)
             cost += float(np.sum(rho))
@@ -473,10 +476,10 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         cost += 0.5 * p.bias_info * float(b0 @ b0)
         if b.ndim == 2 and p.w_rw is not None:
             db = np.diff(b, axis=1)
-            cost += 0.5 * float(np.dot(p.w_rw, np.einsum("in,in->n", db, db)))
+            cost += 0.5 * float(np.einsum("n,in,in->", p.w_rw, db, db))
         if p.w_rest is not None:
             res = p.omega_c - (b[:, None] if b.ndim == 1 else b)
-            cost += 0.5 * float(np.dot(p.w_rest, np.einsum("in,in->n", res, res)))
+            cost += 0.5 * float(np.einsum("n,in,in->", p.w_rest, res, res))
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
 
 
@@ -488,7 +491,7 @@ def _rest_terms(p: _Problem, b: Array) -> tuple[Array, Any]:
     if p.w_rest is None:
         return (np.zeros(3), 0.0) if b.ndim == 1 else (np.zeros_like(b), np.zeros(b.shape[1]))
     if b.ndim == 1:
-        return -(p.omega_c - b[:, None]) @ p.w_rest, float(np.sum(p.w_rest))
+        return -np.einsum("in,n->i", p.omega_c - b[:, None], p.w_rest), float(np.sum(p.w_rest))
     return -(p.omega_c - b) * p.w_rest, p.w_rest
 
 
@@ -706,7 +709,7 @@ def linearize(
             C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
             C[:, :, lo:hi] += C_a
             C[:, :, lo + 1 : hi + 1] += C_b
-            D += (Jte * d_jj) @ Jte.T + (phi * d_pp) @ phi.T
+            D += np.einsum("in,jn->ij", Jte * d_jj, Jte) + np.einsum("in,jn->ij", phi * d_pp, phi)
             D[np.diag_indices(3)] += float(np.sum(d_ii))
             g_b += g_t.sum(axis=-1)
     for lo in range(0, T, _CHUNK):
