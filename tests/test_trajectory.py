@@ -523,6 +523,59 @@ def test_degenerate_samples_are_skipped_and_counted() -> None:
     assert _err_deg(res.q_world_body, q_true).max() < 1.0
 
 
+@pytest.mark.parametrize(
+    "options", [SolverOptions(), SolverOptions(cost="original"), SolverOptions(robust_loss=None)]
+)
+def test_chunked_passes_match_a_single_chunk(options: SolverOptions, monkeypatch: pytest.MonkeyPatch) -> None:
+    """evaluate, linearize, the gradient-only path, to_band and a whole solve work in chunks of samples; tiny
+    chunks (boundaries everywhere, a short last chunk) must give what one chunk gives, up to rounding."""
+    imu, _ = _imu(T=53, bias=(0.05, -0.02, 0.03), gyro_noise=0.05, acc_noise=0.05, seed=21)
+    mask = np.zeros(53, bool)
+    mask[20:24] = True  # a dropout across a chunk boundary
+
+    def run() -> tuple:
+        p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
+        b = None if p.bias == "none" else p.b_init + 0.01
+        qc = q.T.copy()
+        ev = gn.evaluate(p, qc, b)
+        lin = gn.linearize(p, ev, b)
+        grad_only = gn.linearize(p, ev, b, hessian=False)
+        ab = banded.to_band(lin[0], lin[1], diag_scale=1.5)
+        res = solve(imu, "gn", options, dropout_mask=mask)
+        return (
+            ev.cost,
+            ev.e,
+            ev.r,
+            ev.irls,
+            lin,
+            grad_only[2],
+            grad_only[4],
+            ab,
+            res.final_cost,
+            res.q_world_body,
+        )
+
+    whole = run()
+    monkeypatch.setattr(gn, "_CHUNK", 7)
+    monkeypatch.setattr(banded, "_CHUNK", 5)
+    chunked = run()
+    assert np.isclose(chunked[0], whole[0], rtol=1e-13)
+    for a, b in zip(chunked[1:4], whole[1:4], strict=True):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-15)
+    for a, b in zip(chunked[4], whole[4], strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.allclose(a, b, rtol=1e-11, atol=1e-9 * np.abs(b).max())
+    for a, b in zip(chunked[5:8], whole[5:8], strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.allclose(a, b, rtol=1e-11, atol=1e-9 * np.abs(b).max())
+    A, _, _, _, _ = whole[4]
+    assert np.allclose(whole[7][0, 0::3], 1.5 * A[0, 0])  # the damped diagonal
+    assert np.isclose(chunked[8], whole[8], rtol=1e-10)
+    assert np.allclose(chunked[9], whole[9], atol=1e-9)
+
+
 @pytest.mark.parametrize("random_walk", [None, 0.01])
 def test_gradient_only_path_matches_full_linearization(random_walk: float | None) -> None:
     imu, _ = _imu(T=9, bias=(0.05, -0.02, 0.03), gyro_noise=0.2, acc_noise=0.2, seed=18)

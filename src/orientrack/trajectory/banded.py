@@ -5,7 +5,7 @@ with m x m blocks (m = 3, or 6 with a per-sample bias). It is written into LAPAC
 (half bandwidth 2m - 1) and factorised by LAPACK ``pbsv`` (banded Cholesky, the routine behind
 ``scipy.linalg.solveh_banded``; O(T m³) time and O(T m²) memory). A constant gyro bias adds a dense
 border of k = 3 columns that every sample couples to; it is eliminated with a Schur complement, which costs
-k extra right-hand sides of the same banded solve.
+k extra forward substitutions with the same banded Cholesky factor (``pbtrf`` + ``tbtrs``).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def solve_bordered(
     """
     n, k = border.shape
     # Factor H = L Lᵀ once; only forward substitutions for the k border columns (Cᵀ H⁻¹ C = (L⁻¹C)ᵀ(L⁻¹C)),
-    # and a single backward substitution for x: 2.5 triangular sweeps instead of pbsv's 2 (k + 1).
+    # and a single backward substitution for x: k + 2 triangular sweeps instead of pbsv's 2 (k + 1).
     factor, info = _pbtrf(ab, lower=1, overwrite_ab=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbtrf info={info})")
