@@ -282,12 +282,12 @@ def build_problem(
         # The first rounds only need a linearisation point for the last one: at most 2e5 samples.
         b_est = np.zeros(3)
         for i, window_s in enumerate(_BIAS_WINDOWS_S):
-            n = T if i == len(_BIAS_WINDOWS_S) - 1 else min(T, _BIAS_FIRST_ROUNDS_SAMPLES)
-            rates = omega_eff[:n] - b_est
-            rates[:-1][~gyro_ok[: n - 1]] = 0.0
-            q_gyro = integrate_gyro(t_s[:n], rates, q0=q_ref, dropout_mask=None)
+            m = T if i == len(_BIAS_WINDOWS_S) - 1 else min(T, _BIAS_FIRST_ROUNDS_SAMPLES)
+            rates = omega_eff[:m] - b_est
+            rates[:-1][~gyro_ok[: m - 1]] = 0.0
+            q_gyro = integrate_gyro(t_s[:m], rates, q0=q_ref, dropout_mask=None)
             b_est = b_est + _bias_from_gravity(
-                dt[: n - 1], gyro_ok[: n - 1], acc_unit[:n], w_acc[:n], q_gyro, problem.bias_info, window_s
+                dt[: m - 1], gyro_ok[: m - 1], acc_unit[:m], w_acc[:m], q_gyro, problem.bias_info, window_s
             )
         problem.b_init = b_est
     start_rates = omega_eff - problem.b_init
@@ -439,8 +439,9 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
     """
     T = q.shape[1]
     phi = _phi(p, b)
-    cached = b is None and p.step_cache is not None
-    step = p.step_cache if cached else np.empty((4, T - 1))
+    cache = p.step_cache if b is None else None
+    cached = cache is not None
+    step = cache if cache is not None else np.empty((4, T - 1))
     e = np.empty((3, T - 1))
     cost = 0.0
     # In chunks of samples, so that the temporaries stay in the CPU cache.
