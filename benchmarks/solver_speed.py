@@ -7,7 +7,11 @@ Prints (all in one process, so the machine load is shared by both solvers):
   3. ECE276A train sets 1-9 with cost="original": GN's final original cost vs PGD-1000's.
   4. Scaling of GN (default "full" cost) on synthetic data, T = 1e3 .. 1e6.
 
-Usage: python benchmarks/solver_speed.py [--quick] [--skip-sets] [--max-t 1000000]
+Runs on one core by default: OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS are set to 1 before
+NumPy is imported (the targets are one-core figures, and on a 2-core machine BLAS threads only add overhead to
+the small banded solves); ``--threads N`` uses N, ``--threads env`` leaves the environment as it is.
+
+Usage: python benchmarks/solver_speed.py [--quick] [--skip-sets] [--max-t 1000000] [--threads 1]
 """
 
 from __future__ import annotations
@@ -18,7 +22,26 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _set_threads(argv: list[str]) -> None:
+    """Apply --threads before NumPy is imported (BLAS reads these variables once, at load time)."""
+    value = "1"
+    for i, arg in enumerate(argv):
+        if arg == "--threads" and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif arg.startswith("--threads="):
+            value = arg.split("=", 1)[1]
+    if value != "env":
+        for var in _THREAD_VARS:
+            os.environ[var] = value
+
+
+if __name__ == "__main__":
+    _set_threads(sys.argv)
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -29,6 +52,10 @@ from orientrack.data import ImuSamples  # noqa: E402
 from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
 PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
+
+
+def thread_setting() -> str:
+    return ", ".join(f"{var}={os.environ.get(var, 'unset')}" for var in _THREAD_VARS)
 
 
 def timed(imu: ImuSamples, solver: str, options: SolverOptions | None = None) -> tuple[SolveResult, float]:
@@ -67,6 +94,12 @@ def compare(imu: ImuSamples, label: str, pgd_iterations: int = 1000) -> None:
         f"pgd/gn(full): wall {pgd.seconds / gn_f.seconds:.0f}x, cpu {pgd_cpu / gn_f_cpu:.0f}x; "
         f"gn original cost {'<=' if gn_o.final_original_cost <= pgd.final_original_cost else '>'} pgd's"
     )
+    T = imu.t_s.shape[0]
+    print(
+        "  per sample per iteration (wall): "
+        f"gn original {gn_o.seconds / T / max(gn_o.iterations, 1) * 1e6:.2f} us, "
+        f"gn full {gn_f.seconds / T / max(gn_f.iterations, 1) * 1e6:.2f} us"
+    )
     if gn_f.bias_rad_s is not None:
         print(f"  gn full bias estimate (rad/s): {np.array2string(gn_f.bias_rad_s, precision=5)}")
 
@@ -90,6 +123,9 @@ def all_sets() -> None:
     print(f"  GN <= PGD-1000 on every set: {ok}")
 
 
+SYNTHETIC_BIAS = np.array([0.02, -0.01, 0.015])  # rad/s, constant, no rest in the synthetic motion
+
+
 def synthetic(T: int, rate_hz: float = 100.0, seed: int = 0) -> ImuSamples:
     rng = np.random.default_rng(seed)
     t = np.arange(T) / rate_hz
@@ -100,22 +136,31 @@ def synthetic(T: int, rate_hz: float = 100.0, seed: int = 0) -> ImuSamples:
     omega = np.zeros((T, 3))
     omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) * rate_hz
     omega[-1] = omega[-2]
-    omega += np.array([0.02, -0.01, 0.015]) + rng.normal(0, 0.01, (T, 3))
+    omega += SYNTHETIC_BIAS + rng.normal(0, 0.01, (T, 3))
     acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0])) + rng.normal(0, 0.02, (T, 3))
     return ImuSamples(t_s=t, omega_body_rad_s=omega, acc_body_g=acc, source="synthetic")
 
 
 def scaling(max_t: int) -> None:
     print("\nGN scaling, default cost='full' (bias state, Cauchy gravity loss), synthetic 100 Hz")
-    print(f"  {'T':>9}{'iters':>6}{'wall s':>9}{'cpu s':>9}{'cpu us/sample':>15}{'per iter':>10}{'load':>6}")
+    print(
+        "  wall s: the solve alone (SolveResult.seconds); cpu s: the whole solve() call (input checks, weights,"
+        " initial bias and trajectory, solve); per iter: wall us per sample per iteration"
+    )
+    print(
+        f"  {'T':>9}{'iters':>6}{'wall s':>9}{'cpu s':>9}{'cpu us/sample':>15}{'per iter':>10}{'load':>6}"
+        f"{'final cost':>16}  bias estimate (true {SYNTHETIC_BIAS.tolist()})"
+    )
     T = 1000
     while T <= max_t:
         imu = synthetic(T)
         r, cpu = timed(imu, "gn")
         per = cpu / T * 1e6
+        per_it = r.seconds / T / max(r.iterations, 1) * 1e6
+        bias = "" if r.bias_rad_s is None else np.array2string(np.asarray(r.bias_rad_s), precision=5)
         print(
-            f"  {T:>9}{r.iterations:>6}{r.seconds:>9.3f}{cpu:>9.3f}{per:>15.2f}{per / max(r.iterations, 1):>10.3f}"
-            f"{os.getloadavg()[0]:>6.1f}"
+            f"  {T:>9}{r.iterations:>6}{r.seconds:>9.3f}{cpu:>9.3f}{per:>15.2f}{per_it:>10.3f}"
+            f"{os.getloadavg()[0]:>6.1f}{r.final_cost:>16.6f}  {bias}"
         )
         T *= 10
 
@@ -125,8 +170,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="PGD with 100 iterations on BROAD, T up to 1e5")
     ap.add_argument("--skip-sets", action="store_true", help="skip the sets 1-9 table")
     ap.add_argument("--max-t", type=int, default=1_000_000)
+    ap.add_argument("--threads", default="1", help="BLAS/OpenMP threads (default 1; 'env': leave as set)")
     args = ap.parse_args()
     print(f"data: {DATA}")
+    print(f"threads: {thread_setting()} (--threads {args.threads}); {os.cpu_count()} cores")
     compare(ece276a_imu(1), "ECE276A set 1")
     trials = broad_trials()
     if trials:
@@ -136,9 +183,11 @@ def main() -> None:
         for other in trials[1:]:
             imu = broad_imu(other)
             r, cpu = timed(imu, "gn")
+            per_it = r.seconds / imu.t_s.shape[0] / max(r.iterations, 1) * 1e6
             print(
                 f"  {other.stem:<45} T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, wall {r.seconds:.3f} s, "
-                f"cpu {cpu:.3f} s"
+                f"cpu {cpu:.3f} s, {per_it:.2f} us/sample/it (wall), cost {r.final_cost:.6g}, "
+                f"load {os.getloadavg()[0]:.1f}"
             )
     if not args.skip_sets:
         all_sets()
