@@ -163,6 +163,18 @@ def scaling(max_t: int) -> None:
             f"{os.getloadavg()[0]:>6.1f}{r.final_cost:>16.6f}  {bias}"
         )
         T *= 10
+    if max_t >= 1_000_000:
+        # The longest recording's bias component along body z is weakly observable (its first-order effect on
+        # the tilt averages out over the periodic motion): GN creeps along that valley with steps whose cost
+        # decrease is below the default relative tolerance 1e-6 well before the minimum. Show the minimum.
+        T = 1_000_000
+        r, cpu = timed(synthetic(T), "gn", SolverOptions(tolerance=1e-7))
+        bias = "" if r.bias_rad_s is None else np.array2string(np.asarray(r.bias_rad_s), precision=5)
+        print(
+            f"  {T:>9}{r.iterations:>6}{r.seconds:>9.3f}{cpu:>9.3f}{cpu / T * 1e6:>15.2f}"
+            f"{r.seconds / T / max(r.iterations, 1) * 1e6:>10.3f}{os.getloadavg()[0]:>6.1f}"
+            f"{r.final_cost:>16.6f}  {bias}  (tolerance 1e-7)"
+        )
 
 
 def main() -> None:
