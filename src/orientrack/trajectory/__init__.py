@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
+from orientrack.trajectory import inertial
 from orientrack.trajectory.cost import original_cost, tangent_gradient
 from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
@@ -68,7 +69,12 @@ def _check_options(options: SolverOptions) -> None:
         positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2
     if options.gyro_noise_rad_s is not None:
         positive["gyro_noise_rad_s"] = options.gyro_noise_rad_s
-    for name in ("gyro_scale_sigma", "acc_local_std_factor"):
+    if options.velocity_prior_m_s is not None:
+        positive["velocity_prior_m_s"] = options.velocity_prior_m_s
+        positive["inertial_acc_noise_g"] = options.inertial_acc_noise_g
+        if options.position_prior_m is not None:
+            positive["position_prior_m"] = options.position_prior_m
+    for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
             raise OrientrackError(f"expected SolverOptions.{name} >= 0, got {value!r}")
@@ -182,6 +188,11 @@ def solve(
             "converged": conv,
             "message": msg,
         }
+    elif options.velocity_prior_m_s is not None and options.cost == "full":
+        rest = None if problem.w_rest is None else problem.w_rest > 0
+        term = inertial.build_term(t, a, options, rest)
+        problem.w_acc = problem.w_acc * options.inertial_gravity_scale
+        fields = inertial.levenberg_marquardt(problem, term, q_init, options, progress)
     else:
         fields = levenberg_marquardt(problem, q_init, options, progress)
     q = _continuous(fields.pop("q_world_body"))

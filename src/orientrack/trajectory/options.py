@@ -78,6 +78,16 @@ class SolverOptions:
         heading_prior_rad, tilt_prior_rad: σ of the prior on q_0 around its initial value (tilt from the first
             accelerometer sample, zero heading) for the "full" cost; heading is the gauge, tilt is observed.
         initial_damping: first Levenberg-Marquardt damping (Marquardt scaling of the diagonal).
+        velocity_prior_m_s: None (default) for the per-sample gravity model alone; otherwise "gn" with the
+            "full" cost adds the specific-force model of :mod:`orientrack.trajectory.inertial`: a world
+            velocity state driven by R_t a_t - g, with a zero-mean prior of this σ_v (m/s, continuous time,
+            per √s), so only the low-frequency part of the accelerometer informs tilt.
+        position_prior_m: with the specific-force model, None or σ_p (m) of a zero-mean prior on a world
+            position state, linked to the velocity by p_{t+1} - p_t - v_t Δt (σ = velocity_prior_m_s, per √s):
+            the body stays near where it started, a second, bounded integral of the specific force.
+        inertial_acc_noise_g: σ_f of the specific force in the velocity residual (g per sample).
+        inertial_gravity_scale: with the specific-force model, the per-sample gravity residual's weight is
+            multiplied by this (0 drops it; 1 keeps it as without the model).
     """
 
     max_iterations: int | None = None
@@ -103,6 +113,10 @@ class SolverOptions:
     heading_prior_rad: float = 1e-3
     tilt_prior_rad: float = 1.0
     initial_damping: float = 1e-8
+    velocity_prior_m_s: float | None = None
+    position_prior_m: float | None = None
+    inertial_acc_noise_g: float = 0.03
+    inertial_gravity_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -123,6 +137,7 @@ class SolveResult:
             corrected rate is omega_body_rad_s - bias_rad_s.
         converged: a stopping criterion other than the iteration cap fired.
         message: which criterion stopped the solver, plus notes (skipped samples).
+        velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
     """
 
     q_world_body: Array
@@ -136,3 +151,4 @@ class SolveResult:
     bias_rad_s: Array | None
     converged: bool
     message: str
+    velocity_m_s: Array | None = None

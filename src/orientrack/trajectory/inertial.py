@@ -1,0 +1,331 @@
+"""Specific-force model: a world-velocity state that makes the accelerometer's linear acceleration explicit.
+
+The per-sample gravity residual of :mod:`orientrack.trajectory.gauss_newton` treats every accelerometer
+sample as an independent measurement of gravity, although linear acceleration (hand motion, a swinging rig)
+is strongly correlated in time. Here each sample's specific force drives a world velocity v_t (in g·s):
+
+    velocity  r_t = (v_{t+1} - v_t) - (R_t a_t - g e_z) Δt_t,   weight 1/(σ_f Δt_t)²   (σ_f = noise, g)
+    v prior   v_t,                                              weight Δt_t / σ_v²      (σ_v in g·s, per √s)
+
+with a_t the raw specific force (g), g the median |a_t| at rest (so an accelerometer scale error does not
+drive a vertical drift) and the prior a continuous-time ∫ |v|²/σ_v² dt / (1 s): a hand-held or rig-mounted
+body does not fly away. A tilt error θ then shows up as a constant horizontal acceleration g θ whose
+integral the prior does not allow, while zero-mean linear accelerations integrate to a small velocity: only
+the low-frequency part of the accelerometer informs tilt, as in a forward-backward low-pass filter, but
+exact and inside the least squares. The per-sample gravity residual is kept, scaled by
+``SolverOptions.inertial_gravity_scale`` (0 drops it).
+
+The state per sample becomes [δ_t, (b_t,) v_t] (m = 6, or 9 with a random-walk bias), still block
+tridiagonal, with the constant bias as the same dense border; every other residual and its Jacobian is
+that of :func:`orientrack.trajectory.gauss_newton.linearize`. Jacobian of the velocity residual with
+respect to the right perturbation q_t Exp(δ_t): R_t Exp(δ) a ≈ R_t (a + δ × a), so ∂r_t/∂δ_t = Δt R_t hat(a_t),
+∂r_t/∂v_t = -I, ∂r_t/∂v_{t+1} = I; and (∂r/∂δ)ᵀ(∂r/∂δ) = Δt² (|a|² I - a aᵀ).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack.errors import OrientrackError
+from orientrack.trajectory import banded
+from orientrack.trajectory import gauss_newton as gn
+from orientrack.trajectory.options import SolverOptions
+
+Array = NDArray[np.float64]
+
+G_M_S2 = 9.80665  # velocity is carried in g·s internally; σ_v is given in m/s
+
+
+@dataclass
+class InertialTerm:
+    """Data of the velocity residuals (component-major).
+
+    Attributes:
+        acc: (3, T) raw specific force in g (zero where invalid).
+        dt: (T-1,) sample intervals, s.
+        w_vel: (T-1,) 1/(σ_f Δt)² on steps whose start sample has a valid accelerometer reading, else 0.
+        w_prior: (T,) Δt/σ_v² (σ_v in g·s).
+        g_mag: gravity magnitude in g used for the prediction (median |a| at rest, else 1).
+        w_kin: (T-1,) 1/(σ_k² Δt) of the position residual p_{t+1} - p_t - v_t Δt, or None without a
+            position state.
+        w_pos: (T,) Δt/σ_p² of the zero-mean position prior (σ_p in g·s²), or None.
+    """
+
+    acc: Array
+    dt: Array
+    w_vel: Array
+    w_prior: Array
+    g_mag: float
+    w_kin: Array | None = None
+    w_pos: Array | None = None
+
+
+def build_term(
+    t_s: Array, acc_body_g: Array, options: SolverOptions, rest: NDArray[np.bool_] | None = None
+) -> InertialTerm:
+    """The velocity residual data of one recording.
+
+    Args:
+        t_s: (T,) sample times, s.
+        acc_body_g: (T, 3) calibrated specific force, g (non-finite rows are skipped).
+        options: uses ``velocity_prior_m_s`` (must be set), ``position_prior_m`` and ``inertial_acc_noise_g``.
+        rest: (T,) standstill samples: g is their median |a| (1 g with fewer than 20), so an accelerometer
+            scale error does not drive a vertical velocity; the median over moving samples would be biased
+            upward by the linear acceleration.
+    Returns:
+        :class:`InertialTerm`.
+    """
+    if options.velocity_prior_m_s is None:
+        raise OrientrackError("expected SolverOptions.velocity_prior_m_s > 0 for the specific-force model")
+    dt = np.diff(t_s)
+    norm = np.linalg.norm(acc_body_g, axis=-1)
+    ok = np.isfinite(norm) & (norm > 1e-6)
+    acc = np.where(ok[:, None], acc_body_g, 0.0)
+    still = ok if rest is None else ok & rest
+    g_mag = float(np.median(norm[still])) if rest is not None and still.sum() >= 20 else 1.0
+    sigma_f = options.inertial_acc_noise_g
+    w_vel = np.where(ok[:-1], 1.0 / (sigma_f * dt) ** 2, 0.0)
+    sigma_v = options.velocity_prior_m_s / G_M_S2
+    dt_full = np.append(dt, dt[-1])
+    w_kin = w_pos = None
+    if options.position_prior_m is not None:
+        w_kin = 1.0 / ((options.velocity_prior_m_s / G_M_S2) ** 2 * dt)
+        w_pos = dt_full / (options.position_prior_m / G_M_S2) ** 2
+    return InertialTerm(
+        acc=np.ascontiguousarray(acc.T),
+        dt=dt,
+        w_vel=w_vel,
+        w_prior=dt_full / sigma_v**2,
+        g_mag=g_mag,
+        w_kin=w_kin,
+        w_pos=w_pos,
+    )
+
+
+def _world_force(q: Array, term: InertialTerm) -> tuple[Array, Array]:
+    """Rotation matrices (3, 3, T) and u_t = R_t a_t - g e_z (3, T)."""
+    R = gn._rotmat(q)
+    a = term.acc
+    u = np.stack([R[i, 0] * a[0] + R[i, 1] * a[1] + R[i, 2] * a[2] for i in range(3)])
+    u[2] -= term.g_mag
+    return R, u
+
+
+def residuals(q: Array, v: Array, term: InertialTerm) -> tuple[Array, Array]:
+    """Velocity residuals r (3, T-1) and the rotation matrices (3, 3, T) at q (4, T) and v (3, T)
+    (or (6, T): velocity then position; the position residuals are :func:`position_residuals`)."""
+    R, u = _world_force(q, term)
+    r = v[:3, 1:] - v[:3, :-1] - u[:, :-1] * term.dt
+    return r, R
+
+
+def position_residuals(v: Array, term: InertialTerm) -> Array:
+    """k_t = p_{t+1} - p_t - v_t Δt (3, T-1) of the (6, T) state [v; p]."""
+    return v[3:, 1:] - v[3:, :-1] - v[:3, :-1] * term.dt
+
+
+def _sq(w: Array, x: Array) -> float:
+    return 0.5 * float(np.dot(w, np.einsum("in,in->n", x, x)))
+
+
+def cost(r: Array, v: Array, term: InertialTerm) -> float:
+    """½ Σ w_vel |r_t|² + ½ Σ w_prior |v_t|² (+ ½ Σ w_kin |k_t|² + ½ Σ w_pos |p_t|² with a position)."""
+    total = _sq(term.w_vel, r) + _sq(term.w_prior, v[:3])
+    if term.w_kin is not None and term.w_pos is not None:
+        total += _sq(term.w_kin, position_residuals(v, term)) + _sq(term.w_pos, v[3:])
+    return total
+
+
+def add_normal_terms(
+    A: Array, U: Array, grad: Array, r: Array, R: Array, v: Array, term: InertialTerm
+) -> tuple[Array, Array, Array]:
+    """Append the velocity block to the normal equations of the orientation (and bias) state.
+
+    Args:
+        A: (m, m, T), U: (m, m, T-1), grad: (m, T): the blocks of :func:`gauss_newton.linearize`; rows 0-2
+            are δ_t.
+        r: (3, T-1) velocity residuals; R: (3, 3, T) rotation matrices; v: (3, T) or (6, T) [v; p].
+        term: the residual data.
+    Returns:
+        (M, M, T), (M, M, T-1), (M, T) with M = m + 3 (v_t the last three components) or m + 6 (v_t, p_t).
+    """
+    m, _, T = A.shape
+    M = m + v.shape[0]
+    A2 = np.zeros((M, M, T))
+    U2 = np.zeros((M, M, T - 1))
+    g2 = np.zeros((M, T))
+    A2[:m, :m] = A
+    U2[:m, :m] = U
+    g2[:m] = grad
+    w = term.w_vel
+    a = term.acc[:, :-1]
+    dt = term.dt
+    wdt = w * dt
+    wdt2 = wdt * dt
+    aa = np.einsum("in,in->n", a, a)
+    for i in range(3):
+        for j in range(3):
+            A2[i, j, :-1] += wdt2 * ((aa if i == j else 0.0) - a[i] * a[j])
+    # Jᵀ[:, j] = -Δt a × R[j, :] (Jᵀ = Δt hat(a)ᵀ Rᵀ); Jᵀ r = Δt (Rᵀ r) × a.
+    for j in range(3):
+        col = gn._cross(a, R[j, :, :-1])
+        for i in range(3):
+            A2[i, m + j, :-1] += wdt * col[i]  # δ_t with v_t: Jᵀ W (-I)
+            A2[m + j, i, :-1] += wdt * col[i]
+            U2[i, m + j] -= wdt * col[i]  # δ_t with v_{t+1}: Jᵀ W I
+    Rtr = np.stack([R[0, i, :-1] * r[0] + R[1, i, :-1] * r[1] + R[2, i, :-1] * r[2] for i in range(3)])
+    g2[:3, :-1] += wdt * gn._cross(Rtr, a)
+    for k in range(3):
+        A2[m + k, m + k, :-1] += w
+        A2[m + k, m + k, 1:] += w
+        A2[m + k, m + k] += term.w_prior
+        U2[m + k, m + k] -= w
+    g2[m : m + 3, :-1] -= w * r
+    g2[m : m + 3, 1:] += w * r
+    g2[m : m + 3] += term.w_prior * v[:3]
+    if M == m + 6:
+        assert term.w_kin is not None and term.w_pos is not None
+        k = position_residuals(v, term)
+        wk = term.w_kin
+        for i in range(3):
+            iv, ip = m + i, m + 3 + i
+            A2[ip, ip, :-1] += wk
+            A2[ip, ip, 1:] += wk
+            A2[ip, ip] += term.w_pos
+            A2[iv, iv, :-1] += wk * dt * dt
+            A2[iv, ip, :-1] += wk * dt
+            A2[ip, iv, :-1] += wk * dt
+            U2[ip, ip] -= wk
+            U2[iv, ip] -= wk * dt
+        g2[m + 3 :, :-1] -= wk * k
+        g2[m + 3 :, 1:] += wk * k
+        g2[m : m + 3, :-1] -= wk * dt * k
+        g2[m + 3 :] += term.w_pos * v[3:]
+    return A2, U2, g2
+
+
+def _solve_step(
+    A: Array, U: Array, grad: Array, C: Array | None, Dg: Array | None, damping: float
+) -> tuple[Array, Array | None]:
+    M, T = grad.shape
+    ab = banded.to_band(A, U)
+    ab[0] *= 1.0 + damping
+    rhs = -grad.T.ravel()
+    if C is None:
+        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T, None
+    assert Dg is not None
+    D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
+    border = np.zeros((M, 3, T))
+    border[:3] = C
+    dx, db = banded.solve_bordered(ab, border.transpose(2, 0, 1).reshape(T * M, 3), D, rhs, -Dg[3])
+    return dx.reshape(T, M).T, db
+
+
+def levenberg_marquardt(
+    p: Any,
+    term: InertialTerm,
+    q_init: Array,
+    options: SolverOptions,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> dict[str, Any]:
+    """LM on [q, (b,) v] from q_init ((T, 4)), v = 0. Returns the SolveResult fields it determines
+    (as :func:`gauss_newton.levenberg_marquardt`, plus ``velocity_m_s`` (T, 3))."""
+    start = time.perf_counter()
+    max_it = options.max_iterations if options.max_iterations is not None else 50
+    T = q_init.shape[0]
+    q = np.ascontiguousarray(q_init.T)
+    b: Array | None
+    if p.bias == "constant":
+        b = p.b_init.copy()
+    elif p.bias == "random_walk":
+        b = np.tile(p.b_init[:, None], (1, T))
+    else:
+        b = None
+    v = np.zeros((3 if term.w_kin is None else 6, T))
+
+    def evaluate(q: Array, b: Array | None, v: Array) -> tuple[Any, Array, Array, float]:
+        ev = gn.evaluate(p, q, b)
+        r, R = residuals(q, v, term)
+        return ev, r, R, ev.cost + cost(r, v, term)
+
+    def linearize(ev: Any, r: Array, R: Array, b: Array | None, v: Array) -> tuple[Any, ...]:
+        A, U, grad, C, Dg = gn.linearize(p, ev, b)
+        A2, U2, g2 = add_normal_terms(A, U, grad, r, R, v, term)
+        return A2, U2, g2, C, Dg
+
+    ev, r, R, c = evaluate(q, b, v)
+    history = [c]
+    damping = options.initial_damping
+    converged = False
+    message = f"reached max_iterations={max_it}"
+    it = 0
+    lin = linearize(ev, r, R, b, v)
+    while it < max_it:
+        A, U, grad, C, Dg = lin
+        gmax = float(np.max(np.abs(grad)))
+        if Dg is not None:
+            gmax = max(gmax, float(np.max(np.abs(Dg[3]))))
+        if gmax <= options.gradient_tolerance * (1.0 + c):
+            converged, message = True, "gradient below tolerance"
+            break
+        it += 1
+        accepted = False
+        while damping <= 1e12:
+            try:
+                dx, db = _solve_step(A, U, grad, C, Dg, damping)
+            except np.linalg.LinAlgError:
+                damping = max(damping * 10.0, 1e-6)
+                continue
+            q_new = gn._qmul(q, gn._exp(dx[:3]))
+            q_new /= np.sqrt(np.einsum("in,in->n", q_new, q_new))
+            m = dx.shape[0] - v.shape[0]
+            b_new = b if b is None else (b + dx[3:m] if m == 6 else b + db)
+            v_new = v + dx[m:]
+            new = evaluate(q_new, b_new, v_new)
+            if np.isfinite(new[3]) and new[3] <= c:
+                accepted = True
+                break
+            damping *= 10.0
+        if not accepted:
+            converged = True
+            message = "no decrease even with the largest damping (at a minimum up to rounding)"
+            history.append(c)
+            break
+        decrease = c - new[3]
+        step_max = float(np.max(np.abs(dx[:m])))
+        if db is not None:
+            step_max = max(step_max, float(np.max(np.abs(db))))
+        old = c
+        q, b, v = q_new, b_new, v_new
+        ev, r, R, c = new
+        damping = max(damping / 3.0, 1e-15)
+        history.append(c)
+        if progress is not None:
+            progress(it, max_it, c)
+        if decrease <= options.tolerance * old:
+            converged = True
+            message = f"relative cost decrease {decrease / max(old, 1e-300):.2g} below tolerance"
+        elif step_max <= options.step_tolerance:
+            converged = True
+            message = f"step {step_max:.2g} rad below tolerance"
+        lin = linearize(ev, r, R, b, v)
+        if converged:
+            break
+    gnorm = float(np.sqrt(np.sum(lin[2] ** 2) + (0.0 if lin[4] is None else np.sum(lin[4][3] ** 2))))
+    return {
+        "q_world_body": np.ascontiguousarray(q.T),
+        "bias_rad_s": None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T)),
+        "cost_history": np.asarray(history),
+        "iterations": it,
+        "gradient_norm": gnorm,
+        "seconds": time.perf_counter() - start,
+        "converged": converged,
+        "message": message,
+        "velocity_m_s": np.ascontiguousarray(v[:3].T) * G_M_S2,
+    }

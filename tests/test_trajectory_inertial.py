@@ -1,0 +1,198 @@
+"""Tests of the specific-force model (orientrack.trajectory.inertial): its gradient and normal matrix against
+central differences, and recovery of a known trajectory whose accelerometer carries linear acceleration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orientrack import quat
+from orientrack.data import ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.trajectory import SolverOptions, inertial, solve
+from orientrack.trajectory import gauss_newton as gn
+
+RATE_HZ = 100.0
+
+
+def _perturb(q: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    return quat.multiply(q, quat.from_rotvec(delta))
+
+
+def _truth(T: int, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smooth true orientation (q_0 = identity) and exact body rates (finite differences of q)."""
+    t = np.arange(T) / rate_hz
+    amp = np.array([0.5, 0.4, 1.6])
+    freq = np.array([0.13, 0.27, 0.19])
+    phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
+    q = quat.from_rotvec(phi)
+    omega = np.zeros((T, 3))
+    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) / np.diff(t)[:, None]
+    omega[-1] = omega[-2]
+    return t, q, omega
+
+
+def _specific_force(t: np.ndarray, q: np.ndarray, v_world_gs: np.ndarray) -> np.ndarray:
+    """Body-frame specific force (g) that makes the discrete velocity residual exactly zero."""
+    acc_world = np.zeros_like(v_world_gs)
+    acc_world[:-1] = np.diff(v_world_gs, axis=0) / np.diff(t)[:, None]
+    acc_world[-1] = acc_world[-2]
+    acc_world[:, 2] += 1.0
+    return quat.rotate(quat.conjugate(q), acc_world)
+
+
+def _hand_motion(t: np.ndarray) -> np.ndarray:
+    """World velocity (g·s) of a bounded, jerky hand motion: horizontal accelerations up to ~0.5 g."""
+    v = np.zeros((t.shape[0], 3))
+    for k, (f, a) in enumerate([(1.3, 0.04), (2.1, 0.03), (0.9, 0.02)]):
+        v[:, k] = a * np.sin(2 * np.pi * f * t + k) * np.sin(np.pi * t / t[-1]) ** 2
+    return v
+
+
+def _state(p, term, q, b, v):
+    ev = gn.evaluate(p, q.T.copy(), None if b is None else (b if b.ndim == 1 else b.T.copy()))
+    r, R = inertial.residuals(q.T.copy(), v.T.copy(), term)
+    return ev, r, R, ev.cost + inertial.cost(r, v.T.copy(), term)
+
+
+@pytest.mark.parametrize(
+    "bias, position",
+    [("none", False), ("constant", False), ("random_walk", False), ("constant", True), ("random_walk", True)],
+)
+def test_gradient_matches_central_differences(bias: str, position: bool) -> None:
+    T = 7
+    t, q_true, omega = _truth(T)
+    rng = np.random.default_rng(3)
+    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.05, (T, 3))
+    options = SolverOptions(
+        estimate_bias=bias != "none",
+        bias_random_walk_rad_s2=0.01 if bias == "random_walk" else None,
+        velocity_prior_m_s=0.5,
+        position_prior_m=0.3 if position else None,
+        inertial_acc_noise_g=0.1,
+    )
+    p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
+    term = inertial.build_term(t, acc, options)
+    q = _perturb(q, rng.normal(0, 0.05, (T, 3)))
+    v = rng.normal(0, 0.01, (T, 6 if position else 3))
+    b = {"none": None, "constant": np.array([0.01, 0.02, -0.03]), "random_walk": rng.normal(0, 0.02, (T, 3))}
+    b = b[bias]
+    ev, r, R, _ = _state(p, term, q, b, v)
+    bc = None if b is None else (b if b.ndim == 1 else b.T.copy())
+    A, U, grad, C, Dg = gn.linearize(p, ev, bc)
+    A2, U2, g2 = inertial.add_normal_terms(A, U, grad, r, R, v.T.copy(), term)
+    n = v.shape[1]
+    m = g2.shape[0] - n
+    assert A2.shape == (m + n, m + n, T) and U2.shape == (m + n, m + n, T - 1)
+    analytic = g2.T  # (T, m + n): δ_t, (b_t,) v_t (, p_t)
+
+    def f(d: np.ndarray) -> float:
+        qq = _perturb(q, d[:, :3])
+        bb = b
+        if bias == "random_walk":
+            bb = b + d[:, 3:6]
+        return _state(p, term, qq, bb, v + d[:, m:])[3]
+
+    h = 1e-6
+    fd = np.zeros((T, m + n))
+    for i in range(T):
+        for j in range(m + n):
+            d = np.zeros((T, m + n))
+            d[i, j] = h
+            fd[i, j] = (f(d) - f(-d)) / (2 * h)
+    assert np.allclose(analytic, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(fd[:, m:]).max() > 0.1 and np.abs(fd[:, :3]).max() > 0.1
+    if position:
+        assert np.abs(fd[:, m + 3 :]).max() > 0.1
+
+
+@pytest.mark.parametrize("position", [False, True])
+def test_normal_matrix_is_the_hessian_of_the_velocity_term_at_zero_residual(position: bool) -> None:
+    """Exact data (velocity and position residuals zero at the true q, v, p): JᵀWJ of the term equals its
+    Hessian."""
+    T = 6
+    t, q_true, _ = _truth(T)
+    v_true = _hand_motion(np.arange(T) / RATE_HZ * 50.0)
+    acc = _specific_force(t, q_true, v_true)
+    options = SolverOptions(
+        velocity_prior_m_s=0.3, inertial_acc_noise_g=0.05, position_prior_m=0.2 if position else None
+    )
+    term = inertial.build_term(t, acc, options)
+    if position:
+        p_true = np.concatenate([np.zeros((1, 3)), np.cumsum(v_true[:-1] * np.diff(t)[:, None], axis=0)])
+        v_true = np.hstack([v_true, p_true])
+    term.g_mag = 1.0
+    qc, vc = q_true.T.copy(), v_true.T.copy()
+    r, _ = inertial.residuals(qc, vc, term)
+    assert np.abs(r).max() < 1e-12
+    if position:
+        assert np.abs(inertial.position_residuals(vc, term)).max() < 1e-12
+    M = 3 + v_true.shape[1]
+
+    def gradient(d: np.ndarray) -> np.ndarray:
+        qq = _perturb(q_true, d[:, :3]).T.copy()
+        vv = (v_true + d[:, 3:]).T.copy()
+        r, R = inertial.residuals(qq, vv, term)
+        zero = np.zeros((3, 3, T)), np.zeros((3, 3, T - 1)), np.zeros((3, T))
+        return inertial.add_normal_terms(*zero, r, R, vv, term)[2].T.ravel()
+
+    r, R = inertial.residuals(qc, vc, term)
+    A, U, _ = inertial.add_normal_terms(
+        np.zeros((3, 3, T)), np.zeros((3, 3, T - 1)), np.zeros((3, T)), r, R, vc, term
+    )
+    H = np.zeros((T * M, T * M))
+    for k in range(T):
+        H[k * M : (k + 1) * M, k * M : (k + 1) * M] = A[:, :, k]
+    for k in range(T - 1):
+        H[k * M : (k + 1) * M, (k + 1) * M : (k + 2) * M] = U[:, :, k]
+        H[(k + 1) * M : (k + 2) * M, k * M : (k + 1) * M] = U[:, :, k].T
+    n = T * M
+    h = 1e-7
+    fd = np.zeros((n, n))
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = h
+        fd[:, i] = (gradient(d.reshape(T, M)) - gradient(-d.reshape(T, M))) / (2 * h)
+    assert np.allclose(H, fd, rtol=1e-4, atol=1e-6 * np.abs(H).max())
+    assert np.abs(H[:3, 3:6]).max() > 0  # orientation and velocity are coupled
+
+
+def _tilt_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    ez = np.array([0.0, 0.0, 1.0])
+    ga, gb = quat.rotate(quat.conjugate(q_a), ez), quat.rotate(quat.conjugate(q_b), ez)
+    return np.degrees(np.arccos(np.clip(np.sum(ga * gb, axis=-1), -1.0, 1.0)))
+
+
+def test_specific_force_model_recovers_tilt_under_linear_acceleration() -> None:
+    """A hand-held motion with up to ~0.5 g of horizontal acceleration and a gyro whose scale is 4 % off:
+    the per-sample gravity model tilts toward the linear acceleration, the velocity state does not."""
+    T = 3000
+    t, q_true, omega = _truth(T)
+    rng = np.random.default_rng(0)
+    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.01, (T, 3))
+    gyro = omega * np.array([1.04, 0.97, 1.03]) + rng.normal(0, 0.005, (T, 3))
+    imu = ImuSamples(t_s=t, omega_body_rad_s=gyro, acc_body_g=acc, source="synthetic")
+    base = SolverOptions(gyro_scale_sigma=0.05, estimate_bias=False)
+    plain = solve(imu, "gn", base)
+    model = solve(imu, "gn", SolverOptions(**{**base.__dict__, "velocity_prior_m_s": 0.3, "position_prior_m": 0.3}))
+    tilt_plain = float(np.sqrt(np.mean(_tilt_deg(plain.q_world_body, q_true) ** 2)))
+    tilt_model = float(np.sqrt(np.mean(_tilt_deg(model.q_world_body, q_true) ** 2)))
+    assert model.velocity_m_s is not None and model.velocity_m_s.shape == (T, 3)
+    assert plain.velocity_m_s is None
+    v_true = _hand_motion(t) * inertial.G_M_S2
+    v_err = np.sqrt(np.mean((model.velocity_m_s - v_true) ** 2))
+    assert tilt_model < 0.5 * tilt_plain, (tilt_model, tilt_plain)
+    assert tilt_model < 1.0, tilt_model
+    assert v_err < 0.8 * np.sqrt(np.mean(v_true**2)), v_err  # the velocity follows the true one
+    assert model.converged and model.cost_history[-1] <= model.cost_history[0]
+
+
+def test_rejects_bad_velocity_options() -> None:
+    t, q, omega = _truth(10)
+    imu = ImuSamples(t_s=t, omega_body_rad_s=omega, acc_body_g=_specific_force(t, q, np.zeros((10, 3))))
+    with pytest.raises(OrientrackError, match="velocity_prior_m_s"):
+        solve(imu, "gn", SolverOptions(velocity_prior_m_s=0.0))
+    with pytest.raises(OrientrackError, match="inertial_gravity_scale"):
+        solve(imu, "gn", SolverOptions(velocity_prior_m_s=1.0, inertial_gravity_scale=-1.0))
+    with pytest.raises(OrientrackError, match="velocity_prior_m_s"):
+        inertial.build_term(t, imu.acc_body_g, SolverOptions())
