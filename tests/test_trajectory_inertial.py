@@ -174,7 +174,9 @@ def test_specific_force_model_recovers_tilt_under_linear_acceleration() -> None:
     imu = ImuSamples(t_s=t, omega_body_rad_s=gyro, acc_body_g=acc, source="synthetic")
     base = SolverOptions(gyro_scale_sigma=0.05, estimate_bias=False)
     plain = solve(imu, "gn", base)
-    model = solve(imu, "gn", SolverOptions(**{**base.__dict__, "velocity_prior_m_s": 0.3, "position_prior_m": 0.3}))
+    model = solve(
+        imu, "gn", SolverOptions(**{**base.__dict__, "velocity_prior_m_s": 0.3, "position_prior_m": 0.3})
+    )
     tilt_plain = float(np.sqrt(np.mean(_tilt_deg(plain.q_world_body, q_true) ** 2)))
     tilt_model = float(np.sqrt(np.mean(_tilt_deg(model.q_world_body, q_true) ** 2)))
     assert model.velocity_m_s is not None and model.velocity_m_s.shape == (T, 3)
@@ -196,3 +198,102 @@ def test_rejects_bad_velocity_options() -> None:
         solve(imu, "gn", SolverOptions(velocity_prior_m_s=1.0, inertial_gravity_scale=-1.0))
     with pytest.raises(OrientrackError, match="velocity_prior_m_s"):
         inertial.build_term(t, imu.acc_body_g, SolverOptions())
+
+
+def _dense_system(ctx, x):
+    """Dense H and g of inertial.linearize over [δ_t, (b_t,) (v_t, p_t)] for every t, then the border."""
+    ev, r, R, _ = inertial.evaluate(ctx, x)
+    A, U, grad, border, Dg = inertial.linearize(ctx, x, ev, r, R)
+    M, T = grad.shape
+    k = 0 if border is None else border.shape[1]
+    n = T * M + k
+    H = np.zeros((n, n))
+    for t in range(T):
+        H[t * M : (t + 1) * M, t * M : (t + 1) * M] = A[:, :, t]
+    for t in range(T - 1):
+        H[t * M : (t + 1) * M, (t + 1) * M : (t + 2) * M] = U[:, :, t]
+        H[(t + 1) * M : (t + 2) * M, t * M : (t + 1) * M] = U[:, :, t].T
+    g = grad.T.ravel()
+    if k:
+        Cb = border.transpose(2, 0, 1).reshape(T * M, k)
+        H[: T * M, T * M :] = Cb
+        H[T * M :, : T * M] = Cb.T
+        H[T * M :, T * M :] = Dg[:k]
+        g = np.concatenate([g, Dg[k]])
+    return H, g, M, k
+
+
+def _shift(x, d, M, k):
+    """The state after the perturbation vector d (layout of _dense_system)."""
+    T = x.q.shape[1]
+    dx = d[: T * M].reshape(T, M).T
+    return inertial._retract(x, dx, d[T * M :] if k else None)
+
+
+@pytest.mark.parametrize("velocity", [False, True])
+def test_gyro_scale_state_gradient_and_hessian_match_central_differences(velocity: bool) -> None:
+    """With a scale state (and the constant bias and velocity state), the assembled gradient is the exact
+    gradient of the cost and, on exact data at the truth, the normal matrix is the Hessian."""
+    T = 6
+    t, q_true, omega = _truth(T)
+    scale = np.array([1.05, 0.96, 1.02])
+    bias = np.array([0.02, -0.01, 0.03])
+    v_true = _hand_motion(np.arange(T) / RATE_HZ * 50.0)
+    acc = _specific_force(t, q_true, v_true if velocity else np.zeros((T, 3)))
+    options = SolverOptions(
+        robust_loss=None,
+        acc_magnitude_sigma=None,
+        bias_prior_rad_s=1e6,
+        gyro_scale_prior=1e6,
+        velocity_prior_m_s=1e6 if velocity else None,
+    )
+    omega_meas = omega / scale + bias  # corrected (1 + s) ω - b is exact at s = scale - 1, b = scale bias
+    p, _, _, _ = gn.build_problem(t, omega_meas, acc, options, None)
+    p.q_ref = q_true[0]
+    p.w_rest = np.array([2.0, 0, 0, 1.0, 0, 0])  # rest pseudo-measurements: nonzero residual, kept small
+    term = inertial.build_term(t, acc, options) if velocity else None
+    if velocity:
+        p.w_acc = 0.0 * p.w_acc  # the unit-gravity residual is not zero under linear acceleration
+    ctx = inertial._Context(p, term, p.omega_c.copy(), 1.0 / options.gyro_scale_prior**2)
+    x0 = inertial._State(q_true.T.copy(), scale * bias, scale - 1.0, v_true.T.copy() if velocity else None)
+    # Gradient: at a perturbed point, against central differences of the cost.
+    rng = np.random.default_rng(1)
+    H, g, M, k = _dense_system(ctx, x0)
+    x1 = _shift(x0, rng.normal(0, 0.03, g.shape[0]), M, k)
+    _, g1, _, _ = _dense_system(ctx, x1)
+
+    def cost(d):
+        return inertial.evaluate(ctx, _shift(x1, d, M, k))[3]
+
+    h = 1e-6
+    fd = np.array([(cost(h * e) - cost(-h * e)) / (2 * h) for e in np.eye(g.shape[0])])
+    assert np.allclose(g1, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(fd[-3:]).max() > 1e-3  # the scale gradient is exercised
+    # Hessian at the truth (gyro, gravity and velocity residuals zero; the rest terms are linear in b, s).
+    p.w_rest = None
+    H, g, M, k = _dense_system(ctx, x0)
+    assert np.abs(g).max() < 1e-6
+
+    def gradient(d):
+        return _dense_system(ctx, _shift(x0, d, M, k))[1]
+
+    h = 1e-7
+    fdH = np.stack([(gradient(h * e) - gradient(-h * e)) / (2 * h) for e in np.eye(g.shape[0])], axis=1)
+    assert np.allclose(H, fdH, rtol=1e-4, atol=1e-5 * np.abs(H).max())
+    assert np.abs(H[: T * M, -3:]).max() > 0  # orientation and scale are coupled
+
+
+def test_gyro_scale_state_recovers_a_miscalibrated_gyro() -> None:
+    T = 3000
+    t, q_true, omega = _truth(T)
+    rng = np.random.default_rng(2)
+    acc = _specific_force(t, q_true, np.zeros((T, 3))) + rng.normal(0, 0.01, (T, 3))
+    scale = np.array([1.06, 0.95, 1.03])
+    imu = ImuSamples(t_s=t, omega_body_rad_s=omega / scale + rng.normal(0, 0.005, (T, 3)), acc_body_g=acc)
+    res = solve(imu, "gn", SolverOptions(gyro_scale_prior=0.1))
+    plain = solve(imu, "gn", SolverOptions())
+    assert res.gyro_scale is not None and plain.gyro_scale is None
+    assert np.allclose(res.gyro_scale, scale, atol=0.01), res.gyro_scale
+    err = np.sqrt(np.mean(np.degrees(quat.angle_between(res.q_world_body, q_true)) ** 2))
+    err_plain = np.sqrt(np.mean(np.degrees(quat.angle_between(plain.q_world_body, q_true)) ** 2))
+    assert err < 0.3 * err_plain, (err, err_plain)

@@ -74,6 +74,8 @@ def _check_options(options: SolverOptions) -> None:
         positive["inertial_acc_noise_g"] = options.inertial_acc_noise_g
         if options.position_prior_m is not None:
             positive["position_prior_m"] = options.position_prior_m
+    if options.gyro_scale_prior is not None:
+        positive["gyro_scale_prior"] = options.gyro_scale_prior
     for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
@@ -188,10 +190,12 @@ def solve(
             "converged": conv,
             "message": msg,
         }
-    elif options.velocity_prior_m_s is not None and options.cost == "full":
-        rest = None if problem.w_rest is None else problem.w_rest > 0
-        term = inertial.build_term(t, a, options, rest)
-        problem.w_acc = problem.w_acc * options.inertial_gravity_scale
+    elif options.cost == "full" and (options.velocity_prior_m_s is not None or options.gyro_scale_prior):
+        term = None
+        if options.velocity_prior_m_s is not None:
+            rest = None if problem.w_rest is None else problem.w_rest > 0
+            term = inertial.build_term(t, a, options, rest)
+            problem.w_acc = problem.w_acc * options.inertial_gravity_scale
         fields = inertial.levenberg_marquardt(problem, term, q_init, options, progress)
     else:
         fields = levenberg_marquardt(problem, q_init, options, progress)

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from orientrack.errors import OrientrackError
 from orientrack.trajectory import banded
 from orientrack.trajectory import gauss_newton as gn
+from orientrack.trajectory.cost import gyro_jacobians
 from orientrack.trajectory.options import SolverOptions
 
 Array = NDArray[np.float64]
@@ -210,36 +211,170 @@ def add_normal_terms(
     return A2, U2, g2
 
 
+def scale_terms(
+    p: Any, ev: Any, b: Array | None, s: Array, omega0: Array, info: float
+) -> tuple[Array, Array | None, Array, Array]:
+    """Normal-equation pieces of a per-axis gyro scale state s (rates (1 + s) ⊙ ω; zero-mean prior 1/σ_s²).
+
+    φ_t = ((1 + s) ⊙ ω_t - b) Δt, so ∂e_t/∂s = J_φ diag(ω_t) Δt with J_φ = ∂e/∂φ
+    (:func:`orientrack.trajectory.cost.gyro_jacobians`); the rest pseudo-measurement (1 + s) ⊙ ω_t - b has
+    ∂/∂s = diag(ω_t).
+
+    Args:
+        p: the gauss_newton problem (its omega_c already scaled by 1 + s); ev: its evaluation at the point.
+        b: constant bias (3,) or None; s: (3,); omega0: (3, T) unscaled rates; info: 1/σ_s².
+    Returns:
+        C_s (3, 3, T) (δ_t with s), D_bs (3, 3) (bias with s) or None, D_ss (3, 3), g_s (3,).
+    """
+    e, phi = ev.e.T, ev.phi.T
+    J_a, J_b, J_phi = gyro_jacobians(e, ev.step.T, phi)
+    assert J_phi is not None
+    wr = (omega0[:, :-1] * p.dt * p.gyro_valid).T  # (N, 3)
+    Js = J_phi * wr[:, None, :]
+    w = p.w_gyro[:, None, None]
+    T = omega0.shape[1]
+    C = np.zeros((T, 3, 3))
+    C[:-1] += np.einsum("nki,nkj->nij", J_a, w * Js)
+    C[1:] += np.einsum("nki,nkj->nij", J_b, w * Js)
+    D_ss = np.einsum("nki,nkj->ij", Js, w * Js) + info * np.eye(3)
+    g_s = np.einsum("nki,nk->i", w * Js, e) + info * s
+    D_bs = None
+    if b is not None:
+        Jb = -J_phi * (p.dt * p.gyro_valid)[:, None, None]
+        D_bs = np.einsum("nki,nkj->ij", Jb, w * Js)
+    if p.w_rest is not None:
+        wrest = p.w_rest
+        D_ss += np.diag(np.sum(wrest * omega0**2, axis=1))
+        g_s += np.sum(wrest * omega0 * (p.omega_c - (0.0 if b is None else b[:, None])), axis=1)
+        if D_bs is not None:
+            D_bs -= np.diag(np.sum(wrest * omega0, axis=1))
+    return C.transpose(1, 2, 0), D_bs, D_ss, g_s
+
+
+@dataclass
+class _Context:
+    p: Any
+    term: InertialTerm | None
+    omega0: Array  # (3, T) rates before the scale correction
+    scale_info: float | None  # 1/σ_s², None without a scale state
+
+
+@dataclass
+class _State:
+    q: Array  # (4, T)
+    b: Array | None  # (3,) or (3, T)
+    s: Array | None  # (3,)
+    v: Array | None  # (3, T) or (6, T)
+
+
+def evaluate(ctx: _Context, x: _State) -> tuple[Any, Array | None, Array | None, float]:
+    """(gauss_newton evaluation, velocity residuals, rotation matrices, total cost) at x."""
+    p = ctx.p
+    if x.s is not None:
+        p.omega_c = ctx.omega0 * (1.0 + x.s)[:, None]
+        p.step_cache = p.rot_cache = None
+    ev = gn.evaluate(p, x.q, x.b)
+    c = ev.cost
+    r = R = None
+    if ctx.term is not None:
+        assert x.v is not None
+        r, R = residuals(x.q, x.v, ctx.term)
+        c += cost(r, x.v, ctx.term)
+    if x.s is not None and ctx.scale_info is not None:
+        c += 0.5 * ctx.scale_info * float(x.s @ x.s)
+    return ev, r, R, c
+
+
+def linearize(
+    ctx: _Context, x: _State, ev: Any, r: Array | None, R: Array | None
+) -> tuple[Array, Array, Array, Array | None, Array | None]:
+    """Block-tridiagonal normal equations on [δ_t, (b_t,) (v_t, p_t)] and the dense border [b, s].
+
+    Returns diag (M, M, T), upper (M, M, T-1), grad (M, T), border (M, k, T) or None, [D; g] (k+1, k) or None.
+    """
+    p = ctx.p
+    if x.s is not None:
+        p.omega_c = ctx.omega0 * (1.0 + x.s)[:, None]
+        p.rot_cache = None
+    A, U, grad, C, Dg = gn.linearize(p, ev, x.b)
+    if ctx.term is not None:
+        assert x.v is not None and r is not None and R is not None
+        A, U, grad = add_normal_terms(A, U, grad, r, R, x.v, ctx.term)
+    M, T = grad.shape
+    if x.s is None:
+        if C is None:
+            return A, U, grad, None, None
+        border = np.zeros((M, 3, T))
+        border[:3] = C
+        return A, U, grad, border, Dg
+    assert ctx.scale_info is not None
+    bias = x.b if (x.b is not None and x.b.ndim == 1) else None
+    C_s, D_bs, D_ss, g_s = scale_terms(p, ev, bias, x.s, ctx.omega0, ctx.scale_info)
+    k = 3 if C is None else 6
+    border = np.zeros((M, k, T))
+    border[:3, k - 3 :] = C_s
+    D = np.zeros((k + 1, k))
+    D[k - 3 : k, k - 3 :] = D_ss
+    D[k, k - 3 :] = g_s
+    if C is not None:
+        assert Dg is not None and D_bs is not None
+        border[:3, :3] = C
+        D[:3, :3] = Dg[:3]
+        D[:3, 3:] = D_bs
+        D[3:6, :3] = D_bs.T
+        D[k, :3] = Dg[3]
+    return A, U, grad, border, D
+
+
 def _solve_step(
-    A: Array, U: Array, grad: Array, C: Array | None, Dg: Array | None, damping: float
+    A: Array, U: Array, grad: Array, border: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
     M, T = grad.shape
     ab = banded.to_band(A, U)
     ab[0] *= 1.0 + damping
     rhs = -grad.T.ravel()
-    if C is None:
+    if border is None:
         return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T, None
     assert Dg is not None
-    D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    border = np.zeros((M, 3, T))
-    border[:3] = C
-    dx, db = banded.solve_bordered(ab, border.transpose(2, 0, 1).reshape(T * M, 3), D, rhs, -Dg[3])
-    return dx.reshape(T, M).T, db
+    k = border.shape[1]
+    D = Dg[:k] + damping * np.diag(np.diag(Dg[:k]))
+    dx, dy = banded.solve_bordered(ab, border.transpose(2, 0, 1).reshape(T * M, k), D, rhs, -Dg[k])
+    return dx.reshape(T, M).T, dy
+
+
+def _retract(x: _State, dx: Array, dy: Array | None) -> _State:
+    q = gn._qmul(x.q, gn._exp(dx[:3]))
+    q /= np.sqrt(np.einsum("in,in->n", q, q))
+    n_v = 0 if x.v is None else x.v.shape[0]
+    m = dx.shape[0] - n_v
+    b, s = x.b, x.s
+    k = 0
+    if b is not None:
+        if b.ndim == 2:
+            b = b + dx[3:6]
+        else:
+            assert dy is not None
+            b = b + dy[:3]
+            k = 3
+    if s is not None:
+        assert dy is not None
+        s = s + dy[k : k + 3]
+    v = None if x.v is None else x.v + dx[m:]
+    return _State(q, b, s, v)
 
 
 def levenberg_marquardt(
     p: Any,
-    term: InertialTerm,
+    term: InertialTerm | None,
     q_init: Array,
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> dict[str, Any]:
-    """LM on [q, (b,) v] from q_init ((T, 4)), v = 0. Returns the SolveResult fields it determines
-    (as :func:`gauss_newton.levenberg_marquardt`, plus ``velocity_m_s`` (T, 3))."""
+    """LM on [q, (b,) (v,) (s)] from q_init ((T, 4)), v = 0, s = 0. Returns the SolveResult fields it
+    determines (as :func:`gauss_newton.levenberg_marquardt`, plus ``velocity_m_s`` and ``gyro_scale``)."""
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
-    q = np.ascontiguousarray(q_init.T)
     b: Array | None
     if p.bias == "constant":
         b = p.b_init.copy()
@@ -247,30 +382,31 @@ def levenberg_marquardt(
         b = np.tile(p.b_init[:, None], (1, T))
     else:
         b = None
-    v = np.zeros((3 if term.w_kin is None else 6, T))
-
-    def evaluate(q: Array, b: Array | None, v: Array) -> tuple[Any, Array, Array, float]:
-        ev = gn.evaluate(p, q, b)
-        r, R = residuals(q, v, term)
-        return ev, r, R, ev.cost + cost(r, v, term)
-
-    def linearize(ev: Any, r: Array, R: Array, b: Array | None, v: Array) -> tuple[Any, ...]:
-        A, U, grad, C, Dg = gn.linearize(p, ev, b)
-        A2, U2, g2 = add_normal_terms(A, U, grad, r, R, v, term)
-        return A2, U2, g2, C, Dg
-
-    ev, r, R, c = evaluate(q, b, v)
+    scale_info = None
+    s = None
+    if options.gyro_scale_prior is not None:
+        if p.bias == "random_walk":
+            raise OrientrackError(
+                "expected a constant or no gyro bias with gyro_scale_prior, got a random walk"
+            )
+        scale_info = 1.0 / options.gyro_scale_prior**2
+        s = np.zeros(3)
+    v = None if term is None else np.zeros((3 if term.w_kin is None else 6, T))
+    ctx = _Context(p, term, p.omega_c.copy(), scale_info)
+    x = _State(np.ascontiguousarray(q_init.T), b, s, v)
+    ev, r, R, c = evaluate(ctx, x)
     history = [c]
     damping = options.initial_damping
     converged = False
     message = f"reached max_iterations={max_it}"
     it = 0
-    lin = linearize(ev, r, R, b, v)
+    lin = linearize(ctx, x, ev, r, R)
     while it < max_it:
-        A, U, grad, C, Dg = lin
+        A, U, grad, border, Dg = lin
+        k = 0 if border is None else border.shape[1]
         gmax = float(np.max(np.abs(grad)))
         if Dg is not None:
-            gmax = max(gmax, float(np.max(np.abs(Dg[3]))))
+            gmax = max(gmax, float(np.max(np.abs(Dg[k]))))
         if gmax <= options.gradient_tolerance * (1.0 + c):
             converged, message = True, "gradient below tolerance"
             break
@@ -278,16 +414,12 @@ def levenberg_marquardt(
         accepted = False
         while damping <= 1e12:
             try:
-                dx, db = _solve_step(A, U, grad, C, Dg, damping)
+                dx, dy = _solve_step(A, U, grad, border, Dg, damping)
             except np.linalg.LinAlgError:
                 damping = max(damping * 10.0, 1e-6)
                 continue
-            q_new = gn._qmul(q, gn._exp(dx[:3]))
-            q_new /= np.sqrt(np.einsum("in,in->n", q_new, q_new))
-            m = dx.shape[0] - v.shape[0]
-            b_new = b if b is None else (b + dx[3:m] if m == 6 else b + db)
-            v_new = v + dx[m:]
-            new = evaluate(q_new, b_new, v_new)
+            x_new = _retract(x, dx, dy)
+            new = evaluate(ctx, x_new)
             if np.isfinite(new[3]) and new[3] <= c:
                 accepted = True
                 break
@@ -295,14 +427,16 @@ def levenberg_marquardt(
         if not accepted:
             converged = True
             message = "no decrease even with the largest damping (at a minimum up to rounding)"
+            evaluate(ctx, x)  # leave the problem's rates at the accepted scale
             history.append(c)
             break
         decrease = c - new[3]
-        step_max = float(np.max(np.abs(dx[:m])))
-        if db is not None:
-            step_max = max(step_max, float(np.max(np.abs(db))))
+        n_v = 0 if x.v is None else x.v.shape[0]
+        step_max = float(np.max(np.abs(dx[: dx.shape[0] - n_v])))
+        if dy is not None:
+            step_max = max(step_max, float(np.max(np.abs(dy))))
         old = c
-        q, b, v = q_new, b_new, v_new
+        x = x_new
         ev, r, R, c = new
         damping = max(damping / 3.0, 1e-15)
         history.append(c)
@@ -314,12 +448,14 @@ def levenberg_marquardt(
         elif step_max <= options.step_tolerance:
             converged = True
             message = f"step {step_max:.2g} rad below tolerance"
-        lin = linearize(ev, r, R, b, v)
+        lin = linearize(ctx, x, ev, r, R)
         if converged:
             break
-    gnorm = float(np.sqrt(np.sum(lin[2] ** 2) + (0.0 if lin[4] is None else np.sum(lin[4][3] ** 2))))
+    k = 0 if lin[3] is None else lin[3].shape[1]
+    gnorm = float(np.sqrt(np.sum(lin[2] ** 2) + (0.0 if lin[4] is None else np.sum(lin[4][k] ** 2))))
+    b = x.b
     return {
-        "q_world_body": np.ascontiguousarray(q.T),
+        "q_world_body": np.ascontiguousarray(x.q.T),
         "bias_rad_s": None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T)),
         "cost_history": np.asarray(history),
         "iterations": it,
@@ -327,5 +463,6 @@ def levenberg_marquardt(
         "seconds": time.perf_counter() - start,
         "converged": converged,
         "message": message,
-        "velocity_m_s": np.ascontiguousarray(v[:3].T) * G_M_S2,
+        "velocity_m_s": None if x.v is None else np.ascontiguousarray(x.v[:3].T) * G_M_S2,
+        "gyro_scale": None if x.s is None else 1.0 + x.s,
     }

@@ -86,6 +86,9 @@ class SolverOptions:
             position state, linked to the velocity by p_{t+1} - p_t - v_t Δt (σ = velocity_prior_m_s, per √s):
             the body stays near where it started, a second, bounded integral of the specific force.
         inertial_acc_noise_g: σ_f of the specific force in the velocity residual (g per sample).
+        gyro_scale_prior: None (default) or σ_s of a zero-mean prior on a per-axis gyro scale correction
+            state s (rates (1 + s) ⊙ ω, a 3-column border next to the constant bias), for inputs whose gyro
+            calibration is uncertain; not with a random-walk bias. The result's ``gyro_scale`` is 1 + s.
         inertial_gravity_scale: with the specific-force model, the per-sample gravity residual's weight is
             multiplied by this (0 drops it; 1 keeps it as without the model).
     """
@@ -117,6 +120,7 @@ class SolverOptions:
     position_prior_m: float | None = None
     inertial_acc_noise_g: float = 0.03
     inertial_gravity_scale: float = 1.0
+    gyro_scale_prior: float | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,7 @@ class SolveResult:
         converged: a stopping criterion other than the iteration cap fired.
         message: which criterion stopped the solver, plus notes (skipped samples).
         velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
+        gyro_scale: (3,) estimated per-axis gyro scale factor 1 + s (``gyro_scale_prior`` set), else None.
     """
 
     q_world_body: Array
@@ -152,3 +157,4 @@ class SolveResult:
     converged: bool
     message: str
     velocity_m_s: Array | None = None
+    gyro_scale: Array | None = None
