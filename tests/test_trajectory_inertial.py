@@ -247,15 +247,19 @@ def test_gyro_scale_state_gradient_and_hessian_match_central_differences(velocit
         gyro_scale_prior=1e6,
         velocity_prior_m_s=1e6 if velocity else None,
     )
-    omega_meas = omega / scale + bias  # corrected (1 + s) ω - b is exact at s = scale - 1, b = scale bias
+    omega_meas = omega + bias
     p, _, _, _ = gn.build_problem(t, omega_meas, acc, options, None)
     p.q_ref = q_true[0]
     p.w_rest = np.array([2.0, 0, 0, 1.0, 0, 0])  # rest pseudo-measurements: nonzero residual, kept small
     term = inertial.build_term(t, acc, options) if velocity else None
     if velocity:
         p.w_acc = 0.0 * p.w_acc  # the unit-gravity residual is not zero under linear acceleration
-    ctx = inertial._Context(p, term, p.omega_c.copy(), 1.0 / options.gyro_scale_prior**2)
-    x0 = inertial._State(q_true.T.copy(), scale * bias, scale - 1.0, v_true.T.copy() if velocity else None)
+    # the scale multiplies a reference rate (the 1 s average in the solver); any rate tests the algebra
+    ref = p.omega_c * np.array([[0.9], [1.1], [1.0]])
+    ctx = inertial._Context(
+        p, term, p.omega_c - (scale - 1.0)[:, None] * ref, ref, 1.0 / options.gyro_scale_prior**2
+    )
+    x0 = inertial._State(q_true.T.copy(), bias.copy(), scale - 1.0, v_true.T.copy() if velocity else None)
     # Gradient: at a perturbed point, against central differences of the cost.
     rng = np.random.default_rng(1)
     H, g, M, k = _dense_system(ctx, x0)

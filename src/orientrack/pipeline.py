@@ -89,12 +89,20 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     # gyro residual's sigma grows with the rate, so the accelerometer may correct fast turns (set 6 tilt
     # 11.9 -> 1.6 deg).
     "datasheet": {"gyro_scale_sigma": 0.05},
-    # A calibration learned from motion capture leaves the defaults as they are.
-    "learned": {},
+    # A calibration learned from motion capture: the specific-force model (world velocity state, sigma_v 0.1 m/s)
+    # lets only the low-frequency accelerometer inform tilt (ECE276A leave-one-out tilt: set 4 1.01 -> 0.95,
+    # set 5 1.80 -> 1.29 deg, median 0.89 -> 0.83).
+    "learned": {"velocity_prior_m_s": 0.1},
     # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
     # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
-    # tilt over the 8 trials 0.89 -> 0.64 deg).
-    "broad": {"gyro_timing": io.BROAD_GYRO_TIMING, "gyro_scale_sigma": 0.05, "acc_local_std_factor": 6.0},
+    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model brings it to 0.53 deg (worst trial
+    # 1.15 -> 0.71), level with offlineVQF.
+    "broad": {
+        "gyro_timing": io.BROAD_GYRO_TIMING,
+        "gyro_scale_sigma": 0.05,
+        "acc_local_std_factor": 6.0,
+        "velocity_prior_m_s": 0.1,
+    },
 }
 """Solver settings that follow from what is known about the input (calibration source, sensor), applied on
 top of the user's options by ``track`` and ``bench``; ``orientrack.trajectory.SolverOptions`` holds the rest."""

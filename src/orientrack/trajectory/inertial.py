@@ -214,15 +214,18 @@ def add_normal_terms(
 def scale_terms(
     p: Any, ev: Any, b: Array | None, s: Array, omega0: Array, info: float
 ) -> tuple[Array, Array | None, Array, Array]:
-    """Normal-equation pieces of a per-axis gyro scale state s (rates (1 + s) ⊙ ω; zero-mean prior 1/σ_s²).
+    """Normal-equation pieces of a per-axis gyro scale state s (zero-mean prior 1/σ_s²).
 
-    φ_t = ((1 + s) ⊙ ω_t - b) Δt, so ∂e_t/∂s = J_φ diag(ω_t) Δt with J_φ = ∂e/∂φ
-    (:func:`orientrack.trajectory.cost.gyro_jacobians`); the rest pseudo-measurement (1 + s) ⊙ ω_t - b has
-    ∂/∂s = diag(ω_t).
+    The correction scales the rate averaged over 1 s, ω̄_t (``omega0`` here), not the raw rate: φ_t =
+    (ω_t + s ⊙ ω̄_t - b) Δt. With the raw rate the fit would shrink s toward -1 wherever the gyro noise is
+    large next to the motion (errors in variables: (1 + s) also scales the noise); the average leaves the
+    noise out. ∂e_t/∂s = J_φ diag(ω̄_t) Δt with J_φ = ∂e/∂φ (:func:`orientrack.trajectory.cost.gyro_jacobians`);
+    the rest pseudo-measurement ω_t + s ⊙ ω̄_t - b has ∂/∂s = diag(ω̄_t).
 
     Args:
         p: the gauss_newton problem (its omega_c already scaled by 1 + s); ev: its evaluation at the point.
-        b: constant bias (3,) or None; s: (3,); omega0: (3, T) unscaled rates; info: 1/σ_s².
+        b: constant bias (3,) or None; s: (3,); omega0: (3, T) ω̄, the rates the scale applies to;
+        info: 1/σ_s².
     Returns:
         C_s (3, 3, T) (δ_t with s), D_bs (3, 3) (bias with s) or None, D_ss (3, 3), g_s (3,).
     """
@@ -256,6 +259,7 @@ class _Context:
     p: Any
     term: InertialTerm | None
     omega0: Array  # (3, T) rates before the scale correction
+    omega_ref: Array  # (3, T) the 1 s average of omega0, which the scale correction multiplies
     scale_info: float | None  # 1/σ_s², None without a scale state
 
 
@@ -271,7 +275,7 @@ def evaluate(ctx: _Context, x: _State) -> tuple[Any, Array | None, Array | None,
     """(gauss_newton evaluation, velocity residuals, rotation matrices, total cost) at x."""
     p = ctx.p
     if x.s is not None:
-        p.omega_c = ctx.omega0 * (1.0 + x.s)[:, None]
+        p.omega_c = ctx.omega0 + x.s[:, None] * ctx.omega_ref
         p.step_cache = p.rot_cache = None
     ev = gn.evaluate(p, x.q, x.b)
     c = ev.cost
@@ -294,7 +298,7 @@ def linearize(
     """
     p = ctx.p
     if x.s is not None:
-        p.omega_c = ctx.omega0 * (1.0 + x.s)[:, None]
+        p.omega_c = ctx.omega0 + x.s[:, None] * ctx.omega_ref
         p.rot_cache = None
     A, U, grad, C, Dg = gn.linearize(p, ev, x.b)
     if ctx.term is not None:
@@ -309,7 +313,7 @@ def linearize(
         return A, U, grad, border, Dg
     assert ctx.scale_info is not None
     bias = x.b if (x.b is not None and x.b.ndim == 1) else None
-    C_s, D_bs, D_ss, g_s = scale_terms(p, ev, bias, x.s, ctx.omega0, ctx.scale_info)
+    C_s, D_bs, D_ss, g_s = scale_terms(p, ev, bias, x.s, ctx.omega_ref, ctx.scale_info)
     k = 3 if C is None else 6
     border = np.zeros((M, k, T))
     border[:3, k - 3 :] = C_s
@@ -392,7 +396,8 @@ def levenberg_marquardt(
         scale_info = 1.0 / options.gyro_scale_prior**2
         s = np.zeros(3)
     v = None if term is None else np.zeros((3 if term.w_kin is None else 6, T))
-    ctx = _Context(p, term, p.omega_c.copy(), scale_info)
+    omega_ref = gn._moving_average(p.omega, np.append(p.dt, p.dt[-1]), gn._SCALE_WINDOW_S).T
+    ctx = _Context(p, term, p.omega_c.copy(), np.ascontiguousarray(omega_ref), scale_info)
     x = _State(np.ascontiguousarray(q_init.T), b, s, v)
     ev, r, R, c = evaluate(ctx, x)
     history = [c]
