@@ -32,11 +32,19 @@ def _truth(T: int, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray, np
     return t, q, omega
 
 
-def _specific_force(t: np.ndarray, q: np.ndarray, v_world_gs: np.ndarray) -> np.ndarray:
+def _specific_force(
+    t: np.ndarray, q: np.ndarray, v_world_gs: np.ndarray, trapezoid: bool = False
+) -> np.ndarray:
     """Body-frame specific force (g) that makes the discrete velocity residual exactly zero."""
     acc_world = np.zeros_like(v_world_gs)
-    acc_world[:-1] = np.diff(v_world_gs, axis=0) / np.diff(t)[:, None]
-    acc_world[-1] = acc_world[-2]
+    d = np.diff(v_world_gs, axis=0) / np.diff(t)[:, None]
+    if trapezoid:  # ½ (u_t + u_{t+1}) = d_t
+        acc_world[0] = d[0]
+        for k in range(d.shape[0]):
+            acc_world[k + 1] = 2.0 * d[k] - acc_world[k]
+    else:
+        acc_world[:-1] = d
+        acc_world[-1] = acc_world[-2]
     acc_world[:, 2] += 1.0
     return quat.rotate(quat.conjugate(q), acc_world)
 
@@ -56,10 +64,17 @@ def _state(p, term, q, b, v):
 
 
 @pytest.mark.parametrize(
-    "bias, position",
-    [("none", False), ("constant", False), ("random_walk", False), ("constant", True), ("random_walk", True)],
+    "bias, position, timing",
+    [
+        ("none", False, "forward"),
+        ("constant", False, "forward"),
+        ("random_walk", False, "forward"),
+        ("constant", True, "forward"),
+        ("random_walk", True, "trapezoid"),
+        ("constant", False, "trapezoid"),
+    ],
 )
-def test_gradient_matches_central_differences(bias: str, position: bool) -> None:
+def test_gradient_matches_central_differences(bias: str, position: bool, timing: str) -> None:
     T = 7
     t, q_true, omega = _truth(T)
     rng = np.random.default_rng(3)
@@ -70,6 +85,7 @@ def test_gradient_matches_central_differences(bias: str, position: bool) -> None
         velocity_prior_m_s=0.5,
         position_prior_m=0.3 if position else None,
         inertial_acc_noise_g=0.1,
+        inertial_acc_timing=timing,
     )
     p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
     term = inertial.build_term(t, acc, options)
@@ -106,16 +122,21 @@ def test_gradient_matches_central_differences(bias: str, position: bool) -> None
         assert np.abs(fd[:, m + 3 :]).max() > 0.1
 
 
-@pytest.mark.parametrize("position", [False, True])
-def test_normal_matrix_is_the_hessian_of_the_velocity_term_at_zero_residual(position: bool) -> None:
+@pytest.mark.parametrize("position, timing", [(False, "forward"), (True, "forward"), (True, "trapezoid")])
+def test_normal_matrix_is_the_hessian_of_the_velocity_term_at_zero_residual(
+    position: bool, timing: str
+) -> None:
     """Exact data (velocity and position residuals zero at the true q, v, p): JᵀWJ of the term equals its
     Hessian."""
     T = 6
     t, q_true, _ = _truth(T)
     v_true = _hand_motion(np.arange(T) / RATE_HZ * 50.0)
-    acc = _specific_force(t, q_true, v_true)
+    acc = _specific_force(t, q_true, v_true, trapezoid=timing == "trapezoid")
     options = SolverOptions(
-        velocity_prior_m_s=0.3, inertial_acc_noise_g=0.05, position_prior_m=0.2 if position else None
+        velocity_prior_m_s=0.3,
+        inertial_acc_noise_g=0.05,
+        position_prior_m=0.2 if position else None,
+        inertial_acc_timing=timing,
     )
     term = inertial.build_term(t, acc, options)
     if position:
@@ -189,6 +210,17 @@ def test_specific_force_model_recovers_tilt_under_linear_acceleration() -> None:
     assert model.converged and model.cost_history[-1] <= model.cost_history[0]
 
 
+def test_backward_acc_timing_pairs_each_step_with_the_sample_that_ends_it() -> None:
+    t, q, _ = _truth(10)
+    acc = _specific_force(t, q, _hand_motion(t))
+    fwd = inertial.build_term(t, acc, SolverOptions(velocity_prior_m_s=1.0))
+    bwd = inertial.build_term(t, acc, SolverOptions(velocity_prior_m_s=1.0, inertial_acc_timing="backward"))
+    assert np.array_equal(fwd.acc, acc.T) and np.array_equal(bwd.acc[:, :-1], acc[1:].T)
+    r_fwd, _ = inertial.residuals(q.T.copy(), np.zeros((3, 10)), fwd)
+    r_bwd, _ = inertial.residuals(q.T.copy(), np.zeros((3, 10)), bwd)
+    assert not np.allclose(r_fwd, r_bwd)
+
+
 def test_rejects_bad_velocity_options() -> None:
     t, q, omega = _truth(10)
     imu = ImuSamples(t_s=t, omega_body_rad_s=omega, acc_body_g=_specific_force(t, q, np.zeros((10, 3))))
@@ -196,6 +228,8 @@ def test_rejects_bad_velocity_options() -> None:
         solve(imu, "gn", SolverOptions(velocity_prior_m_s=0.0))
     with pytest.raises(OrientrackError, match="inertial_gravity_scale"):
         solve(imu, "gn", SolverOptions(velocity_prior_m_s=1.0, inertial_gravity_scale=-1.0))
+    with pytest.raises(OrientrackError, match="inertial_acc_timing"):
+        solve(imu, "gn", SolverOptions(velocity_prior_m_s=1.0, inertial_acc_timing="middle"))
     with pytest.raises(OrientrackError, match="velocity_prior_m_s"):
         inertial.build_term(t, imu.acc_body_g, SolverOptions())
 

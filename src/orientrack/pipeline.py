@@ -95,13 +95,14 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     "learned": {"velocity_prior_m_s": 0.1},
     # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
     # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
-    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model brings it to 0.53 deg (worst trial
-    # 1.15 -> 0.71), level with offlineVQF.
+    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model, its accelerometer sample also taken
+    # as describing the period ending at it, brings it to 0.51 deg (worst trial 1.15 -> 0.62; offlineVQF 0.51).
     "broad": {
         "gyro_timing": io.BROAD_GYRO_TIMING,
         "gyro_scale_sigma": 0.05,
         "acc_local_std_factor": 6.0,
         "velocity_prior_m_s": 0.1,
+        "inertial_acc_timing": io.BROAD_GYRO_TIMING,
     },
 }
 """Solver settings that follow from what is known about the input (calibration source, sensor), applied on

@@ -4,7 +4,8 @@
 - :func:`original_cost`: the ECE276A PR1 objective and its exact R^4 gradient.
 - :func:`solve`: "gyro" (integration), "pgd" (projected gradient descent on the original cost, as in the
   original project) or "gn" (Levenberg-Marquardt on SO(3) with an O(T) banded solve; ``cost="full"`` adds
-  noise weights, a robust gravity loss, a gyro-bias state and a dropout prior).
+  noise weights, a robust gravity loss, a gyro-bias state and a dropout prior; optionally the specific-force
+  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from orientrack.trajectory.cost import original_cost, tangent_gradient
 from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import (
+    ACC_TIMINGS,
     COSTS,
     GYRO_TIMINGS,
     ROBUST_LOSSES,
@@ -51,6 +53,10 @@ def _check_options(options: SolverOptions) -> None:
         raise OrientrackError(f"expected cost in {COSTS}, got {options.cost!r}")
     if options.gyro_timing not in GYRO_TIMINGS:
         raise OrientrackError(f"expected gyro_timing in {GYRO_TIMINGS}, got {options.gyro_timing!r}")
+    if options.inertial_acc_timing not in ACC_TIMINGS:
+        raise OrientrackError(
+            f"expected inertial_acc_timing in {ACC_TIMINGS}, got {options.inertial_acc_timing!r}"
+        )
     if options.robust_loss not in ROBUST_LOSSES:
         raise OrientrackError(f"expected robust_loss in {ROBUST_LOSSES}, got {options.robust_loss!r}")
     if options.max_iterations is not None and options.max_iterations < 0:

@@ -4,7 +4,7 @@ The per-sample gravity residual of :mod:`orientrack.trajectory.gauss_newton` tre
 sample as an independent measurement of gravity, although linear acceleration (hand motion, a swinging rig)
 is strongly correlated in time. Here each sample's specific force drives a world velocity v_t (in g·s):
 
-    velocity  r_t = (v_{t+1} - v_t) - (R_t a_t - g e_z) Δt_t,   weight 1/(σ_f Δt_t)²   (σ_f = noise, g)
+    velocity  r_t = (v_{t+1} - v_t) - u_t Δt_t,  u_t = R_t a_t - g e_z,  weight 1/(σ_f Δt_t)²   (σ_f in g)
     v prior   v_t,                                              weight Δt_t / σ_v²      (σ_v in g·s, per √s)
 
 with a_t the raw specific force (g), g the median |a_t| at rest (so an accelerometer scale error does not
@@ -19,7 +19,11 @@ The state per sample becomes [δ_t, (b_t,) v_t] (m = 6, or 9 with a random-walk 
 tridiagonal, with the constant bias as the same dense border; every other residual and its Jacobian is
 that of :func:`orientrack.trajectory.gauss_newton.linearize`. Jacobian of the velocity residual with
 respect to the right perturbation q_t Exp(δ_t): R_t Exp(δ) a ≈ R_t (a + δ × a), so ∂r_t/∂δ_t = Δt R_t hat(a_t),
-∂r_t/∂v_t = -I, ∂r_t/∂v_{t+1} = I; and (∂r/∂δ)ᵀ(∂r/∂δ) = Δt² (|a|² I - a aᵀ).
+∂r_t/∂v_t = -I, ∂r_t/∂v_{t+1} = I. With ``inertial_acc_timing="trapezoid"`` the step integrates
+½ (u_t + u_{t+1}) instead of u_t (timing-neutral: the accelerometer sample is not assigned to either end of the
+interval), and r_t also depends on δ_{t+1} (½ Δt R_{t+1} hat(a_{t+1})); still block tridiagonal. With
+"backward" the step integrates R_t a_{t+1}: the sample at t+1 describes the interval ending at it, as for
+``gyro_timing="backward"`` (BROAD).
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ class InertialTerm:
         w_kin: (T-1,) 1/(σ_k² Δt) of the position residual p_{t+1} - p_t - v_t Δt, or None without a
             position state.
         w_pos: (T,) Δt/σ_p² of the zero-mean position prior (σ_p in g·s²), or None.
+        acc_weight_next: c; the step t integrates (1 - c) u_t + c u_{t+1} (0: forward, ½: trapezoid).
     """
 
     acc: Array
@@ -65,6 +70,7 @@ class InertialTerm:
     g_mag: float
     w_kin: Array | None = None
     w_pos: Array | None = None
+    acc_weight_next: float = 0.0
 
 
 def build_term(
@@ -90,6 +96,10 @@ def build_term(
     acc = np.where(ok[:, None], acc_body_g, 0.0)
     still = ok if rest is None else ok & rest
     g_mag = float(np.median(norm[still])) if rest is not None and still.sum() >= 20 else 1.0
+    if options.inertial_acc_timing == "backward":
+        # The sample at t+1 describes the interval [t, t+1] (as gyro_timing="backward"): shift by one.
+        acc = np.concatenate([acc[1:], acc[-1:]])
+        ok = np.append(ok[1:], ok[-1])
     sigma_f = options.inertial_acc_noise_g
     w_vel = np.where(ok[:-1], 1.0 / (sigma_f * dt) ** 2, 0.0)
     sigma_v = options.velocity_prior_m_s / G_M_S2
@@ -106,6 +116,7 @@ def build_term(
         g_mag=g_mag,
         w_kin=w_kin,
         w_pos=w_pos,
+        acc_weight_next=0.5 if options.inertial_acc_timing == "trapezoid" else 0.0,
     )
 
 
@@ -122,7 +133,8 @@ def residuals(q: Array, v: Array, term: InertialTerm) -> tuple[Array, Array]:
     """Velocity residuals r (3, T-1) and the rotation matrices (3, 3, T) at q (4, T) and v (3, T)
     (or (6, T): velocity then position; the position residuals are :func:`position_residuals`)."""
     R, u = _world_force(q, term)
-    r = v[:3, 1:] - v[:3, :-1] - u[:, :-1] * term.dt
+    c0, c1 = 1.0 - term.acc_weight_next, term.acc_weight_next
+    r = v[:3, 1:] - v[:3, :-1] - (c0 * u[:, :-1] + c1 * u[:, 1:]) * term.dt
     return r, R
 
 
@@ -165,23 +177,55 @@ def add_normal_terms(
     U2[:m, :m] = U
     g2[:m] = grad
     w = term.w_vel
-    a = term.acc[:, :-1]
     dt = term.dt
-    wdt = w * dt
-    wdt2 = wdt * dt
-    aa = np.einsum("in,in->n", a, a)
+    # r_t depends on δ_t through c0 Δt R_t hat(a_t) =: J0 and on δ_{t+1} through c1 Δt R_{t+1} hat(a_{t+1}) =: J1.
+    # Row j of J = cΔt R[j, :] hat(a) = -cΔt (a × R[j, :])ᵀ, so each J is three (3, T-1) row arrays.
+    c0, c1 = 1.0 - term.acc_weight_next, term.acc_weight_next
+    jac = []
+    for c, sl in ((c0, slice(None, -1)), (c1, slice(1, None))):
+        if c == 0.0:
+            jac.append(None)
+            continue
+        a = term.acc[:, sl]
+        jac.append([-(c * dt) * gn._cross(a, R[j, :, sl]) for j in range(3)])
+
+    def jtj(P: list[Array], Q: list[Array]) -> list[list[Array]]:
+        return [
+            [P[0][i] * Q[0][k] + P[1][i] * Q[1][k] + P[2][i] * Q[2][k] for k in range(3)] for i in range(3)
+        ]
+
+    def jtr(P: list[Array]) -> Array:
+        return P[0] * r[0] + P[1] * r[1] + P[2] * r[2]
+
+    J0, J1 = jac
     for i in range(3):
-        for j in range(3):
-            A2[i, j, :-1] += wdt2 * ((aa if i == j else 0.0) - a[i] * a[j])
-    # Jᵀ[:, j] = -Δt a × R[j, :] (Jᵀ = Δt hat(a)ᵀ Rᵀ); Jᵀ r = Δt (Rᵀ r) × a.
-    for j in range(3):
-        col = gn._cross(a, R[j, :, :-1])
+        if J0 is not None:
+            g2[i, :-1] += w * jtr([J0[0][i], J0[1][i], J0[2][i]])
+        if J1 is not None:
+            g2[i, 1:] += w * jtr([J1[0][i], J1[1][i], J1[2][i]])
+    if J0 is not None:
+        H00 = jtj(J0, J0)
         for i in range(3):
-            A2[i, m + j, :-1] += wdt * col[i]  # δ_t with v_t: Jᵀ W (-I)
-            A2[m + j, i, :-1] += wdt * col[i]
-            U2[i, m + j] -= wdt * col[i]  # δ_t with v_{t+1}: Jᵀ W I
-    Rtr = np.stack([R[0, i, :-1] * r[0] + R[1, i, :-1] * r[1] + R[2, i, :-1] * r[2] for i in range(3)])
-    g2[:3, :-1] += wdt * gn._cross(Rtr, a)
+            for j in range(3):
+                A2[i, j, :-1] += w * H00[i][j]
+                # δ_t with v_t: J0ᵀ W (-I); with v_{t+1}: J0ᵀ W I
+                A2[i, m + j, :-1] -= w * J0[j][i]
+                A2[m + j, i, :-1] -= w * J0[j][i]
+                U2[i, m + j] += w * J0[j][i]
+    if J1 is not None:
+        H11 = jtj(J1, J1)
+        for i in range(3):
+            for j in range(3):
+                A2[i, j, 1:] += w * H11[i][j]
+                # δ_{t+1} with v_{t+1}: J1ᵀ W I (block t+1); v_t with δ_{t+1}: (-I) W J1 (upper block)
+                A2[i, m + j, 1:] += w * J1[j][i]
+                A2[m + j, i, 1:] += w * J1[j][i]
+                U2[m + j, i] -= w * J1[j][i]
+    if J0 is not None and J1 is not None:
+        H01 = jtj(J0, J1)
+        for i in range(3):
+            for j in range(3):
+                U2[i, j] += w * H01[i][j]
     for k in range(3):
         A2[m + k, m + k, :-1] += w
         A2[m + k, m + k, 1:] += w

@@ -13,6 +13,7 @@ COSTS = ("original", "full")
 SOLVERS = ("gyro", "pgd", "gn")
 ROBUST_LOSSES = ("huber", "cauchy", None)
 GYRO_TIMINGS = ("forward", "backward")
+ACC_TIMINGS = ("forward", "backward", "trapezoid")
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,9 @@ class SolverOptions:
         position_prior_m: with the specific-force model, None or σ_p (m) of a zero-mean prior on a world
             position state, linked to the velocity by p_{t+1} - p_t - v_t Δt (σ = velocity_prior_m_s, per √s):
             the body stays near where it started, a second, bounded integral of the specific force.
+        inertial_acc_timing: "forward" (the step [t, t+1] integrates R_t a_t), "backward" (R_t a_{t+1}: the
+            sample describes the interval ending at it, as ``gyro_timing="backward"``) or "trapezoid"
+            (½ (R_t a_t + R_{t+1} a_{t+1})).
         inertial_acc_noise_g: σ_f of the specific force in the velocity residual (g per sample).
         gyro_scale_prior: None (default) or σ_s of a zero-mean prior on a per-axis gyro scale correction
             state s (rates (1 + s) ⊙ ω, a 3-column border next to the constant bias), for inputs whose gyro
@@ -119,6 +123,7 @@ class SolverOptions:
     velocity_prior_m_s: float | None = None
     position_prior_m: float | None = None
     inertial_acc_noise_g: float = 0.03
+    inertial_acc_timing: str = "forward"
     inertial_gravity_scale: float = 1.0
     gyro_scale_prior: float | None = None
 
