@@ -552,7 +552,14 @@ def _bench_ece(
     extra: dict[str, Any],
 ) -> list[dict[str, Any]]:
     from orientrack import calibration, calibration_fit
+    from orientrack.pipeline import preset_options
 
+    # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
+    setup = replace(
+        setup,
+        options=preset_options(setup.options, "learned"),
+        variants={k: preset_options(v, "learned") for k, v in setup.variants.items()},
+    )
     # Calibration is always fitted on full recordings; only the evaluated recording is cut in quick mode.
     eval_numbers = sorted(wanted) if wanted is not None else [n for n, _, _ in all_sets]
     loaded = {s.number: s for s in _load_ece(all_sets, None, progress)}

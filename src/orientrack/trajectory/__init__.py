@@ -196,7 +196,9 @@ def solve(
             "converged": conv,
             "message": msg,
         }
-    elif options.cost == "full" and (options.velocity_prior_m_s is not None or options.gyro_scale_prior):
+    elif options.cost == "full" and (
+        options.velocity_prior_m_s is not None or options.gyro_scale_prior is not None
+    ):
         term = None
         if options.velocity_prior_m_s is not None:
             rest = None if problem.w_rest is None else problem.w_rest > 0
