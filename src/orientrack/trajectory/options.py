@@ -91,8 +91,11 @@ class SolverOptions:
             (½ (R_t a_t + R_{t+1} a_{t+1})).
         inertial_acc_noise_g: σ_f of the specific force in the velocity residual (g per sample).
         gyro_scale_prior: None (default) or σ_s of a zero-mean prior on a per-axis gyro scale correction
-            state s (rates (1 + s) ⊙ ω, a 3-column border next to the constant bias), for inputs whose gyro
-            calibration is uncertain; not with a random-walk bias. The result's ``gyro_scale`` is 1 + s.
+            state s (rates ω + s ⊙ ω̄, ω̄ the 1 s average; a 3-column border next to the constant bias), for
+            inputs whose gyro calibration is uncertain; not with a random-walk bias. The result's
+            ``gyro_scale`` is 1 + s. Off in every preset: the scale of rotations about gravity is not observed
+            by a 6-axis IMU, so it moves heading freely (BROAD, σ_s 0.02: trial 04 heading 3.95 -> 2.18 deg,
+            trial 08 7.74 -> 12.91 deg).
         inertial_gravity_scale: with the specific-force model, the per-sample gravity residual's weight is
             multiplied by this (0 drops it; 1 keeps it as without the model).
     """
