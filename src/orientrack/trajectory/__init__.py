@@ -4,7 +4,8 @@
 - :func:`original_cost`: the ECE276A PR1 objective and its exact R^4 gradient.
 - :func:`solve`: "gyro" (integration), "pgd" (projected gradient descent on the original cost, as in the
   original project) or "gn" (Levenberg-Marquardt on SO(3) with an O(T) banded solve; ``cost="full"`` adds
-  noise weights, a robust gravity loss, a gyro-bias state and a dropout prior).
+  noise weights, a robust gravity loss, a gyro-bias state and a dropout prior; optionally the specific-force
+  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`).
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
+from orientrack.trajectory import inertial
 from orientrack.trajectory.cost import original_cost, tangent_gradient
 from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import (
+    ACC_TIMINGS,
     COSTS,
     GYRO_TIMINGS,
     ROBUST_LOSSES,
@@ -50,6 +53,10 @@ def _check_options(options: SolverOptions) -> None:
         raise OrientrackError(f"expected cost in {COSTS}, got {options.cost!r}")
     if options.gyro_timing not in GYRO_TIMINGS:
         raise OrientrackError(f"expected gyro_timing in {GYRO_TIMINGS}, got {options.gyro_timing!r}")
+    if options.inertial_acc_timing not in ACC_TIMINGS:
+        raise OrientrackError(
+            f"expected inertial_acc_timing in {ACC_TIMINGS}, got {options.inertial_acc_timing!r}"
+        )
     if options.robust_loss not in ROBUST_LOSSES:
         raise OrientrackError(f"expected robust_loss in {ROBUST_LOSSES}, got {options.robust_loss!r}")
     if options.max_iterations is not None and options.max_iterations < 0:
@@ -68,7 +75,14 @@ def _check_options(options: SolverOptions) -> None:
         positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2
     if options.gyro_noise_rad_s is not None:
         positive["gyro_noise_rad_s"] = options.gyro_noise_rad_s
-    for name in ("gyro_scale_sigma", "acc_local_std_factor"):
+    if options.velocity_prior_m_s is not None:
+        positive["velocity_prior_m_s"] = options.velocity_prior_m_s
+        positive["inertial_acc_noise_g"] = options.inertial_acc_noise_g
+        if options.position_prior_m is not None:
+            positive["position_prior_m"] = options.position_prior_m
+    if options.gyro_scale_prior is not None:
+        positive["gyro_scale_prior"] = options.gyro_scale_prior
+    for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
             raise OrientrackError(f"expected SolverOptions.{name} >= 0, got {value!r}")
@@ -182,6 +196,15 @@ def solve(
             "converged": conv,
             "message": msg,
         }
+    elif options.cost == "full" and (
+        options.velocity_prior_m_s is not None or options.gyro_scale_prior is not None
+    ):
+        term = None
+        if options.velocity_prior_m_s is not None:
+            rest = None if problem.w_rest is None else problem.w_rest > 0
+            term = inertial.build_term(t, a, options, rest)
+            problem.w_acc = problem.w_acc * options.inertial_gravity_scale
+        fields = inertial.levenberg_marquardt(problem, term, q_init, options, progress)
     else:
         fields = levenberg_marquardt(problem, q_init, options, progress)
     q = _continuous(fields.pop("q_world_body"))

@@ -13,6 +13,7 @@ COSTS = ("original", "full")
 SOLVERS = ("gyro", "pgd", "gn")
 ROBUST_LOSSES = ("huber", "cauchy", None)
 GYRO_TIMINGS = ("forward", "backward")
+ACC_TIMINGS = ("forward", "backward", "trapezoid")
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,25 @@ class SolverOptions:
         heading_prior_rad, tilt_prior_rad: σ of the prior on q_0 around its initial value (tilt from the first
             accelerometer sample, zero heading) for the "full" cost; heading is the gauge, tilt is observed.
         initial_damping: first Levenberg-Marquardt damping (Marquardt scaling of the diagonal).
+        velocity_prior_m_s: None (default) for the per-sample gravity model alone; otherwise "gn" with the
+            "full" cost adds the specific-force model of :mod:`orientrack.trajectory.inertial`: a world
+            velocity state driven by R_t a_t - g, with a zero-mean prior of this σ_v (m/s, continuous time,
+            per √s), so only the low-frequency part of the accelerometer informs tilt.
+        position_prior_m: with the specific-force model, None or σ_p (m) of a zero-mean prior on a world
+            position state, linked to the velocity by p_{t+1} - p_t - v_t Δt (σ = velocity_prior_m_s, per √s):
+            the body stays near where it started, a second, bounded integral of the specific force.
+        inertial_acc_timing: "forward" (the step [t, t+1] integrates R_t a_t), "backward" (R_t a_{t+1}: the
+            sample describes the interval ending at it, as ``gyro_timing="backward"``) or "trapezoid"
+            (½ (R_t a_t + R_{t+1} a_{t+1})).
+        inertial_acc_noise_g: σ_f of the specific force in the velocity residual (g per sample).
+        gyro_scale_prior: None (default) or σ_s of a zero-mean prior on a per-axis gyro scale correction
+            state s (rates ω + s ⊙ ω̄, ω̄ the 1 s average; a 3-column border next to the constant bias), for
+            inputs whose gyro calibration is uncertain; not with a random-walk bias. The result's
+            ``gyro_scale`` is 1 + s. Off in every preset: the scale of rotations about gravity is not observed
+            by a 6-axis IMU, so it moves heading freely (BROAD, σ_s 0.02: trial 04 heading 3.95 -> 2.18 deg,
+            trial 08 7.74 -> 12.91 deg).
+        inertial_gravity_scale: with the specific-force model, the per-sample gravity residual's weight is
+            multiplied by this (0 drops it; 1 keeps it as without the model).
     """
 
     max_iterations: int | None = None
@@ -103,6 +123,12 @@ class SolverOptions:
     heading_prior_rad: float = 1e-3
     tilt_prior_rad: float = 1.0
     initial_damping: float = 1e-8
+    velocity_prior_m_s: float | None = None
+    position_prior_m: float | None = None
+    inertial_acc_noise_g: float = 0.03
+    inertial_acc_timing: str = "forward"
+    inertial_gravity_scale: float = 1.0
+    gyro_scale_prior: float | None = None
 
 
 @dataclass(frozen=True)
@@ -123,6 +149,8 @@ class SolveResult:
             corrected rate is omega_body_rad_s - bias_rad_s.
         converged: a stopping criterion other than the iteration cap fired.
         message: which criterion stopped the solver, plus notes (skipped samples).
+        velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
+        gyro_scale: (3,) estimated per-axis gyro scale factor 1 + s (``gyro_scale_prior`` set), else None.
     """
 
     q_world_body: Array
@@ -136,3 +164,5 @@ class SolveResult:
     bias_rad_s: Array | None
     converged: bool
     message: str
+    velocity_m_s: Array | None = None
+    gyro_scale: Array | None = None
