@@ -30,7 +30,7 @@ from orientrack.panorama import (
     stitch,
 )
 from orientrack.panorama.quality import hole_mask, psnr, score_panorama
-from orientrack.panorama.warp import WarpContext, load_cv2
+from orientrack.panorama.warp import Rect, WarpContext, load_cv2
 
 DEG = math.pi / 180
 
@@ -400,15 +400,54 @@ def test_coarse_map_is_accurate():
     cam = camera_from_fov(320, 240)
     g = full_grid("equirect", (4096, 2048))
     fast, exact = WarpContext(g, cam, cv2, map_step=8), WarpContext(g, cam, None)
-    assert fast.step > 1
-    for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0)]:
+    assert fast.step > 1 and fast.interpolate and not exact.interpolate
+    worst = 0.0
+    for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.1, 1.45, 0.3)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
-        for rect in fast.footprint(R):
-            a = np.stack(fast.pixel_map(R, rect), -1)
+        plan = fast.plan(R)
+        for rect in plan.rects:
+            a = np.stack(fast.rect_map(plan, R, rect), -1)
             b = np.stack(exact.pixel_map(R, rect), -1)
             inside = (b[..., 0] > -1) & (b[..., 0] < 320) & (b[..., 1] > -1) & (b[..., 1] < 240)
             if inside.any():
-                assert np.abs(a[inside] - b[inside]).max() < 0.02
+                worst = max(worst, float(np.abs(a[inside] - b[inside]).max()))
+    assert 0.0 < worst < 0.02  # frame pixels: far below the 0.05 px budget
+
+
+CAM_POSES = [
+    (0.0, 0.0, 0.5),  # level
+    (0.4, 0.9, 2.0),  # rolled, pitched up
+    (-0.2, -1.1, -3.0),  # pitched down, at the ±π seam
+    (0.0, 0.0, math.pi),  # straight at the seam
+    (0.3, 1.4, 0.3),  # sees the north pole
+    (0.0, -math.pi / 2, 1.0),  # straight down
+    (1.2, 1.2, -1.0),  # near the pole, rolled
+]
+
+
+@pytest.mark.parametrize("projection", ["equirect", "cylindrical"])
+def test_footprint_holds_every_pixel_the_frame_sees(projection):
+    cam = camera_from_fov(320, 240)
+    g = full_grid(projection, (2048, 1024))
+    ctx = WarpContext(g, cam, None)
+    assert ctx.step > 1
+    n_seen = n_sampled = 0
+    for rpy in CAM_POSES:
+        R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+        u, v = ctx.pixel_map(R, Rect(0, g.height, 0, g.width))
+        sees = (u > -1) & (u < cam.width) & (v > -1) & (v < cam.height)  # any bilinear weight
+        covered = np.zeros_like(sees)
+        plan = ctx.plan(R)
+        rects = [] if plan is None else plan.rects
+        for r in rects:
+            assert r.r0 % ctx.step == 0 and r.c0 % ctx.step == 0
+            assert not covered[r.r0 : r.r1, r.c0 : r.c1].any()  # disjoint
+            covered[r.r0 : r.r1, r.c0 : r.c1] = True
+        assert not (sees & ~covered).any(), rpy
+        n_seen, n_sampled = n_seen + sees.sum(), n_sampled + covered.sum()
+    assert (
+        n_seen > 0.7 * n_sampled
+    )  # tight: few pixels outside the frame are sampled (old bands: 0.64 equirect, 0.45 cylindrical)
 
 
 def test_streaming_input_matches_array(sweep_frames):

@@ -2,15 +2,25 @@
 
 For a frame with orientation R_world_cam, a panorama pixel with world direction d is looked up at
 ``(u, v) = π(K R_cam_world d)`` (:mod:`orientrack.panorama.camera`). No holes, no moiré, at any panorama
-resolution. Only the pixels of the frame's footprint are processed: the frame's border is projected into the
-panorama, and the footprint is cut into bands of rows, each with its own column range (split in two where it
-crosses the ±π seam of a 360° grid). A frame whose border winds around a pole covers every column from that
-pole to its border.
+resolution.
+
+Per frame, the map (panorama pixel -> frame pixel) is first computed exactly on a coarse grid of nodes, one every
+``step`` panorama pixels, over the rows and columns the projected frame border spans (every column, from the
+pole, for a frame that sees a pole). The nodes tell which coarse cells can touch the frame; the footprint is cut
+into bands of rows, and each band into the column runs of such cells. Only those rectangles are sampled. With
+OpenCV the map inside a rectangle is the bilinear interpolation of the nodes (``cv2.resize``; the map is smooth,
+the error is about a thousandth of a frame pixel, see the tests), and ``cv2.remap`` samples the frame; the NumPy
+fallback computes every pixel's map exactly and gathers bilinearly. Both give the same result up to rounding.
 
 The map is separable: the direction of pixel (r, c) is ``rho[r] (cos θ_c, -sin θ_c, 0) + zeta[r] ẑ``
 (:func:`orientrack.panorama.projection.row_profile`), so ``K R_cam_world d`` costs two multiply-adds per
-component and pixel. Sampling uses ``cv2.remap`` when OpenCV (the ``refine`` extra) is installed, and a NumPy
-bilinear gather otherwise; both give the same result up to rounding.
+component and node.
+
+Samples go to the blending accumulators as dense premultiplied patches ``(w r, w g, w b, w)``
+(:mod:`orientrack.panorama.blend`): the frame is premultiplied by its weight once, so one 4-channel remap gives
+colour and weight together. The remap and the map interpolation write into buffers kept by the context (a fresh
+output array per rectangle costs a third of the remap's time in page faults); the patches handed to the sinks
+are therefore only valid until the next rectangle.
 """
 
 from __future__ import annotations
@@ -28,6 +38,7 @@ from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_pr
 
 BACKENDS = ("auto", "numpy", "opencv")
 _BEHIND = -1.0e5  # pixel coordinate given to directions behind the camera: outside any image
+_Z_MIN = 0.05  # interpolate a rectangle's map only where every node is well in front of the camera
 
 
 def load_cv2(backend: str):  # noqa: ANN201 - returns the cv2 module or None
@@ -57,6 +68,32 @@ class Rect:
     c1: int
 
 
+@dataclass(frozen=True)
+class FramePlan:
+    """One frame's footprint: the rectangles to sample and the exact map at the coarse nodes over them.
+
+    Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
+    (index-centred); u, v are its frame coordinates (0 where z <= 0), z its depth.
+    """
+
+    rects: list[Rect]
+    u: NDArray[np.float32]
+    v: NDArray[np.float32]
+    z: NDArray[np.float32]
+    kr0: int
+    kc0: int
+
+
+def _cell(i: int, s: int) -> int:
+    """Index k of the coarse cell (between nodes k and k + 1) holding pixel i, nodes at (k + 0.5) s - 0.5."""
+    return (2 * i + 1 - s) // (2 * s)
+
+
+def _first_px(k: int, s: int) -> int:
+    """First pixel of coarse cell k: the smallest i with (i + 0.5) / s - 0.5 >= k."""
+    return -((1 - (2 * k + 1) * s) // 2)
+
+
 class WarpContext:
     """What the warp precomputes once per panorama grid and camera: row/column trigonometry, the frame border.
 
@@ -67,7 +104,8 @@ class WarpContext:
         feather: weight samples by the feather ramp (else 1 inside the frame).
         band_rows: rows per footprint band.
         n_border: border points per frame edge.
-        map_step: OpenCV path: exact map every map_step pixels, capped so a step spans <= 0.01 rad.
+        map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad; with OpenCV the
+            map is interpolated between the nodes (map_step 1: every pixel exact).
     """
 
     def __init__(
@@ -76,33 +114,47 @@ class WarpContext:
         camera: Camera,
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
-        band_rows: int = 128,
+        band_rows: int = 96,
         n_border: int = 64,
         map_step: int = 8,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
         # Interpolate over at most ~0.01 rad, where the map's curvature error stays below ~0.01 px.
         cap = int(0.01 * min(grid.cols_per_rad, grid.rows_per_unit))
-        self.step = max(1, min(int(map_step), cap)) if cv2 is not None else 1
-        self.band_rows = max(self.step, (int(band_rows) // self.step) * self.step)
+        s = self.step = max(1, min(int(map_step) if map_step > 1 else 8, cap))
+        self.interpolate = cv2 is not None and map_step > 1 and s > 1
+        self.band_rows = max(s, (int(band_rows) // s) * s)
         th = grid.az_left_rad + (np.arange(grid.width) + 0.5) / grid.cols_per_rad
         self.cos_c, self.sin_c = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
         rho, zeta = row_profile(grid, np.arange(grid.height))
         self.rho_r, self.zeta_r = rho.astype(np.float32), zeta.astype(np.float32)
-        if self.step > 1:
-            # Coarse samples k = -1, 0, 1, ... at fine positions (k + 0.5) step - 0.5, stored at index k + 1:
-            # where cv2.resize puts them when it enlarges by the factor step.
-            s = self.step
-            kc = np.arange(-1, -(-grid.width // s) + 2)
-            kr = np.arange(-1, -(-grid.height // s) + 2)
-            thc = grid.az_left_rad + ((kc + 0.5) * s - 0.5 + 0.5) / grid.cols_per_rad
-            self.cos_k, self.sin_k = np.cos(thc), np.sin(thc)
-            self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
+        # Nodes k = -1, 0, 1, ... at pixel (k + 0.5) s - 0.5, stored at index k + 1: where cv2.resize puts
+        # them when it enlarges by the factor s.
+        kc = np.arange(-1, -(-grid.width // s) + 2)
+        kr = np.arange(-1, -(-grid.height // s) + 2)
+        thk = grid.az_left_rad + (kc + 0.5) * s / grid.cols_per_rad
+        self.cos_k, self.sin_k = np.cos(thk), np.sin(thk)
+        self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
         self.border_cam = bearings_from_pixels(camera, border_pixels(camera, n_border))
         self.K = camera.K
+        # A pixel inside the frame has a node within half a cell diagonal; in frame pixels that is at most
+        # 0.71 step times the largest magnification (frame pixels per panorama pixel, at the frame's corner).
+        cos_corner = float(self.border_cam[:, 2].min())
+        mag = max(camera.fx, camera.fy) / min(grid.cols_per_rad, grid.rows_per_unit) / cos_corner**2
+        self.margin_px = 1.5 * s * mag + 1.0
         w4 = np.repeat(self._weight()[..., None], 4, axis=2)
         w4[..., 3] /= 255.0  # the alpha of an RGBA uint8 frame is 255
-        self.w4 = w4
+        self.w4 = w4  # times RGBA: (w r, w g, w b, w)
+        self._buf: dict[str, NDArray[np.float32]] = {}
+        self._rgba = np.empty((camera.height, camera.width, 4), np.uint8)
+
+    def _scratch(self, name: str, shape: tuple[int, ...]) -> NDArray[np.float32]:
+        """A reusable float32 buffer of the given shape (grown as needed, never shrunk)."""
+        n = math.prod(shape)
+        buf = self._buf.get(name)
+        if buf is None or buf.size < n:
+            buf = self._buf[name] = np.empty(max(n, 1 << 16), np.float32)
+        return buf[:n].reshape(shape)
 
     def _weight(self) -> NDArray[np.float32]:
         c = self.camera
@@ -110,62 +162,139 @@ class WarpContext:
             feather_weights(c.width, c.height) if self.feather else np.ones((c.height, c.width), np.float32)
         )
 
-    def footprint(self, R_world_cam: NDArray, margin: int = 2) -> list[Rect]:  # noqa: N803
-        """Rectangles covering the frame's footprint in the panorama (clipped to the grid, aligned to the step)."""
+    def _extent(self, R_world_cam: NDArray, margin: int) -> tuple[int, int, int, int] | None:  # noqa: N803
+        """Rows [lo, hi) and columns [c_lo, c_hi) of the grid that the frame's projected border spans."""
         g = self.grid
-        s = self.step
         d = self.border_cam @ R_world_cam.T
         az = azimuth_rad(d)
-        th = np.unwrap(az)
-        winding = th[-1] + math.remainder(az[0] - az[-1], TWO_PI) - th[0]
+        step = np.diff(az, append=az[:1])
+        step -= TWO_PI * np.round(step / TWO_PI)  # each step along the border, wrapped to [-π, π]
+        winding = float(step.sum())
+        th = az[0] + np.concatenate([[0.0], np.cumsum(step[:-1])])
         row = (g.top - vertical_coord(g.projection, d)) * g.rows_per_unit
         row = np.nan_to_num(row, nan=0.0, posinf=1e9, neginf=-1e9)
-        b = self.band_rows
         if abs(winding) > math.pi:  # the border goes around a pole: the frame sees it
             if R_world_cam[2, 2] > 0:  # optical axis points up: the north pole
                 lo, hi = 0, math.ceil(row.max()) + margin
             else:
                 lo, hi = math.floor(row.min()) - margin, g.height
-            lo, hi = max(0, (lo // s) * s), min(g.height, hi)
-            return [Rect(r, min(hi, r + b), 0, g.width) for r in range(lo, hi, b)]
+            lo, hi = max(0, lo), min(g.height, hi)
+            return (lo, hi, 0, g.width) if hi > lo else None
+        lo = max(0, math.floor(row.min()) - margin)
+        hi = min(g.height, math.ceil(row.max()) + margin)
+        if hi <= lo:
+            return None
         w_full = TWO_PI * g.cols_per_rad
         col = (th - g.az_left_rad) * g.cols_per_rad
         col -= math.floor(col.min() / w_full) * w_full
-        step_len = np.hypot(np.diff(col, append=col[0]), np.diff(row, append=row[0]))
-        reach = float(step_len.max()) + margin
-        lo = max(0, ((math.floor(row.min()) - margin) // s) * s)
-        hi = min(g.height, math.ceil(row.max()) + margin)
-        if hi <= lo:
-            return []
-        starts = np.arange(lo, hi, b)
-        ends = np.minimum(starts + b, hi)
-        sel = (row[None, :] >= starts[:, None] - reach) & (row[None, :] <= ends[:, None] + reach)
-        c_lo = np.floor(np.where(sel, col, np.inf).min(axis=1)) - margin
-        c_hi = np.ceil(np.where(sel, col, -np.inf).max(axis=1)) + margin
-        rects: list[Rect] = []
-        for r0, r1, cl, ch in zip(starts.tolist(), ends.tolist(), c_lo.tolist(), c_hi.tolist(), strict=True):
-            if not math.isfinite(cl):
-                continue
-            if ch - cl >= w_full and g.wraps:
-                rects.append(Rect(r0, r1, 0, g.width))
-                continue
-            for k in (-1, 0, 1):
-                a = max(0, int(cl) + round(k * w_full))
-                e = min(g.width, int(ch) + round(k * w_full))
-                if e > a:
-                    rects.append(Rect(r0, r1, (a // s) * s, e))
-        return rects
+        cl, ch = math.floor(col.min()) - margin, math.ceil(col.max()) + margin
+        if g.wraps:
+            if ch - cl >= g.width or cl < 0 or ch > g.width:
+                return lo, hi, 0, g.width  # across the ±π seam: every column (the nodes pick the runs)
+            return lo, hi, cl, ch
+        spans = [(max(0, cl + round(k * w_full)), min(g.width, ch + round(k * w_full))) for k in (-1, 0, 1)]
+        spans = [(a, e) for a, e in spans if e > a]
+        if not spans:
+            return None
+        return lo, hi, min(a for a, _ in spans), max(e for _, e in spans)
+
+    def plan(self, R_world_cam: NDArray) -> FramePlan | None:  # noqa: N803
+        """The frame's footprint rectangles and the exact map at the coarse nodes over them (None: unseen).
+
+        Rectangles start on multiples of the step; together they hold every panorama pixel whose map falls
+        inside the frame (tested).
+
+        Args:
+            R_world_cam: (3, 3) camera orientation.
+        Returns:
+            FramePlan, or None when the frame misses the grid.
+        """
+        s, cam = self.step, self.camera
+        ext = self._extent(R_world_cam, margin=s + 2)
+        if ext is None:
+            return None
+        lo, hi, c_lo, c_hi = ext
+        lo, c_lo = (lo // s) * s, (c_lo // s) * s
+        kr0, kr1 = lo // s - 1, -(-hi // s)  # nodes kr0..kr1 (inclusive) cover every rectangle below
+        kc0, kc1 = c_lo // s - 1, -(-c_hi // s)
+        M = self.K @ R_world_cam.T
+        X, Y, Z = _combine(
+            M,
+            self.cos_k[kc0 + 1 : kc1 + 2],
+            self.sin_k[kc0 + 1 : kc1 + 2],
+            self.rho_k[kr0 + 1 : kr1 + 2],
+            self.zeta_k[kr0 + 1 : kr1 + 2],
+        )
+        front = Z > 1e-6
+        inv = np.divide(1.0, Z, out=np.zeros_like(Z), where=front)
+        u, v = np.multiply(X, inv, out=X), np.multiply(Y, inv, out=Y)  # 0 behind the camera
+        # Near the frame: |u - centre| < half width + margin (same for v), and in front.
+        m = self.margin_px
+        hw, hh = cam.width / 2.0, cam.height / 2.0
+        near = np.abs(u - np.float32(hw - 0.5)) < np.float32(hw + 0.5 + m)
+        near &= np.abs(v - np.float32(hh - 0.5)) < np.float32(hh + 0.5 + m)
+        near &= front
+        cell = near[:-1] | near[1:]
+        cell = cell[:, :-1] | cell[:, 1:]  # cells kr0.., kc0..: one of the four corner nodes is near
+        # Bands of rows; in each, the runs of cells that can touch the frame (a cumulative count over cell rows).
+        r0 = np.arange(lo, hi, self.band_rows)
+        r1 = np.minimum(r0 + self.band_rows, hi)
+        csum = np.concatenate(
+            [np.zeros((1, cell.shape[1]), np.int32), np.cumsum(cell, axis=0, dtype=np.int32)]
+        )
+        band = csum[_cell(r1 - 1, s) - kr0 + 1] > csum[_cell(r0, s) - kr0]
+        pad = np.zeros((len(r0), 1), np.int8)
+        ib, ie = np.nonzero(np.diff(np.concatenate([pad, band.astype(np.int8), pad], axis=1), axis=1))
+        # Edges alternate: run start (first cell of the run), run end (first cell after it), band by band.
+        f0 = np.maximum(c_lo, _first_px(kc0 + ie[::2], s))
+        f1 = np.minimum(c_hi, _first_px(kc0 + ie[1::2], s))
+        ok = f1 > f0
+        rows = ib[::2][ok]
+        rects = [
+            Rect(a, b, c, d)
+            for a, b, c, d in zip(
+                r0[rows].tolist(),
+                r1[rows].tolist(),
+                ((f0[ok] // s) * s).tolist(),
+                f1[ok].tolist(),
+                strict=True,
+            )
+        ]
+        return FramePlan(rects, u, v, Z, kr0, kc0)
+
+    def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
+        """Frame coordinates (u, v) of a plan's rectangle: interpolated from the nodes, or exact.
+
+        Args:
+            plan: the frame's plan.
+            R_world_cam: (3, 3) camera orientation.
+            rect: one of plan.rects.
+        Returns:
+            u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates (-1e5 behind the camera).
+        """
+        if not self.interpolate:
+            return self.pixel_map(R_world_cam, rect)
+        s = self.step
+        bh, bw = rect.r1 - rect.r0, rect.c1 - rect.c0
+        nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
+        i0, j0 = rect.r0 // s - 1 - plan.kr0, rect.c0 // s - 1 - plan.kc0
+        if plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN:
+            return self.pixel_map(R_world_cam, rect)
+        size = (nc * s, nr * s)
+        lin = self.cv2.INTER_LINEAR
+        # Two single-channel resizes are faster than one two-channel resize in OpenCV.
+        u = self._scratch("u", (nr * s, nc * s))
+        v = self._scratch("v", (nr * s, nc * s))
+        u = self.cv2.resize(plan.u[i0 : i0 + nr, j0 : j0 + nc], size, dst=u, interpolation=lin)
+        v = self.cv2.resize(plan.v[i0 : i0 + nr, j0 : j0 + nc], size, dst=v, interpolation=lin)
+        return u[s : s + bh, s : s + bw], v[s : s + bh, s : s + bw]
 
     def pixel_map(
         self,
         R_world_cam: NDArray,  # noqa: N803
         rect: Rect,
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Frame pixel coordinates (u, v) of the panorama pixels of a rectangle (-1e5 behind the camera).
-
-        With OpenCV the map is computed exactly every ``step`` pixels and bilinearly interpolated in between
-        (``cv2.resize``); the map is smooth, so the error is about a thousandth of a pixel (measured in the
-        tests), far below the sampling's own resolution. Rectangles must start on multiples of the step.
+        """Exact frame pixel coordinates (u, v) of the panorama pixels of a rectangle (-1e5 behind the camera).
 
         Args:
             R_world_cam: (3, 3) camera orientation.
@@ -174,29 +303,6 @@ class WarpContext:
             u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates.
         """
         M = self.K @ R_world_cam.T
-        bh, bw = rect.r1 - rect.r0, rect.c1 - rect.c0
-        s = self.step
-        if s > 1:
-            nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
-            ar, ac = rect.r0 // s, rect.c0 // s
-            X, Y, Z = _combine(
-                M,
-                self.cos_k[ac : ac + nc],
-                self.sin_k[ac : ac + nc],
-                self.rho_k[ar : ar + nr],
-                self.zeta_k[ar : ar + nr],
-            )
-            if Z.min() > 0.05:
-                # Two single-channel resizes are faster than one two-channel resize in OpenCV.
-                size = (nc * s, nr * s)
-                lin = self.cv2.INTER_LINEAR
-                u = self.cv2.resize((X / Z).astype(np.float32), size, interpolation=lin)[
-                    s : s + bh, s : s + bw
-                ]
-                v = self.cv2.resize((Y / Z).astype(np.float32), size, interpolation=lin)[
-                    s : s + bh, s : s + bw
-                ]
-                return u, v
         cs, sn = self.cos_c[rect.c0 : rect.c1], self.sin_c[rect.c0 : rect.c1]
         rho, zeta = self.rho_r[rect.r0 : rect.r1], self.zeta_r[rect.r0 : rect.r1]
         X, Y, Z = _combine(M.astype(np.float32), cs, sn, rho, zeta)
@@ -216,21 +322,29 @@ class WarpContext:
             R_world_cam: (3, 3) camera orientation.
             frame: (H, W, 3) uint8 frame.
             gain: factor on the frame's colours (gain compensation; 1.0 for none).
-            sinks: objects with ``add_dense(r0, c0, prem)`` receiving premultiplied (h, w, 4) patches.
+            sinks: objects with ``add_dense(r0, c0, prem)`` receiving premultiplied (h, w, 4) float32 patches
+                (valid during the call only).
         """
+        plan = self.plan(R_world_cam)
+        if plan is None:
+            return
         cv2 = self.cv2
         if cv2 is not None:
             w4 = self.w4 if gain == 1.0 else self.w4 * np.array([gain, gain, gain, 1.0], np.float32)
-            prem = cv2.multiply(cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA), w4, dtype=cv2.CV_32F)
+            rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
+            prem = cv2.multiply(rgba, w4, dst=self._scratch("prem", w4.shape), dtype=cv2.CV_32F)
         else:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
                 rgb *= np.float32(gain)
             weight_fn = make_weight_fn(self.feather, self.camera)
-        for rect in self.footprint(R_world_cam):
-            u, v = self.pixel_map(R_world_cam, rect)
+        for rect in plan.rects:
+            u, v = self.rect_map(plan, R_world_cam, rect)
             if cv2 is not None:
-                patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                patch = self._scratch("patch", (*u.shape, 4))
+                patch = cv2.remap(
+                    prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+                )
             else:
                 patch = sample_numpy(rgb, weight_fn, u, v)
             for sink in sinks:
