@@ -406,7 +406,7 @@ def test_coarse_map_is_accurate():
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
         plan = fast.plan(R)
         for rect in plan.rects:
-            a = np.stack(fast.rect_map(plan, R, rect), -1)
+            a = np.stack(fast.rect_map(plan, R, rect), -1) - fast.pad
             b = np.stack(exact.pixel_map(R, rect), -1)
             inside = (b[..., 0] > -1) & (b[..., 0] < 320) & (b[..., 1] > -1) & (b[..., 1] < 240)
             if inside.any():

@@ -143,12 +143,16 @@ class WeightedAccumulator(Accumulator):
         sums[:, 3] = np.bincount(inv, weights=w, minlength=len(uniq))
         self.acc.reshape(-1, 4)[uniq] += sums
 
-    def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-        wsum = self.acc[..., 3]
-        covered = wsum > 1e-6
-        inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=covered)
-        img = self.acc[..., :3] * inv[..., None]
-        return _to_uint8(img), covered
+    def finish(self, chunk_rows: int = 64) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        img = np.empty((self.height, self.width, 3), np.uint8)
+        covered = np.empty((self.height, self.width), np.bool_)
+        for r in range(0, self.height, chunk_rows):  # in row chunks: the temporaries stay in the cache
+            acc = self.acc[r : r + chunk_rows]
+            wsum = acc[..., 3]
+            cov = np.greater(wsum, 1e-6, out=covered[r : r + chunk_rows])
+            inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=cov)
+            img[r : r + chunk_rows] = _to_uint8(acc[..., :3] * inv[..., None])
+        return img, covered
 
 
 class MedianAccumulator(Accumulator):

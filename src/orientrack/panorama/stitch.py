@@ -199,6 +199,7 @@ def stitch(
         w_flat = w_cam.reshape(-1)
     else:
         ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step)
+        extents = ctx.extents(R_world_cam)
         sinks = [acc] if seams is None else [acc, seams]
 
     done = 0
@@ -221,7 +222,7 @@ def stitch(
             if seams is not None:
                 seams.add_sparse(lin, (flat[valid] if cols is None else cols).mean(axis=1, dtype=np.float32))
         else:
-            ctx.warp_frame(R, a, 1.0 if gains is None else float(gains[k]), sinks)
+            ctx.warp_frame(R, a, 1.0 if gains is None else float(gains[k]), sinks, extents[k])
         done = k + 1
         if progress is not None:
             progress(done, k_total)

@@ -39,6 +39,7 @@ from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_pr
 BACKENDS = ("auto", "numpy", "opencv")
 _BEHIND = -1.0e5  # pixel coordinate given to directions behind the camera: outside any image
 _Z_MIN = 0.05  # interpolate a rectangle's map only where every node is well in front of the camera
+_PAD = 16  # zero border around the frame that OpenCV samples (pixels)
 
 
 def load_cv2(backend: str):  # noqa: ANN201 - returns the cv2 module or None
@@ -73,7 +74,8 @@ class FramePlan:
     """One frame's footprint: the rectangles to sample and the exact map at the coarse nodes over them.
 
     Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
-    (index-centred); u, v are its frame coordinates (0 where z <= 0), z its depth.
+    (index-centred); u, v are its coordinates in the sampled frame (index-centred frame pixel + the context's
+    pad; 0 where z <= 0), z its depth.
     """
 
     rects: list[Rect]
@@ -147,6 +149,13 @@ class WarpContext:
         self.w4 = w4  # times RGBA: (w r, w g, w b, w)
         self._buf: dict[str, NDArray[np.float32]] = {}
         self._rgba = np.empty((camera.height, camera.width, 4), np.uint8)
+        # OpenCV samples a copy of the premultiplied frame with a zero border of `pad` pixels (replicated
+        # beyond): the same samples as a constant-zero border, but most of the footprint's pixels then fall
+        # inside the image, where cv2.remap is faster. Maps for OpenCV are in this padded frame's pixels.
+        self.pad = _PAD if cv2 is not None else 0
+        p = self.pad
+        self._prem = np.zeros((camera.height + 2 * p, camera.width + 2 * p, 4), np.float32)
+        self._K_src = self.K + p * np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 
     def _scratch(self, name: str, shape: tuple[int, ...]) -> NDArray[np.float32]:
         """A reusable float32 buffer of the given shape (grown as needed, never shrunk)."""
@@ -162,43 +171,55 @@ class WarpContext:
             feather_weights(c.width, c.height) if self.feather else np.ones((c.height, c.width), np.float32)
         )
 
-    def _extent(self, R_world_cam: NDArray, margin: int) -> tuple[int, int, int, int] | None:  # noqa: N803
-        """Rows [lo, hi) and columns [c_lo, c_hi) of the grid that the frame's projected border spans."""
-        g = self.grid
-        d = self.border_cam @ R_world_cam.T
+    def extents(self, R_world_cam: NDArray) -> NDArray[np.int64]:  # noqa: N803
+        """Grid rows [lo, hi) and columns [c_lo, c_hi) that each frame's projected border spans (plus a margin).
+
+        A frame whose border winds around a pole spans every column, from that pole to its border; one that
+        crosses the ±π seam of a 360° grid spans every column (the coarse nodes then pick the runs).
+
+        Args:
+            R_world_cam: (K, 3, 3) camera orientations.
+        Returns:
+            (K, 4) int64 (lo, hi, c_lo, c_hi); hi <= lo where a frame misses the grid.
+        """
+        g, m = self.grid, self.step + 2
+        R = np.asarray(R_world_cam, dtype=float).reshape(-1, 3, 3)
+        d = np.einsum("pj,kij->kpi", self.border_cam, R)
         az = azimuth_rad(d)
-        step = np.diff(az, append=az[:1])
+        step = np.roll(az, -1, axis=1) - az
         step -= TWO_PI * np.round(step / TWO_PI)  # each step along the border, wrapped to [-π, π]
-        winding = float(step.sum())
-        th = az[0] + np.concatenate([[0.0], np.cumsum(step[:-1])])
-        row = (g.top - vertical_coord(g.projection, d)) * g.rows_per_unit
+        winding = step.sum(axis=1)
+        th = az[:, :1] + np.concatenate([np.zeros((len(R), 1)), np.cumsum(step[:, :-1], axis=1)], axis=1)
+        with np.errstate(invalid="ignore"):
+            row = (g.top - vertical_coord(g.projection, d)) * g.rows_per_unit
         row = np.nan_to_num(row, nan=0.0, posinf=1e9, neginf=-1e9)
-        if abs(winding) > math.pi:  # the border goes around a pole: the frame sees it
-            if R_world_cam[2, 2] > 0:  # optical axis points up: the north pole
-                lo, hi = 0, math.ceil(row.max()) + margin
-            else:
-                lo, hi = math.floor(row.min()) - margin, g.height
-            lo, hi = max(0, lo), min(g.height, hi)
-            return (lo, hi, 0, g.width) if hi > lo else None
-        lo = max(0, math.floor(row.min()) - margin)
-        hi = min(g.height, math.ceil(row.max()) + margin)
-        if hi <= lo:
-            return None
+        lo = np.clip(np.floor(row.min(axis=1)) - m, 0, g.height)
+        hi = np.clip(np.ceil(row.max(axis=1)) + m, 0, g.height)
         w_full = TWO_PI * g.cols_per_rad
         col = (th - g.az_left_rad) * g.cols_per_rad
-        col -= math.floor(col.min() / w_full) * w_full
-        cl, ch = math.floor(col.min()) - margin, math.ceil(col.max()) + margin
+        col -= np.floor(col.min(axis=1, keepdims=True) / w_full) * w_full
+        cl, ch = np.floor(col.min(axis=1)) - m, np.ceil(col.max(axis=1)) + m
+        miss = np.zeros(len(R), bool)
         if g.wraps:
-            if ch - cl >= g.width or cl < 0 or ch > g.width:
-                return lo, hi, 0, g.width  # across the ±π seam: every column (the nodes pick the runs)
-            return lo, hi, cl, ch
-        spans = [(max(0, cl + round(k * w_full)), min(g.width, ch + round(k * w_full))) for k in (-1, 0, 1)]
-        spans = [(a, e) for a, e in spans if e > a]
-        if not spans:
-            return None
-        return lo, hi, min(a for a, _ in spans), max(e for _, e in spans)
+            full = (ch - cl >= g.width) | (cl < 0) | (ch > g.width)
+            c_lo, c_hi = np.where(full, 0, cl), np.where(full, g.width, ch)
+        else:  # the union of the border's column span and its copies one turn left and right, clipped
+            shifts = np.round(np.array([-1.0, 0.0, 1.0]) * w_full)
+            a = np.maximum(0, cl[:, None] + shifts)
+            e = np.minimum(g.width, ch[:, None] + shifts)
+            hit = e > a
+            miss = ~hit.any(axis=1)
+            c_lo = np.where(miss, 0, np.where(hit, a, np.inf).min(axis=1))
+            c_hi = np.where(miss, 0, np.where(hit, e, -np.inf).max(axis=1))
+        pole = np.abs(winding) > math.pi  # the border goes around a pole: the frame sees it
+        north = R[:, 2, 2] > 0  # optical axis up
+        lo = np.where(pole & north, 0, lo)
+        hi = np.where(pole & ~north, g.height, hi)
+        c_lo, c_hi = np.where(pole, 0, c_lo), np.where(pole, g.width, c_hi)
+        hi = np.where(miss & ~pole, lo, hi)
+        return np.stack([lo, hi, c_lo, c_hi], axis=1).astype(np.int64)
 
-    def plan(self, R_world_cam: NDArray) -> FramePlan | None:  # noqa: N803
+    def plan(self, R_world_cam: NDArray, extent: NDArray | None = None) -> FramePlan | None:  # noqa: N803
         """The frame's footprint rectangles and the exact map at the coarse nodes over them (None: unseen).
 
         Rectangles start on multiples of the step; together they hold every panorama pixel whose map falls
@@ -206,18 +227,18 @@ class WarpContext:
 
         Args:
             R_world_cam: (3, 3) camera orientation.
+            extent: its row of :meth:`extents` (computed here when None; batch them for many frames).
         Returns:
             FramePlan, or None when the frame misses the grid.
         """
         s, cam = self.step, self.camera
-        ext = self._extent(R_world_cam, margin=s + 2)
-        if ext is None:
+        lo, hi, c_lo, c_hi = (self.extents(R_world_cam)[0] if extent is None else extent).tolist()
+        if hi <= lo or c_hi <= c_lo:
             return None
-        lo, hi, c_lo, c_hi = ext
         lo, c_lo = (lo // s) * s, (c_lo // s) * s
         kr0, kr1 = lo // s - 1, -(-hi // s)  # nodes kr0..kr1 (inclusive) cover every rectangle below
         kc0, kc1 = c_lo // s - 1, -(-c_hi // s)
-        M = self.K @ R_world_cam.T
+        M = self._K_src @ R_world_cam.T
         X, Y, Z = _combine(
             M,
             self.cos_k[kc0 + 1 : kc1 + 2],
@@ -231,8 +252,8 @@ class WarpContext:
         # Near the frame: |u - centre| < half width + margin (same for v), and in front.
         m = self.margin_px
         hw, hh = cam.width / 2.0, cam.height / 2.0
-        near = np.abs(u - np.float32(hw - 0.5)) < np.float32(hw + 0.5 + m)
-        near &= np.abs(v - np.float32(hh - 0.5)) < np.float32(hh + 0.5 + m)
+        near = np.abs(u - np.float32(hw - 0.5 + self.pad)) < np.float32(hw + 0.5 + m)
+        near &= np.abs(v - np.float32(hh - 0.5 + self.pad)) < np.float32(hh + 0.5 + m)
         near &= front
         cell = near[:-1] | near[1:]
         cell = cell[:, :-1] | cell[:, 1:]  # cells kr0.., kc0..: one of the four corner nodes is near
@@ -263,23 +284,26 @@ class WarpContext:
         return FramePlan(rects, u, v, Z, kr0, kc0)
 
     def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
-        """Frame coordinates (u, v) of a plan's rectangle: interpolated from the nodes, or exact.
+        """Coordinates (u, v) in the sampled frame of a plan's rectangle: interpolated from the nodes, or exact.
 
         Args:
             plan: the frame's plan.
             R_world_cam: (3, 3) camera orientation.
             rect: one of plan.rects.
         Returns:
-            u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates (-1e5 behind the camera).
+            u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates plus the context's pad (far outside
+            the frame behind the camera).
         """
-        if not self.interpolate:
-            return self.pixel_map(R_world_cam, rect)
         s = self.step
         bh, bw = rect.r1 - rect.r0, rect.c1 - rect.c0
         nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
         i0, j0 = rect.r0 // s - 1 - plan.kr0, rect.c0 // s - 1 - plan.kc0
-        if plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN:
-            return self.pixel_map(R_world_cam, rect)
+        if not self.interpolate or plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN:
+            u, v = self.pixel_map(R_world_cam, rect)
+            if self.pad:
+                u += self.pad
+                v += self.pad
+            return u, v
         size = (nc * s, nr * s)
         lin = self.cv2.INTER_LINEAR
         # Two single-channel resizes are faster than one two-channel resize in OpenCV.
@@ -315,7 +339,14 @@ class WarpContext:
             Y[behind] = _BEHIND
         return X, Y
 
-    def warp_frame(self, R_world_cam: NDArray, frame: NDArray[np.uint8], gain: float, sinks: list) -> None:  # noqa: N803
+    def warp_frame(
+        self,
+        R_world_cam: NDArray,  # noqa: N803
+        frame: NDArray[np.uint8],
+        gain: float,
+        sinks: list,
+        extent: NDArray | None = None,
+    ) -> None:
         """Backward-warp one frame into the accumulators.
 
         Args:
@@ -324,15 +355,20 @@ class WarpContext:
             gain: factor on the frame's colours (gain compensation; 1.0 for none).
             sinks: objects with ``add_dense(r0, c0, prem)`` receiving premultiplied (h, w, 4) float32 patches
                 (valid during the call only).
+            extent: the frame's row of :meth:`extents`, or None.
         """
-        plan = self.plan(R_world_cam)
+        plan = self.plan(R_world_cam, extent)
         if plan is None:
             return
         cv2 = self.cv2
         if cv2 is not None:
             w4 = self.w4 if gain == 1.0 else self.w4 * np.array([gain, gain, gain, 1.0], np.float32)
             rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
-            prem = cv2.multiply(rgba, w4, dst=self._scratch("prem", w4.shape), dtype=cv2.CV_32F)
+            p, (h, w) = self.pad, frame.shape[:2]
+            cv2.multiply(
+                rgba, w4, dst=self._prem[p : p + h, p : p + w], dtype=cv2.CV_32F
+            )  # in place (tested)
+            prem = self._prem
         else:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
@@ -342,9 +378,7 @@ class WarpContext:
             u, v = self.rect_map(plan, R_world_cam, rect)
             if cv2 is not None:
                 patch = self._scratch("patch", (*u.shape, 4))
-                patch = cv2.remap(
-                    prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-                )
+                patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE)
             else:
                 patch = sample_numpy(rgb, weight_fn, u, v)
             for sink in sinks:
