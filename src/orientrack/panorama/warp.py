@@ -75,7 +75,7 @@ class FramePlan:
 
     Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
     (index-centred); u, v are its coordinates in the sampled frame (index-centred frame pixel + the context's
-    pad; 0 where z <= 0), z its depth.
+    pad; meaningless where z <= 0), z its depth.
     """
 
     rects: list[Rect]
@@ -116,7 +116,7 @@ class WarpContext:
         camera: Camera,
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
-        band_rows: int = 96,
+        band_rows: int = 64,
         n_border: int = 64,
         map_step: int = 8,
     ) -> None:
@@ -143,7 +143,7 @@ class WarpContext:
         # 0.71 step times the largest magnification (frame pixels per panorama pixel, at the frame's corner).
         cos_corner = float(self.border_cam[:, 2].min())
         mag = max(camera.fx, camera.fy) / min(grid.cols_per_rad, grid.rows_per_unit) / cos_corner**2
-        self.margin_px = 1.5 * s * mag + 1.0
+        self.margin_px = 0.75 * s * mag + 1.0
         w4 = np.repeat(self._weight()[..., None], 4, axis=2)
         w4[..., 3] /= 255.0  # the alpha of an RGBA uint8 frame is 255
         self.w4 = w4  # times RGBA: (w r, w g, w b, w)
@@ -247,8 +247,8 @@ class WarpContext:
             self.zeta_k[kr0 + 1 : kr1 + 2],
         )
         front = Z > 1e-6
-        inv = np.divide(1.0, Z, out=np.zeros_like(Z), where=front)
-        u, v = np.multiply(X, inv, out=X), np.multiply(Y, inv, out=Y)  # 0 behind the camera
+        with np.errstate(divide="ignore", invalid="ignore"):  # meaningless behind the camera (z <= 0)
+            u, v = np.divide(X, Z, out=X), np.divide(Y, Z, out=Y)
         # Near the frame: |u - centre| < half width + margin (same for v), and in front.
         m = self.margin_px
         hw, hh = cam.width / 2.0, cam.height / 2.0
@@ -260,10 +260,10 @@ class WarpContext:
         # Bands of rows; in each, the runs of cells that can touch the frame (a cumulative count over cell rows).
         r0 = np.arange(lo, hi, self.band_rows)
         r1 = np.minimum(r0 + self.band_rows, hi)
-        csum = np.concatenate(
-            [np.zeros((1, cell.shape[1]), np.int32), np.cumsum(cell, axis=0, dtype=np.int32)]
-        )
-        band = csum[_cell(r1 - 1, s) - kr0 + 1] > csum[_cell(r0, s) - kr0]
+        # Band j holds cell rows a_j..e_j; a_{j+1} is e_j or e_j + 1, so OR-reduce [a_j, a_{j+1}) and add e_j.
+        a, e = _cell(r0, s) - kr0, _cell(r1 - 1, s) - kr0
+        band = np.logical_or.reduceat(cell, a, axis=0)
+        band |= cell[e]
         pad = np.zeros((len(r0), 1), np.int8)
         ib, ie = np.nonzero(np.diff(np.concatenate([pad, band.astype(np.int8), pad], axis=1), axis=1))
         # Edges alternate: run start (first cell of the run), run end (first cell after it), band by band.
@@ -387,11 +387,13 @@ class WarpContext:
 
 def _combine(M: NDArray, cs: NDArray, sn: NDArray, rho: NDArray, zeta: NDArray) -> list[NDArray[np.float32]]:
     """The three components of M d over a block, d = rho[r] (cos θ_c, -sin θ_c, 0) + zeta[r] ẑ."""
+    a = (M[:, :1] * cs - M[:, 1:2] * sn).astype(np.float32)  # (3, n_cols)
+    b = (M[:, 2:] * zeta).astype(np.float32)  # (3, n_rows)
+    r = rho.astype(np.float32)[:, None]
     out = []
     for k in range(3):
-        a = (M[k, 0] * cs - M[k, 1] * sn).astype(np.float32)
-        comp = np.multiply.outer(rho.astype(np.float32), a)
-        comp += (M[k, 2] * zeta).astype(np.float32)[:, None]
+        comp = r * a[k]
+        comp += b[k][:, None]
         out.append(comp)
     return out
 
