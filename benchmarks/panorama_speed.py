@@ -7,15 +7,21 @@ ECE276A sets 1 and 2 at 20 Hz (2000 frames by default), then stitched with
 * warp + feather with OpenCV's remap (the ``refine`` extra), OpenCV limited to one thread,
 * warp + feather in pure NumPy (on a subset: it is the slow fallback).
 
-Prints wall and CPU seconds, camera megapixels per second, and the peak RSS of the process.
+Prints wall and CPU seconds, camera megapixels per second (best of --repeat runs), the peak RSS of the process
+and the load average before and after. Threads are pinned to one (OpenCV, OpenMP, OpenBLAS).
 
-    python benchmarks/panorama_speed.py [--frames 2000] [--numpy-frames 200] [--data ../shared/data]
+    python benchmarks/panorama_speed.py [--frames 2000] [--numpy-frames 200] [--repeat 1] [--data ../shared/data]
 """
 
+# ruff: noqa: E402 - the thread variables must be set before NumPy is imported
 from __future__ import annotations
 
 import argparse
 import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core: before NumPy loads its BLAS
+
 import resource
 import time
 from pathlib import Path
@@ -27,13 +33,19 @@ from orientrack.panorama import camera_from_fov, frame_orientations, render_fram
 from orientrack.panorama.bench import _load_photo, _resize, _truth
 
 
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--numpy-frames", type=int, default=200)
     ap.add_argument("--size", type=int, nargs=2, default=(4096, 2048))
+    ap.add_argument("--repeat", type=int, default=1, help="runs per configuration; the best is printed")
     args = ap.parse_args()
+    print(f"load average at start {_load()} ({os.cpu_count()} cores)")
 
     photo = _resize(
         _load_photo(args.data / "images/equirect/huginsample_rhein3_rodenkirchen.jpg"), (4096, 2048)
@@ -53,9 +65,11 @@ def main() -> None:
     size = tuple(args.size)
 
     def run(label: str, k: int, **kw) -> None:
-        w0, c0 = time.perf_counter(), time.process_time()
-        res = stitch(frames[:k], q_all[:k], cam, projection="equirect", extent="full", size=size, **kw)
-        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        wall = cpu = float("inf")
+        for _ in range(max(1, args.repeat)):
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = stitch(frames[:k], q_all[:k], cam, projection="equirect", extent="full", size=size, **kw)
+            wall, cpu = min(wall, time.perf_counter() - w0), min(cpu, time.process_time() - c0)
         px = k * cam.width * cam.height
         print(
             f"{label:<28} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
@@ -78,6 +92,7 @@ def main() -> None:
         backend="numpy")  # fmt: skip
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {rss_mib:.0f} MiB (frames in memory: {frames.nbytes / 2**20:.0f} MiB)")
+    print(f"load average at end {_load()}")
 
 
 if __name__ == "__main__":
