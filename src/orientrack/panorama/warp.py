@@ -75,7 +75,7 @@ class FramePlan:
 
     Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
     (index-centred); u, v are its coordinates in the sampled frame (index-centred frame pixel + the context's
-    pad; meaningless where z <= 0), z its depth.
+    pad, clamped into the padded frame; meaningless where z <= 0), z its depth.
     """
 
     rects: list[Rect]
@@ -149,11 +149,16 @@ class WarpContext:
         self.w4 = w4  # times RGBA: (w r, w g, w b, w)
         self._buf: dict[str, NDArray[np.float32]] = {}
         self._rgba = np.empty((camera.height, camera.width, 4), np.uint8)
-        # OpenCV samples a copy of the premultiplied frame with a zero border of `pad` pixels (replicated
-        # beyond): the same samples as a constant-zero border, but most of the footprint's pixels then fall
-        # inside the image, where cv2.remap is faster. Maps for OpenCV are in this padded frame's pixels.
-        self.pad = _PAD if cv2 is not None else 0
+        # OpenCV samples a copy of the premultiplied frame with a zero border of `pad` pixels, and every map
+        # coordinate is clamped into that padded image: the same samples as a constant-zero border, and
+        # cv2.remap with BORDER_REPLICATE is about twice as fast on pixels inside its image as with
+        # BORDER_CONSTANT, but ten times slower outside. Maps for OpenCV are in this padded frame's pixels.
+        # Coarse nodes are clamped too: a node moved that way is more than `pad` pixels outside the frame, and
+        # the map changes by at most s * mag per node step, so with pad >= 2 s mag + 2 every pixel of its cells
+        # still samples the zero border.
+        self.pad = max(_PAD, math.ceil(2 * s * mag) + 2) if cv2 is not None else 0
         p = self.pad
+        self._clamp = (float(camera.width + 2 * p - 2), float(camera.height + 2 * p - 2))
         self._prem = np.zeros((camera.height + 2 * p, camera.width + 2 * p, 4), np.float32)
         self._K_src = self.K + p * np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 
@@ -255,6 +260,9 @@ class WarpContext:
         near = np.abs(u - np.float32(hw - 0.5 + self.pad)) < np.float32(hw + 0.5 + m)
         near &= np.abs(v - np.float32(hh - 0.5 + self.pad)) < np.float32(hh + 0.5 + m)
         near &= front
+        if self.pad:
+            np.clip(u, 0.0, self._clamp[0], out=u)
+            np.clip(v, 0.0, self._clamp[1], out=v)
         cell = near[:-1] | near[1:]
         cell = cell[:, :-1] | cell[:, 1:]  # cells kr0.., kc0..: one of the four corner nodes is near
         # Bands of rows; in each, the runs of cells that can touch the frame (a cumulative count over cell rows).
@@ -301,8 +309,8 @@ class WarpContext:
         if not self.interpolate or plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN:
             u, v = self.pixel_map(R_world_cam, rect)
             if self.pad:
-                u += self.pad
-                v += self.pad
+                np.clip(u + self.pad, 0.0, self._clamp[0], out=u)
+                np.clip(v + self.pad, 0.0, self._clamp[1], out=v)
             return u, v
         size = (nc * s, nr * s)
         lin = self.cv2.INTER_LINEAR
