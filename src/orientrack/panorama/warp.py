@@ -18,9 +18,10 @@ component and node.
 
 Samples go to the blending accumulators as dense premultiplied patches ``(w r, w g, w b, w)``
 (:mod:`orientrack.panorama.blend`): the frame is premultiplied by its weight once, so one 4-channel remap gives
-colour and weight together. The remap and the map interpolation write into buffers kept by the context (a fresh
-output array per rectangle costs a third of the remap's time in page faults); the patches handed to the sinks
-are therefore only valid until the next rectangle.
+colour and weight together. OpenCV samples that frame inside a zero border, with every map coordinate clamped
+into it (see ``WarpContext``: the same samples, a faster remap). The remap and the map interpolation write into
+buffers kept by the context (a fresh output array per rectangle costs a third of the remap's time in page
+faults); the patches handed to the sinks are therefore only valid until the next rectangle.
 """
 
 from __future__ import annotations
@@ -86,12 +87,12 @@ class FramePlan:
     kc0: int
 
 
-def _cell(i: int, s: int) -> int:
+def _cell(i: NDArray[np.int64], s: int) -> NDArray[np.int64]:
     """Index k of the coarse cell (between nodes k and k + 1) holding pixel i, nodes at (k + 0.5) s - 0.5."""
     return (2 * i + 1 - s) // (2 * s)
 
 
-def _first_px(k: int, s: int) -> int:
+def _first_px(k: NDArray[np.int64], s: int) -> NDArray[np.int64]:
     """First pixel of coarse cell k: the smallest i with (i + 0.5) / s - 0.5 >= k."""
     return -((1 - (2 * k + 1) * s) // 2)
 
@@ -265,7 +266,7 @@ class WarpContext:
             np.clip(v, 0.0, self._clamp[1], out=v)
         cell = near[:-1] | near[1:]
         cell = cell[:, :-1] | cell[:, 1:]  # cells kr0.., kc0..: one of the four corner nodes is near
-        # Bands of rows; in each, the runs of cells that can touch the frame (a cumulative count over cell rows).
+        # Bands of rows; in each, the runs of cells that can touch the frame.
         r0 = np.arange(lo, hi, self.band_rows)
         r1 = np.minimum(r0 + self.band_rows, hi)
         # Band j holds cell rows a_j..e_j; a_{j+1} is e_j or e_j + 1, so OR-reduce [a_j, a_{j+1}) and add e_j.
@@ -280,8 +281,8 @@ class WarpContext:
         ok = f1 > f0
         rows = ib[::2][ok]
         rects = [
-            Rect(a, b, c, d)
-            for a, b, c, d in zip(
+            Rect(top, bottom, left, right)
+            for top, bottom, left, right in zip(
                 r0[rows].tolist(),
                 r1[rows].tolist(),
                 ((f0[ok] // s) * s).tolist(),
