@@ -117,7 +117,7 @@ class WarpContext:
         camera: Camera,
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
-        band_rows: int = 64,
+        band_rows: int = 96,
         n_border: int = 64,
         map_step: int = 8,
     ) -> None:
