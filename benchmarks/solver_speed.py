@@ -3,7 +3,7 @@
 Prints (all in one process, so the machine load is shared by both solvers):
   1. ECE276A set 1: PGD (1000 iterations) and GN (cost="original" and "full") times, final original costs,
      and the speed ratio.
-  2. A BROAD trial (~57k samples): the same.
+  2. A BROAD trial (~57k samples): the same; then every BROAD trial with the default and the BROAD preset.
   3. ECE276A train sets 1-9 with cost="original": GN's final original cost vs PGD-1000's.
   4. Scaling of GN (default "full" cost) on synthetic data, T = 1e3 .. 1e6.
 
@@ -49,6 +49,7 @@ from _data import DATA, broad_imu, broad_trials, ece276a_imu  # noqa: E402
 
 from orientrack import quat  # noqa: E402
 from orientrack.data import ImuSamples  # noqa: E402
+from orientrack.pipeline import preset_options  # noqa: E402
 from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
 PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
@@ -191,16 +192,21 @@ def main() -> None:
     if trials:
         imu = broad_imu(trials[0])
         compare(imu, f"BROAD {trials[0].stem}", pgd_iterations=100 if args.quick else 1000)
-        print("  other BROAD trials, gn full:")
-        for other in trials[1:]:
-            imu = broad_imu(other)
-            r, cpu = timed(imu, "gn")
-            per_it = r.seconds / imu.t_s.shape[0] / max(r.iterations, 1) * 1e6
-            print(
-                f"  {other.stem:<45} T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, wall {r.seconds:.3f} s, "
-                f"cpu {cpu:.3f} s, {per_it:.2f} us/sample/it (wall), cost {r.final_cost:.6g}, "
-                f"load {os.getloadavg()[0]:.1f}"
-            )
+        print(
+            "  every BROAD trial: gn with the default full cost, and with the BROAD preset the accuracy bench uses"
+            " (pipeline.SOLVER_PRESETS['broad']: backward timing, specific-force model with a velocity state)"
+        )
+        preset = preset_options(SolverOptions(), "broad")
+        for trial in trials:
+            imu = broad_imu(trial)
+            for name, options in (("full", None), ("preset", preset)):
+                r, cpu = timed(imu, "gn", options)
+                per_it = r.seconds / imu.t_s.shape[0] / max(r.iterations, 1) * 1e6
+                print(
+                    f"  {trial.stem:<45} {name:<7}T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, "
+                    f"wall {r.seconds:.3f} s, cpu {cpu:.3f} s, {per_it:.2f} us/sample/it (wall), "
+                    f"cost {r.final_cost:.6g}, load {os.getloadavg()[0]:.1f}"
+                )
     if not args.skip_sets:
         all_sets()
     scaling(min(args.max_t, 100_000) if args.quick else args.max_t)
