@@ -785,6 +785,25 @@ def _solve_step(
     return np.ascontiguousarray(dx.reshape(T, m).T), db
 
 
+def _predicted_decrease(
+    A: Array, grad: Array, Dg: Array | None, dx: Array, db: Array | None, damping: float
+) -> float:
+    """Decrease of the Gauss-Newton model by the LM step: -gᵀδ - ½ δᵀHδ.
+
+    With (H + λ diag H) δ = -g this is ½ (-gᵀδ + λ δᵀ diag(H) δ), no product with H needed.
+
+    Args:
+        A: (m, m, T) diagonal blocks of H; grad: (m, T); Dg: bias blocks or None; dx: (m, T); db: (3,) or None.
+    """
+    m = grad.shape[0]
+    g_dx = float(np.sum(grad * dx))
+    d_dx = float(sum(np.dot(A[k, k] * dx[k], dx[k]) for k in range(m)))
+    if Dg is not None and db is not None:
+        g_dx += float(np.dot(Dg[3], db))
+        d_dx += float(np.dot(np.diag(Dg[:3]) * db, db))
+    return 0.5 * (-g_dx + damping * d_dx)
+
+
 def _gradient_norm(grad: Array, Dg: Array | None) -> float:
     total = float(np.sum(grad * grad))
     if Dg is not None:
@@ -849,6 +868,9 @@ def levenberg_marquardt(
             except np.linalg.LinAlgError:
                 damping = max(damping * 10.0, 1e-6)
                 continue
+            predicted = _predicted_decrease(A, grad, Dg, dx, db, damping)
+            if predicted <= options.tolerance * ev.cost:
+                break
             q_new, b_new = _retract(q, b, dx, db)
             ev_new = evaluate(p, q_new, b_new)
             if np.isfinite(ev_new.cost) and ev_new.cost <= ev.cost:
@@ -856,9 +878,16 @@ def levenberg_marquardt(
                 break
             damping *= _DAMPING_UP
         if not accepted:
-            message = "no decrease even with the largest damping (at a minimum up to rounding)"
             converged = True
             history.append(ev.cost)
+            if damping <= _MAX_DAMPING:
+                # The step's model decrease is below tolerance: taking it cannot change the cost by more
+                # than the relative-decrease criterion allows, so stop here and save its evaluation.
+                message = (
+                    f"predicted relative decrease {predicted / max(ev.cost, 1e-300):.2g} below tolerance"
+                )
+            else:
+                message = "no decrease even with the largest damping (at a minimum up to rounding)"
             break
         decrease = ev.cost - ev_new.cost
         step_max = float(np.max(np.abs(dx)))
