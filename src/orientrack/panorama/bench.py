@@ -128,7 +128,11 @@ def _gn_learned(ctx: SourceContext) -> Array:
     imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
     intervals = list(dropouts.detect_gyro_dropouts(raw))
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
-    res = trajectory.solve(imu, solver="gn", dropout_mask=mask)
+    # As ``track --calibration`` runs it: the solver preset for a learned calibration.
+    from orientrack.pipeline import preset_options
+
+    options = preset_options(trajectory.SolverOptions(), "learned")
+    res = trajectory.solve(imu, solver="gn", options=options, dropout_mask=mask)
     # The learned clock offset is VICON minus IMU: a frame at VICON time t is at IMU time t - offset.
     q = frame_orientations(
         ctx.cam_t_s, imu.t_s, res.q_world_body, "slerp", offset_s=-float(learned.clock_offset_s)
