@@ -335,3 +335,52 @@ def test_gyro_scale_state_recovers_a_miscalibrated_gyro() -> None:
     err = np.sqrt(np.mean(np.degrees(quat.angle_between(res.q_world_body, q_true)) ** 2))
     err_plain = np.sqrt(np.mean(np.degrees(quat.angle_between(plain.q_world_body, q_true)) ** 2))
     assert err < 0.3 * err_plain, (err, err_plain)
+
+
+def _dense(A: np.ndarray, U: np.ndarray) -> np.ndarray:
+    m, _, T = A.shape
+    H = np.zeros((m * T, m * T))
+    for t in range(T):
+        H[m * t : m * t + m, m * t : m * t + m] = A[:, :, t]
+        if t < T - 1:
+            H[m * t : m * t + m, m * t + m : m * t + 2 * m] = U[:, :, t]
+            H[m * t + m : m * t + 2 * m, m * t : m * t + m] = U[:, :, t].T
+    return H
+
+
+@pytest.mark.parametrize("with_border", [False, True])
+def test_step_in_the_narrow_band_order_equals_the_dense_solve(with_border: bool) -> None:
+    """[v_t, δ_t] order stores a band of 8 instead of 11; the step must equal a dense solve in the [δ, v] order."""
+    rng = np.random.default_rng(5)
+    m, T, lam = 6, 7, 1e-3
+    U = rng.normal(size=(m, m, T - 1))
+    U[3:, :3] = 0.0  # H[t, t+1][v_t, δ_{t+1}] = 0: v_t couples to δ_t and v_{t+1} only
+    A = np.zeros((m, m, T))
+    for t in range(T):
+        B = rng.normal(size=(m, m))
+        A[:, :, t] = B @ B.T + 3 * m * np.eye(m)
+    grad = rng.normal(size=(m, T))
+    order, kd = inertial._state_order(U)
+    assert kd == 8 and list(order) == [3, 4, 5, 0, 1, 2]
+    H = _dense(A, U)
+    H[np.diag_indices_from(H)] *= 1.0 + lam
+    border = Dg = None
+    if with_border:
+        k = 3
+        border = rng.normal(size=(m, k, T))
+        Dg = np.zeros((k + 1, k))
+        Dg[:k] = np.diag([50.0, 60.0, 70.0])
+        Dg[k] = rng.normal(size=k)
+    dx, dy = inertial._solve_step(A, U, grad, border, Dg, lam)
+    if border is None:
+        expected = np.linalg.solve(H, -grad.T.ravel())
+        np.testing.assert_allclose(dx, expected.reshape(T, m).T, rtol=1e-10, atol=1e-12)
+        assert dy is None
+    else:
+        assert Dg is not None
+        C = border.transpose(2, 0, 1).reshape(T * m, -1)
+        D = Dg[:3] + lam * np.diag(np.diag(Dg[:3]))
+        full = np.block([[H, C], [C.T, D]])
+        sol = np.linalg.solve(full, np.concatenate([-grad.T.ravel(), -Dg[3]]))
+        np.testing.assert_allclose(dx, sol[: T * m].reshape(T, m).T, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(dy, sol[T * m :], rtol=1e-10, atol=1e-12)

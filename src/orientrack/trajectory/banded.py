@@ -21,19 +21,39 @@ _CHUNK = 8192  # samples per pass of to_band
 _pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
 
-def to_band(diag_blocks: Array, upper_blocks: Array, diag_scale: float = 1.0) -> Array:
+def block_bandwidth(upper_pattern: NDArray[np.bool_]) -> int:
+    """Lower bandwidth of a block-tridiagonal matrix whose off-diagonal blocks have this sparsity pattern.
+
+    Args:
+        upper_pattern: (m, m) bool, True where H[t, t+1][i, j] can be nonzero for some t.
+    Returns:
+        kd: H[i, j] = 0 whenever i - j > kd (at most 2m - 1; m - 1 when the blocks are diagonal-only).
+    """
+    m = upper_pattern.shape[0]
+    rows, cols = np.nonzero(upper_pattern)  # H[t, t+1][col, k] lands at band row m + k - col
+    return max(m - 1, int(np.max(m + cols - rows))) if rows.size else m - 1
+
+
+def to_band(
+    diag_blocks: Array, upper_blocks: Array, diag_scale: float = 1.0, bandwidth: int | None = None
+) -> Array:
     """Symmetric band storage (LAPACK lower form, Fortran order) of a block-tridiagonal matrix.
 
     Args:
         diag_blocks: (m, m, T) component-major symmetric diagonal blocks, diag_blocks[:, :, t] = H[t, t].
         upper_blocks: (m, m, T-1) off-diagonal blocks, upper_blocks[:, :, t] = H[t, t+1].
         diag_scale: the diagonal of H is multiplied by this (Levenberg-Marquardt damping 1 + λ).
+        bandwidth: kd, the lower bandwidth to store (default 2m - 1, the full block band); entries further
+            from the diagonal must be zero (:func:`block_bandwidth` finds kd from the blocks' pattern).
     Returns:
-        (2m, T m) array ``ab`` with ab[i - j, j] = H[i, j] for i >= j (the lower form is measurably faster
-        in LAPACK's unblocked band Cholesky than the upper one).
+        (kd + 1, T m) array ``ab`` with ab[i - j, j] = H[i, j] for 0 <= i - j <= kd (the lower form is
+        measurably faster in LAPACK's unblocked band Cholesky than the upper one).
     """
     m, _, T = diag_blocks.shape
-    ab = np.zeros((2 * m, T * m), order="F")
+    kd = 2 * m - 1 if bandwidth is None else int(bandwidth)
+    if not m - 1 <= kd <= 2 * m - 1:
+        raise ValueError(f"expected bandwidth in [{m - 1}, {2 * m - 1}] for {m}x{m} blocks, got {kd}")
+    ab = np.zeros((kd + 1, T * m), order="F")
     # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache.
     for lo in range(0, T, _CHUNK):
         hi = min(lo + _CHUNK, T)
@@ -50,7 +70,8 @@ def to_band(diag_blocks: Array, upper_blocks: Array, diag_scale: float = 1.0) ->
         for k in range(m):
             for col in range(m):
                 # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
-                part[m + k - col, col : up * m : m] = upper_blocks[col, k, lo : lo + up]
+                if m + k - col <= kd:
+                    part[m + k - col, col : up * m : m] = upper_blocks[col, k, lo : lo + up]
     return ab
 
 

@@ -374,20 +374,47 @@ def linearize(
     return A, U, grad, border, D
 
 
+def _state_order(U: Array) -> tuple[Array, int]:
+    """The order of the per-sample states (in groups of 3) that gives the narrowest band, and its width.
+
+    With [δ_t, v_t] the velocity residual's coupling δ_t - v_{t+1} sets the band at 11; with [v_t, δ_t] it is
+    8, and the banded Cholesky's cost falls with the square of the width.
+
+    Args:
+        U: (M, M, T-1) upper blocks H[t, t+1].
+    Returns:
+        ((M,) permutation of the state components, lower bandwidth kd in that order).
+    """
+    M = U.shape[0]
+    pattern = np.any(U != 0.0, axis=2)
+    groups = np.arange(M).reshape(-1, 3)
+    best: tuple[Array, int] | None = None
+    for order in (groups.ravel(), groups[::-1].ravel()):
+        kd = banded.block_bandwidth(pattern[np.ix_(order, order)])
+        if best is None or kd < best[1]:
+            best = (order, kd)
+    assert best is not None
+    return best
+
+
 def _solve_step(
     A: Array, U: Array, grad: Array, border: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
     M, T = grad.shape
-    ab = banded.to_band(A, U)
-    ab[0] *= 1.0 + damping
+    order, kd = _state_order(U)
+    if not np.array_equal(order, np.arange(M)):
+        A, U, grad = A[np.ix_(order, order)], U[np.ix_(order, order)], grad[order]
+        border = None if border is None else border[order]
+    ab = banded.to_band(A, U, diag_scale=1.0 + damping, bandwidth=kd)
     rhs = -grad.T.ravel()
+    inverse = np.argsort(order)
     if border is None:
-        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T, None
+        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T[inverse], None
     assert Dg is not None
     k = border.shape[1]
     D = Dg[:k] + damping * np.diag(np.diag(Dg[:k]))
     dx, dy = banded.solve_bordered(ab, border.transpose(2, 0, 1).reshape(T * M, k), D, rhs, -Dg[k])
-    return dx.reshape(T, M).T, dy
+    return dx.reshape(T, M).T[inverse], dy
 
 
 def _retract(x: _State, dx: Array, dy: Array | None) -> _State:
