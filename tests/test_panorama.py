@@ -414,6 +414,32 @@ def test_coarse_map_is_accurate():
     assert 0.0 < worst < 0.02  # frame pixels: far below the 0.05 px budget
 
 
+def test_front_fast_path_matches_the_per_rectangle_path():
+    cv2 = load_cv2("auto")
+    if cv2 is None:
+        pytest.skip("OpenCV not installed")
+    import dataclasses
+
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    cam = camera_from_fov(320, 240)
+    g = full_grid("equirect", (1024, 512))
+    frame = np.random.default_rng(3).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    n_front = 0
+    for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.1, 1.45, 0.3)]:
+        R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+        fast, slow = WarpContext(g, cam, cv2, feather=True), WarpContext(g, cam, cv2, feather=True)
+        n_front += fast.plan(R).front
+        plan_slow = slow.plan
+        slow.plan = lambda R_, e=None, f=plan_slow: dataclasses.replace(f(R_, e), front=False)
+        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
+        fast.warp_frame(R, frame, 1.0, [a])
+        slow.warp_frame(R, frame, 1.0, [b])
+        assert a.acc[..., 3].sum() > 1000.0
+        np.testing.assert_array_equal(a.acc, b.acc)
+    assert n_front >= 2  # the fast path ran
+
+
 CAM_POSES = [
     (0.0, 0.0, 0.5),  # level
     (0.4, 0.9, 2.0),  # rolled, pitched up

@@ -76,7 +76,8 @@ class FramePlan:
 
     Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
     (index-centred); u, v are its coordinates in the sampled frame (index-centred frame pixel + the context's
-    pad, clamped into the padded frame; meaningless where z <= 0), z its depth.
+    pad, clamped into the padded frame; meaningless where z <= 0), z its depth; ``front``: every node of the
+    block is well in front of the camera (z > _Z_MIN), so no rectangle needs the exact map.
     """
 
     rects: list[Rect]
@@ -85,6 +86,7 @@ class FramePlan:
     z: NDArray[np.float32]
     kr0: int
     kc0: int
+    front: bool = False
 
 
 def _cell(i: NDArray[np.int64], s: int) -> NDArray[np.int64]:
@@ -290,7 +292,7 @@ class WarpContext:
                 strict=True,
             )
         ]
-        return FramePlan(rects, u, v, Z, kr0, kc0)
+        return FramePlan(rects, u, v, Z, kr0, kc0, bool(Z.min() > _Z_MIN))
 
     def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
         """Coordinates (u, v) in the sampled frame of a plan's rectangle: interpolated from the nodes, or exact.
@@ -307,7 +309,7 @@ class WarpContext:
         bh, bw = rect.r1 - rect.r0, rect.c1 - rect.c0
         nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
         i0, j0 = rect.r0 // s - 1 - plan.kr0, rect.c0 // s - 1 - plan.kc0
-        if not self.interpolate or plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN:
+        if not self.interpolate or (not plan.front and plan.z[i0 : i0 + nr, j0 : j0 + nc].min() <= _Z_MIN):
             u, v = self.pixel_map(R_world_cam, rect)
             if self.pad:
                 np.clip(u + self.pad, 0.0, self._clamp[0], out=u)
@@ -378,6 +380,9 @@ class WarpContext:
                 rgba, w4, dst=self._prem[p : p + h, p : p + w], dtype=cv2.CV_32F
             )  # in place (tested)
             prem = self._prem
+            if self.interpolate and plan.front:
+                self._sample_front(plan, prem, sinks)
+                return
         else:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
@@ -390,6 +395,42 @@ class WarpContext:
                 patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE)
             else:
                 patch = sample_numpy(rgb, weight_fn, u, v)
+            for sink in sinks:
+                sink.add_dense(rect.r0, rect.c0, patch)
+
+    def _sample_front(self, plan: FramePlan, prem: NDArray[np.float32], sinks: list) -> None:
+        """OpenCV path of :meth:`warp_frame` for a plan wholly in front of the camera (most frames).
+
+        The same calls as :meth:`rect_map` and the remap, with the per-rectangle bookkeeping hoisted: one
+        buffer per map and patch for the whole frame, OpenCV functions and constants bound once.
+        """
+        cv2, s = self.cv2, self.step
+        resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
+        pu, pv, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
+        if not plan.rects:
+            return
+        dims = [(r.r1 - r.r0, r.c1 - r.c0) for r in plan.rects]
+        n_map = max((-(-bh // s) + 2) * (-(-bw // s) + 2) for bh, bw in dims) * s * s
+        ubuf, vbuf = self._scratch("u", (n_map,)), self._scratch("v", (n_map,))
+        pbuf = self._scratch("patch", (4 * max(bh * bw for bh, bw in dims),))
+        for rect, (bh, bw) in zip(plan.rects, dims, strict=True):
+            nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
+            i0, j0 = rect.r0 // s - 1 - kr0, rect.c0 // s - 1 - kc0
+            shape, n = (nr * s, nc * s), nr * nc * s * s
+            u = resize(
+                pu[i0 : i0 + nr, j0 : j0 + nc], shape[::-1], dst=ubuf[:n].reshape(shape), interpolation=lin
+            )
+            v = resize(
+                pv[i0 : i0 + nr, j0 : j0 + nc], shape[::-1], dst=vbuf[:n].reshape(shape), interpolation=lin
+            )
+            patch = remap(
+                prem,
+                u[s : s + bh, s : s + bw],
+                v[s : s + bh, s : s + bw],
+                lin,
+                dst=pbuf[: bh * bw * 4].reshape(bh, bw, 4),
+                borderMode=rep,
+            )
             for sink in sinks:
                 sink.add_dense(rect.r0, rect.c0, patch)
 
