@@ -804,11 +804,35 @@ def _predicted_decrease(
     return 0.5 * (-g_dx + damping * d_dx)
 
 
-def _gradient_norm(grad: Array, Dg: Array | None) -> float:
+def _gradient_norm(grad: Array, grad_border: Array | None) -> float:
+    """2-norm of the gradient: the banded part (m, T) and the border states' part (k,) or None."""
     total = float(np.sum(grad * grad))
-    if Dg is not None:
-        total += float(np.sum(Dg[3] ** 2))
+    if grad_border is not None:
+        total += float(np.sum(grad_border**2))
     return float(np.sqrt(total))
+
+
+def initial_bias_state(p: _Problem, T: int) -> Array | None:
+    """The bias state LM starts from: (3,) constant, (3, T) random walk, or None without a bias state."""
+    if p.bias == "constant":
+        return p.b_init.copy()
+    if p.bias == "random_walk":
+        return np.tile(p.b_init[:, None], (1, T))
+    return None
+
+
+def bias_output(b: Array | None) -> Array | None:
+    """The bias as SolveResult reports it: (3,), (T, 3) or None, from the state layout (3,) / (3, T)."""
+    return None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T))
+
+
+def stop_message(decrease: float, old_cost: float, step_max: float, options: SolverOptions) -> str | None:
+    """Why LM stops after an accepted step (relative decrease or step below tolerance), or None to go on."""
+    if decrease <= options.tolerance * old_cost:
+        return f"relative cost decrease {decrease / max(old_cost, 1e-300):.2g} below tolerance"
+    if step_max <= options.step_tolerance:
+        return f"step {step_max:.2g} rad below tolerance"
+    return None
 
 
 def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Array, Array | None]:
@@ -838,12 +862,7 @@ def levenberg_marquardt(
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
     q = np.ascontiguousarray(q_init.T)
-    if p.bias == "constant":
-        b: Array | None = p.b_init.copy()
-    elif p.bias == "random_walk":
-        b = np.tile(p.b_init[:, None], (1, T))
-    else:
-        b = None
+    b = initial_bias_state(p, T)
     ev = evaluate(p, q, b)
     history = [ev.cost]
     damping = options.initial_damping
@@ -899,21 +918,18 @@ def levenberg_marquardt(
         history.append(ev.cost)
         if progress is not None:
             progress(it, max_it, ev.cost)
-        if decrease <= options.tolerance * old_cost:
-            converged = True
-            message = f"relative cost decrease {decrease / max(old_cost, 1e-300):.2g} below tolerance"
-        elif step_max <= options.step_tolerance:
-            converged = True
-            message = f"step {step_max:.2g} rad below tolerance"
+        stop = stop_message(decrease, old_cost, step_max, options)
+        if stop is not None:
+            converged, message = True, stop
         # Stopping needs only the gradient (for the report), not the normal matrix.
         lin = linearize(p, ev, b, hessian=not converged)
         if converged:
             break
-    gnorm = _gradient_norm(lin[2], lin[4])
+    gnorm = _gradient_norm(lin[2], None if lin[4] is None else lin[4][3])
     seconds = time.perf_counter() - start
     return {
         "q_world_body": np.ascontiguousarray(q.T),
-        "bias_rad_s": None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T)),
+        "bias_rad_s": bias_output(b),
         "cost_history": np.asarray(history),
         "iterations": it,
         "gradient_norm": gnorm,

@@ -450,13 +450,7 @@ def levenberg_marquardt(
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
-    b: Array | None
-    if p.bias == "constant":
-        b = p.b_init.copy()
-    elif p.bias == "random_walk":
-        b = np.tile(p.b_init[:, None], (1, T))
-    else:
-        b = None
+    b = gn.initial_bias_state(p, T)
     scale_info = None
     s = None
     if options.gyro_scale_prior is not None:
@@ -488,7 +482,7 @@ def levenberg_marquardt(
             break
         it += 1
         accepted = False
-        while damping <= 1e12:
+        while damping <= gn._MAX_DAMPING:
             try:
                 dx, dy = _solve_step(A, U, grad, border, Dg, damping)
             except np.linalg.LinAlgError:
@@ -499,7 +493,7 @@ def levenberg_marquardt(
             if np.isfinite(new[3]) and new[3] <= c:
                 accepted = True
                 break
-            damping *= 10.0
+            damping *= gn._DAMPING_UP
         if not accepted:
             converged = True
             message = "no decrease even with the largest damping (at a minimum up to rounding)"
@@ -514,25 +508,21 @@ def levenberg_marquardt(
         old = c
         x = x_new
         ev, r, R, c = new
-        damping = max(damping / 3.0, 1e-15)
+        damping = max(damping / gn._DAMPING_DOWN, 1e-15)
         history.append(c)
         if progress is not None:
             progress(it, max_it, c)
-        if decrease <= options.tolerance * old:
-            converged = True
-            message = f"relative cost decrease {decrease / max(old, 1e-300):.2g} below tolerance"
-        elif step_max <= options.step_tolerance:
-            converged = True
-            message = f"step {step_max:.2g} rad below tolerance"
+        stop = gn.stop_message(decrease, old, step_max, options)
+        if stop is not None:
+            converged, message = True, stop
         lin = linearize(ctx, x, ev, r, R)
         if converged:
             break
     k = 0 if lin[3] is None else lin[3].shape[1]
-    gnorm = float(np.sqrt(np.sum(lin[2] ** 2) + (0.0 if lin[4] is None else np.sum(lin[4][k] ** 2))))
-    b = x.b
+    gnorm = gn._gradient_norm(lin[2], None if lin[4] is None else lin[4][k])
     return {
         "q_world_body": np.ascontiguousarray(x.q.T),
-        "bias_rad_s": None if b is None else (b if b.ndim == 1 else np.ascontiguousarray(b.T)),
+        "bias_rad_s": gn.bias_output(x.b),
         "cost_history": np.asarray(history),
         "iterations": it,
         "gradient_norm": gnorm,
