@@ -181,7 +181,7 @@ def add_normal_terms(
     # r_t depends on δ_t through c0 Δt R_t hat(a_t) =: J0 and on δ_{t+1} through c1 Δt R_{t+1} hat(a_{t+1}) =: J1.
     # Row j of J = cΔt R[j, :] hat(a) = -cΔt (a × R[j, :])ᵀ, so each J is three (3, T-1) row arrays.
     c0, c1 = 1.0 - term.acc_weight_next, term.acc_weight_next
-    jac = []
+    jac: list[list[Array] | None] = []
     for c, sl in ((c0, slice(None, -1)), (c1, slice(1, None))):
         if c == 0.0:
             jac.append(None)
@@ -236,7 +236,7 @@ def add_normal_terms(
     g2[m : m + 3] += term.w_prior * v[:3]
     if M == m + 6:
         assert term.w_kin is not None and term.w_pos is not None
-        k = position_residuals(v, term)
+        r_pos = position_residuals(v, term)
         wk = term.w_kin
         for i in range(3):
             iv, ip = m + i, m + 3 + i
@@ -248,9 +248,9 @@ def add_normal_terms(
             A2[ip, iv, :-1] += wk * dt
             U2[ip, ip] -= wk
             U2[iv, ip] -= wk * dt
-        g2[m + 3 :, :-1] -= wk * k
-        g2[m + 3 :, 1:] += wk * k
-        g2[m : m + 3, :-1] -= wk * dt * k
+        g2[m + 3 :, :-1] -= wk * r_pos
+        g2[m + 3 :, 1:] += wk * r_pos
+        g2[m : m + 3, :-1] -= wk * dt * r_pos
         g2[m + 3 :] += term.w_pos * v[3:]
     return A2, U2, g2
 
@@ -374,7 +374,7 @@ def linearize(
     return A, U, grad, border, D
 
 
-def _state_order(U: Array) -> tuple[Array, int]:
+def _state_order(U: Array) -> tuple[NDArray[np.intp], int]:
     """The order of the per-sample states (in groups of 3) that gives the narrowest band, and its width.
 
     With [δ_t, v_t] the velocity residual's coupling δ_t - v_{t+1} sets the band at 11; with [v_t, δ_t] it is
@@ -388,7 +388,7 @@ def _state_order(U: Array) -> tuple[Array, int]:
     M = U.shape[0]
     pattern = np.any(U != 0.0, axis=2)
     groups = np.arange(M).reshape(-1, 3)
-    best: tuple[Array, int] | None = None
+    best: tuple[NDArray[np.intp], int] | None = None
     for order in (groups.ravel(), groups[::-1].ravel()):
         kd = banded.block_bandwidth(pattern[np.ix_(order, order)])
         if best is None or kd < best[1]:
