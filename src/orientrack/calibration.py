@@ -124,8 +124,8 @@ def check_raw_imu(raw: RawImu) -> tuple[Array, Array, Array]:
     return t, acc, gyro
 
 
-def _moving_average(x: Array, n: int) -> Array:
-    """Centred moving average along axis 0 with edge handling by shrinking windows. x: (N, k)."""
+def moving_average(x: Array, n: int) -> Array:
+    """Centred moving average of ``n`` samples along axis 0, windows shrinking at the edges. x: (N, k)."""
     if n <= 1:
         return x
     c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
@@ -183,8 +183,8 @@ def detect_static_interval(
 
     n_ref = max(count(reference_s), 3) if n >= 3 else n
     n_smooth = max(int(round(smoothing_s / period)), 1)
-    dev_g = np.abs(_moving_average(gyro, n_smooth) - np.median(gyro[:n_ref], axis=0))
-    dev_a = np.abs(_moving_average(acc, n_smooth) - np.median(acc[:n_ref], axis=0))
+    dev_g = np.abs(moving_average(gyro, n_smooth) - np.median(gyro[:n_ref], axis=0))
+    dev_a = np.abs(moving_average(acc, n_smooth) - np.median(acc[:n_ref], axis=0))
     moving = np.any(dev_g > gyro_tolerance_counts, axis=1) | np.any(dev_a > acc_tolerance_counts, axis=1)
     first_motion = int(np.argmax(moving)) if np.any(moving) else n
     n_margin = int(round(margin_s / period))

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack import quat
+from orientrack.calibration import moving_average
 from orientrack.so3 import right_jacobian_inv
 from orientrack.trajectory import banded
 from orientrack.trajectory.cost import _jr_coeffs, _jr_inv_coeff, gravity_direction_to_quat, robust_rho_weight
@@ -107,14 +108,7 @@ _ACC_LOCAL_WINDOW_S = 0.2  # window of the local accelerometer spread
 
 def _moving_average(x: Array, dt: Array, window_s: float) -> Array:
     """Centred moving average of (N, 3) rates over about ``window_s`` (edges use the samples available)."""
-    n = max(1, int(round(window_s / float(np.median(dt)))))
-    if n <= 1:
-        return x
-    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    idx = np.arange(x.shape[0])
-    lo = np.clip(idx - n // 2, 0, x.shape[0])
-    hi = np.clip(idx - n // 2 + n, 0, x.shape[0])
-    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+    return moving_average(x, max(1, int(round(window_s / float(np.median(dt))))))
 
 
 def _local_spread(x: Array, dt: Array, window_s: float) -> Array:
