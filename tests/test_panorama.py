@@ -414,7 +414,8 @@ def test_coarse_map_is_accurate():
     assert 0.0 < worst < 0.02  # frame pixels: far below the 0.05 px budget
 
 
-def test_front_fast_path_matches_the_per_rectangle_path():
+def test_front_plan_skips_the_depth_check_without_changing_the_result():
+    """A plan wholly in front (FramePlan.front) skips rect_map's per-rectangle depth check: same accumulators."""
     cv2 = load_cv2("auto")
     if cv2 is None:
         pytest.skip("OpenCV not installed")
@@ -437,7 +438,7 @@ def test_front_fast_path_matches_the_per_rectangle_path():
         slow.warp_frame(R, frame, 1.0, [b])
         assert a.acc[..., 3].sum() > 1000.0
         np.testing.assert_array_equal(a.acc, b.acc)
-    assert n_front >= 2  # the fast path ran
+    assert n_front >= 2  # the shortcut ran
 
 
 CAM_POSES = [

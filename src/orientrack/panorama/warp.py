@@ -380,9 +380,6 @@ class WarpContext:
                 rgba, w4, dst=self._prem[p : p + h, p : p + w], dtype=cv2.CV_32F
             )  # in place (tested)
             prem = self._prem
-            if self.interpolate and plan.front:
-                self._sample_front(plan, prem, sinks)
-                return
         else:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
@@ -395,42 +392,6 @@ class WarpContext:
                 patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE)
             else:
                 patch = sample_numpy(rgb, weight_fn, u, v)
-            for sink in sinks:
-                sink.add_dense(rect.r0, rect.c0, patch)
-
-    def _sample_front(self, plan: FramePlan, prem: NDArray[np.float32], sinks: list) -> None:
-        """OpenCV path of :meth:`warp_frame` for a plan wholly in front of the camera (most frames).
-
-        The same calls as :meth:`rect_map` and the remap, with the per-rectangle bookkeeping hoisted: one
-        buffer per map and patch for the whole frame, OpenCV functions and constants bound once.
-        """
-        cv2, s = self.cv2, self.step
-        resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
-        pu, pv, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
-        if not plan.rects:
-            return
-        dims = [(r.r1 - r.r0, r.c1 - r.c0) for r in plan.rects]
-        n_map = max((-(-bh // s) + 2) * (-(-bw // s) + 2) for bh, bw in dims) * s * s
-        ubuf, vbuf = self._scratch("u", (n_map,)), self._scratch("v", (n_map,))
-        pbuf = self._scratch("patch", (4 * max(bh * bw for bh, bw in dims),))
-        for rect, (bh, bw) in zip(plan.rects, dims, strict=True):
-            nr, nc = -(-bh // s) + 2, -(-bw // s) + 2
-            i0, j0 = rect.r0 // s - 1 - kr0, rect.c0 // s - 1 - kc0
-            shape, n = (nr * s, nc * s), nr * nc * s * s
-            u = resize(
-                pu[i0 : i0 + nr, j0 : j0 + nc], shape[::-1], dst=ubuf[:n].reshape(shape), interpolation=lin
-            )
-            v = resize(
-                pv[i0 : i0 + nr, j0 : j0 + nc], shape[::-1], dst=vbuf[:n].reshape(shape), interpolation=lin
-            )
-            patch = remap(
-                prem,
-                u[s : s + bh, s : s + bw],
-                v[s : s + bh, s : s + bw],
-                lin,
-                dst=pbuf[: bh * bw * 4].reshape(bh, bw, 4),
-                borderMode=rep,
-            )
             for sink in sinks:
                 sink.add_dense(rect.r0, rect.c0, patch)
 
