@@ -384,3 +384,35 @@ def test_step_in_the_narrow_band_order_equals_the_dense_solve(with_border: bool)
         sol = np.linalg.solve(full, np.concatenate([-grad.T.ravel(), -Dg[3]]))
         np.testing.assert_allclose(dx, sol[: T * m].reshape(T, m).T, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(dy, sol[T * m :], rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_border", [False, True])
+def test_predicted_decrease_is_the_dense_model_decrease_of_the_step(with_border: bool) -> None:
+    """The LM stop uses ½ (-gᵀδ + λ δᵀ diag(H) δ); it must equal -gᵀδ - ½ δᵀHδ of the undamped dense model."""
+    rng = np.random.default_rng(8)
+    m, T, lam = 6, 5, 0.3
+    U = rng.normal(size=(m, m, T - 1))
+    U[3:, :3] = 0.0
+    A = np.zeros((m, m, T))
+    for t in range(T):
+        B = rng.normal(size=(m, m))
+        A[:, :, t] = B @ B.T + 3 * m * np.eye(m)
+    grad = rng.normal(size=(m, T))
+    H = _dense(A, U)
+    g = grad.T.ravel()
+    border = Dg = None
+    if with_border:
+        k = 3
+        border = rng.normal(size=(m, k, T))
+        Dg = np.zeros((k + 1, k))
+        Dg[:k] = np.diag([50.0, 60.0, 70.0]) + 0.1
+        Dg[k] = rng.normal(size=k)
+        C = border.transpose(2, 0, 1).reshape(T * m, -1)
+        H = np.block([[H, C], [C.T, Dg[:k]]])
+        g = np.concatenate([g, Dg[k]])
+    dx, dy = inertial._solve_step(A, U, grad, border, Dg, lam)
+    d = dx.T.ravel() if dy is None else np.concatenate([dx.T.ravel(), dy])
+    expected = -g @ d - 0.5 * d @ H @ d
+    got = inertial._predicted_decrease(A, grad, border, Dg, dx, dy, lam)
+    assert expected > 0
+    np.testing.assert_allclose(got, expected, rtol=1e-10)
