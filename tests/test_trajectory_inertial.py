@@ -416,3 +416,42 @@ def test_predicted_decrease_is_the_dense_model_decrease_of_the_step(with_border:
     got = inertial._predicted_decrease(A, grad, border, Dg, dx, dy, lam)
     assert expected > 0
     np.testing.assert_allclose(got, expected, rtol=1e-10)
+
+
+def test_dropout_gravity_weights_cap_sigma_on_gap_samples_only() -> None:
+    w = np.array([4.0, 1.0, 0.0, 1.0, 1.0, 400.0, 1.0])
+    gap = np.array([False, False, True, True, False, True, False])
+    out = inertial.dropout_gravity_weights(w, gap, 0.1)
+    # gap samples and the sample before each: at least 1/0.1² = 100; invalid readings (w = 0) stay 0
+    np.testing.assert_allclose(out, [4.0, 100.0, 0.0, 100.0, 100.0, 400.0, 1.0], rtol=1e-12)
+    np.testing.assert_array_equal(w, [4.0, 1.0, 0.0, 1.0, 1.0, 400.0, 1.0])  # input untouched
+
+
+def test_dropout_accelerometer_cap_carries_tilt_through_a_lift_in_a_gyro_dropout() -> None:
+    """A 2 s gyro lock-up while the body is lifted (vertical specific force 0.7-1.3 g) and keeps turning: the
+    magnitude gating ignores the accelerometer there; with the cap it carries the tilt, and nothing changes
+    without a dropout mask."""
+    T = 1200
+    t, q_true, omega = _truth(T)
+    v = np.zeros((T, 3))
+    lift = (t > 4.0) & (t < 6.0)
+    v[lift, 2] = 0.2 * np.sin(np.pi * (t[lift] - 4.0) / 2.0) ** 2  # g·s: up and down, peak ~0.3 g
+    rng = np.random.default_rng(3)
+    acc = _specific_force(t, q_true, v) + rng.normal(0, 0.005, (T, 3))
+    norm = np.linalg.norm(acc, axis=1)
+    assert norm[lift].max() > 1.25 and norm[lift].min() < 0.8
+    gyro = omega + rng.normal(0, 0.003, (T, 3))
+    mask = (t > 3.9) & (t < 6.1)
+    gyro[mask] = 0.0  # locked output
+    imu = ImuSamples(t_s=t, omega_body_rad_s=gyro, acc_body_g=acc, source="synthetic")
+    base = SolverOptions(velocity_prior_m_s=0.1, estimate_bias=False)
+    capped = SolverOptions(velocity_prior_m_s=0.1, estimate_bias=False, dropout_acc_noise_g=0.1)
+    plain = solve(imu, "gn", base, dropout_mask=mask)
+    fixed = solve(imu, "gn", capped, dropout_mask=mask)
+    err_plain = float(np.sqrt(np.mean(_tilt_deg(plain.q_world_body, q_true)[mask] ** 2)))
+    err_fixed = float(np.sqrt(np.mean(_tilt_deg(fixed.q_world_body, q_true)[mask] ** 2)))
+    assert err_fixed < 0.5 * err_plain, (err_fixed, err_plain)
+    no_mask = [solve(imu, "gn", o).q_world_body for o in (base, capped)]
+    np.testing.assert_array_equal(no_mask[0], no_mask[1])
+    with pytest.raises(OrientrackError, match="dropout_acc_noise_g"):
+        solve(imu, "gn", SolverOptions(velocity_prior_m_s=0.1, dropout_acc_noise_g=0.0))

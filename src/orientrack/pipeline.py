@@ -92,7 +92,9 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     # A calibration learned from motion capture: the specific-force model (world velocity state, sigma_v 0.1 m/s)
     # lets only the low-frequency accelerometer inform tilt (ECE276A leave-one-out tilt: set 4 1.01 -> 0.95,
     # set 5 1.80 -> 1.29 deg, median 0.89 -> 0.83).
-    "learned": {"velocity_prior_m_s": 0.1},
+    # Across gyro dropouts the accelerometer is the only tilt information: its gravity residual keeps sigma
+    # <= 0.1 g there (set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90; segment-aligned max 1.43 -> 1.33).
+    "learned": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
     # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
     # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
     # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model, its accelerometer sample also taken

@@ -82,6 +82,8 @@ def _check_options(options: SolverOptions) -> None:
             positive["position_prior_m"] = options.position_prior_m
     if options.gyro_scale_prior is not None:
         positive["gyro_scale_prior"] = options.gyro_scale_prior
+    if options.dropout_acc_noise_g is not None:
+        positive["dropout_acc_noise_g"] = options.dropout_acc_noise_g
     for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
@@ -203,6 +205,10 @@ def solve(
         if options.velocity_prior_m_s is not None:
             rest = None if problem.w_rest is None else problem.w_rest > 0
             term = inertial.build_term(t, a, options, rest)
+            if mask is not None and options.dropout_acc_noise_g is not None:
+                problem.w_acc = inertial.dropout_gravity_weights(
+                    problem.w_acc, mask, options.dropout_acc_noise_g
+                )
             problem.w_acc = problem.w_acc * options.inertial_gravity_scale
         fields = inertial.levenberg_marquardt(problem, term, q_init, options, progress)
     else:

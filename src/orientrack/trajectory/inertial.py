@@ -120,6 +120,26 @@ def build_term(
     )
 
 
+def dropout_gravity_weights(w_acc: Array, dropout_mask: NDArray[np.bool_], sigma_g: float) -> Array:
+    """Gravity residual weights with the effective σ capped at ``sigma_g`` across gyro dropouts.
+
+    In a dropout the gyro says nothing, so the accelerometer direction is the only tilt information: the
+    magnitude / local-spread inflation of σ (meant for linear accelerations the gyro bridges) would leave the
+    tilt to the weak smoothness prior. The dropout samples and the sample before each (whose step ends in the
+    gap) get w = max(w, 1/σ²); samples without a valid reading (w = 0) stay at 0.
+
+    Args:
+        w_acc: (T,) weights 1/σ_eff² of the gravity residual.
+        dropout_mask: (T,) bool, True on dropout samples.
+        sigma_g: the cap, g.
+    Returns:
+        (T,) weights.
+    """
+    gap = np.asarray(dropout_mask, dtype=bool).copy()
+    gap[:-1] |= gap[1:].copy()
+    return np.where(gap & (w_acc > 0.0), np.maximum(w_acc, 1.0 / sigma_g**2), w_acc)
+
+
 def _world_force(q: Array, term: InertialTerm) -> tuple[Array, Array]:
     """Rotation matrices (3, 3, T) and u_t = R_t a_t - g e_z (3, T)."""
     R = gn._rotmat(q)

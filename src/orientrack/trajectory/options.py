@@ -98,6 +98,11 @@ class SolverOptions:
             trial 08 7.74 -> 12.91 deg).
         inertial_gravity_scale: with the specific-force model, the per-sample gravity residual's weight is
             multiplied by this (0 drops it; 1 keeps it as without the model).
+        dropout_acc_noise_g: with the specific-force model and a dropout mask, None or a cap σ (g) on the
+            gravity residual's effective σ on the gyro-dropout samples (and the sample before each): there the
+            accelerometer is the only tilt information, so the magnitude and local-spread inflation, which
+            assume the gyro carries tilt through linear accelerations, are lifted to at most this (ECE276A
+            leave-one-out, "learned" preset, 0.1: set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90).
     """
 
     max_iterations: int | None = None
@@ -128,6 +133,7 @@ class SolverOptions:
     inertial_acc_noise_g: float = 0.03
     inertial_acc_timing: str = "forward"
     inertial_gravity_scale: float = 1.0
+    dropout_acc_noise_g: float | None = None
     gyro_scale_prior: float | None = None
 
 
