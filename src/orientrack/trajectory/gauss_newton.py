@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -829,6 +829,40 @@ def stop_message(decrease: float, old_cost: float, step_max: float, options: Sol
     return None
 
 
+_PROJECTED_RATIO_MAX = 0.5  # the projected stop needs decreases that at least halve from step to step
+_PROJECTED_DECREASE_MAX = 10.0  # ... and a last decrease within this factor of the tolerance
+
+
+def projected_stop(decreases: list[float], cost: float, options: SolverOptions) -> str | None:
+    """Stop after an accepted step when the decrease projected for the next step is below tolerance.
+
+    Near the minimum LM converges at least linearly: successive cost decreases d_{k-1}, d_k shrink by a
+    roughly constant factor r = d_k / d_{k-1} (or faster). The next step would then decrease the cost by
+    about d_k r = d_k² / d_{k-1}; when that is below ``tolerance × cost`` the next iteration (a full
+    linearisation and banded solve) would only confirm convergence through its predicted decrease, so it is
+    skipped. Applies only when the last two ratios are both at most 0.5 (a steady contraction, not the
+    zig-zag of an ill-conditioned valley) and d_k itself is within 10 x the tolerance, so that even when the
+    projection is too optimistic the cost stays within about 10 x tolerance (relative) of where the other
+    criteria would stop.
+
+    Args:
+        decreases: the cost decreases of the accepted steps so far, the last one just taken.
+        cost: the cost after that step.
+    Returns:
+        The stop message, or None to go on.
+    """
+    if len(decreases) < 3:
+        return None
+    d2, d1, d0 = decreases[-3:]
+    if not (0.0 <= d0 <= _PROJECTED_RATIO_MAX * d1 and d1 <= _PROJECTED_RATIO_MAX * d2):
+        return None
+    limit = options.tolerance * cost
+    projected = d0 * d0 / d1
+    if d0 <= _PROJECTED_DECREASE_MAX * limit and projected <= limit:
+        return f"projected relative decrease {projected / max(cost, 1e-300):.2g} below tolerance"
+    return None
+
+
 def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Array, Array | None]:
     q_new = np.empty_like(q)
     for lo in range(0, q.shape[1], _CHUNK):
@@ -851,7 +885,14 @@ def levenberg_marquardt(
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> dict[str, Any]:
-    """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines."""
+    """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines.
+
+    With a robust gravity loss the first step is a plain least-squares one (IRLS weights 1): from a
+    starting tilt that is degrees off, the robust weights would discount most gravity residuals and the
+    first steps would be short. It is kept only if it lowers the robust cost; otherwise the iteration goes
+    on with the robust linearisation. Stopping: relative decrease, step or gradient below tolerance, the
+    predicted decrease of the next step below tolerance, or the projected one (:func:`projected_stop`).
+    """
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
@@ -863,22 +904,31 @@ def levenberg_marquardt(
     converged = False
     message = f"reached max_iterations={max_it}"
     it = 0
-    lin = linearize(p, ev, b)
+    plain = p.loss is not None  # the first linearisation uses IRLS weights 1
+    lin = linearize(p, replace(ev, irls=np.ones_like(ev.irls)) if plain else ev, b)
+    decreases: list[float] = []
     while it < max_it:
         A, U, grad, C, Dg = lin
         gmax = float(np.max(np.abs(grad)))
         if Dg is not None:
             gmax = max(gmax, float(np.max(np.abs(Dg[3]))))
         if gmax <= options.gradient_tolerance * (1.0 + ev.cost):
+            if plain:  # the plain gradient is not the robust cost's: look at that one
+                plain = False
+                lin = linearize(p, ev, b)
+                continue
             converged = True
             message = "gradient below tolerance"
             break
-        it += 1
+        if not plain:
+            it += 1
         accepted = False
         while damping <= _MAX_DAMPING:
             try:
                 dx, db = _solve_step(A, U, grad, C, Dg, damping)
             except np.linalg.LinAlgError:
+                if plain:
+                    break
                 damping = max(damping * 10.0, 1e-6)
                 continue
             predicted = _predicted_decrease(A, grad, Dg, dx, db, damping)
@@ -889,7 +939,15 @@ def levenberg_marquardt(
             if np.isfinite(ev_new.cost) and ev_new.cost <= ev.cost:
                 accepted = True
                 break
+            if plain:
+                break
             damping *= _DAMPING_UP
+        if plain:
+            plain = False
+            if not accepted:  # the plain step did not lower the robust cost: linearise the robust one
+                lin = linearize(p, ev, b)
+                continue
+            it += 1
         if not accepted:
             converged = True
             history.append(ev.cost)
@@ -912,7 +970,10 @@ def levenberg_marquardt(
         history.append(ev.cost)
         if progress is not None:
             progress(it, max_it, ev.cost)
-        stop = stop_message(decrease, old_cost, step_max, options)
+        decreases.append(decrease)
+        stop = stop_message(decrease, old_cost, step_max, options) or projected_stop(
+            decreases, ev.cost, options
+        )
         if stop is not None:
             converged, message = True, stop
         # Stopping needs only the gradient (for the report), not the normal matrix.
