@@ -109,15 +109,29 @@ def solve_bordered(
         x (n,), y (k,).
     """
     n, k = border.shape
+    packed = np.empty((n, k + 1), order="F")
+    packed[:, 0] = rhs_x
+    packed[:, 1:] = border
+    return solve_bordered_packed(ab, packed, corner, rhs_b)
+
+
+def solve_bordered_packed(ab: Array, packed: Array, corner: Array, rhs_b: Array) -> tuple[Array, Array]:
+    """:func:`solve_bordered` with rhs_x and the border C packed as the columns of one array.
+
+    Args:
+        ab: band storage of H (n x n), overwritten.
+        packed: (n, k + 1) Fortran-ordered [rhs_x, C], overwritten (callers that build it in place save
+            a copy of the border).
+        corner: (k, k) D; rhs_b: (k,).
+    Returns:
+        x (n,), y (k,).
+    """
     # Factor H = L Lᵀ once; only forward substitutions for the k border columns (Cᵀ H⁻¹ C = (L⁻¹C)ᵀ(L⁻¹C)),
     # and a single backward substitution for x: k + 2 triangular sweeps instead of pbsv's 2 (k + 1).
     factor, info = _pbtrf(ab, lower=1, overwrite_ab=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbtrf info={info})")
-    X = np.empty((n, k + 1), order="F")
-    X[:, 0] = rhs_x
-    X[:, 1:] = border
-    Y, info = _tbtrs(factor, X, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
+    Y, info = _tbtrs(factor, packed, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
     if info != 0:
         raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
     # einsum, not BLAS: threaded BLAS on these thin products costs more in thread overhead than it saves.

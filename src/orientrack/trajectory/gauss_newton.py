@@ -551,10 +551,21 @@ def _gradient_only(
 
 
 def _gyro_chunk(
-    p: _Problem, ev: _Eval, b: Array | None, lo: int, hi: int, R: Array, A: Array, B: Array, grad: Array
-) -> tuple[Array, ...] | None:
+    p: _Problem,
+    ev: _Eval,
+    b: Array | None,
+    lo: int,
+    hi: int,
+    R: Array,
+    A: Array,
+    B: Array,
+    grad: Array,
+    C: Array | None = None,
+) -> tuple[Any, ...] | None:
     """Gyro residuals lo..hi-1 into A (both sides), B, grad (in place); with a bias, returns their bias pieces
-    (C_a, C_b, J_rᵀe, φ, d_jj, d_pp, d_ii, g_t) for :func:`linearize` to place."""
+    (C_a, C_b, J_rᵀe, φ, d_jj, d_pp, d_ii, g_t) for :func:`linearize` to place. Given the (3, 3, T) border C
+    of a constant bias, C_a and C_b are added into it directly (C[:, :, lo:hi] and C[:, :, lo+1:hi+1]) and
+    returned as None."""
     e = ev.e[:, lo:hi]
     theta2 = np.einsum("in,in->n", e, e)
     c = _jr_inv_coeff(np.sqrt(theta2))
@@ -616,8 +627,9 @@ def _gyro_chunk(
     # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
     # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
     # with R_E = Exp(φ): R_E J_r(φ) = J_l(φ) = J_r(φ)ᵀ (no 3x3 product needed).
-    C_a = np.empty((3, 3, n))
-    C_b = np.empty((3, 3, n))
+    direct = C is not None
+    C_a = C[:, :, lo:hi] if C is not None else np.empty((3, 3, n))
+    C_b = C[:, :, lo + 1 : hi + 1] if C is not None else np.empty((3, 3, n))
     wi_b = -wdt * iso
     w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
     kRe, bE = (-wdt * kappa) * Re, wb_b * e
@@ -626,8 +638,12 @@ def _gyro_chunk(
         ej = (e1 * J2 - e2 * J1, e2 * J0 - e0 * J2, e0 * J1 - e1 * J0)
         Jtej = Jte[j]
         for i in range(3):
-            C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
-            C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+            if direct:  # the same sums, added in place (two terms per entry: the order does not matter)
+                C_a[i, j] += wi_b * Jr[j, i] + kRe[i] * Jtej
+                C_b[i, j] += w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+            else:
+                C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
+                C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
     # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
     # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
     gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
@@ -636,6 +652,8 @@ def _gyro_chunk(
     d_pp = wdt2 * iso * gamma
     d_ii = wdt2 * iso * (1.0 - gamma * p2)
     g_t = -wdt * Jte
+    if direct:
+        return None, None, Jte, phi, d_jj, d_pp, d_ii, g_t
     return C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t
 
 
@@ -699,11 +717,9 @@ def linearize(
     for lo in range(0, T - 1, chunk):
         hi = min(lo + chunk, T - 1)
         R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
-        parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad)
+        parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad, C)
         if C is not None and parts is not None:
-            C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
-            C[:, :, lo:hi] += C_a
-            C[:, :, lo + 1 : hi + 1] += C_b
+            _, _, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
             D += np.einsum("in,jn->ij", Jte * d_jj, Jte) + np.einsum("in,jn->ij", phi * d_pp, phi)
             D[np.diag_indices(3)] += float(np.sum(d_ii))
             g_b += g_t.sum(axis=-1)
@@ -768,14 +784,15 @@ def _solve_step(
     """LM step (H + λ diag H) δ = -g. Returns δ as (m, T) and the bias step (3,) or None."""
     m, T = grad.shape
     ab = banded.to_band(A, U, diag_scale=1.0 + damping)
-    rhs = -grad.T.ravel()
     if C is None:
+        rhs = -grad.T.ravel()
         return np.ascontiguousarray(banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T), None
     assert Dg is not None
     D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    border = np.empty((T * 3, 3), order="F")
-    border.T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t], one pass
-    dx, db = banded.solve_bordered(ab, border, D, rhs, -Dg[3])
+    packed = np.empty((T * 3, 4), order="F")  # [rhs, border], each written once
+    np.negative(grad.T, out=packed[:, 0].reshape(T, 3))
+    packed[:, 1:].T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t]
+    dx, db = banded.solve_bordered_packed(ab, packed, D, -Dg[3])
     return np.ascontiguousarray(dx.reshape(T, m).T), db
 
 
