@@ -78,7 +78,11 @@ class SolverOptions:
             while the heading is interpolated.
         heading_prior_rad, tilt_prior_rad: σ of the prior on q_0 around its initial value (tilt from the first
             accelerometer sample, zero heading) for the "full" cost; heading is the gauge, tilt is observed.
-        initial_damping: first Levenberg-Marquardt damping (Marquardt scaling of the diagonal).
+        initial_damping: first Levenberg-Marquardt damping λ (Marquardt scaling: H + λ diag H). Small on
+            purpose: diag H is dominated by the gyro chain's weights (1/(σ_ω Δt)², ~3e9 on BROAD's 286 Hz),
+            which do not resist slow, trajectory-wide corrections (heading, bias), so a larger λ damps exactly
+            those steps (BROAD, default cost: 1e-8 took 4-6 iterations and stopped up to 0.05 deg from the
+            minimum; 1e-10 takes 3-4 and stops within 0.01 deg). Rejected steps raise it tenfold.
         velocity_prior_m_s: None (default) for the per-sample gravity model alone; otherwise "gn" with the
             "full" cost adds the specific-force model of :mod:`orientrack.trajectory.inertial`: a world
             velocity state driven by R_t a_t - g, with a zero-mean prior of this σ_v (m/s, continuous time,
@@ -122,7 +126,7 @@ class SolverOptions:
     dropout_rate_sigma_rad_s: float = 1.0
     heading_prior_rad: float = 1e-3
     tilt_prior_rad: float = 1.0
-    initial_damping: float = 1e-8
+    initial_damping: float = 1e-10
     velocity_prior_m_s: float | None = None
     position_prior_m: float | None = None
     inertial_acc_noise_g: float = 0.03
