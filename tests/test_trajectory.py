@@ -557,7 +557,7 @@ def test_chunked_passes_match_a_single_chunk(options: SolverOptions, monkeypatch
 
     whole = run()
     monkeypatch.setattr(gn, "_CHUNK", 7)
-    monkeypatch.setattr(banded, "_CHUNK", 5)
+    monkeypatch.setattr(banded, "_CHUNK_ENTRIES", 15)  # 5 samples of 3x3 blocks
     chunked = run()
     assert np.isclose(chunked[0], whole[0], rtol=1e-13)
     for a, b in zip(chunked[1:4], whole[1:4], strict=True):

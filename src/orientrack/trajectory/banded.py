@@ -16,7 +16,7 @@ from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
-_CHUNK = 8192  # samples per pass of to_band
+_CHUNK_ENTRIES = 24576  # block rows x samples per pass of to_band: 8192 samples of 3x3 blocks, 4096 of 6x6
 
 _pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
@@ -54,9 +54,11 @@ def to_band(
     if not m - 1 <= kd <= 2 * m - 1:
         raise ValueError(f"expected bandwidth in [{m - 1}, {2 * m - 1}] for {m}x{m} blocks, got {kd}")
     ab = np.zeros((kd + 1, T * m), order="F")
-    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache.
-    for lo in range(0, T, _CHUNK):
-        hi = min(lo + _CHUNK, T)
+    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache (for 6x6 blocks
+    # half as many samples as for 3x3: 4096 instead of 8192 takes to_band from 12 to 8 ms on 55k samples).
+    chunk = max(1, _CHUNK_ENTRIES // m)
+    for lo in range(0, T, chunk):
+        hi = min(lo + chunk, T)
         part = ab[:, lo * m : hi * m]
         for k in range(m):
             part[0, k::m] = diag_blocks[k, k, lo:hi]
