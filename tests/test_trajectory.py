@@ -454,6 +454,60 @@ def _tilt_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", ga, gb), -1.0, 1.0)))
 
 
+def test_plain_first_step_is_dropped_when_it_raises_the_robust_cost(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Under a robust loss the first LM step is a plain least-squares one, kept only if it lowers the robust
+    cost. With 20 % of the accelerometer samples consistently 40 deg off, the plain step leans toward them and
+    raises the robust cost: it must be discarded and the robust step taken instead."""
+    imu, q_true = _imu(T=2000, seed=13)
+    rng = np.random.default_rng(5)
+    bad = rng.random(2000) < 0.2
+    off = quat.from_rotvec(np.array([np.radians(40.0), 0.0, 0.0]))
+    acc = imu.acc_body_g.copy()
+    acc[bad] = quat.rotate(quat.conjugate(quat.multiply(q_true[bad], off)), np.array([0.0, 0.0, 1.0]))
+    tapped = ImuSamples(imu.t_s, imu.omega_body_rad_s, acc)
+    costs: list[float] = []
+    evaluate = gn.evaluate
+
+    def spy(p: gn._Problem, q: np.ndarray, b: np.ndarray | None) -> gn._Eval:
+        ev = evaluate(p, q, b)
+        costs.append(ev.cost)
+        return ev
+
+    monkeypatch.setattr(gn, "evaluate", spy)
+    options = SolverOptions(acc_magnitude_sigma=None)
+    res = solve(tapped, "gn", options)
+    assert costs[1] > costs[0]  # the plain candidate raised the robust cost ...
+    assert res.cost_history[1] == costs[2] < costs[0]  # ... so the first kept step is the robust one
+    assert np.all(np.diff(res.cost_history) <= 0.0)
+    assert _tilt_deg(res.q_world_body, q_true).max() < 0.5
+    plain = solve(tapped, "gn", SolverOptions(acc_magnitude_sigma=None, robust_loss=None))
+    assert _tilt_deg(plain.q_world_body, q_true).max() > 4.0  # least squares alone leans toward the outliers
+
+
+def test_projected_stop_needs_a_steady_contraction() -> None:
+    """The projected stop fires when the next decrease, extrapolated from the last two, is below tolerance,
+    only after two halvings in a row and with the last decrease within 10 x tolerance."""
+    options = SolverOptions(tolerance=1e-6)
+    cost = 1000.0  # tolerance x cost = 1e-3
+    assert gn.projected_stop([1.0, 0.1, 0.001], cost, options) is not None  # next ~1e-5
+    assert gn.projected_stop([0.1, 0.001], cost, options) is None  # needs three decreases
+    assert gn.projected_stop([0.01, 0.02, 0.001], cost, options) is None  # zig-zag: no steady contraction
+    assert gn.projected_stop([100.0, 10.0, 0.02], cost, options) is None  # last decrease > 10 x tolerance
+    assert gn.projected_stop([1.0, 0.1, 0.04], cost, options) is None  # next ~0.016, above tolerance
+
+
+@pytest.mark.parametrize("options", [SolverOptions(), SolverOptions(cost="original")])
+def test_default_stop_is_close_to_the_tight_minimum(options: SolverOptions) -> None:
+    """The default stopping rules (relative, predicted and projected decrease) end near the minimum: cost
+    within 1e-5 (relative) and orientation within 0.01 deg of a tolerance-1e-12 solve."""
+    imu, _ = _imu(T=3000, bias=(0.02, -0.01, 0.015), gyro_noise=0.01, acc_noise=0.02, seed=31)
+    res = solve(imu, "gn", options)
+    tight = solve(imu, "gn", SolverOptions(cost=options.cost, tolerance=1e-12, max_iterations=200))
+    assert res.converged and tight.iterations > res.iterations
+    assert 0.0 <= res.final_cost - tight.final_cost <= 1e-5 * tight.final_cost
+    assert _err_deg(res.q_world_body, tight.q_world_body).max() < 0.01
+
+
 def test_dropout_mask_bridges_a_locked_gyro() -> None:
     T = 3000
     imu, q_true = _imu(T=T, seed=15)
