@@ -3,9 +3,13 @@
 Prints (all in one process, so the machine load is shared by both solvers):
   1. ECE276A set 1: PGD (1000 iterations) and GN (cost="original" and "full") times, final original costs,
      and the speed ratio.
-  2. A BROAD trial (~57k samples): the same; then every BROAD trial with the default and the BROAD preset.
+  2. A BROAD trial (~57k samples): the same; then every BROAD trial with the default and the BROAD preset, with
+     how far each answer is from a tight-tolerance solve (stop check) and the slowest trial of each.
   3. ECE276A train sets 1-9 with cost="original": GN's final original cost vs PGD-1000's.
   4. Scaling of GN (default "full" cost) on synthetic data, T = 1e3 .. 1e6.
+
+The host's speed varies (CPU steal), so a fixed NumPy/LAPACK workload ("host probe", the same as the
+session's probe script) is timed at the start and the end: compare runs through it.
 
 Runs on one core by default: OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS are set to 1 before
 NumPy is imported (the targets are one-core figures, and on a 2-core machine BLAS threads only add overhead to
@@ -20,6 +24,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -53,6 +58,42 @@ from orientrack.pipeline import preset_options  # noqa: E402
 from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
 PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
+
+
+def host_probe() -> str:
+    """Seconds of a fixed NumPy/LAPACK workload (best of 5): lower means a faster host phase."""
+    from scipy.linalg import solveh_banded
+
+    rng = np.random.default_rng(0)
+    T = 171_000
+    a = rng.standard_normal((T, 3))
+    b = rng.standard_normal((T, 3))
+    ab = np.empty((6, T))
+    ab[:] = 0.1
+    ab[-1] = 10.0
+    rhs = rng.standard_normal(T)
+    img = rng.random((2048, 4096), dtype=np.float32)
+    idx = rng.integers(0, img.size, 3_000_000)
+    best = 1e9
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(10):
+            c = np.cross(a, b)
+            n = np.sqrt(np.einsum("ij,ij->i", c, c))
+            a2 = a + (np.sin(n) / (n + 1e-9))[:, None] * c
+        solveh_banded(ab, rhs, check_finite=False)
+        solveh_banded(ab, rhs, check_finite=False)
+        acc = np.zeros(img.size, np.float32)
+        np.add.at(acc, idx[:300000], 1.0)
+        out = img.ravel()[idx]
+        img.ravel()[idx] = out * 0.5
+        best = min(best, time.perf_counter() - t0)
+    del a2
+    return f"host probe {best:.4f} s ({time.strftime('%H:%M:%S')}, load {os.getloadavg()[0]:.2f})"
+
+
+def _max_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
+    return float(np.degrees(np.max(quat.angle_between(q_a, q_b))))
 
 
 def thread_setting() -> str:
@@ -187,6 +228,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"data: {DATA}")
     print(f"threads: {thread_setting()} (--threads {args.threads}); {os.cpu_count()} cores")
+    print(host_probe())
     compare(ece276a_imu(1), "ECE276A set 1")
     trials = broad_trials()
     if trials:
@@ -196,20 +238,33 @@ def main() -> None:
             "  every BROAD trial: gn with the default full cost, and with the BROAD preset the accuracy bench uses"
             " (pipeline.SOLVER_PRESETS['broad']: backward timing, specific-force model with a velocity state)"
         )
+        print(
+            "  stop check: largest angle (deg) and relative cost gap to a tolerance-1e-10 solve of the same"
+            " cost (not timed)"
+        )
         preset = preset_options(SolverOptions(), "broad")
+        slowest: dict[str, tuple[float, str]] = {}
         for trial in trials:
             imu = broad_imu(trial)
-            for name, options in (("full", None), ("preset", preset)):
+            for name, options in (("full", SolverOptions()), ("preset", preset)):
                 r, cpu = timed(imu, "gn", options)
+                tight = solve(imu, "gn", replace(options, tolerance=1e-10, max_iterations=200))
+                gap = (r.final_cost - tight.final_cost) / tight.final_cost
                 per_it = r.seconds / imu.t_s.shape[0] / max(r.iterations, 1) * 1e6
                 print(
                     f"  {trial.stem:<45} {name:<7}T={imu.t_s.shape[0]:>6} {r.iterations:>3} it, "
                     f"wall {r.seconds:.3f} s, cpu {cpu:.3f} s, {per_it:.2f} us/sample/it (wall), "
-                    f"cost {r.final_cost:.6g}, load {os.getloadavg()[0]:.1f}"
+                    f"cost {r.final_cost:.6g}, stop check {_max_angle_deg(r.q_world_body, tight.q_world_body):.4f}"
+                    f" deg {gap:.1e}, load {os.getloadavg()[0]:.1f}"
                 )
+                if r.seconds > slowest.get(name, (0.0, ""))[0]:
+                    slowest[name] = (r.seconds, trial.stem)
+        for name, (seconds, stem) in slowest.items():
+            print(f"  slowest BROAD trial, {name}: {seconds:.3f} s ({stem})")
     if not args.skip_sets:
         all_sets()
     scaling(min(args.max_t, 100_000) if args.quick else args.max_t)
+    print(host_probe())
 
 
 if __name__ == "__main__":
