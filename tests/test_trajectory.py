@@ -547,6 +547,19 @@ def test_progress_callback_and_result_fields() -> None:
     assert np.all(dots > 0)  # sign-continuous
 
 
+def test_zero_iterations_report_the_robust_gradient() -> None:
+    """With max_iterations=0 the gradient norm is that of the minimised (robust) cost at the start, not of
+    the plain least-squares linearisation the first step would use."""
+    imu, _ = _imu(T=300, bias=(0.02, 0.0, 0.0), seed=16)
+    options = SolverOptions(max_iterations=0)
+    res = solve(imu, "gn", options)
+    p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
+    b = gn.initial_bias_state(p, q.shape[0])
+    _, _, grad, _, Dg = gn.linearize(p, gn.evaluate(p, q.T.copy(), b), b, hessian=False)
+    assert res.iterations == 0 and len(res.cost_history) == 1
+    assert np.isclose(res.gradient_norm, gn._gradient_norm(grad, Dg[3]), rtol=1e-12)
+
+
 def test_solve_rejects_bad_input() -> None:
     imu, _ = _imu(T=50)
     with pytest.raises(OrientrackError, match="expected solver"):

@@ -997,6 +997,8 @@ def levenberg_marquardt(
         lin = linearize(p, ev, b, hessian=not converged)
         if converged:
             break
+    if plain:  # no iteration ran (max_iterations=0): report the robust cost's gradient, not the plain one
+        lin = linearize(p, ev, b, hessian=False)
     gnorm = _gradient_norm(lin[2], None if lin[4] is None else lin[4][3])
     seconds = time.perf_counter() - start
     return {
