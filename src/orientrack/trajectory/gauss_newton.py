@@ -804,14 +804,17 @@ def _predicted_decrease(
     With (H + λ diag H) δ = -g this is ½ (-gᵀδ + λ δᵀ diag(H) δ), no product with H needed.
 
     Args:
-        A: (m, m, T) diagonal blocks of H; grad: (m, T); Dg: bias blocks or None; dx: (m, T); db: (3,) or None.
+        A: (m, m, T) diagonal blocks of H; grad: (m, T); Dg: (k + 1, k) border states' block [D; g_b] or
+        None (k = 3 for the bias; any k, e.g. the specific-force model's bias and scale); dx: (m, T);
+        db: (k,) or None.
     """
     m = grad.shape[0]
     g_dx = float(np.sum(grad * dx))
     d_dx = float(sum(np.dot(A[k, k] * dx[k], dx[k]) for k in range(m)))
     if Dg is not None and db is not None:
-        g_dx += float(np.dot(Dg[3], db))
-        d_dx += float(np.dot(np.diag(Dg[:3]) * db, db))
+        k = Dg.shape[0] - 1
+        g_dx += float(np.dot(Dg[k], db))
+        d_dx += float(np.dot(np.diag(Dg[:k]) * db, db))
     return 0.5 * (-g_dx + damping * d_dx)
 
 
