@@ -16,7 +16,7 @@ from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
-_CHUNK = 8192  # samples per pass of to_band
+_CHUNK_ENTRIES = 24576  # block rows x samples per pass of to_band: 8192 samples of 3x3 blocks, 4096 of 6x6
 
 _pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
@@ -54,9 +54,11 @@ def to_band(
     if not m - 1 <= kd <= 2 * m - 1:
         raise ValueError(f"expected bandwidth in [{m - 1}, {2 * m - 1}] for {m}x{m} blocks, got {kd}")
     ab = np.zeros((kd + 1, T * m), order="F")
-    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache.
-    for lo in range(0, T, _CHUNK):
-        hi = min(lo + _CHUNK, T)
+    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache (for 6x6 blocks
+    # half as many samples as for 3x3: 4096 instead of 8192 takes to_band from 12 to 8 ms on 55k samples).
+    chunk = max(1, _CHUNK_ENTRIES // m)
+    for lo in range(0, T, chunk):
+        hi = min(lo + chunk, T)
         part = ab[:, lo * m : hi * m]
         for k in range(m):
             part[0, k::m] = diag_blocks[k, k, lo:hi]
@@ -109,15 +111,29 @@ def solve_bordered(
         x (n,), y (k,).
     """
     n, k = border.shape
+    packed = np.empty((n, k + 1), order="F")
+    packed[:, 0] = rhs_x
+    packed[:, 1:] = border
+    return solve_bordered_packed(ab, packed, corner, rhs_b)
+
+
+def solve_bordered_packed(ab: Array, packed: Array, corner: Array, rhs_b: Array) -> tuple[Array, Array]:
+    """:func:`solve_bordered` with rhs_x and the border C packed as the columns of one array.
+
+    Args:
+        ab: band storage of H (n x n), overwritten.
+        packed: (n, k + 1) Fortran-ordered [rhs_x, C], overwritten (callers that build it in place save
+            a copy of the border).
+        corner: (k, k) D; rhs_b: (k,).
+    Returns:
+        x (n,), y (k,).
+    """
     # Factor H = L Lᵀ once; only forward substitutions for the k border columns (Cᵀ H⁻¹ C = (L⁻¹C)ᵀ(L⁻¹C)),
     # and a single backward substitution for x: k + 2 triangular sweeps instead of pbsv's 2 (k + 1).
     factor, info = _pbtrf(ab, lower=1, overwrite_ab=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"banded Cholesky failed (LAPACK pbtrf info={info})")
-    X = np.empty((n, k + 1), order="F")
-    X[:, 0] = rhs_x
-    X[:, 1:] = border
-    Y, info = _tbtrs(factor, X, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
+    Y, info = _tbtrs(factor, packed, uplo="L", trans="N", overwrite_b=1)  # [L⁻¹ rhs_x, L⁻¹ C]
     if info != 0:
         raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
     # einsum, not BLAS: threaded BLAS on these thin products costs more in thread overhead than it saves.

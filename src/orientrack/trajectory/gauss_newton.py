@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -551,10 +551,21 @@ def _gradient_only(
 
 
 def _gyro_chunk(
-    p: _Problem, ev: _Eval, b: Array | None, lo: int, hi: int, R: Array, A: Array, B: Array, grad: Array
-) -> tuple[Array, ...] | None:
+    p: _Problem,
+    ev: _Eval,
+    b: Array | None,
+    lo: int,
+    hi: int,
+    R: Array,
+    A: Array,
+    B: Array,
+    grad: Array,
+    C: Array | None = None,
+) -> tuple[Any, ...] | None:
     """Gyro residuals lo..hi-1 into A (both sides), B, grad (in place); with a bias, returns their bias pieces
-    (C_a, C_b, J_rᵀe, φ, d_jj, d_pp, d_ii, g_t) for :func:`linearize` to place."""
+    (C_a, C_b, J_rᵀe, φ, d_jj, d_pp, d_ii, g_t) for :func:`linearize` to place. Given the (3, 3, T) border C
+    of a constant bias, C_a and C_b are added into it directly (C[:, :, lo:hi] and C[:, :, lo+1:hi+1]) and
+    returned as None."""
     e = ev.e[:, lo:hi]
     theta2 = np.einsum("in,in->n", e, e)
     c = _jr_inv_coeff(np.sqrt(theta2))
@@ -616,8 +627,9 @@ def _gyro_chunk(
     # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
     # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
     # with R_E = Exp(φ): R_E J_r(φ) = J_l(φ) = J_r(φ)ᵀ (no 3x3 product needed).
-    C_a = np.empty((3, 3, n))
-    C_b = np.empty((3, 3, n))
+    direct = C is not None
+    C_a = C[:, :, lo:hi] if C is not None else np.empty((3, 3, n))
+    C_b = C[:, :, lo + 1 : hi + 1] if C is not None else np.empty((3, 3, n))
     wi_b = -wdt * iso
     w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
     kRe, bE = (-wdt * kappa) * Re, wb_b * e
@@ -626,8 +638,12 @@ def _gyro_chunk(
         ej = (e1 * J2 - e2 * J1, e2 * J0 - e0 * J2, e0 * J1 - e1 * J0)
         Jtej = Jte[j]
         for i in range(3):
-            C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
-            C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+            if direct:  # the same sums, added in place (two terms per entry: the order does not matter)
+                C_a[i, j] += wi_b * Jr[j, i] + kRe[i] * Jtej
+                C_b[i, j] += w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+            else:
+                C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
+                C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
     # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
     # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
     gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
@@ -636,6 +652,8 @@ def _gyro_chunk(
     d_pp = wdt2 * iso * gamma
     d_ii = wdt2 * iso * (1.0 - gamma * p2)
     g_t = -wdt * Jte
+    if direct:
+        return None, None, Jte, phi, d_jj, d_pp, d_ii, g_t
     return C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t
 
 
@@ -699,11 +717,9 @@ def linearize(
     for lo in range(0, T - 1, chunk):
         hi = min(lo + chunk, T - 1)
         R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
-        parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad)
+        parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad, C)
         if C is not None and parts is not None:
-            C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
-            C[:, :, lo:hi] += C_a
-            C[:, :, lo + 1 : hi + 1] += C_b
+            _, _, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
             D += np.einsum("in,jn->ij", Jte * d_jj, Jte) + np.einsum("in,jn->ij", phi * d_pp, phi)
             D[np.diag_indices(3)] += float(np.sum(d_ii))
             g_b += g_t.sum(axis=-1)
@@ -768,14 +784,15 @@ def _solve_step(
     """LM step (H + λ diag H) δ = -g. Returns δ as (m, T) and the bias step (3,) or None."""
     m, T = grad.shape
     ab = banded.to_band(A, U, diag_scale=1.0 + damping)
-    rhs = -grad.T.ravel()
     if C is None:
+        rhs = -grad.T.ravel()
         return np.ascontiguousarray(banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T), None
     assert Dg is not None
     D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    border = np.empty((T * 3, 3), order="F")
-    border.T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t], one pass
-    dx, db = banded.solve_bordered(ab, border, D, rhs, -Dg[3])
+    packed = np.empty((T * 3, 4), order="F")  # [rhs, border], each written once
+    np.negative(grad.T, out=packed[:, 0].reshape(T, 3))
+    packed[:, 1:].T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t]
+    dx, db = banded.solve_bordered_packed(ab, packed, D, -Dg[3])
     return np.ascontiguousarray(dx.reshape(T, m).T), db
 
 
@@ -787,14 +804,17 @@ def _predicted_decrease(
     With (H + λ diag H) δ = -g this is ½ (-gᵀδ + λ δᵀ diag(H) δ), no product with H needed.
 
     Args:
-        A: (m, m, T) diagonal blocks of H; grad: (m, T); Dg: bias blocks or None; dx: (m, T); db: (3,) or None.
+        A: (m, m, T) diagonal blocks of H; grad: (m, T); Dg: (k + 1, k) border states' block [D; g_b] or
+        None (k = 3 for the bias; any k, e.g. the specific-force model's bias and scale); dx: (m, T);
+        db: (k,) or None.
     """
     m = grad.shape[0]
     g_dx = float(np.sum(grad * dx))
     d_dx = float(sum(np.dot(A[k, k] * dx[k], dx[k]) for k in range(m)))
     if Dg is not None and db is not None:
-        g_dx += float(np.dot(Dg[3], db))
-        d_dx += float(np.dot(np.diag(Dg[:3]) * db, db))
+        k = Dg.shape[0] - 1
+        g_dx += float(np.dot(Dg[k], db))
+        d_dx += float(np.dot(np.diag(Dg[:k]) * db, db))
     return 0.5 * (-g_dx + damping * d_dx)
 
 
@@ -829,6 +849,40 @@ def stop_message(decrease: float, old_cost: float, step_max: float, options: Sol
     return None
 
 
+_PROJECTED_RATIO_MAX = 0.5  # the projected stop needs decreases that at least halve from step to step
+_PROJECTED_DECREASE_MAX = 10.0  # ... and a last decrease within this factor of the tolerance
+
+
+def projected_stop(decreases: list[float], cost: float, options: SolverOptions) -> str | None:
+    """Stop after an accepted step when the decrease projected for the next step is below tolerance.
+
+    Near the minimum LM converges at least linearly: successive cost decreases d_{k-1}, d_k shrink by a
+    roughly constant factor r = d_k / d_{k-1} (or faster). The next step would then decrease the cost by
+    about d_k r = d_k² / d_{k-1}; when that is below ``tolerance × cost`` the next iteration (a full
+    linearisation and banded solve) would only confirm convergence through its predicted decrease, so it is
+    skipped. Applies only when the last two ratios are both at most 0.5 (a steady contraction, not the
+    zig-zag of an ill-conditioned valley) and d_k itself is within 10 x the tolerance, so that even when the
+    projection is too optimistic the cost stays within about 10 x tolerance (relative) of where the other
+    criteria would stop.
+
+    Args:
+        decreases: the cost decreases of the accepted steps so far, the last one just taken.
+        cost: the cost after that step.
+    Returns:
+        The stop message, or None to go on.
+    """
+    if len(decreases) < 3:
+        return None
+    d2, d1, d0 = decreases[-3:]
+    if not (0.0 <= d0 <= _PROJECTED_RATIO_MAX * d1 and d1 <= _PROJECTED_RATIO_MAX * d2):
+        return None
+    limit = options.tolerance * cost
+    projected = d0 * d0 / d1
+    if d0 <= _PROJECTED_DECREASE_MAX * limit and projected <= limit:
+        return f"projected relative decrease {projected / max(cost, 1e-300):.2g} below tolerance"
+    return None
+
+
 def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Array, Array | None]:
     q_new = np.empty_like(q)
     for lo in range(0, q.shape[1], _CHUNK):
@@ -851,7 +905,14 @@ def levenberg_marquardt(
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> dict[str, Any]:
-    """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines."""
+    """Run LM from q_init ((T, 4) wxyz). Returns a dict of the SolveResult fields it determines.
+
+    With a robust gravity loss the first step is a plain least-squares one (IRLS weights 1): from a
+    starting tilt that is degrees off, the robust weights would discount most gravity residuals and the
+    first steps would be short. It is kept only if it lowers the robust cost; otherwise the iteration goes
+    on with the robust linearisation. Stopping: relative decrease, step or gradient below tolerance, the
+    predicted decrease of the next step below tolerance, or the projected one (:func:`projected_stop`).
+    """
     start = time.perf_counter()
     max_it = options.max_iterations if options.max_iterations is not None else 50
     T = q_init.shape[0]
@@ -863,22 +924,31 @@ def levenberg_marquardt(
     converged = False
     message = f"reached max_iterations={max_it}"
     it = 0
-    lin = linearize(p, ev, b)
+    plain = p.loss is not None  # the first linearisation uses IRLS weights 1
+    lin = linearize(p, replace(ev, irls=np.ones_like(ev.irls)) if plain else ev, b)
+    decreases: list[float] = []
     while it < max_it:
         A, U, grad, C, Dg = lin
         gmax = float(np.max(np.abs(grad)))
         if Dg is not None:
             gmax = max(gmax, float(np.max(np.abs(Dg[3]))))
         if gmax <= options.gradient_tolerance * (1.0 + ev.cost):
+            if plain:  # the plain gradient is not the robust cost's: look at that one
+                plain = False
+                lin = linearize(p, ev, b)
+                continue
             converged = True
             message = "gradient below tolerance"
             break
-        it += 1
+        if not plain:
+            it += 1
         accepted = False
         while damping <= _MAX_DAMPING:
             try:
                 dx, db = _solve_step(A, U, grad, C, Dg, damping)
             except np.linalg.LinAlgError:
+                if plain:
+                    break
                 damping = max(damping * 10.0, 1e-6)
                 continue
             predicted = _predicted_decrease(A, grad, Dg, dx, db, damping)
@@ -889,7 +959,15 @@ def levenberg_marquardt(
             if np.isfinite(ev_new.cost) and ev_new.cost <= ev.cost:
                 accepted = True
                 break
+            if plain:
+                break
             damping *= _DAMPING_UP
+        if plain:
+            plain = False
+            if not accepted:  # the plain step did not lower the robust cost: linearise the robust one
+                lin = linearize(p, ev, b)
+                continue
+            it += 1
         if not accepted:
             converged = True
             history.append(ev.cost)
@@ -912,13 +990,18 @@ def levenberg_marquardt(
         history.append(ev.cost)
         if progress is not None:
             progress(it, max_it, ev.cost)
-        stop = stop_message(decrease, old_cost, step_max, options)
+        decreases.append(decrease)
+        stop = stop_message(decrease, old_cost, step_max, options) or projected_stop(
+            decreases, ev.cost, options
+        )
         if stop is not None:
             converged, message = True, stop
         # Stopping needs only the gradient (for the report), not the normal matrix.
         lin = linearize(p, ev, b, hessian=not converged)
         if converged:
             break
+    if plain:  # no iteration ran (max_iterations=0): report the robust cost's gradient, not the plain one
+        lin = linearize(p, ev, b, hessian=False)
     gnorm = _gradient_norm(lin[2], None if lin[4] is None else lin[4][3])
     seconds = time.perf_counter() - start
     return {
