@@ -441,6 +441,50 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result():
     assert n_front >= 2  # the shortcut ran
 
 
+def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
+    """Frames wholly in front sample only the parts of their band rectangles: every pixel whose interpolated map
+    reads the frame lies in a part, and the accumulators equal those of sampling whole rectangles."""
+    cv2 = load_cv2("auto")
+    if cv2 is None:
+        pytest.skip("OpenCV not installed")
+    import dataclasses
+
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    cam = camera_from_fov(320, 240)
+    g = full_grid("equirect", (2048, 1024))
+    frame = np.random.default_rng(4).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    n_tight = n_part = n_rect = 0
+    for rpy in [(0.0, 0.0, 0.5), (0.4, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.0, 0.0, math.pi), (0.7, 0.3, -1.0)]:
+        R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+        ctx = WarpContext(g, cam, cv2, feather=True)
+        plan = ctx.plan(R)
+        if plan.parts is None:
+            continue
+        n_tight += 1
+        p = ctx.pad
+        for rect, parts in zip(plan.rects, plan.parts, strict=True):
+            u, v = ctx.rect_map(plan, R, rect)
+            reads = (u > p - 1) & (u < p + cam.width) & (v > p - 1) & (v < p + cam.height)
+            held = np.zeros_like(reads)
+            for q in parts:
+                assert rect.r0 <= q.r0 < q.r1 <= rect.r1 and rect.c0 <= q.c0 < q.c1 <= rect.c1
+                sl = (slice(q.r0 - rect.r0, q.r1 - rect.r0), slice(q.c0 - rect.c0, q.c1 - rect.c0))
+                assert not held[sl].any()  # disjoint
+                held[sl] = True
+            assert not (reads & ~held).any(), rpy
+            n_part, n_rect = n_part + held.sum(), n_rect + held.size
+        whole = WarpContext(g, cam, cv2, feather=True)
+        plan_whole = whole.plan
+        whole.plan = lambda R_, e=None, f=plan_whole: dataclasses.replace(f(R_, e), parts=None)
+        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
+        ctx.warp_frame(R, frame, 1.0, [a])
+        whole.warp_frame(R, frame, 1.0, [b])
+        assert a.acc[..., 3].sum() > 1000.0
+        np.testing.assert_array_equal(a.acc, b.acc)
+    assert n_tight >= 4 and n_part < 0.95 * n_rect  # the parts ran and skip samples
+
+
 CAM_POSES = [
     (0.0, 0.0, 0.5),  # level
     (0.4, 0.9, 2.0),  # rolled, pitched up

@@ -11,6 +11,10 @@ into bands of rows, and each band into the column runs of such cells. Only those
 OpenCV the map inside a rectangle is the bilinear interpolation of the nodes (``cv2.resize``; the map is smooth,
 the error is about a thousandth of a frame pixel, see the tests), and ``cv2.remap`` samples the frame; the NumPy
 fallback computes every pixel's map exactly and gathers bilinearly. Both give the same result up to rounding.
+For a frame wholly in front of the camera, the interpolated map of a pixel is a convex combination of its cell's
+corner nodes, which tells exactly which cells can read the frame; each band is then cut into parts of a few
+dozen rows, and only each part's own run of such cells is sampled (about 9 % fewer samples than the band's run
+at 4096 x 2048; the skipped samples are zeros, so the result does not change).
 
 The map is separable: the direction of pixel (r, c) is ``rho[r] (cos θ_c, -sin θ_c, 0) + zeta[r] ẑ``
 (:func:`orientrack.panorama.projection.row_profile`), so ``K R_cam_world d`` costs two multiply-adds per
@@ -28,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,8 +65,7 @@ def load_cv2(backend: str):  # noqa: ANN201 - returns the cv2 module or None
     return cv2
 
 
-@dataclass(frozen=True)
-class Rect:
+class Rect(NamedTuple):
     """A panorama rectangle [r0, r1) x [c0, c1) (row and column indices)."""
 
     r0: int
@@ -77,7 +81,9 @@ class FramePlan:
     Node (i, j) of the block sits at panorama pixel ``((kr0 + i + 0.5) step - 0.5, (kc0 + j + 0.5) step - 0.5)``
     (index-centred); u, v are its coordinates in the sampled frame (index-centred frame pixel + the context's
     pad, clamped into the padded frame; meaningless where z <= 0), z its depth; ``front``: every node of the
-    block is well in front of the camera (z > _Z_MIN), so no rectangle needs the exact map.
+    block is well in front of the camera (z > _Z_MIN), so no rectangle needs the exact map. ``parts``: for each
+    rectangle, the smaller rectangles inside it that hold every pixel with a nonzero sample (the map is computed
+    over the rectangle, the frame sampled over its parts only), or None: sample whole rectangles.
     """
 
     rects: list[Rect]
@@ -87,6 +93,7 @@ class FramePlan:
     kr0: int
     kc0: int
     front: bool = False
+    parts: list[list[Rect]] | None = None
 
 
 def _cell(i: NDArray[np.int64], s: int) -> NDArray[np.int64]:
@@ -107,7 +114,9 @@ class WarpContext:
         camera: the camera.
         cv2: the cv2 module (fast path) or None (NumPy).
         feather: weight samples by the feather ramp (else 1 inside the frame).
-        band_rows: rows per footprint band.
+        band_rows: rows per footprint band (the map is interpolated over a band's column run at once).
+        sub_rows: with OpenCV and a frame wholly in front, each band is cut into parts of about this many rows,
+            each sampled over its own column run (fewer samples outside the frame; same result).
         n_border: border points per frame edge.
         map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad; with OpenCV the
             map is interpolated between the nodes (map_step 1: every pixel exact).
@@ -120,6 +129,7 @@ class WarpContext:
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
         band_rows: int = 96,
+        sub_rows: int = 32,
         n_border: int = 64,
         map_step: int = 8,
     ) -> None:
@@ -129,6 +139,8 @@ class WarpContext:
         s = self.step = max(1, min(int(map_step) if map_step > 1 else 8, cap))
         self.interpolate = cv2 is not None and map_step > 1 and s > 1
         self.band_rows = max(s, (int(band_rows) // s) * s)
+        self.n_sub = max(1, round(self.band_rows / max(1, int(sub_rows))))
+        self.sub_rows = -(-self.band_rows // self.n_sub)
         th = grid.az_left_rad + (np.arange(grid.width) + 0.5) / grid.cols_per_rad
         self.cos_c, self.sin_c = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
         rho, zeta = row_profile(grid, np.arange(grid.height))
@@ -162,6 +174,13 @@ class WarpContext:
         self.pad = max(_PAD, math.ceil(2 * s * mag) + 2) if cv2 is not None else 0
         p = self.pad
         self._clamp = (float(camera.width + 2 * p - 2), float(camera.height + 2 * p - 2))
+        self._clamp_uv = np.array(self._clamp, np.float32).reshape(2, 1, 1)
+        # The region of the sampled frame a bilinear sample can take a nonzero value from: (lo, hi) in u and v.
+        eps = 1e-3  # the resized map may leave its nodes' hull by float rounding
+        self._box_lo = np.full((2, 1, 1), p - 1.0 - eps, np.float32)
+        self._box_hi = np.array([p + camera.width + eps, p + camera.height + eps], np.float32).reshape(
+            2, 1, 1
+        )
         self._prem = np.zeros((camera.height + 2 * p, camera.width + 2 * p, 4), np.float32)
         self._K_src = self.K + p * np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 
@@ -247,13 +266,22 @@ class WarpContext:
         kr0, kr1 = lo // s - 1, -(-hi // s)  # nodes kr0..kr1 (inclusive) cover every rectangle below
         kc0, kc1 = c_lo // s - 1, -(-c_hi // s)
         M = self._K_src @ R_world_cam.T
-        X, Y, Z = _combine(
+        XYZ = _combine(
             M,
             self.cos_k[kc0 + 1 : kc1 + 2],
             self.sin_k[kc0 + 1 : kc1 + 2],
             self.rho_k[kr0 + 1 : kr1 + 2],
             self.zeta_k[kr0 + 1 : kr1 + 2],
         )
+        X, Y, Z = XYZ
+        all_front = bool(Z.min() > _Z_MIN)
+        r0 = np.arange(lo, hi, self.band_rows)
+        r1 = np.minimum(r0 + self.band_rows, hi)
+        if self.interpolate and all_front:
+            uv = np.divide(XYZ[:2], Z, out=XYZ[:2])
+            np.clip(uv, 0.0, self._clamp_uv, out=uv)
+            rects, parts = self._tight_rects(uv, r0, r1, kr0, kc0, c_lo, c_hi)
+            return FramePlan(rects, uv[0], uv[1], Z, kr0, kc0, True, parts)
         front = Z > 1e-6
         with np.errstate(divide="ignore", invalid="ignore"):  # meaningless behind the camera (z <= 0)
             u, v = np.divide(X, Z, out=X), np.divide(Y, Z, out=Y)
@@ -269,19 +297,12 @@ class WarpContext:
         cell = near[:-1] | near[1:]
         cell = cell[:, :-1] | cell[:, 1:]  # cells kr0.., kc0..: one of the four corner nodes is near
         # Bands of rows; in each, the runs of cells that can touch the frame.
-        r0 = np.arange(lo, hi, self.band_rows)
-        r1 = np.minimum(r0 + self.band_rows, hi)
-        # Band j holds cell rows a_j..e_j; a_{j+1} is e_j or e_j + 1, so OR-reduce [a_j, a_{j+1}) and add e_j.
-        a, e = _cell(r0, s) - kr0, _cell(r1 - 1, s) - kr0
-        band = np.logical_or.reduceat(cell, a, axis=0)
-        band |= cell[e]
-        pad = np.zeros((len(r0), 1), np.int8)
-        ib, ie = np.nonzero(np.diff(np.concatenate([pad, band.astype(np.int8), pad], axis=1), axis=1))
-        # Edges alternate: run start (first cell of the run), run end (first cell after it), band by band.
-        f0 = np.maximum(c_lo, _first_px(kc0 + ie[::2], s))
-        f1 = np.minimum(c_hi, _first_px(kc0 + ie[1::2], s))
+        band = _or_rows(cell, _cell(r0, s) - kr0, _cell(r1 - 1, s) - kr0)
+        ib, cs, ce = _runs(band)
+        f0 = np.maximum(c_lo, _first_px(kc0 + cs, s))
+        f1 = np.minimum(c_hi, _first_px(kc0 + ce, s))
         ok = f1 > f0
-        rows = ib[::2][ok]
+        rows = ib[ok]
         rects = [
             Rect(top, bottom, left, right)
             for top, bottom, left, right in zip(
@@ -292,7 +313,85 @@ class WarpContext:
                 strict=True,
             )
         ]
-        return FramePlan(rects, u, v, Z, kr0, kc0, bool(Z.min() > _Z_MIN))
+        return FramePlan(rects, u, v, Z, kr0, kc0, all_front)
+
+    def _tight_rects(
+        self,
+        uv: NDArray[np.float32],
+        r0: NDArray[np.int64],
+        r1: NDArray[np.int64],
+        kr0: int,
+        kc0: int,
+        c_lo: int,
+        c_hi: int,
+    ) -> tuple[list[Rect], list[list[Rect]]]:
+        """Band rectangles and their parts for an interpolated map wholly in front of the camera.
+
+        The interpolated map of a pixel is a convex combination of its cell's four corner nodes, so a cell can
+        give a nonzero sample only if its corners are not all on the far side of one edge of the region
+        (-1, W) x (-1, H) (frame pixels) that bilinear samples read: exact, no margin. Each band of
+        ``band_rows`` is cut into parts of ``sub_rows``; a part's rectangle spans the rows and the run of such
+        cells in it; the band's rectangle (where the map is interpolated) is the bounding box of its parts.
+
+        Args:
+            uv: (2, n_r, n_c) clamped node coordinates u, v in the sampled frame (padded pixels).
+            r0, r1: the bands' first and end rows.
+            kr0, kc0: node indices of uv[:, 0, 0].
+            c_lo, c_hi: the frame's column extent.
+        Returns:
+            rects (one per band run, disjoint) and, for each, its parts (disjoint, inside it).
+        """
+        s = self.step
+        # Per node: on the inner side of each of the four edges; per cell: some corner is, for every edge.
+        side = np.concatenate([uv > self._box_lo, uv < self._box_hi])  # (4, n_r, n_c)
+        side = side[:, :-1] | side[:, 1:]
+        side = side[:, :, :-1] | side[:, :, 1:]
+        cell = side[0] & side[1]
+        cell &= side[2]
+        cell &= side[3]
+        # Parts: n_sub per band, sub_rows each (the last one of a band shorter).
+        starts = r0[:, None] + self.sub_rows * np.arange(self.n_sub)
+        keep = starts < r1[:, None]
+        band_of = np.nonzero(keep)[0]
+        p0 = starts[keep]
+        p1 = np.minimum(p0 + self.sub_rows, r1[band_of])
+        a, e = _cell(p0, s) - kr0, _cell(p1 - 1, s) - kr0
+        n_rows, n_cols = cell.shape
+        left = cell.argmax(axis=1)
+        right = n_cols - np.ascontiguousarray(cell[:, ::-1]).argmax(axis=1)
+        has = cell[np.arange(n_rows), left]
+        rows = np.flatnonzero(has)
+        if len(rows) == 0:
+            return [], []
+        if np.count_nonzero(cell) == int((right - left)[has].sum()):
+            # One run per cell row (the usual case): a part's run spans its rows' runs, and its rows are clipped
+            # to those between the first and the last cell row with a run.
+            cs = _reduce_parts(np.minimum, np.where(has, left, n_cols), a, e)
+            ce = _reduce_parts(np.maximum, np.where(has, right, 0), a, e)
+            n = len(cs)
+            ends = _first_px(np.concatenate([cs + kc0, ce + kc0, [kr0 + rows[0], kr0 + rows[-1] + 1]]), s)
+            x0, x1 = np.maximum(c_lo, ends[:n]), np.minimum(c_hi, ends[n : 2 * n])
+            y0, y1 = np.maximum(p0, ends[-2]), np.minimum(p1, ends[-1])
+            ok = (x1 > x0) & (y1 > y0)
+            return _group_parts(band_of[ok], x0[ok], x1[ok], y0[ok], y1[ok], s)
+        first = _reduce_parts(np.minimum, np.where(has, np.arange(n_rows), n_rows), a, e)
+        last = _reduce_parts(np.maximum, np.where(has, np.arange(n_rows), -1), a, e)
+        t0 = np.maximum(p0, _first_px(kr0 + first, s))
+        t1 = np.minimum(p1, _first_px(kr0 + last + 1, s))
+        part = _or_rows(cell, a, e)
+        jp, cs, ce = _runs(part)
+        x0 = np.maximum(c_lo, _first_px(kc0 + cs, s))
+        x1 = np.minimum(c_hi, _first_px(kc0 + ce, s))
+        y0, y1 = t0[jp], t1[jp]
+        ok = (x1 > x0) & (y1 > y0)
+        jp, cs, x0, x1, y0, y1 = jp[ok], cs[ok], x0[ok], x1[ok], y0[ok], y1[ok]
+        # Each part's run lies in one run of its band (the OR of the band's parts): find it.
+        bands = np.logical_or.reduceat(part, np.searchsorted(band_of, np.arange(len(r0))), axis=0)
+        ib, bs, _ = _runs(bands)
+        w = part.shape[1] + 1
+        run = np.searchsorted(ib * w + bs, band_of[jp] * w + cs, side="right") - 1
+        order = np.argsort(run, kind="stable")
+        return _group_parts(run[order], x0[order], x1[order], y0[order], y1[order], s)
 
     def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
         """Coordinates (u, v) in the sampled frame of a plan's rectangle: interpolated from the nodes, or exact.
@@ -385,27 +484,78 @@ class WarpContext:
             if gain != 1.0:
                 rgb *= np.float32(gain)
             weight_fn = make_weight_fn(self.feather, self.camera)
-        for rect in plan.rects:
+        parts = plan.parts
+        for n, rect in enumerate(plan.rects):
             u, v = self.rect_map(plan, R_world_cam, rect)
-            if cv2 is not None:
-                patch = self._scratch("patch", (*u.shape, 4))
-                patch = cv2.remap(prem, u, v, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE)
-            else:
-                patch = sample_numpy(rgb, weight_fn, u, v)
-            for sink in sinks:
-                sink.add_dense(rect.r0, rect.c0, patch)
+            for part in (rect,) if parts is None else parts[n]:
+                if part is not rect:  # the part's map: a view into the rectangle's
+                    rows, cols = (
+                        slice(part.r0 - rect.r0, part.r1 - rect.r0),
+                        slice(part.c0 - rect.c0, part.c1 - rect.c0),
+                    )
+                    pu, pv = u[rows, cols], v[rows, cols]
+                else:
+                    pu, pv = u, v
+                if cv2 is not None:
+                    patch = self._scratch("patch", (*pu.shape, 4))
+                    patch = cv2.remap(
+                        prem, pu, pv, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE
+                    )
+                else:
+                    patch = sample_numpy(rgb, weight_fn, pu, pv)
+                for sink in sinks:
+                    sink.add_dense(part.r0, part.c0, patch)
 
 
-def _combine(M: NDArray, cs: NDArray, sn: NDArray, rho: NDArray, zeta: NDArray) -> list[NDArray[np.float32]]:
-    """The three components of M d over a block, d = rho[r] (cos θ_c, -sin θ_c, 0) + zeta[r] ẑ."""
+def _or_rows(cell: NDArray[np.bool_], a: NDArray[np.int64], e: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """OR of the cell rows a_j..e_j for each j (a_{j+1} is e_j or e_j + 1: reduce [a_j, a_{j+1}), add e_j)."""
+    out = np.logical_or.reduceat(cell, a, axis=0)
+    out |= cell[e]
+    return out
+
+
+def _reduce_parts(
+    op: np.ufunc, x: NDArray[np.int64], a: NDArray[np.int64], e: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """op (np.minimum or np.maximum) of x over the cell rows a_j..e_j of each part (as in _or_rows)."""
+    return op(op.reduceat(x[: e[-1] + 1], a), x[e])
+
+
+def _group_parts(
+    run: NDArray[np.int64],
+    x0: NDArray[np.int64],
+    x1: NDArray[np.int64],
+    y0: NDArray[np.int64],
+    y1: NDArray[np.int64],
+    s: int,
+) -> tuple[list[Rect], list[list[Rect]]]:
+    """Parts (sorted by the run they lie in) grouped into their runs' rectangles: bounding boxes, on the step."""
+    if len(run) == 0:
+        return [], []
+    cut = np.flatnonzero(np.diff(run)) + 1
+    g = np.concatenate([[0], cut])
+    bx0 = (np.minimum.reduceat(x0, g) // s) * s
+    by0 = (np.minimum.reduceat(y0, g) // s) * s
+    bx1, by1 = np.maximum.reduceat(x1, g), np.maximum.reduceat(y1, g)
+    rects = list(map(Rect._make, zip(by0.tolist(), by1.tolist(), bx0.tolist(), bx1.tolist(), strict=True)))
+    flat = list(map(Rect._make, zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist(), strict=True)))
+    bounds = [0, *cut.tolist(), len(flat)]
+    return rects, [flat[i:j] for i, j in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Runs of True in each row of a 2-D mask: row index, first column, end column (exclusive), row by row."""
+    pad = np.zeros((len(mask), 1), np.int8)
+    ib, ie = np.nonzero(np.diff(np.concatenate([pad, mask.view(np.int8), pad], axis=1), axis=1))
+    return ib[::2], ie[::2], ie[1::2]
+
+
+def _combine(M: NDArray, cs: NDArray, sn: NDArray, rho: NDArray, zeta: NDArray) -> NDArray[np.float32]:
+    """The three components of M d over a block, d = rho[r] (cos θ_c, -sin θ_c, 0) + zeta[r] ẑ: (3, rows, cols)."""
     a = (M[:, :1] * cs - M[:, 1:2] * sn).astype(np.float32)  # (3, n_cols)
     b = (M[:, 2:] * zeta).astype(np.float32)  # (3, n_rows)
-    r = rho.astype(np.float32)[:, None]
-    out = []
-    for k in range(3):
-        comp = r * a[k]
-        comp += b[k][:, None]
-        out.append(comp)
+    out = rho.astype(np.float32)[None, :, None] * a[:, None, :]
+    out += b[:, :, None]
     return out
 
 
