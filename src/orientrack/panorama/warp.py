@@ -101,6 +101,16 @@ def _cell(i: NDArray[np.int64], s: int) -> NDArray[np.int64]:
     return (2 * i + 1 - s) // (2 * s)
 
 
+def _cell_int(i: int, s: int) -> int:
+    """_cell for one pixel index."""
+    return (2 * i + 1 - s) // (2 * s)
+
+
+def _first_px_int(k: int, s: int) -> int:
+    """_first_px for one cell index."""
+    return -((1 - (2 * k + 1) * s) // 2)
+
+
 def _first_px(k: NDArray[np.int64], s: int) -> NDArray[np.int64]:
     """First pixel of coarse cell k: the smallest i with (i + 0.5) / s - 0.5 >= k."""
     return -((1 - (2 * k + 1) * s) // 2)
@@ -141,6 +151,16 @@ class WarpContext:
         self.band_rows = max(s, (int(band_rows) // s) * s)
         self.n_sub = max(1, round(self.band_rows / max(1, int(sub_rows))))
         self.sub_rows = -(-self.band_rows // self.n_sub)
+        # Parts as row offsets from a plan's first row (a multiple of the step): [off0, off1), their band, and
+        # the cell rows a..e they touch, counted from the plan's first node row.
+        b0 = np.arange(0, grid.height + self.band_rows, self.band_rows)
+        off0 = (b0[:, None] + self.sub_rows * np.arange(self.n_sub)).ravel()
+        off1 = np.minimum(off0 + self.sub_rows, np.repeat(b0 + self.band_rows, self.n_sub))
+        ok = off0 < off1
+        self._part_off0, self._part_off1 = off0[ok].tolist(), off1[ok].tolist()
+        self._part_band = np.repeat(np.arange(len(b0)), self.n_sub)[ok].tolist()
+        self._part_a = (_cell(off0[ok], s) + 1).tolist()
+        self._part_e = (_cell(off1[ok] - 1, s) + 1).tolist()
         th = grid.az_left_rad + (np.arange(grid.width) + 0.5) / grid.cols_per_rad
         self.cos_c, self.sin_c = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
         rho, zeta = row_profile(grid, np.arange(grid.height))
@@ -349,13 +369,6 @@ class WarpContext:
         cell = side[0] & side[1]
         cell &= side[2]
         cell &= side[3]
-        # Parts: n_sub per band, sub_rows each (the last one of a band shorter).
-        starts = r0[:, None] + self.sub_rows * np.arange(self.n_sub)
-        keep = starts < r1[:, None]
-        band_of = np.nonzero(keep)[0]
-        p0 = starts[keep]
-        p1 = np.minimum(p0 + self.sub_rows, r1[band_of])
-        a, e = _cell(p0, s) - kr0, _cell(p1 - 1, s) - kr0
         n_rows, n_cols = cell.shape
         left = cell.argmax(axis=1)
         right = n_cols - np.ascontiguousarray(cell[:, ::-1]).argmax(axis=1)
@@ -364,16 +377,25 @@ class WarpContext:
         if len(rows) == 0:
             return [], []
         if np.count_nonzero(cell) == int((right - left)[has].sum()):
-            # One run per cell row (the usual case): a part's run spans its rows' runs, and its rows are clipped
-            # to those between the first and the last cell row with a run.
-            cs = _reduce_parts(np.minimum, np.where(has, left, n_cols), a, e)
-            ce = _reduce_parts(np.maximum, np.where(has, right, 0), a, e)
-            n = len(cs)
-            ends = _first_px(np.concatenate([cs + kc0, ce + kc0, [kr0 + rows[0], kr0 + rows[-1] + 1]]), s)
-            x0, x1 = np.maximum(c_lo, ends[:n]), np.minimum(c_hi, ends[n : 2 * n])
-            y0, y1 = np.maximum(p0, ends[-2]), np.minimum(p1, ends[-1])
-            ok = (x1 > x0) & (y1 > y0)
-            return _group_parts(band_of[ok], x0[ok], x1[ok], y0[ok], y1[ok], s)
+            return self._single_run_parts(
+                np.where(has, left, n_cols).tolist(),
+                np.where(has, right, 0).tolist(),
+                int(rows[0]),
+                int(rows[-1]),
+                int(r0[0]),
+                int(r1[-1]),
+                kr0,
+                kc0,
+                c_lo,
+                c_hi,
+            )
+        # Parts: n_sub per band, sub_rows each (the last one of a band shorter).
+        starts = r0[:, None] + self.sub_rows * np.arange(self.n_sub)
+        keep = starts < r1[:, None]
+        band_of = np.nonzero(keep)[0]
+        p0 = starts[keep]
+        p1 = np.minimum(p0 + self.sub_rows, r1[band_of])
+        a, e = _cell(p0, s) - kr0, _cell(p1 - 1, s) - kr0
         first = _reduce_parts(np.minimum, np.where(has, np.arange(n_rows), n_rows), a, e)
         last = _reduce_parts(np.maximum, np.where(has, np.arange(n_rows), -1), a, e)
         t0 = np.maximum(p0, _first_px(kr0 + first, s))
@@ -392,6 +414,64 @@ class WarpContext:
         run = np.searchsorted(ib * w + bs, band_of[jp] * w + cs, side="right") - 1
         order = np.argsort(run, kind="stable")
         return _group_parts(run[order], x0[order], x1[order], y0[order], y1[order], s)
+
+    def _single_run_parts(
+        self,
+        left: list[int],
+        right: list[int],
+        row_first: int,
+        row_last: int,
+        lo: int,
+        hi: int,
+        kr0: int,
+        kc0: int,
+        c_lo: int,
+        c_hi: int,
+    ) -> tuple[list[Rect], list[list[Rect]]]:
+        """_tight_rects when every cell row holds one run [left, right) (cells; empty rows: left > right).
+
+        A part's run spans its cell rows' runs, its rows are clipped to those from the first to the last cell row
+        with a run; one rectangle per band, the bounding box of its parts.
+        """
+        s = self.step
+        fp = _first_px_int
+        top, bottom = fp(kr0 + row_first, s), fp(kr0 + row_last + 1, s)
+        off0, off1, band, pa, pe = (
+            self._part_off0,
+            self._part_off1,
+            self._part_band,
+            self._part_a,
+            self._part_e,
+        )
+        rects: list[Rect] = []
+        parts: list[list[Rect]] = []
+        cur = -1
+        bx0 = by0 = bx1 = by1 = 0
+        for j in range(len(off0)):
+            y0 = lo + off0[j]
+            if y0 >= hi:
+                break
+            y1 = lo + off1[j]
+            e = pe[j] if y1 <= hi else _cell_int(hi - 1 - lo, s) + 1
+            y0, y1 = max(y0, top), min(y1, hi, bottom)
+            if y1 <= y0:
+                continue
+            a = pa[j]
+            x0 = max(c_lo, fp(kc0 + min(left[a : e + 1]), s))
+            x1 = min(c_hi, fp(kc0 + max(right[a : e + 1]), s))
+            if x1 <= x0:
+                continue
+            if band[j] != cur:
+                if cur >= 0:
+                    rects.append(Rect(by0 - by0 % s, by1, bx0 - bx0 % s, bx1))
+                cur, by0, by1, bx0, bx1 = band[j], y0, y1, x0, x1
+                parts.append([])
+            else:
+                by1, bx0, bx1 = max(by1, y1), min(bx0, x0), max(bx1, x1)
+            parts[-1].append(Rect(y0, y1, x0, x1))
+        if cur >= 0:
+            rects.append(Rect(by0 - by0 % s, by1, bx0 - bx0 % s, bx1))
+        return rects, parts
 
     def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
         """Coordinates (u, v) in the sampled frame of a plan's rectangle: interpolated from the nodes, or exact.
@@ -485,6 +565,9 @@ class WarpContext:
                 rgb *= np.float32(gain)
             weight_fn = make_weight_fn(self.feather, self.camera)
         parts = plan.parts
+        if cv2 is not None and parts is not None and self.interpolate:
+            self._warp_parts(plan, prem, sinks)
+            return
         for n, rect in enumerate(plan.rects):
             u, v = self.rect_map(plan, R_world_cam, rect)
             for part in (rect,) if parts is None else parts[n]:
@@ -505,6 +588,50 @@ class WarpContext:
                     patch = sample_numpy(rgb, weight_fn, pu, pv)
                 for sink in sinks:
                     sink.add_dense(part.r0, part.c0, patch)
+
+    def _warp_parts(self, plan: FramePlan, prem: NDArray[np.float32], sinks: list) -> None:
+        """warp_frame's loop for a plan with parts (OpenCV, interpolated map): what rect_map and the generic
+        loop do, with the per-call Python work cut down (it was about a tenth of the frame's time)."""
+        cv2, s = self.cv2, self.step
+        resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
+        nodes_u, nodes_v, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
+        adds = [sink.add_dense for sink in sinks]
+        ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
+        for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
+            r0, r1, c0, c1 = rect
+            nr, nc = (r1 - r0 - 1) // s + 3, (c1 - c0 - 1) // s + 3
+            i0, j0 = r0 // s - 1 - kr0, c0 // s - 1 - kc0
+            h, w = nr * s, nc * s
+            if h * w > ubuf.size:
+                ubuf, vbuf = self._flat("u", h * w), self._flat("v", h * w)
+            u = resize(
+                nodes_u[i0 : i0 + nr, j0 : j0 + nc], (w, h), ubuf[: h * w].reshape(h, w), interpolation=lin
+            )
+            v = resize(
+                nodes_v[i0 : i0 + nr, j0 : j0 + nc], (w, h), vbuf[: h * w].reshape(h, w), interpolation=lin
+            )
+            dr, dc = s - r0, s - c0  # map row of panorama row r: r + dr (the block starts one node early)
+            for pr0, pr1, pc0, pc1 in parts:
+                m = (pr1 - pr0) * (pc1 - pc0) * 4
+                if m > pbuf.size:
+                    pbuf = self._flat("patch", m)
+                patch = remap(
+                    prem,
+                    u[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc],
+                    v[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc],
+                    lin,
+                    pbuf[:m].reshape(pr1 - pr0, pc1 - pc0, 4),
+                    rep,
+                )
+                for add in adds:
+                    add(pr0, pc0, patch)
+
+    def _flat(self, name: str, n: int = 0) -> NDArray[np.float32]:
+        """The context's reusable flat float32 buffer ``name``, grown to at least n elements."""
+        buf = self._buf.get(name)
+        if buf is None or buf.size < n:
+            buf = self._buf[name] = np.empty(max(n, 1 << 16, 0 if buf is None else 2 * buf.size), np.float32)
+        return buf
 
 
 def _or_rows(cell: NDArray[np.bool_], a: NDArray[np.int64], e: NDArray[np.int64]) -> NDArray[np.bool_]:
