@@ -147,11 +147,16 @@ class WeightedAccumulator(Accumulator):
         img = np.empty((self.height, self.width, 3), np.uint8)
         covered = np.empty((self.height, self.width), np.bool_)
         for r in range(0, self.height, chunk_rows):  # in row chunks: the temporaries stay in the cache
-            acc = self.acc[r : r + chunk_rows]
-            wsum = acc[..., 3]
+            wsum = self.acc[r : r + chunk_rows, :, 3]
             cov = np.greater(wsum, 1e-6, out=covered[r : r + chunk_rows])
-            inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=cov)
-            img[r : r + chunk_rows] = _to_uint8(acc[..., :3] * inv[..., None])
+            cols = np.flatnonzero(cov.any(axis=0))
+            img[r : r + chunk_rows] = 0
+            if len(cols) == 0:
+                continue
+            c0, c1 = int(cols[0]), int(cols[-1]) + 1  # only the chunk's covered columns
+            acc, cov = self.acc[r : r + chunk_rows, c0:c1], cov[:, c0:c1]
+            inv = np.divide(1.0, acc[..., 3], out=np.zeros(cov.shape, np.float32), where=cov)
+            img[r : r + chunk_rows, c0:c1] = _to_uint8(acc[..., :3] * inv[..., None])
         return img, covered
 
 
