@@ -5,10 +5,14 @@ ECE276A sets 1 and 2 at 20 Hz (2000 frames by default), then stitched with
 
 * splat + overwrite (NumPy; the original method),
 * warp + feather with OpenCV's remap (the ``refine`` extra), OpenCV limited to one thread,
-* warp + feather in pure NumPy (on a subset: it is the slow fallback).
+* warp + feather in pure NumPy (on a subset, once: it is the slow fallback).
 
 Prints wall and CPU seconds, camera megapixels per second (best of --repeat runs), the peak RSS of the process
 and the load average before and after. Threads are pinned to one (OpenCV, OpenMP, OpenBLAS).
+
+The host's speed can change by 1.6x between minutes, so the splat (fixed NumPy work) is the yardstick: the
+configurations run in turn within each repeat (splat, warp + feather, warp + average), and the last line gives
+the warp + feather / splat throughput ratio of each repeat, from runs a few seconds apart.
 
     python benchmarks/panorama_speed.py [--frames 2000] [--numpy-frames 200] [--repeat 1] [--data ../shared/data]
 """
@@ -64,18 +68,13 @@ def main() -> None:
     print(f"rendered {len(frames)} frames 320x240 in {time.perf_counter() - t0:.1f} s")
     size = tuple(args.size)
 
+    runs: dict[str, list[tuple[int, float, float, float, str]]] = {}
+
     def run(label: str, k: int, **kw) -> None:
-        wall = cpu = float("inf")
-        for _ in range(max(1, args.repeat)):
-            w0, c0 = time.perf_counter(), time.process_time()
-            res = stitch(frames[:k], q_all[:k], cam, projection="equirect", extent="full", size=size, **kw)
-            wall, cpu = min(wall, time.perf_counter() - w0), min(cpu, time.process_time() - c0)
-        px = k * cam.width * cam.height
-        print(
-            f"{label:<28} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
-            f"{px / wall / 1e6:6.2f} Mpx/s (wall)  {px / cpu / 1e6:6.2f} Mpx/s (cpu)  "
-            f"coverage {res.coverage.mean():.3f}  backend {res.meta['backend']}"
-        )
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = stitch(frames[:k], q_all[:k], cam, projection="equirect", extent="full", size=size, **kw)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        runs.setdefault(label, []).append((k, wall, cpu, res.coverage.mean(), res.meta["backend"]))
 
     try:
         import cv2
@@ -84,12 +83,33 @@ def main() -> None:
         have_cv2 = True
     except ImportError:
         have_cv2 = False
-    run("splat + overwrite (numpy)", args.frames, method="splat", blend="overwrite")
-    if have_cv2:
-        run("warp + feather (opencv, 1 thr)", args.frames, method="warp", blend="feather", backend="opencv")
-        run("warp + average (opencv, 1 thr)", args.frames, method="warp", blend="average", backend="opencv")
+    splat, feather = "splat + overwrite (numpy)", "warp + feather (opencv, 1 thr)"
+    for _ in range(max(1, args.repeat)):
+        run(splat, args.frames, method="splat", blend="overwrite")
+        if have_cv2:
+            run(feather, args.frames, method="warp", blend="feather", backend="opencv")
+            run(
+                "warp + average (opencv, 1 thr)",
+                args.frames,
+                method="warp",
+                blend="average",
+                backend="opencv",
+            )
+    # The NumPy fallback is not a speed target: once.
     run("warp + feather (numpy)", min(args.frames, args.numpy_frames), method="warp", blend="feather",
         backend="numpy")  # fmt: skip
+    for label, rows in runs.items():
+        k, _, _, coverage, backend = rows[0]
+        wall, cpu = min(r[1] for r in rows), min(r[2] for r in rows)
+        px = k * cam.width * cam.height
+        print(
+            f"{label:<28} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
+            f"{px / wall / 1e6:6.2f} Mpx/s (wall)  {px / cpu / 1e6:6.2f} Mpx/s (cpu)  "
+            f"coverage {coverage:.3f}  backend {backend}"
+        )
+    if have_cv2:
+        ratios = " ".join(f"{s[1] / f[1]:.3f}" for s, f in zip(runs[splat], runs[feather], strict=True))
+        print(f"warp + feather / splat throughput, per repeat: {ratios}")
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {rss_mib:.0f} MiB (frames in memory: {frames.nbytes / 2**20:.0f} MiB)")
     print(f"load average at end {_load()}")
