@@ -441,6 +441,29 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result():
     assert n_front >= 2  # the shortcut ran
 
 
+def test_weighted_finish_matches_the_per_pixel_rule():
+    """finish() (covered columns of each row chunk only) gives round(clip(sum w c / sum w)) where sum w > 1e-6."""
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    rng = np.random.default_rng(5)
+    acc = WeightedAccumulator(70, 90)
+    w = rng.uniform(0.0, 3.0, (70, 90)).astype(np.float32)
+    w[:, :20] = 0.0  # uncovered columns
+    w[30:40] = 0.0  # uncovered rows
+    w[5, 60] = 5e-7  # below the coverage threshold, with colour
+    acc.acc[..., 3] = w
+    acc.acc[..., :3] = w[..., None] * rng.uniform(-20.0, 280.0, (70, 90, 3)).astype(np.float32)
+    img, covered = acc.finish(chunk_rows=16)
+    cov = w > 1e-6
+    inv = np.where(cov, np.float32(1.0) / np.maximum(w, np.float32(1e-30)), np.float32(0.0)).astype(
+        np.float32
+    )
+    want = (np.clip(acc.acc[..., :3] * inv[..., None], 0, 255) + np.float32(0.5)).astype(np.uint8)
+    np.testing.assert_array_equal(covered, cov)
+    np.testing.assert_array_equal(img, want)
+    assert not img[~cov].any() and img[cov].any()
+
+
 def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
     """Frames wholly in front sample only the parts of their band rectangles: every pixel whose interpolated map
     reads the frame lies in a part, and the accumulators equal those of sampling whole rectangles."""
