@@ -565,7 +565,7 @@ class WarpContext:
                 rgb *= np.float32(gain)
             weight_fn = make_weight_fn(self.feather, self.camera)
         parts = plan.parts
-        if cv2 is not None and parts is not None and self.interpolate:
+        if cv2 is not None and parts is not None and plan.front:
             self._warp_parts(plan, prem, sinks)
             return
         for n, rect in enumerate(plan.rects):
