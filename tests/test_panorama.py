@@ -432,7 +432,7 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result():
         fast, slow = WarpContext(g, cam, cv2, feather=True), WarpContext(g, cam, cv2, feather=True)
         n_front += fast.plan(R).front
         plan_slow = slow.plan
-        slow.plan = lambda R_, e=None, f=plan_slow: dataclasses.replace(f(R_, e), front=False)
+        slow.plan = lambda R_, e=None, f=plan_slow, **kw: dataclasses.replace(f(R_, e, **kw), front=False)
         a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
         fast.warp_frame(R, frame, 1.0, [a])
         slow.warp_frame(R, frame, 1.0, [b])
@@ -499,13 +499,25 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
             n_part, n_rect = n_part + held.sum(), n_rect + held.size
         whole = WarpContext(g, cam, cv2, feather=True)
         plan_whole = whole.plan
-        whole.plan = lambda R_, e=None, f=plan_whole: dataclasses.replace(f(R_, e), parts=None)
+        whole.plan = lambda R_, e=None, f=plan_whole, **kw: dataclasses.replace(f(R_, e, **kw), parts=None)
         a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
         ctx.warp_frame(R, frame, 1.0, [a])
         whole.warp_frame(R, frame, 1.0, [b])
         assert a.acc[..., 3].sum() > 1000.0
         np.testing.assert_array_equal(a.acc, b.acc)
     assert n_tight >= 4 and n_part < 0.95 * n_rect  # the parts ran and skip samples
+    # The median draws random numbers sample by sample: it gets the margin-based band rectangles, no parts.
+    from orientrack.panorama.blend import MedianAccumulator
+
+    seen = []
+    plan_ctx = ctx.plan
+    ctx.plan = lambda R_, e=None, f=plan_ctx, **kw: seen.append(kw) or f(R_, e, **kw)
+    R = so3.from_rpy(np.array([0.4, 0.9, 2.0])) @ R_BODY_CAM
+    med = MedianAccumulator(g.height, g.width)
+    ctx.warp_frame(R, frame, 1.0, [med])
+    ctx.warp_frame(R, frame, 1.0, [WeightedAccumulator(g.height, g.width, cv2)])
+    assert seen == [{"tight": False}, {"tight": True}] and plan_ctx(R, tight=False).parts is None
+    assert med.count.sum() > 1000
 
 
 CAM_POSES = [

@@ -50,9 +50,14 @@ def feather_at(u: NDArray, v: NDArray, width: int, height: int) -> NDArray:
 
 
 class Accumulator:
-    """Base class: collects samples; ``finish()`` returns (image (H, W, 3) uint8, coverage (H, W) bool)."""
+    """Base class: collects samples; ``finish()`` returns (image (H, W, 3) uint8, coverage (H, W) bool).
+
+    ``split_ok``: the result does not depend on how a frame's dense samples are cut into patches (the backward
+    warp may then skip the zero samples around a frame's footprint).
+    """
 
     uses_weights = False
+    split_ok = True
 
     def __init__(self, height: int, width: int) -> None:
         self.height, self.width = height, width
@@ -161,7 +166,13 @@ class WeightedAccumulator(Accumulator):
 
 
 class MedianAccumulator(Accumulator):
-    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling."""
+    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling.
+
+    Random numbers are drawn sample by sample in the order the patches arrive, so the kept samples depend on how a
+    frame is cut into patches.
+    """
+
+    split_ok = False
 
     def __init__(self, height: int, width: int, max_samples: int = 15, seed: int = 0) -> None:
         super().__init__(height, width)

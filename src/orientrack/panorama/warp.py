@@ -266,7 +266,12 @@ class WarpContext:
         hi = np.where(miss & ~pole, lo, hi)
         return np.stack([lo, hi, c_lo, c_hi], axis=1).astype(np.int64)
 
-    def plan(self, R_world_cam: NDArray, extent: NDArray | None = None) -> FramePlan | None:  # noqa: N803
+    def plan(
+        self,
+        R_world_cam: NDArray,  # noqa: N803
+        extent: NDArray | None = None,
+        tight: bool = True,
+    ) -> FramePlan | None:
         """The frame's footprint rectangles and the exact map at the coarse nodes over them (None: unseen).
 
         Rectangles start on multiples of the step; together they hold every panorama pixel whose map falls
@@ -275,6 +280,8 @@ class WarpContext:
         Args:
             R_world_cam: (3, 3) camera orientation.
             extent: its row of :meth:`extents` (computed here when None; batch them for many frames).
+            tight: plan parts (see :meth:`_tight_rects`) where the map is interpolated and wholly in front; else
+                (and elsewhere) the band runs of the cells with a node near the frame, without parts.
         Returns:
             FramePlan, or None when the frame misses the grid.
         """
@@ -297,7 +304,7 @@ class WarpContext:
         all_front = bool(Z.min() > _Z_MIN)
         r0 = np.arange(lo, hi, self.band_rows)
         r1 = np.minimum(r0 + self.band_rows, hi)
-        if self.interpolate and all_front:
+        if tight and self.interpolate and all_front:
             uv = np.divide(XYZ[:2], Z, out=XYZ[:2])
             np.clip(uv, 0.0, self._clamp_uv, out=uv)
             rects, parts = self._tight_rects(uv, r0, r1, kr0, kc0, c_lo, c_hi)
@@ -544,10 +551,13 @@ class WarpContext:
             frame: (H, W, 3) uint8 frame.
             gain: factor on the frame's colours (gain compensation; 1.0 for none).
             sinks: objects with ``add_dense(r0, c0, prem)`` receiving premultiplied (h, w, 4) float32 patches
-                (valid during the call only).
+                (valid during the call only); a sink with ``split_ok = False`` gets the band rectangles, no parts.
             extent: the frame's row of :meth:`extents`, or None.
         """
-        plan = self.plan(R_world_cam, extent)
+        # Parts skip only zero samples: the sums are the same, but a sink that draws random numbers per sample (the
+        # median's reservoir) would see the samples in another order; it gets the band rectangles of old.
+        split = all(getattr(sink, "split_ok", True) for sink in sinks)
+        plan = self.plan(R_world_cam, extent, tight=split)
         if plan is None:
             return
         cv2 = self.cv2
