@@ -125,11 +125,11 @@ class WarpContext:
         cv2: the cv2 module (fast path) or None (NumPy).
         feather: weight samples by the feather ramp (else 1 inside the frame).
         band_rows: rows per footprint band (the map is interpolated over a band's column run at once).
-        sub_rows: with OpenCV and a frame wholly in front, each band is cut into parts of about this many rows,
-            each sampled over its own column run (fewer samples outside the frame; same result).
         n_border: border points per frame edge.
         map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad; with OpenCV the
             map is interpolated between the nodes (map_step 1: every pixel exact).
+        sub_rows: with OpenCV and a frame wholly in front, each band is cut into parts of about this many rows,
+            each sampled over its own column run (fewer samples outside the frame; same result).
     """
 
     def __init__(
@@ -139,9 +139,9 @@ class WarpContext:
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
         band_rows: int = 96,
-        sub_rows: int = 32,
         n_border: int = 64,
         map_step: int = 8,
+        sub_rows: int = 32,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
         # Interpolate over at most ~0.01 rad, where the map's curvature error stays below ~0.01 px.
