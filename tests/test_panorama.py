@@ -432,13 +432,92 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result():
         fast, slow = WarpContext(g, cam, cv2, feather=True), WarpContext(g, cam, cv2, feather=True)
         n_front += fast.plan(R).front
         plan_slow = slow.plan
-        slow.plan = lambda R_, e=None, f=plan_slow: dataclasses.replace(f(R_, e), front=False)
+        slow.plan = lambda R_, e=None, f=plan_slow, **kw: dataclasses.replace(f(R_, e, **kw), front=False)
         a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
         fast.warp_frame(R, frame, 1.0, [a])
         slow.warp_frame(R, frame, 1.0, [b])
         assert a.acc[..., 3].sum() > 1000.0
         np.testing.assert_array_equal(a.acc, b.acc)
     assert n_front >= 2  # the shortcut ran
+
+
+def test_weighted_finish_matches_the_per_pixel_rule():
+    """finish() (covered columns of each row chunk only) gives round(clip(sum w c / sum w)) where sum w > 1e-6."""
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    rng = np.random.default_rng(5)
+    acc = WeightedAccumulator(70, 90)
+    w = rng.uniform(0.0, 3.0, (70, 90)).astype(np.float32)
+    w[:, :20] = 0.0  # uncovered columns
+    w[30:40] = 0.0  # uncovered rows
+    w[5, 60] = 5e-7  # below the coverage threshold, with colour
+    acc.acc[..., 3] = w
+    acc.acc[..., :3] = w[..., None] * rng.uniform(-20.0, 280.0, (70, 90, 3)).astype(np.float32)
+    img, covered = acc.finish(chunk_rows=16)
+    cov = w > 1e-6
+    inv = np.where(cov, np.float32(1.0) / np.maximum(w, np.float32(1e-30)), np.float32(0.0)).astype(
+        np.float32
+    )
+    want = (np.clip(acc.acc[..., :3] * inv[..., None], 0, 255) + np.float32(0.5)).astype(np.uint8)
+    np.testing.assert_array_equal(covered, cov)
+    np.testing.assert_array_equal(img, want)
+    assert not img[~cov].any() and img[cov].any()
+
+
+def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
+    """Frames wholly in front sample only the parts of their band rectangles: every pixel whose interpolated map
+    reads the frame lies in a part, and the accumulators equal those of sampling whole rectangles."""
+    cv2 = load_cv2("auto")
+    if cv2 is None:
+        pytest.skip("OpenCV not installed")
+    import dataclasses
+
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    cam = camera_from_fov(320, 240)
+    g = full_grid("equirect", (2048, 1024))
+    frame = np.random.default_rng(4).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    n_tight = n_part = n_rect = 0
+    for rpy in [(0.0, 0.0, 0.5), (0.4, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.0, 0.0, math.pi), (0.7, 0.3, -1.0)]:
+        R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+        ctx = WarpContext(g, cam, cv2, feather=True)
+        plan = ctx.plan(R)
+        if plan.parts is None:
+            continue
+        n_tight += 1
+        p = ctx.pad
+        for rect, parts in zip(plan.rects, plan.parts, strict=True):
+            u, v = ctx.rect_map(plan, R, rect)
+            reads = (u > p - 1) & (u < p + cam.width) & (v > p - 1) & (v < p + cam.height)
+            held = np.zeros_like(reads)
+            for q in parts:
+                assert rect.r0 <= q.r0 < q.r1 <= rect.r1 and rect.c0 <= q.c0 < q.c1 <= rect.c1
+                sl = (slice(q.r0 - rect.r0, q.r1 - rect.r0), slice(q.c0 - rect.c0, q.c1 - rect.c0))
+                assert not held[sl].any()  # disjoint
+                held[sl] = True
+            assert not (reads & ~held).any(), rpy
+            n_part, n_rect = n_part + held.sum(), n_rect + held.size
+        whole = WarpContext(g, cam, cv2, feather=True)
+        plan_whole = whole.plan
+        whole.plan = lambda R_, e=None, f=plan_whole, **kw: dataclasses.replace(f(R_, e, **kw), parts=None)
+        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
+        ctx.warp_frame(R, frame, 1.0, [a])
+        whole.warp_frame(R, frame, 1.0, [b])
+        assert a.acc[..., 3].sum() > 1000.0
+        np.testing.assert_array_equal(a.acc, b.acc)
+    assert n_tight >= 4 and n_part < 0.95 * n_rect  # the parts ran and skip samples
+    # The median draws random numbers sample by sample: it gets the margin-based band rectangles, no parts.
+    from orientrack.panorama.blend import MedianAccumulator
+
+    seen = []
+    plan_ctx = ctx.plan
+    ctx.plan = lambda R_, e=None, f=plan_ctx, **kw: seen.append(kw) or f(R_, e, **kw)
+    R = so3.from_rpy(np.array([0.4, 0.9, 2.0])) @ R_BODY_CAM
+    med = MedianAccumulator(g.height, g.width)
+    ctx.warp_frame(R, frame, 1.0, [med])
+    ctx.warp_frame(R, frame, 1.0, [WeightedAccumulator(g.height, g.width, cv2)])
+    assert seen == [{"tight": False}, {"tight": True}] and plan_ctx(R, tight=False).parts is None
+    assert med.count.sum() > 1000
 
 
 CAM_POSES = [

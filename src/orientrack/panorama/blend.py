@@ -50,9 +50,14 @@ def feather_at(u: NDArray, v: NDArray, width: int, height: int) -> NDArray:
 
 
 class Accumulator:
-    """Base class: collects samples; ``finish()`` returns (image (H, W, 3) uint8, coverage (H, W) bool)."""
+    """Base class: collects samples; ``finish()`` returns (image (H, W, 3) uint8, coverage (H, W) bool).
+
+    ``split_ok``: the result does not depend on how a frame's dense samples are cut into patches (the backward
+    warp may then skip the zero samples around a frame's footprint).
+    """
 
     uses_weights = False
+    split_ok = True
 
     def __init__(self, height: int, width: int) -> None:
         self.height, self.width = height, width
@@ -147,16 +152,27 @@ class WeightedAccumulator(Accumulator):
         img = np.empty((self.height, self.width, 3), np.uint8)
         covered = np.empty((self.height, self.width), np.bool_)
         for r in range(0, self.height, chunk_rows):  # in row chunks: the temporaries stay in the cache
-            acc = self.acc[r : r + chunk_rows]
-            wsum = acc[..., 3]
+            wsum = self.acc[r : r + chunk_rows, :, 3]
             cov = np.greater(wsum, 1e-6, out=covered[r : r + chunk_rows])
-            inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=cov)
-            img[r : r + chunk_rows] = _to_uint8(acc[..., :3] * inv[..., None])
+            cols = np.flatnonzero(cov.any(axis=0))
+            img[r : r + chunk_rows] = 0
+            if len(cols) == 0:
+                continue
+            c0, c1 = int(cols[0]), int(cols[-1]) + 1  # only the chunk's covered columns
+            acc, cov = self.acc[r : r + chunk_rows, c0:c1], cov[:, c0:c1]
+            inv = np.divide(1.0, acc[..., 3], out=np.zeros(cov.shape, np.float32), where=cov)
+            img[r : r + chunk_rows, c0:c1] = _to_uint8(acc[..., :3] * inv[..., None])
         return img, covered
 
 
 class MedianAccumulator(Accumulator):
-    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling."""
+    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling.
+
+    Random numbers are drawn sample by sample in the order the patches arrive, so the kept samples depend on how a
+    frame is cut into patches.
+    """
+
+    split_ok = False
 
     def __init__(self, height: int, width: int, max_samples: int = 15, seed: int = 0) -> None:
         super().__init__(height, width)
