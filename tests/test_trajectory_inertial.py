@@ -388,7 +388,8 @@ def test_step_in_the_narrow_band_order_equals_the_dense_solve(with_border: bool)
 
 @pytest.mark.parametrize("with_border", [False, True])
 def test_predicted_decrease_is_the_dense_model_decrease_of_the_step(with_border: bool) -> None:
-    """The LM stop uses ½ (-gᵀδ + λ δᵀ diag(H) δ); it must equal -gᵀδ - ½ δᵀHδ of the undamped dense model."""
+    """The inertial LM stops on gauss_newton._predicted_decrease, ½ (-gᵀδ + λ δᵀ diag(H) δ): it must equal
+    -gᵀδ - ½ δᵀHδ of the undamped dense model."""
     rng = np.random.default_rng(8)
     m, T, lam = 6, 5, 0.3
     U = rng.normal(size=(m, m, T - 1))
@@ -413,7 +414,7 @@ def test_predicted_decrease_is_the_dense_model_decrease_of_the_step(with_border:
     dx, dy = inertial._solve_step(A, U, grad, border, Dg, lam)
     d = dx.T.ravel() if dy is None else np.concatenate([dx.T.ravel(), dy])
     expected = -g @ d - 0.5 * d @ H @ d
-    got = inertial._predicted_decrease(A, grad, border, Dg, dx, dy, lam)
+    got = gn._predicted_decrease(A, grad, Dg if border is not None else None, dx, dy, lam)
     assert expected > 0
     np.testing.assert_allclose(got, expected, rtol=1e-10)
 

@@ -437,32 +437,6 @@ def _solve_step(
     return dx.reshape(T, M).T[inverse], dy
 
 
-def _predicted_decrease(
-    A: Array,
-    grad: Array,
-    border: Array | None,
-    Dg: Array | None,
-    dx: Array,
-    dy: Array | None,
-    damping: float,
-) -> float:
-    """Decrease of the Gauss-Newton model by the LM step, ½ (-gᵀδ + λ δᵀ diag(H) δ) (see
-    ``gauss_newton._predicted_decrease``), over the banded states and the border.
-
-    Args:
-        A: (M, M, T) diagonal blocks; grad: (M, T); border: (M, k, T) or None; Dg: (k+1, k) or None;
-        dx: (M, T); dy: (k,) or None; damping: the λ the step was solved with.
-    """
-    M = grad.shape[0]
-    g_dx = float(np.sum(grad * dx))
-    d_dx = float(sum(np.dot(A[i, i] * dx[i], dx[i]) for i in range(M)))
-    if border is not None and Dg is not None and dy is not None:
-        k = border.shape[1]
-        g_dx += float(np.dot(Dg[k], dy))
-        d_dx += float(np.dot(np.diag(Dg[:k]) * dy, dy))
-    return 0.5 * (-g_dx + damping * d_dx)
-
-
 def _retract(x: _State, dx: Array, dy: Array | None) -> _State:
     q = gn._qmul(x.q, gn._exp(dx[:3]))
     q /= np.sqrt(np.einsum("in,in->n", q, q))
@@ -534,7 +508,7 @@ def levenberg_marquardt(
             except np.linalg.LinAlgError:
                 damping = max(damping * 10.0, 1e-6)
                 continue
-            predicted = _predicted_decrease(A, grad, border, Dg, dx, dy, damping)
+            predicted = gn._predicted_decrease(A, grad, Dg if border is not None else None, dx, dy, damping)
             if predicted <= options.tolerance * c:
                 break
             x_new = _retract(x, dx, dy)
