@@ -414,30 +414,41 @@ def test_coarse_map_is_accurate():
     assert 0.0 < worst < 0.02  # frame pixels: far below the 0.05 px budget
 
 
+def _override_plan(ctx: WarpContext, **fields: object) -> WarpContext:
+    """Make ctx.plan return its plans with these FramePlan fields replaced (forces the general path)."""
+    import dataclasses
+
+    plan = ctx.plan
+    ctx.plan = lambda R_, e=None, **kw: dataclasses.replace(plan(R_, e, **kw), **fields)  # type: ignore[method-assign]
+    return ctx
+
+
+def _assert_same_accumulators(g, cv2, R, frame, ctx_a: WarpContext, ctx_b: WarpContext) -> None:
+    """Both contexts warp the frame into feather accumulators that are equal and not empty."""
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
+    ctx_a.warp_frame(R, frame, 1.0, [a])
+    ctx_b.warp_frame(R, frame, 1.0, [b])
+    assert a.acc[..., 3].sum() > 1000.0
+    np.testing.assert_array_equal(a.acc, b.acc)
+
+
 def test_front_plan_skips_the_depth_check_without_changing_the_result():
     """A plan wholly in front (FramePlan.front) skips rect_map's per-rectangle depth check: same accumulators."""
     cv2 = load_cv2("auto")
     if cv2 is None:
         pytest.skip("OpenCV not installed")
-    import dataclasses
-
-    from orientrack.panorama.blend import WeightedAccumulator
-
     cam = camera_from_fov(320, 240)
     g = full_grid("equirect", (1024, 512))
     frame = np.random.default_rng(3).integers(0, 256, (240, 320, 3), dtype=np.uint8)
     n_front = 0
     for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.1, 1.45, 0.3)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
-        fast, slow = WarpContext(g, cam, cv2, feather=True), WarpContext(g, cam, cv2, feather=True)
+        fast = WarpContext(g, cam, cv2, feather=True)
         n_front += fast.plan(R).front
-        plan_slow = slow.plan
-        slow.plan = lambda R_, e=None, f=plan_slow, **kw: dataclasses.replace(f(R_, e, **kw), front=False)
-        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
-        fast.warp_frame(R, frame, 1.0, [a])
-        slow.warp_frame(R, frame, 1.0, [b])
-        assert a.acc[..., 3].sum() > 1000.0
-        np.testing.assert_array_equal(a.acc, b.acc)
+        slow = _override_plan(WarpContext(g, cam, cv2, feather=True), front=False)
+        _assert_same_accumulators(g, cv2, R, frame, fast, slow)
     assert n_front >= 2  # the shortcut ran
 
 
@@ -470,8 +481,6 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
     cv2 = load_cv2("auto")
     if cv2 is None:
         pytest.skip("OpenCV not installed")
-    import dataclasses
-
     from orientrack.panorama.blend import WeightedAccumulator
 
     cam = camera_from_fov(320, 240)
@@ -497,14 +506,8 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
                 held[sl] = True
             assert not (reads & ~held).any(), rpy
             n_part, n_rect = n_part + held.sum(), n_rect + held.size
-        whole = WarpContext(g, cam, cv2, feather=True)
-        plan_whole = whole.plan
-        whole.plan = lambda R_, e=None, f=plan_whole, **kw: dataclasses.replace(f(R_, e, **kw), parts=None)
-        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
-        ctx.warp_frame(R, frame, 1.0, [a])
-        whole.warp_frame(R, frame, 1.0, [b])
-        assert a.acc[..., 3].sum() > 1000.0
-        np.testing.assert_array_equal(a.acc, b.acc)
+        whole = _override_plan(WarpContext(g, cam, cv2, feather=True), parts=None)
+        _assert_same_accumulators(g, cv2, R, frame, ctx, whole)
     assert n_tight >= 4 and n_part < 0.95 * n_rect  # the parts ran and skip samples
     # The median draws random numbers sample by sample: it gets the margin-based band rectangles, no parts.
     from orientrack.panorama.blend import MedianAccumulator
