@@ -261,6 +261,22 @@ def test_banded_solve_matches_dense(m: int) -> None:
     assert np.allclose(np.concatenate([x, y]), np.linalg.solve(full, np.concatenate([rhs, rb])))
 
 
+def test_to_band_order_stores_the_permuted_blocks() -> None:
+    """to_band(order=o) writes exactly the band of the blocks permuted with np.ix_(o, o) (no copies needed)."""
+    rng = np.random.default_rng(11)
+    m, T = 6, 10
+    X = rng.normal(size=(m, m, T))
+    A = X + X.transpose(1, 0, 2)
+    U = rng.normal(size=(m, m, T - 1))
+    U[3:, :3] = 0.0  # so that the order [3, 4, 5, 0, 1, 2] has the narrower band 8
+    order = np.array([3, 4, 5, 0, 1, 2])
+    ix = np.ix_(order, order)
+    expected = banded.to_band(A[ix], U[ix], diag_scale=1.5, bandwidth=8)
+    got = banded.to_band(A, U, diag_scale=1.5, bandwidth=8, order=order)
+    assert np.array_equal(got, expected)
+    assert not np.array_equal(got[0], banded.to_band(A, U, diag_scale=1.5)[0])  # the order is applied
+
+
 def _evaluate(p, q: np.ndarray, b: np.ndarray | None):
     """gn.evaluate on (T, 4) quaternions and (3,) / (T, 3) biases (it works component-major)."""
     return gn.evaluate(p, q.T.copy(), None if b is None else (b if b.ndim == 1 else b.T.copy()))

@@ -35,7 +35,11 @@ def block_bandwidth(upper_pattern: NDArray[np.bool_]) -> int:
 
 
 def to_band(
-    diag_blocks: Array, upper_blocks: Array, diag_scale: float = 1.0, bandwidth: int | None = None
+    diag_blocks: Array,
+    upper_blocks: Array,
+    diag_scale: float = 1.0,
+    bandwidth: int | None = None,
+    order: NDArray[np.intp] | None = None,
 ) -> Array:
     """Symmetric band storage (LAPACK lower form, Fortran order) of a block-tridiagonal matrix.
 
@@ -45,6 +49,9 @@ def to_band(
         diag_scale: the diagonal of H is multiplied by this (Levenberg-Marquardt damping 1 + λ).
         bandwidth: kd, the lower bandwidth to store (default 2m - 1, the full block band); entries further
             from the diagonal must be zero (:func:`block_bandwidth` finds kd from the blocks' pattern).
+        order: (m,) permutation of the per-sample components: component k of sample t is stored at position
+            m t + k of H = the blocks' component order[k] (default: as given). The same matrix as permuting
+            the blocks first (``diag_blocks[np.ix_(order, order)]``), without the copies.
     Returns:
         (kd + 1, T m) array ``ab`` with ab[i - j, j] = H[i, j] for 0 <= i - j <= kd (the lower form is
         measurably faster in LAPACK's unblocked band Cholesky than the upper one).
@@ -53,6 +60,7 @@ def to_band(
     kd = 2 * m - 1 if bandwidth is None else int(bandwidth)
     if not m - 1 <= kd <= 2 * m - 1:
         raise ValueError(f"expected bandwidth in [{m - 1}, {2 * m - 1}] for {m}x{m} blocks, got {kd}")
+    o = range(m) if order is None else [int(k) for k in order]
     ab = np.zeros((kd + 1, T * m), order="F")
     # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache (for 6x6 blocks
     # half as many samples as for 3x3: 4096 instead of 8192 takes to_band from 12 to 8 ms on 55k samples).
@@ -61,11 +69,11 @@ def to_band(
         hi = min(lo + chunk, T)
         part = ab[:, lo * m : hi * m]
         for k in range(m):
-            part[0, k::m] = diag_blocks[k, k, lo:hi]
+            part[0, k::m] = diag_blocks[o[k], o[k], lo:hi]
             if diag_scale != 1.0:
                 part[0, k::m] *= diag_scale
             for col in range(k):
-                part[k - col, col::m] = diag_blocks[k, col, lo:hi]
+                part[k - col, col::m] = diag_blocks[o[k], o[col], lo:hi]
         up = min(hi, T - 1) - lo  # blocks H[t, t+1] of this chunk
         if up <= 0:
             continue
@@ -73,7 +81,7 @@ def to_band(
             for col in range(m):
                 # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
                 if m + k - col <= kd:
-                    part[m + k - col, col : up * m : m] = upper_blocks[col, k, lo : lo + up]
+                    part[m + k - col, col : up * m : m] = upper_blocks[o[col], o[k], lo : lo + up]
     return ab
 
 

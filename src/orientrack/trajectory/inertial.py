@@ -420,20 +420,27 @@ def _state_order(U: Array) -> tuple[NDArray[np.intp], int]:
 def _solve_step(
     A: Array, U: Array, grad: Array, border: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
+    """LM step (H + λ diag H) δ = -g with the per-sample states in :func:`_state_order`'s order.
+
+    The permutation is applied while the band, the right-hand side and the border are written (no permuted
+    copies of the blocks). Returns δ as (M, T) in the blocks' order and the border states' step (k,) or None.
+    """
     M, T = grad.shape
     order, kd = _state_order(U)
-    if not np.array_equal(order, np.arange(M)):
-        A, U, grad = A[np.ix_(order, order)], U[np.ix_(order, order)], grad[order]
-        border = None if border is None else border[order]
-    ab = banded.to_band(A, U, diag_scale=1.0 + damping, bandwidth=kd)
-    rhs = -grad.T.ravel()
+    ab = banded.to_band(A, U, diag_scale=1.0 + damping, bandwidth=kd, order=order)
     inverse = np.argsort(order)
     if border is None:
+        rhs = -grad[order].T.ravel()
         return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T[inverse], None
     assert Dg is not None
     k = border.shape[1]
     D = Dg[:k] + damping * np.diag(np.diag(Dg[:k]))
-    dx, dy = banded.solve_bordered(ab, border.transpose(2, 0, 1).reshape(T * M, k), D, rhs, -Dg[k])
+    packed = np.empty((T * M, k + 1), order="F")  # [rhs, border], each written once
+    np.negative(grad[order].T, out=packed[:, 0].reshape(T, M))
+    columns = packed[:, 1:].T.reshape(k, T, M)  # columns[j, t, i] = border row M t + i, column j
+    for i, src in enumerate(order):
+        columns[:, :, i] = border[src]
+    dx, dy = banded.solve_bordered_packed(ab, packed, D, -Dg[k])
     return dx.reshape(T, M).T[inverse], dy
 
 
