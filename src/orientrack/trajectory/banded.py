@@ -16,7 +16,7 @@ from scipy.linalg import get_lapack_funcs
 
 Array = NDArray[np.float64]
 
-_CHUNK_ENTRIES = 24576  # block rows x samples per pass of to_band: 8192 samples of 3x3 blocks, 4096 of 6x6
+_CHUNK_ENTRIES = 12288  # block rows x samples per pass of to_band: 4096 samples of 3x3 blocks, 2048 of 6x6
 
 _pbsv, _pbtrf, _tbtrs = get_lapack_funcs(("pbsv", "pbtrf", "tbtrs"), dtype=np.float64)
 
@@ -61,27 +61,31 @@ def to_band(
     if not m - 1 <= kd <= 2 * m - 1:
         raise ValueError(f"expected bandwidth in [{m - 1}, {2 * m - 1}] for {m}x{m} blocks, got {kd}")
     o = range(m) if order is None else [int(k) for k in order]
-    ab = np.zeros((kd + 1, T * m), order="F")
-    # In chunks of samples, so that the strided writes into a chunk of ab hit the CPU cache (for 6x6 blocks
-    # half as many samples as for 3x3: 4096 instead of 8192 takes to_band from 12 to 8 ms on 55k samples).
+    ab = np.empty((kd + 1, T * m), order="F")
+    # ab in memory is (T, m, kd + 1) C-ordered: ab_rows[t, col, r] = H[m t + col + r, m t + col]. A chunk of
+    # samples is first gathered from the component-major blocks into a small (m, kd + 1, n) buffer with
+    # contiguous writes, then transposed into ab in one copy: faster than writing each block entry with a
+    # stride of m (kd + 1) doubles (6 instead of 9 ms for 6x6 blocks, kd = 8, on 57k samples).
+    ab_rows = ab.T.reshape(T, m, kd + 1)
     chunk = max(1, _CHUNK_ENTRIES // m)
+    buffer = np.zeros((m, kd + 1, min(chunk, T)))  # entries no block reaches (kd = 2m - 1) stay 0
     for lo in range(0, T, chunk):
         hi = min(lo + chunk, T)
-        part = ab[:, lo * m : hi * m]
-        for k in range(m):
-            part[0, k::m] = diag_blocks[o[k], o[k], lo:hi]
-            if diag_scale != 1.0:
-                part[0, k::m] *= diag_scale
-            for col in range(k):
-                part[k - col, col::m] = diag_blocks[o[k], o[col], lo:hi]
+        part = buffer[:, :, : hi - lo]
         up = min(hi, T - 1) - lo  # blocks H[t, t+1] of this chunk
-        if up <= 0:
-            continue
-        for k in range(m):
-            for col in range(m):
+        for col in range(m):
+            if diag_scale != 1.0:
+                np.multiply(diag_blocks[o[col], o[col], lo:hi], diag_scale, out=part[col, 0])
+            else:
+                part[col, 0] = diag_blocks[o[col], o[col], lo:hi]
+            for k in range(col + 1, m):
+                part[col, k - col] = diag_blocks[o[k], o[col], lo:hi]
+            for k in range(m):
                 # H[t+1, t][k, col] = H[t, t+1][col, k], at row m(t+1) + k, column m t + col.
                 if m + k - col <= kd:
-                    part[m + k - col, col : up * m : m] = upper_blocks[o[col], o[k], lo : lo + up]
+                    part[col, m + k - col, : max(up, 0)] = upper_blocks[o[col], o[k], lo : lo + max(up, 0)]
+                    part[col, m + k - col, max(up, 0) :] = 0.0  # past the last sample
+        ab_rows[lo:hi] = part.transpose(2, 0, 1)
     return ab
 
 
