@@ -456,3 +456,52 @@ def test_dropout_accelerometer_cap_carries_tilt_through_a_lift_in_a_gyro_dropout
     np.testing.assert_array_equal(no_mask[0], no_mask[1])
     with pytest.raises(OrientrackError, match="dropout_acc_noise_g"):
         solve(imu, "gn", SolverOptions(velocity_prior_m_s=0.1, dropout_acc_noise_g=0.0))
+
+
+@pytest.mark.parametrize(
+    "bias, position, timing, scale",
+    [
+        ("none", False, "forward", False),
+        ("constant", True, "trapezoid", False),
+        ("random_walk", False, "backward", False),
+        ("constant", False, "backward", True),
+        ("none", False, "forward", True),
+    ],
+)
+def test_gradient_alone_equals_the_linearisation_gradient(
+    bias: str, position: bool, timing: str, scale: bool
+) -> None:
+    """inertial.gradient (the report after convergence, no normal-matrix blocks) is linearize's gradient."""
+    T = 9
+    t, q_true, omega = _truth(T)
+    rng = np.random.default_rng(7)
+    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.05, (T, 3))
+    options = SolverOptions(
+        estimate_bias=bias != "none",
+        bias_random_walk_rad_s2=0.01 if bias == "random_walk" else None,
+        velocity_prior_m_s=0.5,
+        position_prior_m=0.3 if position else None,
+        inertial_acc_timing=timing,
+        gyro_scale_prior=0.05 if scale else None,
+    )
+    p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
+    term = inertial.build_term(t, acc, options)
+    ref = p.omega_c * np.array([[0.9], [1.1], [1.0]])
+    ctx = inertial._Context(p, term, p.omega_c.copy(), ref, 1.0 / 0.05**2 if scale else None)
+    b = {"none": None, "constant": np.array([0.01, 0.02, -0.03]), "random_walk": rng.normal(0, 0.02, (3, T))}
+    x = inertial._State(
+        _perturb(q, rng.normal(0, 0.05, (T, 3))).T.copy(),
+        b[bias],
+        np.array([0.01, -0.02, 0.03]) if scale else None,
+        rng.normal(0, 0.01, (6 if position else 3, T)),
+    )
+    ev, r, R, _ = inertial.evaluate(ctx, x)
+    _, _, grad, border, Dg = inertial.linearize(ctx, x, ev, r, R)
+    g_alone, g_border = inertial.gradient(ctx, x, ev, r, R)
+    np.testing.assert_allclose(g_alone, grad, rtol=1e-12, atol=1e-12 * np.abs(grad).max())
+    if border is None:
+        assert g_border is None
+    else:
+        assert g_border is not None and Dg is not None
+        np.testing.assert_allclose(g_border, Dg[border.shape[1]], rtol=1e-12)
+    assert np.abs(grad[-3:]).max() > 0.0  # the velocity rows are exercised

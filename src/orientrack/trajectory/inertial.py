@@ -198,31 +198,14 @@ def add_normal_terms(
     g2[:m] = grad
     w = term.w_vel
     dt = term.dt
-    # r_t depends on δ_t through c0 Δt R_t hat(a_t) =: J0 and on δ_{t+1} through c1 Δt R_{t+1} hat(a_{t+1}) =: J1.
-    # Row j of J = cΔt R[j, :] hat(a) = -cΔt (a × R[j, :])ᵀ, so each J is three (3, T-1) row arrays.
-    c0, c1 = 1.0 - term.acc_weight_next, term.acc_weight_next
-    jac: list[list[Array] | None] = []
-    for c, sl in ((c0, slice(None, -1)), (c1, slice(1, None))):
-        if c == 0.0:
-            jac.append(None)
-            continue
-        a = term.acc[:, sl]
-        jac.append([-(c * dt) * gn._cross(a, R[j, :, sl]) for j in range(3)])
+    J0, J1 = _velocity_jacobians(R, term)
+    _add_velocity_gradient(g2, m, J0, J1, r, v, term)
 
     def jtj(P: list[Array], Q: list[Array]) -> list[list[Array]]:
         return [
             [P[0][i] * Q[0][k] + P[1][i] * Q[1][k] + P[2][i] * Q[2][k] for k in range(3)] for i in range(3)
         ]
 
-    def jtr(P: list[Array]) -> Array:
-        return P[0] * r[0] + P[1] * r[1] + P[2] * r[2]
-
-    J0, J1 = jac
-    for i in range(3):
-        if J0 is not None:
-            g2[i, :-1] += w * jtr([J0[0][i], J0[1][i], J0[2][i]])
-        if J1 is not None:
-            g2[i, 1:] += w * jtr([J1[0][i], J1[1][i], J1[2][i]])
     if J0 is not None:
         H00 = jtj(J0, J0)
         for i in range(3):
@@ -251,12 +234,8 @@ def add_normal_terms(
         A2[m + k, m + k, 1:] += w
         A2[m + k, m + k] += term.w_prior
         U2[m + k, m + k] -= w
-    g2[m : m + 3, :-1] -= w * r
-    g2[m : m + 3, 1:] += w * r
-    g2[m : m + 3] += term.w_prior * v[:3]
     if M == m + 6:
-        assert term.w_kin is not None and term.w_pos is not None
-        r_pos = position_residuals(v, term)
+        assert term.w_kin is not None
         wk = term.w_kin
         for i in range(3):
             iv, ip = m + i, m + 3 + i
@@ -268,11 +247,87 @@ def add_normal_terms(
             A2[ip, iv, :-1] += wk * dt
             U2[ip, ip] -= wk
             U2[iv, ip] -= wk * dt
+    return A2, U2, g2
+
+
+def _velocity_jacobians(R: Array, term: InertialTerm) -> tuple[list[Array] | None, list[Array] | None]:
+    """∂r_t/∂δ_t =: J0 and ∂r_t/∂δ_{t+1} =: J1 of the velocity residuals, each as three (3, T-1) rows.
+
+    r_t depends on δ_t through c0 Δt R_t hat(a_t) and on δ_{t+1} through c1 Δt R_{t+1} hat(a_{t+1}); row j of
+    J = cΔt R[j, :] hat(a) = -cΔt (a × R[j, :])ᵀ. None where c = 0.
+    """
+    c0, c1 = 1.0 - term.acc_weight_next, term.acc_weight_next
+    jac: list[list[Array] | None] = []
+    for c, sl in ((c0, slice(None, -1)), (c1, slice(1, None))):
+        if c == 0.0:
+            jac.append(None)
+            continue
+        a = term.acc[:, sl]
+        jac.append([-(c * term.dt) * gn._cross(a, R[j, :, sl]) for j in range(3)])
+    return jac[0], jac[1]
+
+
+def _add_velocity_gradient(
+    g2: Array,
+    m: int,
+    J0: list[Array] | None,
+    J1: list[Array] | None,
+    r: Array,
+    v: Array,
+    term: InertialTerm,
+) -> None:
+    """Add the velocity (and position) terms' gradient to g2 (M, T) in place; rows m.. are [v_t, (p_t)]."""
+    w = term.w_vel
+
+    def jtr(P: list[Array]) -> Array:
+        return P[0] * r[0] + P[1] * r[1] + P[2] * r[2]
+
+    for i in range(3):
+        if J0 is not None:
+            g2[i, :-1] += w * jtr([J0[0][i], J0[1][i], J0[2][i]])
+        if J1 is not None:
+            g2[i, 1:] += w * jtr([J1[0][i], J1[1][i], J1[2][i]])
+    g2[m : m + 3, :-1] -= w * r
+    g2[m : m + 3, 1:] += w * r
+    g2[m : m + 3] += term.w_prior * v[:3]
+    if v.shape[0] == 6:
+        assert term.w_kin is not None and term.w_pos is not None
+        r_pos = position_residuals(v, term)
+        wk = term.w_kin
         g2[m + 3 :, :-1] -= wk * r_pos
         g2[m + 3 :, 1:] += wk * r_pos
-        g2[m : m + 3, :-1] -= wk * dt * r_pos
+        g2[m : m + 3, :-1] -= wk * term.dt * r_pos
         g2[m + 3 :] += term.w_pos * v[3:]
-    return A2, U2, g2
+
+
+def gradient(
+    ctx: _Context, x: _State, ev: Any, r: Array | None, R: Array | None
+) -> tuple[Array, Array | None]:
+    """The gradient of :func:`linearize` alone, with the same arithmetic (for the report after convergence).
+
+    Returns:
+        (M, T) gradient on [δ_t, (b_t,) (v_t, p_t)] and the border states' gradient (k,) or None.
+    """
+    p = ctx.p
+    if x.s is not None:
+        p.omega_c = ctx.omega0 + x.s[:, None] * ctx.omega_ref
+        p.rot_cache = None
+    _, _, grad, _, Dg = gn.linearize(p, ev, x.b, hessian=False)
+    g_border = None if Dg is None else Dg[3]
+    if ctx.term is not None:
+        assert x.v is not None and r is not None and R is not None
+        m = grad.shape[0]
+        g2 = np.zeros((m + x.v.shape[0], grad.shape[1]))
+        g2[:m] = grad
+        J0, J1 = _velocity_jacobians(R, ctx.term)
+        _add_velocity_gradient(g2, m, J0, J1, r, x.v, ctx.term)
+        grad = g2
+    if x.s is not None:
+        assert ctx.scale_info is not None
+        bias = x.b if (x.b is not None and x.b.ndim == 1) else None
+        g_s = scale_terms(p, ev, bias, x.s, ctx.omega_ref, ctx.scale_info)[3]
+        g_border = g_s if g_border is None else np.concatenate([g_border, g_s])
+    return grad, g_border
 
 
 def scale_terms(
@@ -498,6 +553,7 @@ def levenberg_marquardt(
     message = f"reached max_iterations={max_it}"
     it = 0
     lin = linearize(ctx, x, ev, r, R)
+    final_grad: tuple[Array, Array | None] | None = None
     while it < max_it:
         A, U, grad, border, Dg = lin
         k = 0 if border is None else border.shape[1]
@@ -551,11 +607,15 @@ def levenberg_marquardt(
         stop = gn.stop_message(decrease, old, step_max, options)
         if stop is not None:
             converged, message = True, stop
-        lin = linearize(ctx, x, ev, r, R)
-        if converged:
+        if converged or it >= max_it:
+            # Only the reported gradient norm needs the new point's linearisation: no normal-matrix blocks.
+            final_grad = gradient(ctx, x, ev, r, R)
             break
-    k = 0 if lin[3] is None else lin[3].shape[1]
-    gnorm = gn._gradient_norm(lin[2], None if lin[4] is None else lin[4][k])
+        lin = linearize(ctx, x, ev, r, R)
+    if final_grad is None:
+        k = 0 if lin[3] is None else lin[3].shape[1]
+        final_grad = (lin[2], None if lin[4] is None else lin[4][k])
+    gnorm = gn._gradient_norm(*final_grad)
     return {
         "q_world_body": np.ascontiguousarray(x.q.T),
         "bias_rad_s": gn.bias_output(x.b),
