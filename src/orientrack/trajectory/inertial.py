@@ -206,24 +206,33 @@ def add_normal_terms(
             [P[0][i] * Q[0][k] + P[1][i] * Q[1][k] + P[2][i] * Q[2][k] for k in range(3)] for i in range(3)
         ]
 
+    def add_jtj(P: list[Array], sl: slice) -> None:
+        # w PᵀP into the δ-δ entries: each symmetric pair computed once (the products commute exactly).
+        for i in range(3):
+            for j in range(i, 3):
+                wh = w * (P[0][i] * P[0][j] + P[1][i] * P[1][j] + P[2][i] * P[2][j])
+                A2[i, j, sl] += wh
+                if j != i:
+                    A2[j, i, sl] += wh
+
     if J0 is not None:
-        H00 = jtj(J0, J0)
+        add_jtj(J0, slice(None, -1))
         for i in range(3):
             for j in range(3):
-                A2[i, j, :-1] += w * H00[i][j]
                 # δ_t with v_t: J0ᵀ W (-I); with v_{t+1}: J0ᵀ W I
-                A2[i, m + j, :-1] -= w * J0[j][i]
-                A2[m + j, i, :-1] -= w * J0[j][i]
-                U2[i, m + j] += w * J0[j][i]
+                wj = w * J0[j][i]
+                A2[i, m + j, :-1] -= wj
+                A2[m + j, i, :-1] -= wj
+                U2[i, m + j] += wj
     if J1 is not None:
-        H11 = jtj(J1, J1)
+        add_jtj(J1, slice(1, None))
         for i in range(3):
             for j in range(3):
-                A2[i, j, 1:] += w * H11[i][j]
                 # δ_{t+1} with v_{t+1}: J1ᵀ W I (block t+1); v_t with δ_{t+1}: (-I) W J1 (upper block)
-                A2[i, m + j, 1:] += w * J1[j][i]
-                A2[m + j, i, 1:] += w * J1[j][i]
-                U2[m + j, i] -= w * J1[j][i]
+                wj = w * J1[j][i]
+                A2[i, m + j, 1:] += wj
+                A2[m + j, i, 1:] += wj
+                U2[m + j, i] -= wj
     if J0 is not None and J1 is not None:
         H01 = jtj(J0, J1)
         for i in range(3):
@@ -377,8 +386,8 @@ def scale_terms(
 class _Context:
     p: Any
     term: InertialTerm | None
-    omega0: Array  # (3, T) rates before the scale correction
-    omega_ref: Array  # (3, T) the 1 s average of omega0, which the scale correction multiplies
+    omega0: Array  # (3, T) rates before the scale correction (only with a scale state)
+    omega_ref: Array  # (3, T) the 1 s average of omega0, which the scale correction multiplies (idem)
     scale_info: float | None  # 1/σ_s², None without a scale state
 
 
@@ -543,8 +552,11 @@ def levenberg_marquardt(
         scale_info = 1.0 / options.gyro_scale_prior**2
         s = np.zeros(3)
     v = None if term is None else np.zeros((3 if term.w_kin is None else 6, T))
-    omega_ref = gn._moving_average(p.omega, np.append(p.dt, p.dt[-1]), gn._SCALE_WINDOW_S).T
-    ctx = _Context(p, term, p.omega_c.copy(), np.ascontiguousarray(omega_ref), scale_info)
+    omega0 = omega_ref = np.zeros((3, 0))  # used only with a scale state
+    if s is not None:
+        omega0 = p.omega_c.copy()
+        omega_ref = gn._moving_average(p.omega, np.append(p.dt, p.dt[-1]), gn._SCALE_WINDOW_S).T
+    ctx = _Context(p, term, omega0, np.ascontiguousarray(omega_ref), scale_info)
     x = _State(np.ascontiguousarray(q_init.T), b, s, v)
     ev, r, R, c = evaluate(ctx, x)
     history = [c]
