@@ -141,3 +141,20 @@ def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     refined = pipeline.read_trajectory_csv(out / "trajectory_refined.csv")
     err = np.degrees(quat.angle_between(refined.q_world_body, rec.q_world_body_true))
     assert np.sqrt(np.mean(err**2)) < 2.0
+
+
+def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):
+    """refine reports (stage, fraction); track's bar takes (stage, done, total): the adapter must not pass a stage
+    name where a count goes (it did: `track --refine` with stderr on a terminal stopped with a TypeError)."""
+    from orientrack.cli import ProgressBar
+
+    assert pipeline._stage_progress(None) is None
+    bar = ProgressBar(enabled=True)
+    report = pipeline._stage_progress(bar)
+    assert report is not None
+    report("features", 0.5)
+    report("adjust", 1.0)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "refine features" in err and "50/100" in err
+    assert "refine adjust" in err and "100/100" in err

@@ -323,6 +323,17 @@ def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
     return scores.to_dict()
 
 
+def _stage_progress(progress: Progress | None) -> Callable[[str, float], None] | None:
+    """Adapt a (stage, done, total) progress callback to refine's (stage, fraction in [0, 1]) one."""
+    if progress is None:
+        return None
+
+    def report(stage: str, fraction: float) -> None:
+        progress(f"refine {stage}", int(round(100 * min(max(fraction, 0.0), 1.0))), 100)
+
+    return report
+
+
 def _refine(
     outputs: TrackOutputs,
     frames: Any,
@@ -333,13 +344,14 @@ def _refine(
     """Correct the IMU trajectory by the camera frames (rotation-only bundle adjustment with an IMU prior)."""
     from orientrack import refine
 
-    def cb(done: int, total: int) -> None:
-        if progress is not None:
-            progress("refine", done, total)
-
     imu = outputs.imu
     q_refined, res = refine.refine_trajectory(
-        imu.t_s, q_world_body, frames.t_s, frames.images, _camera(frames, config).K, progress=cb
+        imu.t_s,
+        q_world_body,
+        frames.t_s,
+        frames.images,
+        _camera(frames, config).K,
+        progress=_stage_progress(progress),
     )
     outputs.refined = q_refined
     info: dict[str, Any] = {
