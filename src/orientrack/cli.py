@@ -334,7 +334,8 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
         )
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
-    recordings, drops = [], []
+    recordings = []
+    drops: list[list[tuple[int, int]] | None] = []
     for imu_path, vicon_path in zip(args.imu, args.vicon, strict=True):
         raw = io.load_imu(imu_path)
         recordings.append((raw, io.load_vicon(vicon_path)))

@@ -311,6 +311,8 @@ def _camera(frames: Any, config: TrackConfig) -> Any:
 
 def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
     """Scores of one trajectory against the run's truth, with the run's clock offset, alignment and masks."""
+    if outputs.truth is None:
+        raise OrientrackError("expected ground truth to score against; this run has none")
     scores = evaluate.score_trajectory(
         outputs.imu.t_s,
         q_world_body,
