@@ -172,6 +172,7 @@ class WarpContext:
         thk = grid.az_left_rad + (kc + 0.5) * s / grid.cols_per_rad
         self.cos_k, self.sin_k = np.cos(thk), np.sin(thk)
         self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
+        self._rho_k32 = self.rho_k.astype(np.float32)
         self.border_cam = bearings_from_pixels(camera, border_pixels(camera, n_border))
         self.K = camera.K
         # A pixel inside the frame has a node within half a cell diagonal; in frame pixels that is at most
@@ -293,20 +294,20 @@ class WarpContext:
         kr0, kr1 = lo // s - 1, -(-hi // s)  # nodes kr0..kr1 (inclusive) cover every rectangle below
         kc0, kc1 = c_lo // s - 1, -(-c_hi // s)
         M = self._K_src @ R_world_cam.T
-        XYZ = _combine(
-            M,
-            self.cos_k[kc0 + 1 : kc1 + 2],
-            self.sin_k[kc0 + 1 : kc1 + 2],
-            self.rho_k[kr0 + 1 : kr1 + 2],
-            self.zeta_k[kr0 + 1 : kr1 + 2],
-        )
+        ir, jc = slice(kr0 + 1, kr1 + 2), slice(kc0 + 1, kc1 + 2)
+        # _combine's arithmetic (same rounding) into a fresh buffer, with the node rows' rho in float32 cached.
+        a = (M[:, :1] * self.cos_k[jc] - M[:, 1:2] * self.sin_k[jc]).astype(np.float32)
+        b = (M[:, 2:] * self.zeta_k[ir]).astype(np.float32)
+        XYZ = np.multiply(self._rho_k32[None, ir, None], a[:, None, :])
+        XYZ += b[:, :, None]
         X, Y, Z = XYZ
         all_front = bool(Z.min() > _Z_MIN)
         r0 = np.arange(lo, hi, self.band_rows)
         r1 = np.minimum(r0 + self.band_rows, hi)
         if tight and self.interpolate and all_front:
             uv = np.divide(XYZ[:2], Z, out=XYZ[:2])
-            np.clip(uv, 0.0, self._clamp_uv, out=uv)
+            np.maximum(uv, np.float32(0.0), out=uv)  # np.clip(uv, 0, clamp): no NaN in front of the camera
+            np.minimum(uv, self._clamp_uv, out=uv)
             rects, parts = self._tight_rects(uv, r0, r1, kr0, kc0, c_lo, c_hi)
             return FramePlan(rects, uv[0], uv[1], Z, kr0, kc0, True, parts)
         front = Z > 1e-6
