@@ -157,10 +157,9 @@ class WarpContext:
         off0 = (b0[:, None] + self.sub_rows * np.arange(self.n_sub)).ravel()
         off1 = np.minimum(off0 + self.sub_rows, np.repeat(b0 + self.band_rows, self.n_sub))
         ok = off0 < off1
-        self._part_off0, self._part_off1 = off0[ok].tolist(), off1[ok].tolist()
-        self._part_band = np.repeat(np.arange(len(b0)), self.n_sub)[ok].tolist()
-        self._part_a = (_cell(off0[ok], s) + 1).tolist()
-        self._part_e = (_cell(off1[ok] - 1, s) + 1).tolist()
+        self._part_off0_np, self._part_off1_np = off0[ok], off1[ok]
+        self._part_a_np, self._part_e_np = _cell(off0[ok], s) + 1, _cell(off1[ok] - 1, s) + 1
+        self._part_band_np = np.repeat(np.arange(len(b0)), self.n_sub)[ok]
         th = grid.az_left_rad + (np.arange(grid.width) + 0.5) / grid.cols_per_rad
         self.cos_c, self.sin_c = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
         rho, zeta = row_profile(grid, np.arange(grid.height))
@@ -386,8 +385,8 @@ class WarpContext:
             return [], []
         if np.count_nonzero(cell) == int((right - left)[has].sum()):
             return self._single_run_parts(
-                np.where(has, left, n_cols).tolist(),
-                np.where(has, right, 0).tolist(),
+                np.where(has, left, n_cols),
+                np.where(has, right, 0),
                 int(rows[0]),
                 int(rows[-1]),
                 int(r0[0]),
@@ -425,8 +424,8 @@ class WarpContext:
 
     def _single_run_parts(
         self,
-        left: list[int],
-        right: list[int],
+        left: NDArray[np.int64],
+        right: NDArray[np.int64],
         row_first: int,
         row_last: int,
         lo: int,
@@ -439,47 +438,25 @@ class WarpContext:
         """_tight_rects when every cell row holds one run [left, right) (cells; empty rows: left > right).
 
         A part's run spans its cell rows' runs, its rows are clipped to those from the first to the last cell row
-        with a run; one rectangle per band, the bounding box of its parts.
+        with a run; one rectangle per band, the bounding box of its parts. Vectorised over the parts.
         """
         s = self.step
         fp = _first_px_int
         top, bottom = fp(kr0 + row_first, s), fp(kr0 + row_last + 1, s)
-        off0, off1, band, pa, pe = (
-            self._part_off0,
-            self._part_off1,
-            self._part_band,
-            self._part_a,
-            self._part_e,
-        )
-        rects: list[Rect] = []
-        parts: list[list[Rect]] = []
-        cur = -1
-        bx0 = by0 = bx1 = by1 = 0
-        for j in range(len(off0)):
-            y0 = lo + off0[j]
-            if y0 >= hi:
-                break
-            y1 = lo + off1[j]
-            e = pe[j] if y1 <= hi else _cell_int(hi - 1 - lo, s) + 1
-            y0, y1 = max(y0, top), min(y1, hi, bottom)
-            if y1 <= y0:
-                continue
-            a = pa[j]
-            x0 = max(c_lo, fp(kc0 + min(left[a : e + 1]), s))
-            x1 = min(c_hi, fp(kc0 + max(right[a : e + 1]), s))
-            if x1 <= x0:
-                continue
-            if band[j] != cur:
-                if cur >= 0:
-                    rects.append(Rect(by0 - by0 % s, by1, bx0 - bx0 % s, bx1))
-                cur, by0, by1, bx0, bx1 = band[j], y0, y1, x0, x1
-                parts.append([])
-            else:
-                by1, bx0, bx1 = max(by1, y1), min(bx0, x0), max(bx1, x1)
-            parts[-1].append(Rect(y0, y1, x0, x1))
-        if cur >= 0:
-            rects.append(Rect(by0 - by0 % s, by1, bx0 - bx0 % s, bx1))
-        return rects, parts
+        n = int(np.searchsorted(self._part_off0_np, hi - lo))  # parts starting above the plan's end row
+        if n == 0:
+            return [], []
+        y0 = np.maximum(lo + self._part_off0_np[:n], top)
+        y1 = lo + self._part_off1_np[:n]
+        # Cell rows a..e of each part (a Python slice left[a : e + 1] would stop at the last row: so do these).
+        last_row = len(left) - 1
+        e = np.minimum(np.where(y1 <= hi, self._part_e_np[:n], _cell_int(hi - 1 - lo, s) + 1), last_row)
+        a = np.minimum(self._part_a_np[:n], last_row)
+        np.minimum(y1, min(hi, bottom), out=y1)
+        x0 = np.maximum(c_lo, _first_px(kc0 + _reduce_parts(np.minimum, left, a, e), s))
+        x1 = np.minimum(c_hi, _first_px(kc0 + _reduce_parts(np.maximum, right, a, e), s))
+        ok = (y1 > y0) & (x1 > x0)
+        return _group_parts(self._part_band_np[:n][ok], x0[ok], x1[ok], y0[ok], y1[ok], s)
 
     def rect_map(self, plan: FramePlan, R_world_cam: NDArray, rect: Rect) -> tuple[NDArray, NDArray]:  # noqa: N803
         """Coordinates (u, v) in the sampled frame of a plan's rectangle: interpolated from the nodes, or exact.
