@@ -57,6 +57,22 @@ def _hand_motion(t: np.ndarray) -> np.ndarray:
     return v
 
 
+def _small_case(T: int, seed: int, bias: str, position: bool, timing: str, **extra):
+    """A T-sample hand motion with noisy specific force: (t, omega, acc, options, the rng that made the noise)."""
+    t, q_true, omega = _truth(T)
+    rng = np.random.default_rng(seed)
+    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.05, (T, 3))
+    options = SolverOptions(
+        estimate_bias=bias != "none",
+        bias_random_walk_rad_s2=0.01 if bias == "random_walk" else None,
+        velocity_prior_m_s=0.5,
+        position_prior_m=0.3 if position else None,
+        inertial_acc_timing=timing,
+        **extra,
+    )
+    return t, omega, acc, options, rng
+
+
 def _state(p, term, q, b, v):
     ev = gn.evaluate(p, q.T.copy(), None if b is None else (b if b.ndim == 1 else b.T.copy()))
     r, R = inertial.residuals(q.T.copy(), v.T.copy(), term)
@@ -76,17 +92,7 @@ def _state(p, term, q, b, v):
 )
 def test_gradient_matches_central_differences(bias: str, position: bool, timing: str) -> None:
     T = 7
-    t, q_true, omega = _truth(T)
-    rng = np.random.default_rng(3)
-    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.05, (T, 3))
-    options = SolverOptions(
-        estimate_bias=bias != "none",
-        bias_random_walk_rad_s2=0.01 if bias == "random_walk" else None,
-        velocity_prior_m_s=0.5,
-        position_prior_m=0.3 if position else None,
-        inertial_acc_noise_g=0.1,
-        inertial_acc_timing=timing,
-    )
+    t, omega, acc, options, rng = _small_case(T, 3, bias, position, timing, inertial_acc_noise_g=0.1)
     p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
     term = inertial.build_term(t, acc, options)
     q = _perturb(q, rng.normal(0, 0.05, (T, 3)))
@@ -473,16 +479,8 @@ def test_gradient_alone_equals_the_linearisation_gradient(
 ) -> None:
     """inertial.gradient (the report after convergence, no normal-matrix blocks) is linearize's gradient."""
     T = 9
-    t, q_true, omega = _truth(T)
-    rng = np.random.default_rng(7)
-    acc = _specific_force(t, q_true, _hand_motion(t)) + rng.normal(0, 0.05, (T, 3))
-    options = SolverOptions(
-        estimate_bias=bias != "none",
-        bias_random_walk_rad_s2=0.01 if bias == "random_walk" else None,
-        velocity_prior_m_s=0.5,
-        position_prior_m=0.3 if position else None,
-        inertial_acc_timing=timing,
-        gyro_scale_prior=0.05 if scale else None,
+    t, omega, acc, options, rng = _small_case(
+        T, 7, bias, position, timing, gyro_scale_prior=0.05 if scale else None
     )
     p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
     term = inertial.build_term(t, acc, options)
