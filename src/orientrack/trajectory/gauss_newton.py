@@ -627,9 +627,9 @@ def _gyro_chunk(
     # J_aᵀ W J_β = -W Δt R_E (MᵀM) J_r = -W Δt [(1 - κθ²) R_E J_r + κ (R_E e)(J_rᵀe)ᵀ]   (δ_t with b)
     # J_bᵀ W J_β = W Δt M² J_r = W Δt [(1 - βθ²) J_r + α E J_r + β e (J_rᵀe)ᵀ]          (δ_{t+1} with b)
     # with R_E = Exp(φ): R_E J_r(φ) = J_l(φ) = J_r(φ)ᵀ (no 3x3 product needed).
-    direct = C is not None
-    C_a = C[:, :, lo:hi] if C is not None else np.empty((3, 3, n))
-    C_b = C[:, :, lo + 1 : hi + 1] if C is not None else np.empty((3, 3, n))
+    # Added straight into the border when given, otherwise into zeros (x + 0 = x exactly).
+    C_a = C[:, :, lo:hi] if C is not None else np.zeros((3, 3, n))
+    C_b = C[:, :, lo + 1 : hi + 1] if C is not None else np.zeros((3, 3, n))
     wi_b = -wdt * iso
     w1_b, wa_b, wb_b = wdt * (1.0 - beta * theta2), wdt * alpha, wdt * beta
     kRe, bE = (-wdt * kappa) * Re, wb_b * e
@@ -638,12 +638,8 @@ def _gyro_chunk(
         ej = (e1 * J2 - e2 * J1, e2 * J0 - e0 * J2, e0 * J1 - e1 * J0)
         Jtej = Jte[j]
         for i in range(3):
-            if direct:  # the same sums, added in place (two terms per entry: the order does not matter)
-                C_a[i, j] += wi_b * Jr[j, i] + kRe[i] * Jtej
-                C_b[i, j] += w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
-            else:
-                C_a[i, j] = wi_b * Jr[j, i] + kRe[i] * Jtej
-                C_b[i, j] = w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
+            C_a[i, j] += wi_b * Jr[j, i] + kRe[i] * Jtej
+            C_b[i, j] += w1_b * Jr[i, j] + wa_b * ej[i] + bE[i] * Jtej
     # J_βᵀ W J_β = W Δt² J_rᵀ (MᵀM) J_r = W Δt² [(1 - κθ²)(I + γΦ²) + κ (J_rᵀe)(J_rᵀe)ᵀ],
     # J_rᵀJ_r = I + γ Φ², γ = 2b - a² - b²|φ|², Φ² = φφᵀ - |φ|² I.
     gamma = 2.0 * b_c - a_c * a_c - b_c * b_c * p2
@@ -652,7 +648,7 @@ def _gyro_chunk(
     d_pp = wdt2 * iso * gamma
     d_ii = wdt2 * iso * (1.0 - gamma * p2)
     g_t = -wdt * Jte
-    if direct:
+    if C is not None:
         return None, None, Jte, phi, d_jj, d_pp, d_ii, g_t
     return C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t
 
