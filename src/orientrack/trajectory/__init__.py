@@ -71,19 +71,17 @@ def _check_options(options: SolverOptions) -> None:
         "tilt_prior_rad": options.tilt_prior_rad,
         "rest_window_s": options.rest_window_s,
     }
-    if options.bias_random_walk_rad_s2 is not None:
-        positive["bias_random_walk_rad_s2"] = options.bias_random_walk_rad_s2
-    if options.gyro_noise_rad_s is not None:
-        positive["gyro_noise_rad_s"] = options.gyro_noise_rad_s
-    if options.velocity_prior_m_s is not None:
-        positive["velocity_prior_m_s"] = options.velocity_prior_m_s
+    optional = [  # checked when set (None = off)
+        "bias_random_walk_rad_s2",
+        "gyro_noise_rad_s",
+        "velocity_prior_m_s",
+        "gyro_scale_prior",
+        "dropout_acc_noise_g",
+    ]
+    if options.velocity_prior_m_s is not None:  # the specific-force model's own settings
         positive["inertial_acc_noise_g"] = options.inertial_acc_noise_g
-        if options.position_prior_m is not None:
-            positive["position_prior_m"] = options.position_prior_m
-    if options.gyro_scale_prior is not None:
-        positive["gyro_scale_prior"] = options.gyro_scale_prior
-    if options.dropout_acc_noise_g is not None:
-        positive["dropout_acc_noise_g"] = options.dropout_acc_noise_g
+        optional.append("position_prior_m")
+    positive.update({name: getattr(options, name) for name in optional if getattr(options, name) is not None})
     for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
