@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orientrack import quat
+from orientrack import quat, synth
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.trajectory import SolverOptions, banded, detect_rest, integrate_gyro, original_cost, solve
@@ -34,10 +34,7 @@ def _truth(T: int = 1500, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndar
     phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
     phi[:, 0] += 0.3 * np.sin(2 * np.pi * 0.41 * t) ** 2
     q = quat.from_rotvec(phi)
-    omega = np.zeros((T, 3))
-    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) / np.diff(t)[:, None]
-    omega[-1] = omega[-2]
-    return t, q, omega
+    return t, q, synth.body_rates(t, q)
 
 
 def _imu(

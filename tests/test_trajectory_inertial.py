@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orientrack import quat
+from orientrack import quat, synth
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.trajectory import SolverOptions, inertial, solve
@@ -26,10 +26,7 @@ def _truth(T: int, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray, np
     freq = np.array([0.13, 0.27, 0.19])
     phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
     q = quat.from_rotvec(phi)
-    omega = np.zeros((T, 3))
-    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) / np.diff(t)[:, None]
-    omega[-1] = omega[-2]
-    return t, q, omega
+    return t, q, synth.body_rates(t, q)
 
 
 def _specific_force(

@@ -139,6 +139,22 @@ def true_trajectory(t_s: Array, config: SynthConfig, rng: np.random.Generator) -
     return quat.multiply(q_yaw, quat.multiply(q_pitch, q_roll))
 
 
+def body_rates(t_s: Array, q_world_body: Array) -> Array:
+    """Body rates that the package's gyro integrator turns back into this trajectory exactly.
+
+    Args:
+        t_s: (T,) sample times, s; q_world_body: (T, 4) wxyz.
+    Returns:
+        (T, 3) rad/s: omega[t] is the constant rate over [t_s[t], t_s[t+1]]; the last sample repeats the one
+        before it.
+    """
+    omega = np.zeros((len(t_s), 3))
+    step = quat.multiply(quat.conjugate(q_world_body[:-1]), q_world_body[1:])
+    omega[:-1] = quat.to_rotvec(step) / np.diff(t_s)[:, None]
+    omega[-1] = omega[-2]
+    return omega
+
+
 def _counts_per_rad_s() -> float:
     return GYRO_SENS_V_PER_DPS * np.degrees(1.0) * ADC_MAX / VREF_V
 
@@ -174,11 +190,7 @@ def make_recording(
     traj_rng = np.random.default_rng(config.seed + 1)
     q_true = true_trajectory(t_rel, config, traj_rng)
 
-    # The rate that the package's integrator turns back into the true trajectory exactly.
-    dt = np.diff(t_rel)
-    omega = np.zeros((n, 3))
-    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q_true[:-1]), q_true[1:])) / dt[:, None]
-    omega[-1] = omega[-2]
+    omega = body_rates(t_rel, q_true)
 
     lin = config.linear_acc_g * np.stack([_smooth_noise(t_rel, rng, 3, 1.0) for _ in range(3)], axis=1)
     lin *= _ramp(t_rel, config.static_s)[:, None]
