@@ -393,10 +393,16 @@ def test_opencv_and_numpy_backends_agree(sweep_frames):
     assert np.abs(a.image[both].astype(float) - b.image[both]).mean() < 0.5
 
 
-def test_coarse_map_is_accurate():
-    cv2 = load_cv2("auto")
-    if cv2 is None:
+@pytest.fixture
+def cv2():
+    """OpenCV, as the warp loads it; the test is skipped without it."""
+    module = load_cv2("auto")
+    if module is None:
         pytest.skip("OpenCV not installed")
+    return module
+
+
+def test_coarse_map_is_accurate(cv2):
     cam = camera_from_fov(320, 240)
     g = full_grid("equirect", (4096, 2048))
     fast, exact = WarpContext(g, cam, cv2, map_step=8), WarpContext(g, cam, None)
@@ -434,11 +440,8 @@ def _assert_same_accumulators(g, cv2, R, frame, ctx_a: WarpContext, ctx_b: WarpC
     np.testing.assert_array_equal(a.acc, b.acc)
 
 
-def test_front_plan_skips_the_depth_check_without_changing_the_result():
+def test_front_plan_skips_the_depth_check_without_changing_the_result(cv2):
     """A plan wholly in front (FramePlan.front) skips rect_map's per-rectangle depth check: same accumulators."""
-    cv2 = load_cv2("auto")
-    if cv2 is None:
-        pytest.skip("OpenCV not installed")
     cam = camera_from_fov(320, 240)
     g = full_grid("equirect", (1024, 512))
     frame = np.random.default_rng(3).integers(0, 256, (240, 320, 3), dtype=np.uint8)
@@ -475,12 +478,9 @@ def test_weighted_finish_matches_the_per_pixel_rule():
     assert not img[~cov].any() and img[cov].any()
 
 
-def test_tight_parts_hold_every_nonzero_sample_and_change_nothing():
+def test_tight_parts_hold_every_nonzero_sample_and_change_nothing(cv2):
     """Frames wholly in front sample only the parts of their band rectangles: every pixel whose interpolated map
     reads the frame lies in a part, and the accumulators equal those of sampling whole rectangles."""
-    cv2 = load_cv2("auto")
-    if cv2 is None:
-        pytest.skip("OpenCV not installed")
     from orientrack.panorama.blend import WeightedAccumulator
 
     cam = camera_from_fov(320, 240)
