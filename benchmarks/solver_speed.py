@@ -55,6 +55,7 @@ from _data import DATA, broad_imu, broad_trials, ece276a_imu  # noqa: E402
 from orientrack import quat  # noqa: E402
 from orientrack.data import ImuSamples  # noqa: E402
 from orientrack.pipeline import preset_options  # noqa: E402
+from orientrack.synth import body_rates  # noqa: E402
 from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
 PGD_1000 = SolverOptions(max_iterations=1000, tolerance=0.0)
@@ -175,10 +176,7 @@ def synthetic(T: int, rate_hz: float = 100.0, seed: int = 0) -> ImuSamples:
     freq = np.array([0.13, 0.27, 0.19])
     phi = np.stack([amp[i] * np.sin(2 * np.pi * freq[i] * t) for i in range(3)], -1)
     q = quat.from_rotvec(phi)
-    omega = np.zeros((T, 3))
-    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q[:-1]), q[1:])) * rate_hz
-    omega[-1] = omega[-2]
-    omega += SYNTHETIC_BIAS + rng.normal(0, 0.01, (T, 3))
+    omega = body_rates(t, q) + SYNTHETIC_BIAS + rng.normal(0, 0.01, (T, 3))
     acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0])) + rng.normal(0, 0.02, (T, 3))
     return ImuSamples(t_s=t, omega_body_rad_s=omega, acc_body_g=acc, source="synthetic")
 
