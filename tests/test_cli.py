@@ -158,3 +158,32 @@ def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):
     err = capsys.readouterr().err
     assert "refine features" in err and "50/100" in err
     assert "refine adjust" in err and "100/100" in err
+
+
+def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitted(synthetic_files, tmp_path, capsys):
+    """The learned clock offset lives on a continuous time axis, so scores under it slerp the truth at t + offset
+    (the closest frame in the past would add up to a frame of lag); datasheet runs keep the past frame."""
+    from orientrack import calibration_fit, evaluate
+
+    rec, files = synthetic_files
+    learned = calibration_fit.fit_calibration([(rec.raw, rec.truth)])
+    cal_path = tmp_path / "cal.json"
+    calibration_fit.save_calibration(cal_path, learned)
+    out = tmp_path / "out"
+    assert main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--calibration", str(cal_path),
+                 "--out", str(out)]) == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["truth_lookup"] == "slerp"
+    traj = pipeline.read_trajectory_csv(out / "trajectory.csv")
+    truth = calibration_fit.truth_for_scoring(rec.truth, learned)
+    kwargs = dict(clock_offset_s=metrics["clock_offset_s"], R_body_truth=learned.R_body_vicon)
+    slerped = evaluate.score_trajectory(traj.t_s, traj.q_world_body, truth, interpolate=True, **kwargs)
+    past = evaluate.score_trajectory(traj.t_s, traj.q_world_body, truth, interpolate=False, **kwargs)
+    # trajectory.csv holds 9 digits: the scores agree to about 1e-7.
+    assert metrics["gn"]["tilt_rms_deg"] == pytest.approx(slerped.tilt_rms_deg, rel=1e-5)
+    assert metrics["gn"]["rms_deg"] == pytest.approx(slerped.rms_deg, rel=1e-5)
+    assert abs(metrics["gn"]["rms_deg"] - past.rms_deg) > 1e-3, "the two lookups differ on this recording"
+    datasheet = tmp_path / "ds"
+    assert main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--out", str(datasheet),
+                 "--solver", "gyro"]) == 0
+    assert json.loads((datasheet / "metrics.json").read_text())["truth_lookup"] == "past"

@@ -503,7 +503,8 @@ def run_bench(
         rows += _bench_ece(all_sets, wanted, setup, progress, notes, extra)
         notes.append(
             f"ECE276A: clock offset {clock_offset!r}; peers fed with gyro_timing={ece_peer_timing!r}; truth on "
-            "regularised VICON stamps, VICON world levelled with the learned up direction"
+            "regularised VICON stamps, slerped at the IMU time + offset, VICON world levelled with the learned up "
+            "direction"
             + (f"; evaluated recordings cut to their first {ece_seconds:g} s" if ece_seconds else "")
         )
     for k, path in enumerate(broad_paths):
@@ -603,8 +604,12 @@ def _bench_ece(
             "clock_offset_s": offset_s,
             "gyro_scale_ratio": np.asarray(learned.gyro_scale_ratio).tolist(),
         }
+        # The truth is slerped at t + offset, as the offset was fitted (see pipeline.track).
         score_kwargs = dict(
-            clock_offset_s=offset_s, R_body_truth=learned.R_body_vicon, dropouts=intervals or None
+            clock_offset_s=offset_s,
+            R_body_truth=learned.R_body_vicon,
+            dropouts=intervals or None,
+            interpolate=True,
         )
         rows += _score_methods(
             f"set{number}", "ece276a", imu, truth, setup, setup.ece_peer_timing, intervals, score_kwargs

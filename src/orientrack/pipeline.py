@@ -82,6 +82,8 @@ class TrackOutputs:
     R_body_truth: Array | None = None
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
+    # Truth slerped at the IMU times (under a learned clock offset), else the closest frame in the past.
+    truth_interpolated: bool = False
 
 
 SOLVER_PRESETS: dict[str, dict[str, Any]] = {
@@ -272,11 +274,17 @@ def track(
             outputs.truth = truth
             clock_offset = float(learned.clock_offset_s)
             R_body_truth = learned.R_body_vicon
+            # The offset was fitted on a continuous time axis (window ends interpolated): look the truth up
+            # the same way; the closest frame in the past would add 0-10 ms of lag on top of the offset.
+            outputs.truth_interpolated = True
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
+        metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
         for name, result in results.items():
             metrics[name].update(_score(outputs, result.q_world_body))
-        R_true, valid = evaluate.align_truth(imu.t_s, truth, clock_offset_s=clock_offset)
+        R_true, valid = evaluate.align_truth(
+            imu.t_s, truth, clock_offset_s=clock_offset, interpolate=outputs.truth_interpolated
+        )
         if R_body_truth is not None:
             R_true = R_true @ np.asarray(R_body_truth).T
         outputs.truth_R_at_imu = R_true
@@ -321,6 +329,7 @@ def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
         R_body_truth=outputs.R_body_truth,
         mask=outputs.movement,
         dropouts=outputs.dropout_intervals or None,
+        interpolate=outputs.truth_interpolated,
     )
     return scores.to_dict()
 
