@@ -96,6 +96,8 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     # set 5 1.80 -> 1.29 deg, median 0.89 -> 0.83).
     # Across gyro dropouts the accelerometer is the only tilt information: its gravity residual keeps sigma
     # <= 0.1 g there (set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90; segment-aligned max 1.43 -> 1.33).
+    # (These figures were scored with the closest VICON frame in the past; with the slerped truth that scores now
+    # use, set 5 tilt is 1.007 deg.)
     "learned": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
     # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
     # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
