@@ -107,6 +107,12 @@ class SolverOptions:
             accelerometer is the only tilt information, so the magnitude and local-spread inflation, which
             assume the gyro carries tilt through linear accelerations, are lifted to at most this (ECE276A
             leave-one-out, "learned" preset, 0.1: set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90).
+        adapt_noise: with the specific-force model (constant or no bias, no position or gyro-scale state),
+            rounds of noise-level re-estimation from the solution's own residuals (variance-component
+            estimation of the gyro, gravity and specific-force families, :mod:`orientrack.trajectory.adapt`),
+            each followed by a re-solve from the previous solution; 0 (default) is off. Maximum likelihood for
+            white noise; off in every preset: on BROAD one round shrinks σ_ω to about 0.4 and σ_a to about 0.1
+            of the preset's values and the tilt error grows on 5 of 8 trials (trial 04 0.37 -> 0.42 deg).
     """
 
     max_iterations: int | None = None
@@ -139,6 +145,7 @@ class SolverOptions:
     inertial_gravity_scale: float = 1.0
     dropout_acc_noise_g: float | None = None
     gyro_scale_prior: float | None = None
+    adapt_noise: int = 0
 
 
 @dataclass(frozen=True)
@@ -161,6 +168,8 @@ class SolveResult:
         message: which criterion stopped the solver, plus notes (skipped samples).
         velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
         gyro_scale: (3,) estimated per-axis gyro scale factor 1 + s (``gyro_scale_prior`` set), else None.
+        noise_sigma_factor: with ``adapt_noise``, (3,) the factor each family's σ was multiplied by (gyro,
+            gravity, specific force; :data:`orientrack.trajectory.adapt.FAMILIES`), else None.
     """
 
     q_world_body: Array
@@ -176,3 +185,4 @@ class SolveResult:
     message: str
     velocity_m_s: Array | None = None
     gyro_scale: Array | None = None
+    noise_sigma_factor: Array | None = None
