@@ -1,5 +1,7 @@
-"""Tests of the noise-level re-estimation (orientrack.trajectory.adapt): the exact redundancies against a dense
-inverse, and recovery of known gyro and accelerometer noise levels from deliberately wrong starting values."""
+"""Tests of the noise-level options of the specific-force model: the re-estimation of orientrack.trajectory.adapt
+(exact redundancies against a dense inverse, recovery of known gyro and accelerometer noise levels from
+deliberately wrong starting values) and the velocity residual's σ growing with the step's specific-force change
+(inertial.step_change_weights)."""
 
 from __future__ import annotations
 
@@ -124,3 +126,40 @@ def test_adapt_noise_option_checks():
         solve(imu, "gn", replace(_options(adapt_noise=1), velocity_prior_m_s=None))
     with pytest.raises(OrientrackError, match="adapt_noise with the specific-force model"):
         solve(imu, "gn", _options(adapt_noise=1, bias_random_walk_rad_s2=1e-4))
+
+
+def test_step_change_weights_follow_jumps_of_the_specific_force_only():
+    T = 500
+    t = np.arange(T) / RATE_HZ
+    q = synth.true_trajectory(t, synth.SynthConfig(duration_s=t[-1], static_s=0.0), np.random.default_rng(2))
+    omega = synth.body_rates(t, q)
+    acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0]))  # gravity only: u_t constant in the world
+    options = SolverOptions(velocity_prior_m_s=0.1, inertial_acc_noise_g=0.03)
+    term = inertial.build_term(t, acc, options, None)
+    assert inertial.step_change_weights(term, omega, 0.0) is term.w_vel
+    # A rotating body whose specific force is fixed in the world: no change across any step.
+    np.testing.assert_allclose(inertial.step_change_weights(term, omega, 0.5), term.w_vel, rtol=1e-9)
+    # A 5 g tap on one sample: the two steps touching it lose weight by σ_f² / (σ_f² + (c |Δu|)²), no other.
+    tapped = acc.copy()
+    tapped[200] += np.array([0.0, 0.0, 5.0])
+    term = inertial.build_term(t, tapped, options, None)
+    w = inertial.step_change_weights(term, omega, 0.5)
+    ratio = w / term.w_vel
+    jump = 5.0 * np.linalg.norm(
+        quat.rotate(quat.from_rotvec(omega[199] / RATE_HZ), np.array([0.0, 0.0, 1.0]))
+    )
+    assert ratio[199] == pytest.approx(0.03**2 / (0.03**2 + (0.5 * jump) ** 2), rel=1e-6)
+    assert ratio[200] == pytest.approx(0.03**2 / (0.03**2 + (0.5 * 5.0) ** 2), rel=1e-6)
+    others = np.delete(ratio, [199, 200])
+    np.testing.assert_allclose(others, 1.0, rtol=1e-9)
+
+
+def test_step_change_factor_leaves_other_presets_alone():
+    t, omega, acc = _recording(300)
+    imu = ImuSamples(t, omega, acc)
+    options = SolverOptions(velocity_prior_m_s=0.1)
+    base = solve(imu, "gn", options)
+    same = solve(imu, "gn", replace(options, inertial_step_change_factor=0.0, adapt_noise=0))
+    np.testing.assert_array_equal(base.q_world_body, same.q_world_body)
+    with pytest.raises(OrientrackError, match="inertial_step_change_factor"):
+        solve(imu, "gn", replace(options, inertial_step_change_factor=-1.0))

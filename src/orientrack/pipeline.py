@@ -97,14 +97,20 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     "learned": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
     # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
     # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
-    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model, its accelerometer sample also taken
-    # as describing the period ending at it, brings it to 0.51 deg (worst trial 1.15 -> 0.62; offlineVQF 0.51).
+    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model brings it to 0.51 deg (worst trial
+    # 1.15 -> 0.62; offlineVQF 0.51). Its accelerometer sample t is rotated by R_t, as in the gravity residual
+    # and in offlineVQF (pairing it with R_{t-1} left trial 15 with a 0.06 deg larger world tilt offset: tilt
+    # 0.61 vs offlineVQF's 0.56); its sigma grows where the specific force jumps within a step (the taps of
+    # trial 24: tilt 0.54 -> 0.51); the gyro bias is a slow random walk (4e-5 rad/s per sqrt s), re-measured at
+    # every rest (offlineVQF's bias also drifts; heading 04 3.94 -> 3.92, 15 1.50 -> 1.47 deg).
     "broad": {
         "gyro_timing": io.BROAD_GYRO_TIMING,
         "gyro_scale_sigma": 0.05,
         "acc_local_std_factor": 6.0,
         "velocity_prior_m_s": 0.1,
-        "inertial_acc_timing": io.BROAD_GYRO_TIMING,
+        "inertial_acc_timing": "forward",
+        "inertial_step_change_factor": 0.5,
+        "bias_random_walk_rad_s2": 4e-5,
     },
 }
 """Solver settings that follow from what is known about the input (calibration source, sensor), applied on

@@ -83,7 +83,12 @@ def _check_options(options: SolverOptions) -> None:
         positive["inertial_acc_noise_g"] = options.inertial_acc_noise_g
         optional.append("position_prior_m")
     positive.update({name: getattr(options, name) for name in optional if getattr(options, name) is not None})
-    for name in ("gyro_scale_sigma", "acc_local_std_factor", "inertial_gravity_scale"):
+    for name in (
+        "gyro_scale_sigma",
+        "acc_local_std_factor",
+        "inertial_gravity_scale",
+        "inertial_step_change_factor",
+    ):
         value = getattr(options, name)
         if not (np.isfinite(value) and value >= 0):
             raise OrientrackError(f"expected SolverOptions.{name} >= 0, got {value!r}")
@@ -220,6 +225,9 @@ def solve(
         if options.velocity_prior_m_s is not None:
             rest = None if problem.w_rest is None else problem.w_rest > 0
             term = inertial.build_term(t, a, options, rest)
+            term.w_vel = inertial.step_change_weights(
+                term, problem.omega, options.inertial_step_change_factor
+            )
             if mask is not None and options.dropout_acc_noise_g is not None:
                 problem.w_acc = inertial.dropout_gravity_weights(
                     problem.w_acc, mask, options.dropout_acc_noise_g

@@ -20,8 +20,8 @@ nearly all of the velocity residuals, whose own redundancy is close to zero, so 
 determined). The priors on q_0 and on the bias keep their σ.
 
 The estimate is maximum likelihood only for white noise. On BROAD the errors are not white (scale, timing,
-linear acceleration): the step shrinks σ_ω by about 0.4 and σ_a by about 0.1 toward the sensors' white noise,
-and the tilt error grows on most trials, so no preset turns it on.
+linear acceleration): one step (constant bias) multiplies σ_ω by 0.38-0.43 and σ_a by 0.08-0.17 on every
+trial, toward the sensors' white noise, and the tilt error grows on 6 of 8 trials, so no preset turns it on.
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from orientrack import quat
 from orientrack.errors import OrientrackError
 from orientrack.trajectory import banded
 from orientrack.trajectory import gauss_newton as gn
@@ -138,6 +139,33 @@ def dropout_gravity_weights(w_acc: Array, dropout_mask: NDArray[np.bool_], sigma
     gap = np.asarray(dropout_mask, dtype=bool).copy()
     gap[:-1] |= gap[1:].copy()
     return np.where(gap & (w_acc > 0.0), np.maximum(w_acc, 1.0 / sigma_g**2), w_acc)
+
+
+def step_change_weights(term: InertialTerm, omega: Array, factor: float) -> Array:
+    """Velocity residual weights with σ_f,t² = σ_f² + (c |Δu_t|)², Δu_t the step's change of specific force.
+
+    |Δu_t| = |R_{t+1} a_{t+1} - R_t a_t| = |Exp(ω_t Δt_t) a_{t+1} - a_t| (body frame of t, from the measured
+    rates, so the weights stay fixed while the orientation is solved). The step integrates one sample over
+    Δt_t, so where the specific force jumps within a step (taps, jerks) the sample stands for the step's
+    integral least well (c = ½ is the gap between the rectangle and the trapezoid rule); there σ_f grows and
+    a spurious velocity kick no longer tilts the trajectory around it. Smooth motion keeps σ_f. (On BROAD the
+    body-frame change a_{t+1} - a_t carries all of the effect: with the rotation part alone the scores stay.)
+
+    Args:
+        term: the residual data (its ``acc`` in the timing the term integrates, (3, T)).
+        omega: (T, 3) rates the gyro residual integrates over each step (timing-shifted, invalid zeroed), rad/s.
+        factor: c (0 returns the weights unchanged).
+    Returns:
+        (T-1,) weights (0 where they were 0).
+    """
+    if factor == 0.0:
+        return term.w_vel
+    acc = term.acc.T
+    step = gn._exp(np.ascontiguousarray((omega[:-1] * term.dt[:, None]).T))
+    change = quat.rotate(step.T, acc[1:]) - acc[:-1]
+    var = (1.0 / np.where(term.w_vel > 0.0, term.w_vel, 1.0)) / term.dt**2
+    var = var + factor**2 * np.einsum("ni,ni->n", change, change)
+    return np.where(term.w_vel > 0.0, 1.0 / (var * term.dt**2), 0.0)
 
 
 def _world_force(q: Array, term: InertialTerm) -> tuple[Array, Array]:

@@ -107,12 +107,17 @@ class SolverOptions:
             accelerometer is the only tilt information, so the magnitude and local-spread inflation, which
             assume the gyro carries tilt through linear accelerations, are lifted to at most this (ECE276A
             leave-one-out, "learned" preset, 0.1: set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90).
+        inertial_step_change_factor: c; with the specific-force model, the velocity residual of step t gets
+            σ_f,t² = σ_f² + (c |R_{t+1} a_{t+1} - R_t a_t|)² (the specific force's change across the step, from
+            the measured rates; see :func:`orientrack.trajectory.inertial.step_change_weights`): the one-sample
+            integration's error grows with it, so taps and jerks count less. 0 disables it.
         adapt_noise: with the specific-force model (constant or no bias, no position or gyro-scale state),
             rounds of noise-level re-estimation from the solution's own residuals (variance-component
             estimation of the gyro, gravity and specific-force families, :mod:`orientrack.trajectory.adapt`),
             each followed by a re-solve from the previous solution; 0 (default) is off. Maximum likelihood for
-            white noise; off in every preset: on BROAD one round shrinks σ_ω to about 0.4 and σ_a to about 0.1
-            of the preset's values and the tilt error grows on 5 of 8 trials (trial 04 0.37 -> 0.42 deg).
+            white noise; off in every preset: on BROAD (with a constant bias) one round shrinks σ_ω to about
+            0.4 and σ_a to 0.08-0.17 of the preset's values, and the tilt error grows on 6 of 8 trials (04:
+            0.37 -> 0.41 deg, 26: 0.50 -> 0.57).
     """
 
     max_iterations: int | None = None
@@ -146,6 +151,7 @@ class SolverOptions:
     dropout_acc_noise_g: float | None = None
     gyro_scale_prior: float | None = None
     adapt_noise: int = 0
+    inertial_step_change_factor: float = 0.0
 
 
 @dataclass(frozen=True)
