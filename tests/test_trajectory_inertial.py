@@ -3,6 +3,8 @@ central differences, and recovery of a known trajectory whose accelerometer carr
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -500,3 +502,31 @@ def test_gradient_alone_equals_the_linearisation_gradient(
         assert g_border is not None and Dg is not None
         np.testing.assert_allclose(g_border, Dg[border.shape[1]], rtol=1e-12)
     assert np.abs(grad[-3:]).max() > 0.0  # the velocity rows are exercised
+
+
+def test_step_change_weights_follow_jumps_of_the_specific_force_only():
+    T = 500
+    t = np.arange(T) / RATE_HZ
+    q = synth.true_trajectory(t, synth.SynthConfig(duration_s=t[-1], static_s=0.0), np.random.default_rng(2))
+    omega = synth.body_rates(t, q)
+    acc = quat.rotate(quat.conjugate(q), np.array([0.0, 0.0, 1.0]))  # gravity only: u_t constant in the world
+    options = SolverOptions(velocity_prior_m_s=0.1, inertial_acc_noise_g=0.03)
+    term = inertial.build_term(t, acc, options, None)
+    assert inertial.step_change_weights(term, omega, 0.0) is term.w_vel
+    # A rotating body whose specific force is fixed in the world: no change across any step.
+    np.testing.assert_allclose(inertial.step_change_weights(term, omega, 0.5), term.w_vel, rtol=1e-9)
+    # A 5 g tap on one sample: the two steps touching it lose weight by σ_f² / (σ_f² + (c |Δu|)²), no other.
+    tapped = acc.copy()
+    tapped[200] += np.array([0.0, 0.0, 5.0])
+    term = inertial.build_term(t, tapped, options, None)
+    w = inertial.step_change_weights(term, omega, 0.5)
+    ratio = w / term.w_vel
+    jump = 5.0 * np.linalg.norm(
+        quat.rotate(quat.from_rotvec(omega[199] / RATE_HZ), np.array([0.0, 0.0, 1.0]))
+    )
+    assert ratio[199] == pytest.approx(0.03**2 / (0.03**2 + (0.5 * jump) ** 2), rel=1e-6)
+    assert ratio[200] == pytest.approx(0.03**2 / (0.03**2 + (0.5 * 5.0) ** 2), rel=1e-6)
+    others = np.delete(ratio, [199, 200])
+    np.testing.assert_allclose(others, 1.0, rtol=1e-9)
+    with pytest.raises(OrientrackError, match="inertial_step_change_factor"):
+        solve(ImuSamples(t, omega, acc), "gn", replace(options, inertial_step_change_factor=-1.0))

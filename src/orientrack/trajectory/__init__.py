@@ -5,8 +5,7 @@
 - :func:`solve`: "gyro" (integration), "pgd" (projected gradient descent on the original cost, as in the
   original project) or "gn" (Levenberg-Marquardt on SO(3) with an O(T) banded solve; ``cost="full"`` adds
   noise weights, a robust gravity loss, a gyro-bias state and a dropout prior; optionally the specific-force
-  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`, and noise levels re-estimated from
-  the residuals, :mod:`orientrack.trajectory.adapt`).
+  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`).
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.trajectory import adapt, inertial
+from orientrack.trajectory import inertial
 from orientrack.trajectory.cost import original_cost, tangent_gradient
 from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
@@ -95,22 +94,6 @@ def _check_options(options: SolverOptions) -> None:
     for name, value in positive.items():
         if not (np.isfinite(value) and value > 0):
             raise OrientrackError(f"expected SolverOptions.{name} > 0, got {value!r}")
-    if not (isinstance(options.adapt_noise, (int, np.integer)) and options.adapt_noise >= 0):
-        raise OrientrackError(f"expected SolverOptions.adapt_noise an int >= 0, got {options.adapt_noise!r}")
-    if (
-        options.adapt_noise
-        and options.cost == "full"
-        and (
-            options.velocity_prior_m_s is None
-            or options.position_prior_m is not None
-            or options.bias_random_walk_rad_s2 is not None
-            or options.gyro_scale_prior is not None
-        )
-    ):
-        raise OrientrackError(
-            "expected adapt_noise with the specific-force model (velocity_prior_m_s set) and no position, "
-            "random-walk bias or gyro-scale state"
-        )
 
 
 def _check_imu(
@@ -234,8 +217,6 @@ def solve(
                 )
             problem.w_acc = problem.w_acc * options.inertial_gravity_scale
         fields = inertial.levenberg_marquardt(problem, term, q_init, options, progress)
-        if options.adapt_noise and term is not None:
-            fields = adapt.refine(problem, term, fields, options, progress)
     else:
         fields = levenberg_marquardt(problem, q_init, options, progress)
     q = _continuous(fields.pop("q_world_body"))

@@ -111,13 +111,6 @@ class SolverOptions:
             σ_f,t² = σ_f² + (c |R_{t+1} a_{t+1} - R_t a_t|)² (the specific force's change across the step, from
             the measured rates; see :func:`orientrack.trajectory.inertial.step_change_weights`): the one-sample
             integration's error grows with it, so taps and jerks count less. 0 disables it.
-        adapt_noise: with the specific-force model (constant or no bias, no position or gyro-scale state),
-            rounds of noise-level re-estimation from the solution's own residuals (variance-component
-            estimation of the gyro, gravity and specific-force families, :mod:`orientrack.trajectory.adapt`),
-            each followed by a re-solve from the previous solution; 0 (default) is off. Maximum likelihood for
-            white noise; off in every preset: on BROAD (with a constant bias) one round shrinks σ_ω to about
-            0.4 and σ_a to 0.08-0.17 of the preset's values, and the tilt error grows on 6 of 8 trials (04:
-            0.37 -> 0.41 deg, 26: 0.50 -> 0.57).
     """
 
     max_iterations: int | None = None
@@ -150,7 +143,6 @@ class SolverOptions:
     inertial_gravity_scale: float = 1.0
     dropout_acc_noise_g: float | None = None
     gyro_scale_prior: float | None = None
-    adapt_noise: int = 0
     inertial_step_change_factor: float = 0.0
 
 
@@ -174,8 +166,6 @@ class SolveResult:
         message: which criterion stopped the solver, plus notes (skipped samples).
         velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
         gyro_scale: (3,) estimated per-axis gyro scale factor 1 + s (``gyro_scale_prior`` set), else None.
-        noise_sigma_factor: with ``adapt_noise``, (3,) the factor each family's σ was multiplied by (gyro,
-            gravity, specific force; :data:`orientrack.trajectory.adapt.FAMILIES`), else None.
     """
 
     q_world_body: Array
@@ -191,4 +181,3 @@ class SolveResult:
     message: str
     velocity_m_s: Array | None = None
     gyro_scale: Array | None = None
-    noise_sigma_factor: Array | None = None
