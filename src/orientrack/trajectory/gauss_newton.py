@@ -230,6 +230,14 @@ def build_problem(
         rate_norm = np.linalg.norm(_moving_average(omega_eff[:-1], dt, _SCALE_WINDOW_S), axis=-1)
         var_rate = var_rate + (options.gyro_scale_sigma * rate_norm) ** 2
     sigma_w = np.sqrt(var_rate) * dt
+    # Dropout steps: a zero-rate random walk (prior mean "no rotation"). Two ways of making it keep turning
+    # did not help on ECE276A (leave-one-out, "learned" preset). A prior mean that blends, over time, the
+    # rates measured 0.1-0.3 s before and after each gap left tilt the same (±0.01 deg) and made heading
+    # much worse: median rms_deg 1.80 -> 3.9-5.1 deg (0.2 s windows: set 4 13 -> 54, set 5 4.4 -> 47). Across
+    # these gaps the rig's rate does not follow the rates on either side. A constant-rate (second-order)
+    # prior was tried on the set 2, 4 and 5 gaps alone.
+    # Their in-gap tilt went 1.6 -> 1.4-2.2, 1.9 -> 2.0-2.6 and 2.8 -> 3.2-5.1 deg over σ_α 0.1-3 rad/s².
+    # The heading change inside a gap is not observed, and a zero mean invents none.
     sigma_d = options.dropout_rate_sigma_rad_s * dt
     w_gyro = np.where(gyro_ok, 1.0 / sigma_w**2, 1.0 / sigma_d**2)
     acc_unit = np.where(acc_ok[:, None], acc_safe / np.where(acc_ok, acc_norm, 1.0)[:, None], 0.0)
