@@ -783,21 +783,44 @@ def linearize(
 
 
 def _solve_step(
-    A: Array, U: Array, grad: Array, C: Array | None, Dg: Array | None, damping: float
+    A: Array,
+    U: Array,
+    grad: Array,
+    border: Array | None,
+    Dg: Array | None,
+    damping: float,
+    order: NDArray[np.intp] | None = None,
+    bandwidth: int | None = None,
 ) -> tuple[Array, Array | None]:
-    """LM step (H + λ diag H) δ = -g. Returns δ as (m, T) and the bias step (3,) or None."""
-    m, T = grad.shape
-    ab = banded.to_band(A, U, diag_scale=1.0 + damping)
-    if C is None:
-        rhs = -grad.T.ravel()
-        return np.ascontiguousarray(banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, m).T), None
-    assert Dg is not None
-    D = Dg[:3] + damping * np.diag(np.diag(Dg[:3]))
-    packed = np.empty((T * 3, 4), order="F")  # [rhs, border], each written once
-    np.negative(grad.T, out=packed[:, 0].reshape(T, 3))
-    packed[:, 1:].T.reshape(3, T, 3)[...] = C.transpose(1, 2, 0)  # border[3t + i, j] = C[i, j, t]
-    dx, db = banded.solve_bordered_packed(ab, packed, D, -Dg[3])
-    return np.ascontiguousarray(dx.reshape(T, m).T), db
+    """LM step (H + λ diag H) δ = -g, optionally with the per-sample states permuted in the band.
+
+    Args:
+        A, U: (M, M, T) diagonal and upper blocks; grad: (M, T); border: (M, k, T) coupling to k border states
+            (bias, scale) or None, with Dg: (k + 1, k) their block and gradient (last row).
+        damping: λ.
+        order, bandwidth: component order and band width for :func:`banded.to_band` (default: as given, full
+            block band). The permutation is applied while the band, the right-hand side and the border are
+            written (no permuted copies of the blocks).
+    Returns:
+        δ as (M, T) in the blocks' order, and the border states' step (k,) or None.
+    """
+    M, T = grad.shape
+    ab = banded.to_band(A, U, diag_scale=1.0 + damping, bandwidth=bandwidth, order=order)
+    g = grad if order is None else grad[order]
+    if border is None:
+        dx, dy = banded.solve_band(ab, -g.T.ravel(), overwrite_rhs=True), None
+    else:
+        assert Dg is not None
+        k = border.shape[1]
+        D = Dg[:k] + damping * np.diag(np.diag(Dg[:k]))
+        packed = np.empty((T * M, k + 1), order="F")  # [rhs, border], each written once
+        np.negative(g.T, out=packed[:, 0].reshape(T, M))
+        columns = packed[:, 1:].T.reshape(k, T, M)  # columns[j, t, i] = border row M t + i, column j
+        for i, src in enumerate(range(M) if order is None else order):
+            columns[:, :, i] = border[src]
+        dx, dy = banded.solve_bordered_packed(ab, packed, D, -Dg[k])
+    step = dx.reshape(T, M).T
+    return np.ascontiguousarray(step if order is None else step[np.argsort(order)]), dy
 
 
 def _predicted_decrease(

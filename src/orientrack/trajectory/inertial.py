@@ -512,28 +512,12 @@ def _state_order(U: Array) -> tuple[NDArray[np.intp], int]:
 def _solve_step(
     A: Array, U: Array, grad: Array, border: Array | None, Dg: Array | None, damping: float
 ) -> tuple[Array, Array | None]:
-    """LM step (H + λ diag H) δ = -g with the per-sample states in :func:`_state_order`'s order.
-
-    The permutation is applied while the band, the right-hand side and the border are written (no permuted
-    copies of the blocks). Returns δ as (M, T) in the blocks' order and the border states' step (k,) or None.
+    """LM step (H + λ diag H) δ = -g with the per-sample states in :func:`_state_order`'s order
+    (:func:`orientrack.trajectory.gauss_newton._solve_step`). Returns δ as (M, T) in the blocks' order and the
+    border states' step (k,) or None.
     """
-    M, T = grad.shape
     order, kd = _state_order(U)
-    ab = banded.to_band(A, U, diag_scale=1.0 + damping, bandwidth=kd, order=order)
-    inverse = np.argsort(order)
-    if border is None:
-        rhs = -grad[order].T.ravel()
-        return banded.solve_band(ab, rhs, overwrite_rhs=True).reshape(T, M).T[inverse], None
-    assert Dg is not None
-    k = border.shape[1]
-    D = Dg[:k] + damping * np.diag(np.diag(Dg[:k]))
-    packed = np.empty((T * M, k + 1), order="F")  # [rhs, border], each written once
-    np.negative(grad[order].T, out=packed[:, 0].reshape(T, M))
-    columns = packed[:, 1:].T.reshape(k, T, M)  # columns[j, t, i] = border row M t + i, column j
-    for i, src in enumerate(order):
-        columns[:, :, i] = border[src]
-    dx, dy = banded.solve_bordered_packed(ab, packed, D, -Dg[k])
-    return dx.reshape(T, M).T[inverse], dy
+    return gn._solve_step(A, U, grad, border, Dg, damping, order=order, bandwidth=kd)
 
 
 def _retract(x: _State, dx: Array, dy: Array | None) -> _State:
