@@ -604,12 +604,11 @@ def _bench_ece(
             "clock_offset_s": offset_s,
             "gyro_scale_ratio": np.asarray(learned.gyro_scale_ratio).tolist(),
         }
-        # The truth is slerped at t + offset, as the offset was fitted (see pipeline.track).
         score_kwargs = dict(
             clock_offset_s=offset_s,
             R_body_truth=learned.R_body_vicon,
             dropouts=intervals or None,
-            interpolate=True,
+            interpolate=calibration_fit.TRUTH_SLERPED,
         )
         rows += _score_methods(
             f"set{number}", "ece276a", imu, truth, setup, setup.ece_peer_timing, intervals, score_kwargs

@@ -774,6 +774,12 @@ def level_rotation(up_world: Array) -> Array:
     return so3.exp(axis / s * np.arctan2(s, c))
 
 
+TRUTH_SLERPED = True
+"""Scores under a learned calibration slerp the truth at t + clock offset (``interpolate`` of
+:func:`orientrack.evaluate.score_trajectory`): the offsets are fitted on a continuous time axis (window ends
+interpolated), and the closest frame in the past would add 0-10 ms of lag on top of them."""
+
+
 def truth_for_scoring(truth: GroundTruth, learned: Any) -> GroundTruth:
     """The VICON truth as the benchmark scores it: regular stamps and a level world.
 

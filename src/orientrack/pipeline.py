@@ -282,9 +282,7 @@ def track(
             outputs.truth = truth
             clock_offset = float(learned.clock_offset_s)
             R_body_truth = learned.R_body_vicon
-            # The offset was fitted on a continuous time axis (window ends interpolated): look the truth up
-            # the same way; the closest frame in the past would add 0-10 ms of lag on top of the offset.
-            outputs.truth_interpolated = True
+            outputs.truth_interpolated = calibration_fit.TRUTH_SLERPED
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
