@@ -253,7 +253,7 @@ def test_banded_solve_matches_dense(m: int) -> None:
     C = rng.normal(size=(T * m, 3))
     D = C.T @ np.linalg.solve(H, C) + 5 * np.eye(3)
     rb = rng.normal(size=3)
-    x, y = banded.solve_bordered(banded.to_band(Ac, Uc), C, D, rhs, rb)
+    x, y = banded.solve_bordered(banded.to_band(Ac, Uc), np.asfortranarray(np.column_stack([rhs, C])), D, rb)
     full = np.block([[H, C], [C.T, D]])
     assert np.allclose(np.concatenate([x, y]), np.linalg.solve(full, np.concatenate([rhs, rb])))
 

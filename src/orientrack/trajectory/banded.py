@@ -107,35 +107,15 @@ def solve_band(ab: Array, rhs: Array, overwrite_rhs: bool = False) -> Array:
     return x
 
 
-def solve_bordered(
-    ab: Array, border: Array, corner: Array, rhs_x: Array, rhs_b: Array
-) -> tuple[Array, Array]:
+def solve_bordered(ab: Array, packed: Array, corner: Array, rhs_b: Array) -> tuple[Array, Array]:
     """Solve [[H, C], [C^T, D]] [x; y] = [rhs_x; rhs_b] with H banded, via the Schur complement on y.
 
     S = D - C^T H^{-1} C,  y = S^{-1} (rhs_b - C^T H^{-1} rhs_x),  x = H^{-1} (rhs_x - C y).
 
     Args:
         ab: band storage of H (n x n), overwritten.
-        border: (n, k) C.
-        corner: (k, k) D.
-        rhs_x: (n,); rhs_b: (k,).
-    Returns:
-        x (n,), y (k,).
-    """
-    n, k = border.shape
-    packed = np.empty((n, k + 1), order="F")
-    packed[:, 0] = rhs_x
-    packed[:, 1:] = border
-    return solve_bordered_packed(ab, packed, corner, rhs_b)
-
-
-def solve_bordered_packed(ab: Array, packed: Array, corner: Array, rhs_b: Array) -> tuple[Array, Array]:
-    """:func:`solve_bordered` with rhs_x and the border C packed as the columns of one array.
-
-    Args:
-        ab: band storage of H (n x n), overwritten.
-        packed: (n, k + 1) Fortran-ordered [rhs_x, C], overwritten (callers that build it in place save
-            a copy of the border).
+        packed: (n, k + 1) Fortran-ordered [rhs_x, C], overwritten (callers build it in place: no copy of the
+            border).
         corner: (k, k) D; rhs_b: (k,).
     Returns:
         x (n,), y (k,).

@@ -818,7 +818,7 @@ def _solve_step(
         columns = packed[:, 1:].T.reshape(k, T, M)  # columns[j, t, i] = border row M t + i, column j
         for i, src in enumerate(range(M) if order is None else order):
             columns[:, :, i] = border[src]
-        dx, dy = banded.solve_bordered_packed(ab, packed, D, -Dg[k])
+        dx, dy = banded.solve_bordered(ab, packed, D, -Dg[k])
     step = dx.reshape(T, M).T
     return np.ascontiguousarray(step if order is None else step[np.argsort(order)]), dy
 
