@@ -19,6 +19,7 @@ from orientrack.evaluate import (
     score_rotations,
     score_trajectory,
     tilt_error,
+    truth_gyro_disagreement,
 )
 
 
@@ -198,6 +199,51 @@ def test_truth_glitch_detected_and_skipped():
     assert kept.rms_heading_aligned_deg > 4.0
     # A genuine fast turn (no jump back) is not a glitch.
     assert not detect_truth_glitches(GroundTruth(t, so3.rot_z(8.0 * t))).any()
+
+
+def test_truth_gyro_disagreement_finds_a_truth_step_and_skips_bad_windows():
+    t, R = _trajectory(600)
+    # Rates that integrate exactly to the truth (forward rule): every window agrees to rounding.
+    omega = np.zeros((600, 3))
+    omega[:-1] = so3.log(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / np.diff(t)[:, None]
+    valid = np.ones(600, bool)
+    a, b, ang = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
+    assert a.tolist() == list(range(0, 550, 50)) and (b - a == 50).all()
+    assert np.nanmax(ang) < 1e-9
+    # The truth's world turns by 3 deg at sample 230 (and stays turned), a gyro dropout at 310, no truth at 420.
+    R_gt = R.copy()
+    R_gt[230:] = so3.rot_z(np.radians(3.0)) @ R_gt[230:]
+    valid[420] = False
+    invalid = np.zeros(600, bool)
+    invalid[310] = True
+    _, _, ang = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
+    deg = np.degrees(ang)
+    assert abs(deg[4] - 3.0) < 1e-6  # window 200..250
+    assert np.isnan(deg[[6, 8]]).all()  # 300..350 (dropout); 400..450 (truth gap)
+    assert np.nanmax(np.delete(deg, [4, 6, 8])) < 1e-6  # 350..400 and 450..500 are kept
+    with pytest.raises(OrientrackError, match="expected t_s"):
+        truth_gyro_disagreement(t, omega[:-1], R, valid)
+
+
+def test_real_set5_truth_turns_while_the_gyro_rests():
+    # ECE276A set 5, shipped calibration: as the rig is picked up (3.64-4.16 s) VICON turns by over a degree while
+    # the gyro stays at rest (the reason the set's tilt score misses 1 deg); at the final rest both are still.
+    from orientrack import calibration, calibration_fit
+    from orientrack.io import load_imu, load_vicon
+
+    raw = load_imu(require_data("ece276a/trainset/imu/imuRaw5.p"))
+    truth = load_vicon(require_data("ece276a/trainset/vicon/viconRot5.p"))
+    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
+    imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
+    R, valid = align_truth(
+        imu.t_s, calibration_fit.truth_for_scoring(truth, learned), learned.clock_offset_s, interpolate=True
+    )
+    a, b, ang = truth_gyro_disagreement(imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid)
+    t = imu.t_s[a] - imu.t_s[0]
+    grab = np.flatnonzero((t > 3.5) & (t < 3.8))
+    rest = np.flatnonzero((t > 29.5) & (t < 31.0))
+    assert len(grab) == 1 and np.degrees(ang[grab[0]]) > 1.2
+    assert len(rest) >= 2 and np.degrees(ang[rest]).max() < 0.2
 
 
 def test_real_set2_vicon_glitches():

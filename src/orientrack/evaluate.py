@@ -79,6 +79,75 @@ def detect_truth_glitches(
     return bad
 
 
+def truth_gyro_disagreement(
+    t_s: ArrayLike,
+    omega_body_rad_s: ArrayLike,
+    R_world_true: ArrayLike,  # noqa: N803
+    valid: ArrayLike,
+    *,
+    window_s: float = 0.5,
+    invalid: ArrayLike | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
+    """A check of the truth: how far its rotation over consecutive windows is from the gyro's.
+
+    Over a window of samples a..b the truth turns by ΔR_true = R_true,a^T R_true,b (body frame) and the gyro by
+    ΔR_gyro = Π_{t=a}^{b-1} exp(ω_t Δt_t); the disagreement is |Log(ΔR_true^T ΔR_gyro)|. Over half a second a
+    calibrated gyro's own error is small (a 0.005 rad/s bias: 0.14 deg; a 0.1 % scale error: 0.1 % of the
+    turn), so a disagreement of degrees means the truth moved without the IMU (a marker slip, a refit of the
+    tracked body, the IMU board shifting on its mount) or a gyro fault that is not a detected dropout: either
+    way no estimate from this IMU can follow the truth there.
+
+    Args:
+        t_s: (T,) strictly increasing IMU times, s.
+        omega_body_rad_s: (T, 3) calibrated body rates, rad/s.
+        R_world_true: (T, 3, 3) truth orientation of the IMU body at the IMU times (see :func:`align_truth`,
+            times R_body_truth.T).
+        valid: (T,) bool, samples with a valid truth.
+        window_s: window length, s (whole samples at the median step; windows do not overlap).
+        invalid: (T,) bool or None, samples whose gyro reading is not a rate (dropouts): their windows are NaN.
+    Returns:
+        (start (K,), end (K,), angle_rad (K,)): window sample ranges a..b (b = the next window's a) and the
+        disagreement in rad, NaN where a sample of the window (its end included) has no valid truth or the gyro
+        is invalid.
+    """
+    t = np.asarray(t_s, dtype=float)
+    w = np.asarray(omega_body_rad_s, dtype=float)
+    R = np.asarray(R_world_true, dtype=float)
+    ok = np.asarray(valid, dtype=bool)
+    n = t.shape[0]
+    if t.ndim != 1 or w.shape != (n, 3) or R.shape != (n, 3, 3) or ok.shape != (n,):
+        raise OrientrackError(
+            "expected t_s (T,), omega_body_rad_s (T, 3), R_world_true (T, 3, 3) and valid (T,), got "
+            f"{t.shape}, {w.shape}, {R.shape} and {ok.shape}"
+        )
+    if not window_s > 0:
+        raise OrientrackError(f"expected window_s > 0, got {window_s}")
+    bad_gyro = ~np.all(np.isfinite(w), axis=1)
+    if invalid is not None:
+        inv = np.asarray(invalid, dtype=bool)
+        if inv.shape != (n,):
+            raise OrientrackError(f"expected invalid of shape ({n},), got {inv.shape}")
+        bad_gyro |= inv
+    if n < 2:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    step = max(1, int(round(window_s / float(np.median(np.diff(t))))))
+    start = np.arange(0, n - step, step, dtype=np.int64)
+    end = start + step
+    q_gyro = quat.identity((start.shape[0],))
+    for j in range(step):
+        i = start + j
+        phi = np.where(bad_gyro[i, None], 0.0, w[i] * (t[i + 1] - t[i])[:, None])
+        q_gyro = quat.multiply(q_gyro, quat.from_rotvec(phi))
+    dR_true = np.swapaxes(R[start], -1, -2) @ R[end]
+    angle = so3.angle(np.swapaxes(dR_true, -1, -2) @ quat.to_matrix(q_gyro))
+    # A window is scorable when every sample a..b has truth and every gyro sample a..b-1 is a rate.
+    bad = np.concatenate([[0], np.cumsum(~ok)])
+    bad_w = np.concatenate([[0], np.cumsum(bad_gyro)])
+    usable = (bad[end + 1] - bad[start] == 0) & (bad_w[end] - bad_w[start] == 0)
+    return start, end, np.where(usable, angle, np.nan)
+
+
 def align_truth(
     t_s_imu: ArrayLike,
     truth: GroundTruth,
