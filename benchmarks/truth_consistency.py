@@ -37,9 +37,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sets", default="1,2,3,4,5,6,7,8,9")
     ap.add_argument("--window", type=float, default=0.5, help="window length, s")
-    ap.add_argument("--flag-deg", type=float, default=1.0, help="print windows disagreeing by more, deg")
     ap.add_argument(
-        "--turn-allowance", type=float, default=0.02, help="allowed disagreement per degree the gyro turns"
+        "--flag-deg",
+        type=float,
+        default=float(np.degrees(evaluate.TRUTH_CHECK_MIN_RAD)),
+        help="disagreement always allowed, deg",
+    )
+    ap.add_argument(
+        "--turn-allowance",
+        type=float,
+        default=evaluate.TRUTH_CHECK_TURN_ALLOWANCE,
+        help="disagreement allowed per degree the gyro turns",
     )
     ap.add_argument("--estimate", action="store_true", help="also print the GN solver's tilt error")
     args = ap.parse_args()
@@ -62,24 +70,14 @@ def main() -> None:
         )
         R_true = R_true @ np.asarray(learned.R_body_vicon).T
         mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else np.zeros(len(imu.t_s), bool)
-        a, b, ang = evaluate.truth_gyro_disagreement(
+        a, b, ang, turn = evaluate.truth_gyro_disagreement(
             imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=args.window, invalid=mask
         )
-        deg = np.degrees(ang)
-        gyro_turn = np.degrees(
-            [
-                np.linalg.norm(
-                    quat.to_rotvec(
-                        trajectory.integrate_gyro(
-                            imu.t_s[i : j + 1], imu.omega_body_rad_s[i : j + 1], dropout_mask=mask[i : j + 1]
-                        )[-1]
-                    )
-                )
-                for i, j in zip(a, b, strict=True)
-            ]
-        )
+        deg, gyro_turn = np.degrees(ang), np.degrees(turn)
         t = imu.t_s - imu.t_s[0]
-        flagged = np.flatnonzero(deg > args.flag_deg + args.turn_allowance * gyro_turn)
+        flagged = np.flatnonzero(
+            evaluate.flag_truth_windows(ang, turn, np.radians(args.flag_deg), args.turn_allowance)
+        )
         ok = np.isfinite(deg)
         print(
             f"set {n}: {ok.sum()} windows, disagreement median {np.median(deg[ok]):.2f} deg, "

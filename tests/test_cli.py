@@ -122,6 +122,24 @@ def test_track_broad_trial(data_dir, tmp_path, capsys):
     assert "skipped" in calib["stage"]
     assert metrics["gn"]["rms_heading_aligned_deg"] < 5.0
     assert metrics["gn"]["valid_samples"] < metrics["samples"]  # scored on the movement mask only
+    check = metrics["truth_check"]
+    assert check["windows"] > 100 and check["median_disagreement_deg"] < 1.0
+
+
+def test_track_reports_where_the_truth_turns_without_the_gyro(data_dir, tmp_path, capsys):
+    """ECE276A set 5 with the shipped calibration: VICON turns as the rig is picked up (3.6-4.2 s) while the gyro
+    rests; metrics.json flags that window and a note says so. The datasheet run skips the check."""
+    root = data_dir / "ece276a" / "trainset"
+    args = ["track", str(root / "imu" / "imuRaw5.p"), "--vicon", str(root / "vicon" / "viconRot5.p")]
+    out = tmp_path / "set5"
+    assert main([*args, "--calibration", "ece276a", "--solver", "gyro", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    flagged = metrics["truth_check"]["flagged"]
+    assert any(3.5 < start < 3.8 and disagreement > 1.2 for start, _, disagreement in flagged), flagged
+    assert all(end - start == pytest.approx(0.5, abs=0.03) for start, end, _ in flagged)
+    assert any("truth_check" in note for note in metrics["notes"])
+    assert main([*args, "--solver", "gyro", "--out", str(tmp_path / "ds")]) == 0
+    assert "skipped" in json.loads((tmp_path / "ds" / "metrics.json").read_text())["truth_check"]
 
 
 def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
@@ -174,6 +192,7 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
                  "--out", str(out)]) == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["truth_lookup"] == "slerp"
+    assert metrics["truth_check"]["windows"] > 10 and metrics["truth_check"]["flagged"] == []
     traj = pipeline.read_trajectory_csv(out / "trajectory.csv")
     truth = calibration_fit.truth_for_scoring(rec.truth, learned)
     kwargs = dict(clock_offset_s=metrics["clock_offset_s"], R_body_truth=learned.R_body_vicon)

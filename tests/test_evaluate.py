@@ -14,6 +14,7 @@ from orientrack.evaluate import (
     align_truth,
     best_heading_offset,
     detect_truth_glitches,
+    flag_truth_windows,
     rotation_angle_error,
     score_broad,
     score_rotations,
@@ -207,17 +208,20 @@ def test_truth_gyro_disagreement_finds_a_truth_step_and_skips_bad_windows():
     omega = np.zeros((600, 3))
     omega[:-1] = so3.log(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / np.diff(t)[:, None]
     valid = np.ones(600, bool)
-    a, b, ang = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
+    a, b, ang, turn = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
     assert a.tolist() == list(range(0, 550, 50)) and (b - a == 50).all()
     assert np.nanmax(ang) < 1e-9
+    np.testing.assert_allclose(turn, so3.angle(np.swapaxes(R[a], -1, -2) @ R[b]), atol=1e-9)
     # The truth's world turns by 3 deg at sample 230 (and stays turned), a gyro dropout at 310, no truth at 420.
     R_gt = R.copy()
     R_gt[230:] = so3.rot_z(np.radians(3.0)) @ R_gt[230:]
     valid[420] = False
     invalid = np.zeros(600, bool)
     invalid[310] = True
-    _, _, ang = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
+    _, _, ang, turn = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
     deg = np.degrees(ang)
+    assert flag_truth_windows(ang, turn).tolist() == [k == 4 for k in range(11)]
+    assert not flag_truth_windows(ang, turn, min_rad=np.radians(3.5)).any()
     assert abs(deg[4] - 3.0) < 1e-6  # window 200..250
     assert np.isnan(deg[[6, 8]]).all()  # 300..350 (dropout); 400..450 (truth gap)
     assert np.nanmax(np.delete(deg, [4, 6, 8])) < 1e-6  # 350..400 and 450..500 are kept
@@ -238,11 +242,13 @@ def test_real_set5_truth_turns_while_the_gyro_rests():
     R, valid = align_truth(
         imu.t_s, calibration_fit.truth_for_scoring(truth, learned), learned.clock_offset_s, interpolate=True
     )
-    a, b, ang = truth_gyro_disagreement(imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid)
+    a, b, ang, turn = truth_gyro_disagreement(
+        imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid
+    )
     t = imu.t_s[a] - imu.t_s[0]
     grab = np.flatnonzero((t > 3.5) & (t < 3.8))
     rest = np.flatnonzero((t > 29.5) & (t < 31.0))
-    assert len(grab) == 1 and np.degrees(ang[grab[0]]) > 1.2
+    assert len(grab) == 1 and np.degrees(ang[grab[0]]) > 1.2 and flag_truth_windows(ang, turn)[grab[0]]
     assert len(rest) >= 2 and np.degrees(ang[rest]).max() < 0.2
 
 

@@ -87,7 +87,7 @@ def truth_gyro_disagreement(
     *,
     window_s: float = 0.5,
     invalid: ArrayLike | None = None,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
+) -> tuple[NDArray[np.int64], NDArray[np.int64], Array, Array]:
     """A check of the truth: how far its rotation over consecutive windows is from the gyro's.
 
     Over a window of samples a..b the truth turns by ΔR_true = R_true,a^T R_true,b (body frame) and the gyro by
@@ -106,9 +106,9 @@ def truth_gyro_disagreement(
         window_s: window length, s (whole samples at the median step; windows do not overlap).
         invalid: (T,) bool or None, samples whose gyro reading is not a rate (dropouts): their windows are NaN.
     Returns:
-        (start (K,), end (K,), angle_rad (K,)): window sample ranges a..b (b = the next window's a) and the
-        disagreement in rad, NaN where a sample of the window (its end included) has no valid truth or the gyro
-        is invalid.
+        (start (K,), end (K,), angle_rad (K,), gyro_turn_rad (K,)): window sample ranges a..b (b = the next
+        window's a), the disagreement in rad (NaN where a sample of the window, its end included, has no valid
+        truth or the gyro is invalid) and the angle the gyro turns over the window (invalid samples held), rad.
     """
     t = np.asarray(t_s, dtype=float)
     w = np.asarray(omega_body_rad_s, dtype=float)
@@ -130,7 +130,7 @@ def truth_gyro_disagreement(
         bad_gyro |= inv
     if n < 2:
         empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, np.zeros(0)
+        return empty, empty, np.zeros(0), np.zeros(0)
     step = max(1, int(round(window_s / float(np.median(np.diff(t))))))
     start = np.arange(0, n - step, step, dtype=np.int64)
     end = start + step
@@ -139,13 +139,43 @@ def truth_gyro_disagreement(
         i = start + j
         phi = np.where(bad_gyro[i, None], 0.0, w[i] * (t[i + 1] - t[i])[:, None])
         q_gyro = quat.multiply(q_gyro, quat.from_rotvec(phi))
+    R_gyro = quat.to_matrix(q_gyro)
     dR_true = np.swapaxes(R[start], -1, -2) @ R[end]
-    angle = so3.angle(np.swapaxes(dR_true, -1, -2) @ quat.to_matrix(q_gyro))
+    angle = so3.angle(np.swapaxes(dR_true, -1, -2) @ R_gyro)
     # A window is scorable when every sample a..b has truth and every gyro sample a..b-1 is a rate.
     bad = np.concatenate([[0], np.cumsum(~ok)])
     bad_w = np.concatenate([[0], np.cumsum(bad_gyro)])
     usable = (bad[end + 1] - bad[start] == 0) & (bad_w[end] - bad_w[start] == 0)
-    return start, end, np.where(usable, angle, np.nan)
+    return start, end, np.where(usable, angle, np.nan), so3.angle(R_gyro)
+
+
+TRUTH_CHECK_MIN_RAD = np.radians(1.0)
+TRUTH_CHECK_TURN_ALLOWANCE = 0.02
+"""Default flag rule of :func:`flag_truth_windows`: a window is the truth's fault when the truth and a calibrated
+gyro disagree by more than 1 deg plus 2 % of the gyro's turn (scale and timing errors grow with the turn)."""
+
+
+def flag_truth_windows(
+    angle_rad: ArrayLike,
+    gyro_turn_rad: ArrayLike,
+    min_rad: float = TRUTH_CHECK_MIN_RAD,
+    turn_allowance: float = TRUTH_CHECK_TURN_ALLOWANCE,
+) -> NDArray[np.bool_]:
+    """Windows of :func:`truth_gyro_disagreement` where the truth moved without the IMU.
+
+    Args:
+        angle_rad: (K,) disagreement, rad (NaN: not scorable, never flagged).
+        gyro_turn_rad: (K,) the gyro's turn over each window, rad.
+        min_rad: disagreement always allowed, rad.
+        turn_allowance: disagreement allowed per radian of turn (the gyro's relative scale / timing error).
+    Returns:
+        (K,) bool.
+    """
+    angle = np.asarray(angle_rad, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.nan_to_num(angle, nan=-1.0) > min_rad + turn_allowance * np.asarray(
+            gyro_turn_rad, dtype=float
+        )
 
 
 def align_truth(
