@@ -642,7 +642,16 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
             e[ok] = evaluate.rotation_angle_error(R_est[ok], outputs.truth_R_at_imu[ok])
             ti[ok] = evaluate.tilt_error(R_est[ok], outputs.truth_R_at_imu[ok])
             errs[name], tilts[name] = e, ti
-        plots.plot_errors(out_dir / "error.png", t_rel, errs, tilts, drop_s, title=Path(outputs.source).name)
+        faults = [(a, b) for a, b, _ in outputs.metrics.get("truth_check", {}).get("flagged", [])]
+        plots.plot_errors(
+            out_dir / "error.png",
+            t_rel,
+            errs,
+            tilts,
+            drop_s,
+            title=Path(outputs.source).name,
+            truth_faults_s=faults,
+        )
         written.append(out_dir / "error.png")
     histories = {n: r.cost_history for n, r in outputs.results.items() if n != "gyro"}
     plots.plot_costs(out_dir / "cost.png", histories, title=Path(outputs.source).name)

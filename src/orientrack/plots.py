@@ -53,6 +53,18 @@ def _shade_dropouts(ax: plt.Axes, dropouts_s: Sequence[tuple[float, float]], lab
         ax.axvspan(a, b, color="red", alpha=0.15, lw=0, label="gyro dropout" if (label and k == 0) else None)
 
 
+def _shade_truth_faults(ax: plt.Axes, windows_s: Sequence[tuple[float, float]], label: bool) -> None:
+    for k, (a, b) in enumerate(windows_s):
+        ax.axvspan(
+            a,
+            b,
+            color="purple",
+            alpha=0.12,
+            lw=0,
+            label="truth turns, gyro does not" if (label and k == 0) else None,
+        )
+
+
 def _unwrapped_rpy_deg(q_world_body: Array) -> Array:
     rpy = so3.to_rpy(quat.to_matrix(q_world_body))
     good = np.all(np.isfinite(rpy), axis=1)
@@ -106,6 +118,7 @@ def plot_errors(
     tilt_errors_rad: Mapping[str, Array] | None = None,
     dropouts_s: Sequence[tuple[float, float]] = (),
     title: str = "",
+    truth_faults_s: Sequence[tuple[float, float]] = (),
 ) -> None:
     """Rotation-angle error (and tilt error) of each estimate against ground truth.
 
@@ -116,6 +129,7 @@ def plot_errors(
         tilt_errors_rad: optional name -> (N,) tilt error, rad.
         dropouts_s: stretches to shade.
         title: figure title.
+        truth_faults_s: (start, end) windows where the truth turns and the gyro does not, s (shaded).
     """
     n_rows = 2 if tilt_errors_rad else 1
     fig, axes = plt.subplots(n_rows, 1, figsize=(11, 3.5 * n_rows), sharex=True, squeeze=False)
@@ -127,6 +141,7 @@ def plot_errors(
         for name, e in errs.items():
             ax.plot(t_s[::stride], np.degrees(e[::stride]), label=name, **_STYLES.get(name, {}))
         _shade_dropouts(ax, dropouts_s, label=(k == 0))
+        _shade_truth_faults(ax, truth_faults_s, label=(k == 0))
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=8)
