@@ -4,9 +4,10 @@ For each set, the calibration is fitted on the other train sets (as in ``orientr
 on the IMU clock (learned offset, slerp) and into the IMU body frame (learned R_body_vicon), and over
 consecutive windows the truth's rotation is compared with the integrated calibrated gyro
 (:func:`orientrack.evaluate.truth_gyro_disagreement`; windows with a gyro dropout are skipped). Over half a
-second the gyro's own error is about a tenth of a degree plus a small fraction of the turn (scale, timing), so
-a window that disagrees by more than ``--flag-deg`` plus ``--turn-allowance`` times the gyro's turn is one
-where the truth moved without the IMU: no IMU-only estimate can follow it there, or after it until the truth
+second the gyro's own error is about a tenth of a degree plus a small fraction of the turn (scale), and a
+sub-sample clock misalignment adds up to the turn over one sample at each end, so a window that disagrees by
+more than ``--flag-deg`` plus ``--turn-allowance`` times the gyro's turn plus those end turns is one where the
+truth moved without the IMU: no IMU-only estimate can follow it there, or after it until the truth
 comes back. With --estimate the script also runs the GN solver (the "learned" preset, as the bench does) and prints
 its tilt error per window around each flagged one.
 
@@ -55,7 +56,7 @@ def main() -> None:
     loaded = {n: _load(n) for n in range(1, 10)}
     print(
         f"window {args.window} s; flagged (*): disagreement > {args.flag_deg} deg + {args.turn_allowance} x the "
-        "gyro's turn; calibration fitted on the other train sets"
+        "gyro's turn + its turn over one sample at each end; calibration fitted on the other train sets"
     )
     for n in wanted:
         raw, truth, intervals = loaded[n]
@@ -70,13 +71,14 @@ def main() -> None:
         )
         R_true = R_true @ np.asarray(learned.R_body_vicon).T
         mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else np.zeros(len(imu.t_s), bool)
-        a, b, ang, turn = evaluate.truth_gyro_disagreement(
+        check = evaluate.truth_gyro_disagreement(
             imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=args.window, invalid=mask
         )
-        deg, gyro_turn = np.degrees(ang), np.degrees(turn)
+        a, b = check.start, check.end
+        deg, gyro_turn = np.degrees(check.disagreement_rad), np.degrees(check.gyro_turn_rad)
         t = imu.t_s - imu.t_s[0]
         flagged = np.flatnonzero(
-            evaluate.flag_truth_windows(ang, turn, np.radians(args.flag_deg), args.turn_allowance)
+            evaluate.flag_truth_windows(check, np.radians(args.flag_deg), args.turn_allowance)
         )
         ok = np.isfinite(deg)
         print(

@@ -124,6 +124,7 @@ def test_track_broad_trial(data_dir, tmp_path, capsys):
     assert metrics["gn"]["valid_samples"] < metrics["samples"]  # scored on the movement mask only
     check = metrics["truth_check"]
     assert check["windows"] > 100 and check["median_disagreement_deg"] < 1.0
+    assert check["flagged"] == []  # with the solvers' backward gyro timing
 
 
 def test_track_reports_where_the_truth_turns_without_the_gyro(data_dir, tmp_path, capsys):

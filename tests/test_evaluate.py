@@ -208,25 +208,38 @@ def test_truth_gyro_disagreement_finds_a_truth_step_and_skips_bad_windows():
     omega = np.zeros((600, 3))
     omega[:-1] = so3.log(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / np.diff(t)[:, None]
     valid = np.ones(600, bool)
-    a, b, ang, turn = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
-    assert a.tolist() == list(range(0, 550, 50)) and (b - a == 50).all()
-    assert np.nanmax(ang) < 1e-9
-    np.testing.assert_allclose(turn, so3.angle(np.swapaxes(R[a], -1, -2) @ R[b]), atol=1e-9)
-    # The truth's world turns by 3 deg at sample 230 (and stays turned), a gyro dropout at 310, no truth at 420.
+    c = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
+    assert c.start.tolist() == list(range(0, 550, 50)) and (c.end - c.start == 50).all()
+    assert np.nanmax(c.disagreement_rad) < 1e-9
+    np.testing.assert_allclose(
+        c.gyro_turn_rad, so3.angle(np.swapaxes(R[c.start], -1, -2) @ R[c.end]), atol=1e-9
+    )
+    turn_step = np.linalg.norm(omega, axis=1) * 0.01
+    np.testing.assert_allclose(c.endpoint_turn_rad, turn_step[c.start] + turn_step[c.end - 1])
+    # The same rates stored one sample late are right under the backward rule, and off under the forward one.
+    late = np.vstack([omega[:1], omega[:-1]])
+    assert (
+        np.nanmax(truth_gyro_disagreement(t, late, R, valid, gyro_timing="backward").disagreement_rad) < 1e-9
+    )
+    assert np.nanmin(truth_gyro_disagreement(t, late, R, valid).disagreement_rad) > 1e-4
+    # The truth's world turns by 6 deg at sample 230 (and stays turned), a gyro dropout at 310, no truth at 420.
     R_gt = R.copy()
-    R_gt[230:] = so3.rot_z(np.radians(3.0)) @ R_gt[230:]
+    R_gt[230:] = so3.rot_z(np.radians(6.0)) @ R_gt[230:]
     valid[420] = False
     invalid = np.zeros(600, bool)
     invalid[310] = True
-    _, _, ang, turn = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
-    deg = np.degrees(ang)
-    assert flag_truth_windows(ang, turn).tolist() == [k == 4 for k in range(11)]
-    assert not flag_truth_windows(ang, turn, min_rad=np.radians(3.5)).any()
-    assert abs(deg[4] - 3.0) < 1e-6  # window 200..250
+    c = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
+    deg = np.degrees(c.disagreement_rad)
+    assert abs(deg[4] - 6.0) < 1e-6  # window 200..250
     assert np.isnan(deg[[6, 8]]).all()  # 300..350 (dropout); 400..450 (truth gap)
     assert np.nanmax(np.delete(deg, [4, 6, 8])) < 1e-6  # 350..400 and 450..500 are kept
+    # Allowed here: 1 deg + 2 % of a 57 deg turn + 2 x 1.1 deg turned over one sample at the ends = 4.4 deg.
+    assert flag_truth_windows(c).tolist() == [k == 4 for k in range(11)]
+    assert not flag_truth_windows(c, min_rad=np.radians(2.7)).any()
     with pytest.raises(OrientrackError, match="expected t_s"):
         truth_gyro_disagreement(t, omega[:-1], R, valid)
+    with pytest.raises(OrientrackError, match="gyro_timing"):
+        truth_gyro_disagreement(t, omega, R, valid, gyro_timing="midpoint")
 
 
 def test_real_set5_truth_turns_while_the_gyro_rests():
@@ -242,14 +255,12 @@ def test_real_set5_truth_turns_while_the_gyro_rests():
     R, valid = align_truth(
         imu.t_s, calibration_fit.truth_for_scoring(truth, learned), learned.clock_offset_s, interpolate=True
     )
-    a, b, ang, turn = truth_gyro_disagreement(
-        imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid
-    )
-    t = imu.t_s[a] - imu.t_s[0]
+    c = truth_gyro_disagreement(imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid)
+    t = imu.t_s[c.start] - imu.t_s[0]
     grab = np.flatnonzero((t > 3.5) & (t < 3.8))
     rest = np.flatnonzero((t > 29.5) & (t < 31.0))
-    assert len(grab) == 1 and np.degrees(ang[grab[0]]) > 1.2 and flag_truth_windows(ang, turn)[grab[0]]
-    assert len(rest) >= 2 and np.degrees(ang[rest]).max() < 0.2
+    assert len(grab) == 1 and np.degrees(c.disagreement_rad[grab[0]]) > 1.2 and flag_truth_windows(c)[grab[0]]
+    assert len(rest) >= 2 and np.degrees(c.disagreement_rad[rest]).max() < 0.2
 
 
 def test_real_set2_vicon_glitches():

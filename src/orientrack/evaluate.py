@@ -79,6 +79,26 @@ def detect_truth_glitches(
     return bad
 
 
+@dataclass(frozen=True)
+class TruthGyroCheck:
+    """The truth's rotation against the gyro's over consecutive windows (:func:`truth_gyro_disagreement`).
+
+    Attributes:
+        start, end: (K,) int64 sample indices a, b of each window (b is the next window's a).
+        disagreement_rad: (K,) |Log(ΔR_true^T ΔR_gyro)|, rad; NaN where a sample of the window (its end
+            included) has no valid truth or the gyro is invalid.
+        gyro_turn_rad: (K,) the angle the gyro turns over the window, rad (invalid samples held).
+        endpoint_turn_rad: (K,) the gyro's turn over one sample at each end of the window, summed, rad: what a
+            sub-sample misalignment of the two clocks can add to the disagreement.
+    """
+
+    start: NDArray[np.int64]
+    end: NDArray[np.int64]
+    disagreement_rad: Array
+    gyro_turn_rad: Array
+    endpoint_turn_rad: Array
+
+
 def truth_gyro_disagreement(
     t_s: ArrayLike,
     omega_body_rad_s: ArrayLike,
@@ -87,15 +107,17 @@ def truth_gyro_disagreement(
     *,
     window_s: float = 0.5,
     invalid: ArrayLike | None = None,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], Array, Array]:
+    gyro_timing: str = "forward",
+) -> TruthGyroCheck:
     """A check of the truth: how far its rotation over consecutive windows is from the gyro's.
 
     Over a window of samples a..b the truth turns by ΔR_true = R_true,a^T R_true,b (body frame) and the gyro by
-    ΔR_gyro = Π_{t=a}^{b-1} exp(ω_t Δt_t); the disagreement is |Log(ΔR_true^T ΔR_gyro)|. Over half a second a
-    calibrated gyro's own error is small (a 0.005 rad/s bias: 0.14 deg; a 0.1 % scale error: 0.1 % of the
-    turn), so a disagreement of degrees means the truth moved without the IMU (a marker slip, a refit of the
-    tracked body, the IMU board shifting on its mount) or a gyro fault that is not a detected dropout: either
-    way no estimate from this IMU can follow the truth there.
+    ΔR_gyro = Π_{t=a}^{b-1} exp(ω_t Δt_t) (``gyro_timing`` "forward"; "backward" uses ω_{t+1}, as the solvers
+    do); the disagreement is |Log(ΔR_true^T ΔR_gyro)|. Over half a second a calibrated gyro's own error is small
+    (a 0.005 rad/s bias: 0.14 deg; a 0.1 % scale error: 0.1 % of the turn), so a disagreement of degrees while
+    the body turns slowly means the truth moved without the IMU (a marker slip, a refit of the tracked body,
+    the IMU board shifting on its mount) or a gyro fault that is not a detected dropout: either way no estimate
+    from this IMU can follow the truth there.
 
     Args:
         t_s: (T,) strictly increasing IMU times, s.
@@ -105,10 +127,9 @@ def truth_gyro_disagreement(
         valid: (T,) bool, samples with a valid truth.
         window_s: window length, s (whole samples at the median step; windows do not overlap).
         invalid: (T,) bool or None, samples whose gyro reading is not a rate (dropouts): their windows are NaN.
+        gyro_timing: "forward" (ω_t over [t, t+1]) or "backward" (ω_{t+1}).
     Returns:
-        (start (K,), end (K,), angle_rad (K,), gyro_turn_rad (K,)): window sample ranges a..b (b = the next
-        window's a), the disagreement in rad (NaN where a sample of the window, its end included, has no valid
-        truth or the gyro is invalid) and the angle the gyro turns over the window (invalid samples held), rad.
+        TruthGyroCheck.
     """
     t = np.asarray(t_s, dtype=float)
     w = np.asarray(omega_body_rad_s, dtype=float)
@@ -122,6 +143,8 @@ def truth_gyro_disagreement(
         )
     if not window_s > 0:
         raise OrientrackError(f"expected window_s > 0, got {window_s}")
+    if gyro_timing not in ("forward", "backward"):
+        raise OrientrackError(f"expected gyro_timing 'forward' or 'backward', got {gyro_timing!r}")
     bad_gyro = ~np.all(np.isfinite(w), axis=1)
     if invalid is not None:
         inv = np.asarray(invalid, dtype=bool)
@@ -130,52 +153,60 @@ def truth_gyro_disagreement(
         bad_gyro |= inv
     if n < 2:
         empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, np.zeros(0), np.zeros(0)
-    step = max(1, int(round(window_s / float(np.median(np.diff(t))))))
+        return TruthGyroCheck(empty, empty, np.zeros(0), np.zeros(0), np.zeros(0))
+    # The rate used over step [t, t+1] and whether it is a rate.
+    shift = 1 if gyro_timing == "backward" else 0
+    w_step = w[shift : n - 1 + shift]
+    bad_step = bad_gyro[shift : n - 1 + shift]
+    dt = np.diff(t)
+    turn_step = np.where(bad_step, 0.0, np.linalg.norm(np.nan_to_num(w_step), axis=1) * dt)
+    step = max(1, int(round(window_s / float(np.median(dt)))))
     start = np.arange(0, n - step, step, dtype=np.int64)
     end = start + step
     q_gyro = quat.identity((start.shape[0],))
     for j in range(step):
         i = start + j
-        phi = np.where(bad_gyro[i, None], 0.0, w[i] * (t[i + 1] - t[i])[:, None])
+        phi = np.where(bad_step[i, None], 0.0, w_step[i] * dt[i, None])
         q_gyro = quat.multiply(q_gyro, quat.from_rotvec(phi))
     R_gyro = quat.to_matrix(q_gyro)
     dR_true = np.swapaxes(R[start], -1, -2) @ R[end]
     angle = so3.angle(np.swapaxes(dR_true, -1, -2) @ R_gyro)
-    # A window is scorable when every sample a..b has truth and every gyro sample a..b-1 is a rate.
+    # A window is scorable when every sample a..b has truth and every gyro step a..b-1 is a rate.
     bad = np.concatenate([[0], np.cumsum(~ok)])
-    bad_w = np.concatenate([[0], np.cumsum(bad_gyro)])
+    bad_w = np.concatenate([[0], np.cumsum(bad_step)])
     usable = (bad[end + 1] - bad[start] == 0) & (bad_w[end] - bad_w[start] == 0)
-    return start, end, np.where(usable, angle, np.nan), so3.angle(R_gyro)
+    return TruthGyroCheck(
+        start,
+        end,
+        np.where(usable, angle, np.nan),
+        so3.angle(R_gyro),
+        turn_step[start] + turn_step[end - 1],
+    )
 
 
-TRUTH_CHECK_MIN_RAD = np.radians(1.0)
+TRUTH_CHECK_MIN_RAD = float(np.radians(1.0))
 TRUTH_CHECK_TURN_ALLOWANCE = 0.02
 """Default flag rule of :func:`flag_truth_windows`: a window is the truth's fault when the truth and a calibrated
-gyro disagree by more than 1 deg plus 2 % of the gyro's turn (scale and timing errors grow with the turn)."""
+gyro disagree by more than 1 deg plus 2 % of the gyro's turn (scale errors grow with the turn) plus the gyro's
+turn over one sample at each end (what a sub-sample clock misalignment adds)."""
 
 
 def flag_truth_windows(
-    angle_rad: ArrayLike,
-    gyro_turn_rad: ArrayLike,
+    check: TruthGyroCheck,
     min_rad: float = TRUTH_CHECK_MIN_RAD,
     turn_allowance: float = TRUTH_CHECK_TURN_ALLOWANCE,
 ) -> NDArray[np.bool_]:
-    """Windows of :func:`truth_gyro_disagreement` where the truth moved without the IMU.
+    """Windows of a :class:`TruthGyroCheck` where the truth moved without the IMU.
 
     Args:
-        angle_rad: (K,) disagreement, rad (NaN: not scorable, never flagged).
-        gyro_turn_rad: (K,) the gyro's turn over each window, rad.
+        check: the check.
         min_rad: disagreement always allowed, rad.
-        turn_allowance: disagreement allowed per radian of turn (the gyro's relative scale / timing error).
+        turn_allowance: disagreement allowed per radian of turn (the gyro's relative scale error).
     Returns:
-        (K,) bool.
+        (K,) bool; windows with a NaN disagreement are never flagged.
     """
-    angle = np.asarray(angle_rad, dtype=float)
-    with np.errstate(invalid="ignore"):
-        return np.nan_to_num(angle, nan=-1.0) > min_rad + turn_allowance * np.asarray(
-            gyro_turn_rad, dtype=float
-        )
+    allowed = min_rad + turn_allowance * check.gyro_turn_rad + check.endpoint_turn_rad
+    return np.nan_to_num(check.disagreement_rad, nan=-1.0) > allowed
 
 
 def align_truth(

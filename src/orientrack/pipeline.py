@@ -295,7 +295,8 @@ def track(
             R_true = R_true @ np.asarray(R_body_truth).T
         outputs.truth_R_at_imu = R_true
         outputs.truth_valid = valid if movement is None else valid & movement
-        metrics["truth_check"] = _truth_check(imu, R_true, valid, mask, kind, notes)
+        timing = _solver_options(config, kind).gyro_timing
+        metrics["truth_check"] = _truth_check(imu, R_true, valid, mask, kind, timing, notes)
 
     if cam_path is not None:
         frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
@@ -323,9 +324,11 @@ def _truth_check(
     valid: NDArray[np.bool_],
     mask: NDArray[np.bool_] | None,
     kind: str,
+    gyro_timing: str,
     notes: list[str],
 ) -> dict[str, Any]:
-    """The truth against the gyro over half-second windows (:func:`evaluate.truth_gyro_disagreement`).
+    """The truth against the gyro over half-second windows (:func:`evaluate.truth_gyro_disagreement`), with the
+    gyro timing the solvers use.
 
     With the datasheet calibration the gyro's scales are 5-10 % off on the ECE276A rig, so the check would
     blame the truth for the calibration's error: it is skipped there.
@@ -333,10 +336,11 @@ def _truth_check(
     window_s = 0.5
     if kind == "datasheet":
         return {"skipped": "datasheet gyro scales can be 5-10 % off; run with --calibration for this check"}
-    a, b, angle, turn = evaluate.truth_gyro_disagreement(
-        imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=window_s, invalid=mask
+    check = evaluate.truth_gyro_disagreement(
+        imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=window_s, invalid=mask, gyro_timing=gyro_timing
     )
-    flagged = np.flatnonzero(evaluate.flag_truth_windows(angle, turn))
+    angle, a, b = check.disagreement_rad, check.start, check.end
+    flagged = np.flatnonzero(evaluate.flag_truth_windows(check))
     t_rel = imu.t_s - imu.t_s[0]
     windows = [
         [round(float(t_rel[a[k]]), 3), round(float(t_rel[b[k]]), 3), round(float(np.degrees(angle[k])), 3)]
@@ -354,7 +358,7 @@ def _truth_check(
         "median_disagreement_deg": float(np.degrees(np.median(angle[ok]))) if ok.any() else None,
         "rule": (
             f"flagged: disagreement > {np.degrees(evaluate.TRUTH_CHECK_MIN_RAD):.1f} deg + "
-            f"{evaluate.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn"
+            f"{evaluate.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn + its turn over one sample at each end"
         ),
         "flagged": windows,
     }
