@@ -48,21 +48,16 @@ def _stride(n: int) -> int:
     return max(1, n // _MAX_POINTS)
 
 
+def _shade(
+    ax: plt.Axes, spans_s: Sequence[tuple[float, float]], color: str, alpha: float, label: str | None
+) -> None:
+    """Shade (start, end) spans in s; the first span carries the legend label (None: no label)."""
+    for k, (a, b) in enumerate(spans_s):
+        ax.axvspan(a, b, color=color, alpha=alpha, lw=0, label=label if k == 0 else None)
+
+
 def _shade_dropouts(ax: plt.Axes, dropouts_s: Sequence[tuple[float, float]], label: bool) -> None:
-    for k, (a, b) in enumerate(dropouts_s):
-        ax.axvspan(a, b, color="red", alpha=0.15, lw=0, label="gyro dropout" if (label and k == 0) else None)
-
-
-def _shade_truth_faults(ax: plt.Axes, windows_s: Sequence[tuple[float, float]], label: bool) -> None:
-    for k, (a, b) in enumerate(windows_s):
-        ax.axvspan(
-            a,
-            b,
-            color="purple",
-            alpha=0.12,
-            lw=0,
-            label="truth turns, gyro does not" if (label and k == 0) else None,
-        )
+    _shade(ax, dropouts_s, "red", 0.15, "gyro dropout" if label else None)
 
 
 def _unwrapped_rpy_deg(q_world_body: Array) -> Array:
@@ -141,7 +136,7 @@ def plot_errors(
         for name, e in errs.items():
             ax.plot(t_s[::stride], np.degrees(e[::stride]), label=name, **_STYLES.get(name, {}))
         _shade_dropouts(ax, dropouts_s, label=(k == 0))
-        _shade_truth_faults(ax, truth_faults_s, label=(k == 0))
+        _shade(ax, truth_faults_s, "purple", 0.12, "truth turns, gyro does not" if k == 0 else None)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=8)
