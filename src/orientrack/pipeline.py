@@ -348,9 +348,12 @@ def _truth_check(
     ]
     ok = np.isfinite(angle)
     if windows:
+        spans = ", ".join(f"{w[0]:.2f}-{w[1]:.2f} s" for w in windows[:4]) + (
+            ", ..." if len(windows) > 4 else ""
+        )
         notes.append(
-            f"the ground truth turns where the gyro does not in {len(windows)} half-second window(s) (truth_check): "
-            "no IMU-only estimate can follow it there, and the scores count that against every method"
+            f"the ground truth turns where the gyro does not in {len(windows)} half-second window(s) ({spans}; "
+            "truth_check): no IMU-only estimate can follow it there, and the scores count that against every method"
         )
     return {
         "window_s": window_s,
