@@ -65,7 +65,8 @@ def main() -> None:
             [(loaded[m][0], loaded[m][1]) for m in others], [loaded[m][2] for m in others]
         )
         imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
-        scored = calibration_fit.truth_for_scoring(truth, learned)
+        # The truth as the scores see it: on the regularised, levelled grid, detected glitches left out.
+        scored = evaluate.truth_without_glitches(calibration_fit.truth_for_scoring(truth, learned))
         R_true, valid = evaluate.align_truth(
             imu.t_s, scored, float(learned.clock_offset_s), interpolate=calibration_fit.TRUTH_SLERPED
         )

@@ -21,6 +21,7 @@ from orientrack.evaluate import (
     score_trajectory,
     tilt_error,
     truth_gyro_disagreement,
+    truth_without_glitches,
 )
 
 
@@ -192,6 +193,9 @@ def test_truth_glitch_detected_and_skipped():
     truth = GroundTruth(t, R_gt)
     g = detect_truth_glitches(truth)
     assert np.flatnonzero(g).tolist() == list(range(200, 245))
+    clean = truth_without_glitches(truth)
+    assert np.isnan(clean.R_world_body[200:245]).all() and np.isfinite(clean.R_world_body[:200]).all()
+    assert truth_without_glitches(GroundTruth(t, R)).R_world_body is R  # nothing to drop: the input itself
     q = quat.from_matrix(R)
     sc = score_trajectory(t, q, truth)
     assert sc.skipped_glitch_truth == 45 and sc.skipped_samples == 45 and sc.skipped_nan_truth == 0

@@ -552,8 +552,8 @@ def _bench_ece(
     notes: list[str],
     extra: dict[str, Any],
 ) -> list[dict[str, Any]]:
-    from orientrack import calibration, calibration_fit
-    from orientrack.pipeline import preset_options
+    from orientrack import calibration, calibration_fit, dropouts, evaluate
+    from orientrack.pipeline import preset_options, truth_check_report
 
     # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
     setup = replace(
@@ -613,6 +613,19 @@ def _bench_ece(
         rows += _score_methods(
             f"set{number}", "ece276a", imu, truth, setup, setup.ece_peer_timing, intervals, score_kwargs
         )
+        R_true, valid = evaluate.align_truth(
+            imu.t_s,
+            evaluate.truth_without_glitches(truth),
+            offset_s,
+            interpolate=calibration_fit.TRUTH_SLERPED,
+        )
+        mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
+        report, note = truth_check_report(
+            imu, R_true @ learned.R_body_vicon.T, valid, mask, setup.options.gyro_timing
+        )
+        extra["ece276a"][number]["truth_check"] = report
+        if note:
+            notes.append(f"ECE276A set {number}: {note}")
     _tick(progress, "ece276a", len(eval_numbers), len(eval_numbers))
     return rows
 

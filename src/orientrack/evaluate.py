@@ -79,6 +79,23 @@ def detect_truth_glitches(
     return bad
 
 
+def truth_without_glitches(truth: GroundTruth, glitch: ArrayLike | None = None) -> GroundTruth:
+    """The truth with the frames of :func:`detect_truth_glitches` (or ``glitch``) set to NaN, as the scores see it.
+
+    Args:
+        truth: (M,) frames.
+        glitch: (M,) bool frames to drop; None detects them.
+    Returns:
+        GroundTruth (the input itself when nothing is dropped).
+    """
+    bad = detect_truth_glitches(truth) if glitch is None else np.asarray(glitch, dtype=bool)
+    if not np.any(bad):
+        return truth
+    R = np.asarray(truth.R_world_body, dtype=float).copy()
+    R[bad] = np.nan
+    return GroundTruth(truth.t_s, R, truth.source)
+
+
 @dataclass(frozen=True)
 class TruthGyroCheck:
     """The truth's rotation against the gyro's over consecutive windows (:func:`truth_gyro_disagreement`).
@@ -124,7 +141,8 @@ def truth_gyro_disagreement(
         omega_body_rad_s: (T, 3) calibrated body rates, rad/s.
         R_world_true: (T, 3, 3) truth orientation of the IMU body at the IMU times (see :func:`align_truth`,
             times R_body_truth.T).
-        valid: (T,) bool, samples with a valid truth.
+        valid: (T,) bool, samples with a valid truth (align the truth of :func:`truth_without_glitches` to leave
+            out what the scores leave out).
         window_s: window length, s (whole samples at the median step; windows do not overlap).
         invalid: (T,) bool or None, samples whose gyro reading is not a rate (dropouts): their windows are NaN.
         gyro_timing: "forward" (ω_t over [t, t+1]) or "backward" (ω_{t+1}).
@@ -515,9 +533,7 @@ def score_trajectory(
                 t, GroundTruth(truth.t_s, np.where(glitch[:, None, None], np.eye(3), np.nan)), clock_offset_s
             )
             n_glitch = int((hit & m).sum())
-            R_clean = np.asarray(truth.R_world_body, dtype=float).copy()
-            R_clean[glitch] = np.nan
-            truth = GroundTruth(truth.t_s, R_clean, truth.source)
+            truth = truth_without_glitches(truth, glitch)
     R_world_truth, valid = align_truth(t, truth, clock_offset_s, interpolate=interpolate)
     if not np.any(valid):
         raise OrientrackError(

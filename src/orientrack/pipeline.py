@@ -295,8 +295,20 @@ def track(
             R_true = R_true @ np.asarray(R_body_truth).T
         outputs.truth_R_at_imu = R_true
         outputs.truth_valid = valid if movement is None else valid & movement
-        timing = _solver_options(config, kind).gyro_timing
-        metrics["truth_check"] = _truth_check(imu, R_true, valid, mask, kind, timing, notes)
+        if kind == "datasheet":  # 5-10 % scale errors: the check would blame the truth for the calibration's
+            metrics["truth_check"] = {
+                "skipped": "datasheet gyro scales can be 5-10 % off; run with --calibration for this check"
+            }
+        else:
+            timing = _solver_options(config, kind).gyro_timing
+            _, scored = evaluate.align_truth(
+                imu.t_s,
+                evaluate.truth_without_glitches(truth),
+                clock_offset_s=clock_offset,
+                interpolate=outputs.truth_interpolated,
+            )
+            metrics["truth_check"], note = truth_check_report(imu, R_true, scored, mask, timing)
+            notes += [note] if note else []
 
     if cam_path is not None:
         frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
@@ -318,26 +330,34 @@ def track(
     return outputs
 
 
-def _truth_check(
+def truth_check_report(
     imu: ImuSamples,
     R_true: Array,
     valid: NDArray[np.bool_],
-    mask: NDArray[np.bool_] | None,
-    kind: str,
+    dropout_mask: NDArray[np.bool_] | None,
     gyro_timing: str,
-    notes: list[str],
-) -> dict[str, Any]:
-    """The truth against the gyro over half-second windows (:func:`evaluate.truth_gyro_disagreement`), with the
-    gyro timing the solvers use.
+) -> tuple[dict[str, Any], str | None]:
+    """The truth against the gyro over half-second windows (:func:`evaluate.truth_gyro_disagreement`), as
+    ``metrics.json`` reports it, and a note naming the flagged windows (None when there are none).
 
-    With the datasheet calibration the gyro's scales are 5-10 % off on the ECE276A rig, so the check would
-    blame the truth for the calibration's error: it is skipped there.
+    Args:
+        imu: calibrated samples (a calibration learned from motion capture, or an already calibrated sensor).
+        R_true: (N, 3, 3) truth orientation of the IMU body at the IMU times.
+        valid: (N,) bool, samples with a valid truth (glitches left out as the scores leave them out).
+        dropout_mask: (N,) bool gyro dropouts, or None.
+        gyro_timing: the solvers' ``gyro_timing``.
+    Returns:
+        (report, note).
     """
     window_s = 0.5
-    if kind == "datasheet":
-        return {"skipped": "datasheet gyro scales can be 5-10 % off; run with --calibration for this check"}
     check = evaluate.truth_gyro_disagreement(
-        imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=window_s, invalid=mask, gyro_timing=gyro_timing
+        imu.t_s,
+        imu.omega_body_rad_s,
+        R_true,
+        valid,
+        window_s=window_s,
+        invalid=dropout_mask,
+        gyro_timing=gyro_timing,
     )
     angle, a, b = check.disagreement_rad, check.start, check.end
     flagged = np.flatnonzero(evaluate.flag_truth_windows(check))
@@ -347,15 +367,16 @@ def _truth_check(
         for k in flagged
     ]
     ok = np.isfinite(angle)
+    note = None
     if windows:
         spans = ", ".join(f"{w[0]:.2f}-{w[1]:.2f} s" for w in windows[:4]) + (
             ", ..." if len(windows) > 4 else ""
         )
-        notes.append(
+        note = (
             f"the ground truth turns where the gyro does not in {len(windows)} half-second window(s) ({spans}; "
             "truth_check): no IMU-only estimate can follow it there, and the scores count that against every method"
         )
-    return {
+    report = {
         "window_s": window_s,
         "windows": int(ok.sum()),
         "median_disagreement_deg": float(np.degrees(np.median(angle[ok]))) if ok.any() else None,
@@ -365,6 +386,7 @@ def _truth_check(
         ),
         "flagged": windows,
     }
+    return report, note
 
 
 def _camera(frames: Any, config: TrackConfig) -> Any:
