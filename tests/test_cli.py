@@ -10,8 +10,15 @@ import pytest
 from orientrack import pipeline, quat, synth
 from orientrack.cli import main
 
-TRACK_OUTPUTS = ["calibration.json", "trajectory.csv", "trajectory_gyro.csv", "metrics.json", "rpy.png", "error.png",
-                 "cost.png"]
+TRACK_OUTPUTS = [
+    "calibration.json",
+    "trajectory.csv",
+    "trajectory_gyro.csv",
+    "metrics.json",
+    "rpy.png",
+    "error.png",
+    "cost.png",
+]
 
 
 @pytest.fixture(scope="module")
@@ -25,16 +32,37 @@ def synthetic_files(tmp_path_factory):
 def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
     rec, files = synthetic_files
     out = tmp_path / "out"
-    status = main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--cam", str(files["cam"]),
-                   "--out", str(out), "--pixels-per-rad", "80", "--compare"])
+    status = main(
+        [
+            "track",
+            str(files["imu"]),
+            "--vicon",
+            str(files["vicon"]),
+            "--cam",
+            str(files["cam"]),
+            "--out",
+            str(out),
+            "--pixels-per-rad",
+            "80",
+            "--compare",
+        ]
+    )
     assert status == 0, capsys.readouterr().err
     for name in [*TRACK_OUTPUTS, "panorama.png"]:
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
     for solver in ("gyro", "pgd", "gn"):
         m = metrics[solver]
-        for key in ("rms_deg", "tilt_rms_deg", "rms_heading_aligned_deg", "valid_samples", "skipped_samples",
-                    "final_cost", "iterations", "seconds"):
+        for key in (
+            "rms_deg",
+            "tilt_rms_deg",
+            "rms_heading_aligned_deg",
+            "valid_samples",
+            "skipped_samples",
+            "final_cost",
+            "iterations",
+            "seconds",
+        ):
             assert key in m and m[key] is not None and math.isfinite(m[key]), (solver, key)
     assert len(metrics["gyro_dropouts"]) == 1
     a, b = metrics["gyro_dropouts"][0]
@@ -49,7 +77,9 @@ def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
     np.testing.assert_allclose(np.linalg.norm(traj.q_world_body, axis=1), 1.0, atol=1e-6)
     before = (rec.raw.t_s - rec.raw.t_s[0]) < 9.0
     err = np.degrees(quat.angle_between(traj.q_world_body[before], rec.q_world_body_true[before]))
-    assert np.sqrt(np.mean(err**2)) < 2.0, "before the dropout the whole orientation, heading included, is known"
+    assert np.sqrt(np.mean(err**2)) < 2.0, (
+        "before the dropout the whole orientation, heading included, is known"
+    )
     assert "wrote:" in capsys.readouterr().out
 
 
@@ -79,9 +109,27 @@ def test_panorama_from_trajectory_csv(synthetic_files, tmp_path, capsys):
     csv_path = tmp_path / "truth.csv"
     csv_path.write_text(pipeline.trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
     png = tmp_path / "pano.png"
-    status = main(["panorama", str(files["cam"]), "--trajectory", str(csv_path), "--out", str(png),
-                   "--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp",
-                   "--blend", "feather"])
+    status = main(
+        [
+            "panorama",
+            str(files["cam"]),
+            "--trajectory",
+            str(csv_path),
+            "--out",
+            str(png),
+            "--projection",
+            "equirect",
+            "--extent",
+            "full",
+            "--size",
+            "400",
+            "200",
+            "--method",
+            "warp",
+            "--blend",
+            "feather",
+        ]
+    )
     assert status == 0, capsys.readouterr().err
     from PIL import Image
 
@@ -103,8 +151,16 @@ def test_track_real_set_with_nan_truth(data_dir, tmp_path, capsys):
     """Set 6 has 129 all-NaN VICON frames: every metric is still finite and the skipped frames are counted."""
     root = data_dir / "ece276a" / "trainset"
     out = tmp_path / "set6"
-    status = main(["track", str(root / "imu" / "imuRaw6.p"), "--vicon", str(root / "vicon" / "viconRot6.p"),
-                   "--out", str(out)])
+    status = main(
+        [
+            "track",
+            str(root / "imu" / "imuRaw6.p"),
+            "--vicon",
+            str(root / "vicon" / "viconRot6.p"),
+            "--out",
+            str(out),
+        ]
+    )
     assert status == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     for solver in ("gyro", "gn"):
@@ -146,12 +202,27 @@ def test_track_reports_where_the_truth_turns_without_the_gyro(data_dir, tmp_path
 def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     """The frames see the heading that the locked gyro missed: --refine brings the whole trajectory back."""
     rec = synth.make_recording(
-        synth.SynthConfig(duration_s=12.0, cam_rate_hz=4.0, dropouts=((7.0, 1.2),), cam_size=(160, 120), seed=7)
+        synth.SynthConfig(
+            duration_s=12.0, cam_rate_hz=4.0, dropouts=((7.0, 1.2),), cam_size=(160, 120), seed=7
+        )
     )
     files = pipeline.write_synthetic_files(rec, tmp_path / "data")
     out = tmp_path / "out"
-    status = main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--cam", str(files["cam"]),
-                   "--out", str(out), "--refine", "--pixels-per-rad", "100"])
+    status = main(
+        [
+            "track",
+            str(files["imu"]),
+            "--vicon",
+            str(files["vicon"]),
+            "--cam",
+            str(files["cam"]),
+            "--out",
+            str(out),
+            "--refine",
+            "--pixels-per-rad",
+            "100",
+        ]
+    )
     assert status == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["gn"]["rms_heading_aligned_deg"] > 10.0, "the dropout loses heading without the frames"
@@ -179,7 +250,9 @@ def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):
     assert "refine adjust" in err and "100/100" in err
 
 
-def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitted(synthetic_files, tmp_path, capsys):
+def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitted(
+    synthetic_files, tmp_path, capsys
+):
     """The learned clock offset lives on a continuous time axis, so scores under it slerp the truth at t + offset
     (the closest frame in the past would add up to a frame of lag); datasheet runs keep the past frame."""
     from orientrack import calibration_fit, evaluate
@@ -189,8 +262,21 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     cal_path = tmp_path / "cal.json"
     calibration_fit.save_calibration(cal_path, learned)
     out = tmp_path / "out"
-    assert main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--calibration", str(cal_path),
-                 "--out", str(out)]) == 0, capsys.readouterr().err
+    assert (
+        main(
+            [
+                "track",
+                str(files["imu"]),
+                "--vicon",
+                str(files["vicon"]),
+                "--calibration",
+                str(cal_path),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["truth_lookup"] == "slerp"
     assert metrics["truth_check"]["windows"] > 10 and metrics["truth_check"]["flagged"] == []
@@ -204,6 +290,19 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     assert metrics["gn"]["rms_deg"] == pytest.approx(slerped.rms_deg, rel=1e-5)
     assert abs(metrics["gn"]["rms_deg"] - past.rms_deg) > 1e-3, "the two lookups differ on this recording"
     datasheet = tmp_path / "ds"
-    assert main(["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--out", str(datasheet),
-                 "--solver", "gyro"]) == 0
+    assert (
+        main(
+            [
+                "track",
+                str(files["imu"]),
+                "--vicon",
+                str(files["vicon"]),
+                "--out",
+                str(datasheet),
+                "--solver",
+                "gyro",
+            ]
+        )
+        == 0
+    )
     assert json.loads((datasheet / "metrics.json").read_text())["truth_lookup"] == "past"

@@ -18,7 +18,9 @@ def random_quats(shape, seed=0):
 @pytest.mark.parametrize("shape", SHAPES)
 def test_rotvec_round_trip(shape):
     q = random_quats(shape)
-    np.testing.assert_allclose(quat.canonical(quat.from_rotvec(quat.to_rotvec(q))), quat.canonical(q), atol=1e-12)
+    np.testing.assert_allclose(
+        quat.canonical(quat.from_rotvec(quat.to_rotvec(q))), quat.canonical(q), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-8, 1e-6, 1e-3, np.pi - 1e-6, np.pi])

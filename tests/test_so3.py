@@ -38,7 +38,9 @@ def test_hat_vee(shape):
     np.testing.assert_allclose(so3.vee(so3.hat(a)), a, atol=1e-15)
 
 
-@pytest.mark.parametrize("phi", [np.array([0.3, -0.2, 0.5]), np.array([1e-8, 0.0, 0.0]), np.array([0.0, 2.5, 1.0])])
+@pytest.mark.parametrize(
+    "phi", [np.array([0.3, -0.2, 0.5]), np.array([1e-8, 0.0, 0.0]), np.array([0.0, 2.5, 1.0])]
+)
 def test_right_jacobian_matches_finite_differences(phi):
     eps = 1e-6
     Jr = so3.right_jacobian(phi)

@@ -8,7 +8,9 @@ from orientrack import quat, synth
 
 @pytest.fixture(scope="module")
 def rec():
-    return synth.make_recording(synth.SynthConfig(duration_s=20.0, cam_rate_hz=0, dropouts=((8.0, 1.5),), seed=3))
+    return synth.make_recording(
+        synth.SynthConfig(duration_s=20.0, cam_rate_hz=0, dropouts=((8.0, 1.5),), seed=3)
+    )
 
 
 def test_shapes_and_rates(rec):
@@ -33,14 +35,18 @@ def test_true_rate_integrates_to_true_trajectory(rec):
     dt = np.diff(rec.raw.t_s)
     q_int = [q[0]]
     for k in range(len(dt)):
-        q_int.append(quat.normalize(quat.multiply(q_int[-1], quat.from_rotvec(rec.omega_body_rad_s_true[k] * dt[k]))))
+        q_int.append(
+            quat.normalize(quat.multiply(q_int[-1], quat.from_rotvec(rec.omega_body_rad_s_true[k] * dt[k])))
+        )
     err = quat.angle_between(np.array(q_int), q)
     assert err.max() < 1e-6  # round-off accumulated over 2000 steps
 
 
 def test_static_start_and_gravity(rec):
     static = (rec.raw.t_s - rec.raw.t_s[0]) < 2.5
-    np.testing.assert_allclose(quat.angle_between(rec.q_world_body_true[static], quat.identity()), 0.0, atol=1e-12)
+    np.testing.assert_allclose(
+        quat.angle_between(rec.q_world_body_true[static], quat.identity()), 0.0, atol=1e-12
+    )
     # The datasheet model turns the static accelerometer counts back into +1 g along body z.
     acc_g = (rec.raw.acc_counts[static] - np.array(rec.config.acc_bias_counts)) / (0.3 * 1023 / 3.3)
     np.testing.assert_allclose(acc_g.mean(axis=0), [0, 0, 1], atol=0.01)

@@ -40,7 +40,9 @@ def vee(S: ArrayLike) -> Array:
         (..., 3).
     """
     S = np.asarray(S, dtype=float)
-    return 0.5 * np.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1)
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1
+    )
 
 
 def exp(phi: ArrayLike) -> Array:
