@@ -455,16 +455,22 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result(cv2):
     assert n_front >= 2  # the shortcut ran
 
 
-def test_weighted_finish_matches_the_per_pixel_rule():
-    """finish() (covered columns of each row chunk only) gives round(clip(sum w c / sum w)) where sum w > 1e-6."""
+@pytest.mark.parametrize("with_cv2", [False, True])
+def test_weighted_finish_matches_the_per_pixel_rule(with_cv2):
+    """finish() (covered columns of each row chunk only) gives round(clip(sum w c / sum w)) where sum w > 1e-6,
+    bitwise the same with OpenCV (its own code path) and without."""
     from orientrack.panorama.blend import WeightedAccumulator
 
     rng = np.random.default_rng(5)
-    acc = WeightedAccumulator(70, 90)
+    cv2 = load_cv2("auto") if with_cv2 else None
+    if with_cv2 and cv2 is None:
+        pytest.skip("OpenCV not installed")
+    acc = WeightedAccumulator(70, 90, cv2)
     w = rng.uniform(0.0, 3.0, (70, 90)).astype(np.float32)
     w[:, :20] = 0.0  # uncovered columns
     w[30:40] = 0.0  # uncovered rows
     w[5, 60] = 5e-7  # below the coverage threshold, with colour
+    w[6, 61], w[7, 62] = 1e-40, 1.0000001e-6  # denormal (1 / w overflows); just above the threshold
     acc.acc[..., 3] = w
     acc.acc[..., :3] = w[..., None] * rng.uniform(-20.0, 280.0, (70, 90, 3)).astype(np.float32)
     img, covered = acc.finish(chunk_rows=16)

@@ -149,6 +149,8 @@ class WeightedAccumulator(Accumulator):
         self.acc.reshape(-1, 4)[uniq] += sums
 
     def finish(self, chunk_rows: int = 64) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        if self.cv2 is not None:
+            return self._finish_cv2(chunk_rows)
         img = np.empty((self.height, self.width, 3), np.uint8)
         covered = np.empty((self.height, self.width), np.bool_)
         for r in range(0, self.height, chunk_rows):  # in row chunks: the temporaries stay in the cache
@@ -162,6 +164,30 @@ class WeightedAccumulator(Accumulator):
             acc, cov = self.acc[r : r + chunk_rows, c0:c1], cov[:, c0:c1]
             inv = np.divide(1.0, acc[..., 3], out=np.zeros(cov.shape, np.float32), where=cov)
             img[r : r + chunk_rows, c0:c1] = _to_uint8(acc[..., :3] * inv[..., None])
+        return img, covered
+
+    def _finish_cv2(self, chunk_rows: int) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        """finish() with OpenCV: the same arithmetic (bitwise the same image, tested), without NumPy's slow
+        broadcasts over the 3 or 4 channels of a pixel (about 40 % of the time at 4096 x 2048)."""
+        cv2 = self.cv2
+        img = np.empty((self.height, self.width, 3), np.uint8)
+        covered = np.empty((self.height, self.width), np.bool_)
+        for r in range(0, self.height, chunk_rows):
+            block = self.acc[r : r + chunk_rows]
+            wsum = cv2.extractChannel(block, 3)
+            cov = np.greater(wsum, 1e-6, out=covered[r : r + chunk_rows])
+            cols = np.flatnonzero(cov.any(axis=0))
+            img[r : r + chunk_rows] = 0
+            if len(cols) == 0:
+                continue
+            c0, c1 = int(cols[0]), int(cols[-1]) + 1
+            w = np.ascontiguousarray(wsum[:, c0:c1])
+            np.copyto(w, np.float32(np.inf), where=~cov[:, c0:c1])  # 1 / inf = 0 where not covered
+            inv = np.divide(np.float32(1.0), w, out=w)
+            y = cv2.multiply(block[:, c0:c1], cv2.merge([inv, inv, inv, inv]))  # (r, g, b, 1) or 0
+            np.clip(y, 0, 255, out=y)
+            y += 0.5  # as _to_uint8, on all four channels
+            img[r : r + chunk_rows, c0:c1] = cv2.cvtColor(y.astype(np.uint8), cv2.COLOR_RGBA2RGB)
         return img, covered
 
 

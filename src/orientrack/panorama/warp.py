@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.errors import OrientrackError
-from orientrack.panorama.blend import feather_at, feather_weights
+from orientrack.panorama.blend import WeightedAccumulator, feather_at, feather_weights
 from orientrack.panorama.camera import Camera, bearings_from_pixels, border_pixels
 from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_profile, vertical_coord
 
@@ -584,6 +584,10 @@ class WarpContext:
         resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
         nodes_u, nodes_v, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
         adds = [sink.add_dense for sink in sinks]
+        # One feather/average accumulator summing with OpenCV (the common case): its add_dense inlined.
+        only = sinks[0] if len(sinks) == 1 else None
+        acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
+        add_to = cv2.add
         ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
             r0, r1, c0, c1 = rect
@@ -611,6 +615,10 @@ class WarpContext:
                     pbuf[:m].reshape(pr1 - pr0, pc1 - pc0, 4),
                     rep,
                 )
+                if acc is not None:
+                    view = acc[pr0:pr1, pc0:pc1]
+                    add_to(view, patch, view)  # WeightedAccumulator.add_dense
+                    continue
                 for add in adds:
                     add(pr0, pc0, patch)
 
