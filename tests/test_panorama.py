@@ -455,6 +455,25 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result(cv2):
     assert n_front >= 2  # the shortcut ran
 
 
+def test_gain_scales_the_premultiplied_frame_exactly(cv2):
+    """With OpenCV a frame's gain multiplies its premultiplied colours (not its weights) exactly as the float32
+    formula w4 * [g, g, g, 1] would: the accumulators equal those of a context whose weights carry the gain."""
+    from orientrack.panorama.blend import WeightedAccumulator
+
+    cam = camera_from_fov(320, 240)
+    g = full_grid("equirect", (1024, 512))
+    frame = np.random.default_rng(6).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    R = so3.from_rpy(np.array([0.3, 0.4, 1.0])) @ R_BODY_CAM
+    for gain in (0.6180339887, 1.37):
+        a, b = WeightedAccumulator(g.height, g.width, cv2), WeightedAccumulator(g.height, g.width, cv2)
+        WarpContext(g, cam, cv2, feather=True).warp_frame(R, frame, gain, [a])
+        scaled = WarpContext(g, cam, cv2, feather=True)
+        scaled.w4 = scaled.w4 * np.array([gain, gain, gain, 1.0], np.float32)
+        scaled.warp_frame(R, frame, 1.0, [b])
+        assert a.acc[..., 3].sum() > 1000.0
+        np.testing.assert_array_equal(a.acc, b.acc)
+
+
 @pytest.mark.parametrize("with_cv2", [False, True])
 def test_weighted_finish_matches_the_per_pixel_rule(with_cv2):
     """finish() (covered columns of each row chunk only) gives round(clip(sum w c / sum w)) where sum w > 1e-6,

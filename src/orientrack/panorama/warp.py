@@ -540,7 +540,10 @@ class WarpContext:
             return
         cv2 = self.cv2
         if cv2 is not None:
-            w4 = self.w4 if gain == 1.0 else self.w4 * np.array([gain, gain, gain, 1.0], np.float32)
+            w4 = self.w4
+            if gain != 1.0:  # w4 * float32 [g, g, g, 1], bitwise (tested); NumPy's 4-wide broadcast is slow
+                g = float(np.float32(gain))
+                w4 = cv2.multiply(self.w4, (g, g, g, 1.0), dst=self._scratch("w4_gain", self.w4.shape))
             rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
             p, (h, w) = self.pad, frame.shape[:2]
             cv2.multiply(
