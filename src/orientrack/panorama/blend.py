@@ -133,7 +133,9 @@ class WeightedAccumulator(Accumulator):
         h, w = prem.shape[:2]
         view = self.acc[r0 : r0 + h, c0 : c0 + w]
         if self.cv2 is not None:
-            self.cv2.add(view, prem, dst=view)  # in place, about twice as fast as NumPy's strided +=
+            # In place: cv2.accumulate (view += prem, the same float32 sums as cv2.add) is about a quarter
+            # faster than cv2.add here, and that about twice as fast as NumPy's strided +=.
+            self.cv2.accumulate(prem, view)
         else:
             view += prem
 

@@ -590,7 +590,7 @@ class WarpContext:
         # One feather/average accumulator summing with OpenCV (the common case): its add_dense inlined.
         only = sinks[0] if len(sinks) == 1 else None
         acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
-        add_to = cv2.add
+        accumulate = cv2.accumulate
         ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
             r0, r1, c0, c1 = rect
@@ -620,7 +620,7 @@ class WarpContext:
                 )
                 if acc is not None:
                     view = acc[pr0:pr1, pc0:pc1]
-                    add_to(view, patch, view)  # WeightedAccumulator.add_dense
+                    accumulate(patch, view)  # WeightedAccumulator.add_dense
                     continue
                 for add in adds:
                     add(pr0, pc0, patch)
