@@ -170,7 +170,7 @@ class WeightedAccumulator(Accumulator):
 
     def _finish_cv2(self, chunk_rows: int) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
         """finish() with OpenCV: the same arithmetic (bitwise the same image, tested), without NumPy's slow
-        broadcasts over the 3 or 4 channels of a pixel (about 40 % of the time at 4096 x 2048)."""
+        broadcasts over the 3 channels of a pixel (about a third less time at 4096 x 2048)."""
         cv2 = self.cv2
         img = np.empty((self.height, self.width, 3), np.uint8)
         covered = np.empty((self.height, self.width), np.bool_)
