@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.errors import OrientrackError
-from orientrack.panorama.blend import feather_at, feather_weights
+from orientrack.panorama.blend import WeightedAccumulator, feather_at, feather_weights
 from orientrack.panorama.camera import Camera, bearings_from_pixels, border_pixels
 from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_profile, vertical_coord
 
@@ -540,7 +540,10 @@ class WarpContext:
             return
         cv2 = self.cv2
         if cv2 is not None:
-            w4 = self.w4 if gain == 1.0 else self.w4 * np.array([gain, gain, gain, 1.0], np.float32)
+            w4 = self.w4
+            if gain != 1.0:  # w4 * float32 [g, g, g, 1], bitwise (tested); NumPy's 4-wide broadcast is slow
+                g = float(np.float32(gain))
+                w4 = cv2.multiply(self.w4, (g, g, g, 1.0), dst=self._scratch("w4_gain", self.w4.shape))
             rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
             p, (h, w) = self.pad, frame.shape[:2]
             cv2.multiply(
@@ -584,6 +587,10 @@ class WarpContext:
         resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
         nodes_u, nodes_v, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
         adds = [sink.add_dense for sink in sinks]
+        # One feather/average accumulator summing with OpenCV (the common case): its add_dense inlined.
+        only = sinks[0] if len(sinks) == 1 else None
+        acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
+        accumulate = cv2.accumulate
         ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
             r0, r1, c0, c1 = rect
@@ -611,6 +618,10 @@ class WarpContext:
                     pbuf[:m].reshape(pr1 - pr0, pc1 - pc0, 4),
                     rep,
                 )
+                if acc is not None:
+                    view = acc[pr0:pr1, pc0:pc1]
+                    accumulate(patch, view)  # WeightedAccumulator.add_dense
+                    continue
                 for add in adds:
                     add(pr0, pc0, patch)
 
