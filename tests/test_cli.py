@@ -29,24 +29,18 @@ def synthetic_files(tmp_path_factory):
     return rec, pipeline.write_synthetic_files(rec, tmp_path_factory.mktemp("synth"))
 
 
+def _track_argv(files, out, *extra, cam=False):
+    """``track`` of the synthetic IMU file against its VICON file (and camera file), writing into ``out``."""
+    argv = ["track", str(files["imu"]), "--vicon", str(files["vicon"])]
+    if cam:
+        argv += ["--cam", str(files["cam"])]
+    return [*argv, "--out", str(out), *extra]
+
+
 def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
     rec, files = synthetic_files
     out = tmp_path / "out"
-    status = main(
-        [
-            "track",
-            str(files["imu"]),
-            "--vicon",
-            str(files["vicon"]),
-            "--cam",
-            str(files["cam"]),
-            "--out",
-            str(out),
-            "--pixels-per-rad",
-            "80",
-            "--compare",
-        ]
-    )
+    status = main(_track_argv(files, out, "--pixels-per-rad", "80", "--compare", cam=True))
     assert status == 0, capsys.readouterr().err
     for name in [*TRACK_OUTPUTS, "panorama.png"]:
         assert (out / name).stat().st_size > 0, name
@@ -208,21 +202,7 @@ def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     )
     files = pipeline.write_synthetic_files(rec, tmp_path / "data")
     out = tmp_path / "out"
-    status = main(
-        [
-            "track",
-            str(files["imu"]),
-            "--vicon",
-            str(files["vicon"]),
-            "--cam",
-            str(files["cam"]),
-            "--out",
-            str(out),
-            "--refine",
-            "--pixels-per-rad",
-            "100",
-        ]
-    )
+    status = main(_track_argv(files, out, "--refine", "--pixels-per-rad", "100", cam=True))
     assert status == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["gn"]["rms_heading_aligned_deg"] > 10.0, "the dropout loses heading without the frames"
@@ -262,21 +242,7 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     cal_path = tmp_path / "cal.json"
     calibration_fit.save_calibration(cal_path, learned)
     out = tmp_path / "out"
-    assert (
-        main(
-            [
-                "track",
-                str(files["imu"]),
-                "--vicon",
-                str(files["vicon"]),
-                "--calibration",
-                str(cal_path),
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    ), capsys.readouterr().err
+    assert main(_track_argv(files, out, "--calibration", str(cal_path))) == 0, capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["truth_lookup"] == "slerp"
     assert metrics["truth_check"]["windows"] > 10 and metrics["truth_check"]["flagged"] == []
@@ -290,19 +256,5 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     assert metrics["gn"]["rms_deg"] == pytest.approx(slerped.rms_deg, rel=1e-5)
     assert abs(metrics["gn"]["rms_deg"] - past.rms_deg) > 1e-3, "the two lookups differ on this recording"
     datasheet = tmp_path / "ds"
-    assert (
-        main(
-            [
-                "track",
-                str(files["imu"]),
-                "--vicon",
-                str(files["vicon"]),
-                "--out",
-                str(datasheet),
-                "--solver",
-                "gyro",
-            ]
-        )
-        == 0
-    )
+    assert main(_track_argv(files, datasheet, "--solver", "gyro")) == 0
     assert json.loads((datasheet / "metrics.json").read_text())["truth_lookup"] == "past"
