@@ -3,7 +3,7 @@
 For each set, the calibration is fitted on the other train sets (as in ``orientrack bench``), the truth is put
 on the IMU clock (learned offset, slerp) and into the IMU body frame (learned R_body_vicon), and over
 consecutive windows the truth's rotation is compared with the integrated calibrated gyro
-(:func:`orientrack.evaluate.truth_gyro_disagreement`; windows with a gyro dropout are skipped). Over half a
+(:func:`orientrack.truth_check.truth_gyro_disagreement`; windows with a gyro dropout are skipped). Over half a
 second the gyro's own error is about a tenth of a degree plus a small fraction of the turn (scale), and a
 sub-sample clock misalignment adds up to the turn over one sample at each end, so a window that disagrees by
 more than ``--flag-deg`` plus ``--turn-allowance`` times the gyro's turn plus those end turns is one where the
@@ -23,7 +23,17 @@ import warnings
 import numpy as np
 from _data import DATA
 
-from orientrack import calibration, calibration_fit, dropouts, evaluate, io, quat, so3, trajectory
+from orientrack import (
+    calibration,
+    calibration_fit,
+    dropouts,
+    evaluate,
+    io,
+    quat,
+    so3,
+    trajectory,
+    truth_check,
+)
 from orientrack.pipeline import preset_options
 
 
@@ -41,13 +51,13 @@ def main() -> None:
     ap.add_argument(
         "--flag-deg",
         type=float,
-        default=float(np.degrees(evaluate.TRUTH_CHECK_MIN_RAD)),
+        default=float(np.degrees(truth_check.TRUTH_CHECK_MIN_RAD)),
         help="disagreement always allowed, deg",
     )
     ap.add_argument(
         "--turn-allowance",
         type=float,
-        default=evaluate.TRUTH_CHECK_TURN_ALLOWANCE,
+        default=truth_check.TRUTH_CHECK_TURN_ALLOWANCE,
         help="disagreement allowed per degree the gyro turns",
     )
     ap.add_argument("--estimate", action="store_true", help="also print the GN solver's tilt error")
@@ -66,20 +76,20 @@ def main() -> None:
         )
         imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
         # The truth as the scores see it: on the regularised, levelled grid, detected glitches left out.
-        scored = evaluate.truth_without_glitches(calibration_fit.truth_for_scoring(truth, learned))
+        scored = truth_check.truth_without_glitches(calibration_fit.truth_for_scoring(truth, learned))
         R_true, valid = evaluate.align_truth(
             imu.t_s, scored, float(learned.clock_offset_s), interpolate=calibration_fit.TRUTH_SLERPED
         )
         R_true = R_true @ np.asarray(learned.R_body_vicon).T
         mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else np.zeros(len(imu.t_s), bool)
-        check = evaluate.truth_gyro_disagreement(
+        check = truth_check.truth_gyro_disagreement(
             imu.t_s, imu.omega_body_rad_s, R_true, valid, window_s=args.window, invalid=mask
         )
         a, b = check.start, check.end
         deg, gyro_turn = np.degrees(check.disagreement_rad), np.degrees(check.gyro_turn_rad)
         t = imu.t_s - imu.t_s[0]
         flagged = np.flatnonzero(
-            evaluate.flag_truth_windows(check, np.radians(args.flag_deg), args.turn_allowance)
+            truth_check.flag_truth_windows(check, np.radians(args.flag_deg), args.turn_allowance)
         )
         ok = np.isfinite(deg)
         print(

@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the real data live, and the rule for when they are missing.
+"""Shared test fixtures: where the real data live, the rule for when they are missing, and a smooth trajectory.
 
 The data directory is ``$ORIENTRACK_DATA``, by default ``<repo>/../shared/data``. If a test needs data that
 are not there it is skipped, unless ``ORIENTRACK_REQUIRE_DATA=1`` (CI with data), where it fails instead.
@@ -45,3 +45,18 @@ def data_dir() -> Path:
 def require_data_fixture():
     """The :func:`require_data` helper, as a fixture."""
     return require_data
+
+
+def smooth_rotations(n: int = 400):  # noqa: ANN201 - (t_s (n,), R_world_body (n, 3, 3)) ndarrays
+    """A smooth 100 Hz test trajectory: roll and pitch oscillate by 0.3 and 0.2 rad, yaw turns at 2 rad/s.
+
+    Returns:
+        t_s: (n,) s; R_world_body: (n, 3, 3).
+    """
+    import numpy as np
+
+    from orientrack import so3
+
+    t = np.arange(n) * 0.01
+    rpy = np.stack([0.3 * np.sin(2 * t), 0.2 * np.sin(3 * t + 1), 2.0 * t], axis=-1)
+    return t, so3.from_rpy(rpy)

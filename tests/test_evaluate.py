@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import require_data
+from conftest import require_data, smooth_rotations
 from scipy.spatial.transform import Rotation
 
 from orientrack import quat, so3
@@ -13,26 +13,16 @@ from orientrack.errors import OrientrackError
 from orientrack.evaluate import (
     align_truth,
     best_heading_offset,
-    detect_truth_glitches,
-    flag_truth_windows,
     rotation_angle_error,
     score_broad,
     score_rotations,
     score_trajectory,
     tilt_error,
-    truth_gyro_disagreement,
-    truth_without_glitches,
 )
 
 
-def _trajectory(n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    t = np.arange(n) * 0.01
-    rpy = np.stack([0.3 * np.sin(2 * t), 0.2 * np.sin(3 * t + 1), 2.0 * t], axis=-1)
-    return t, so3.from_rpy(rpy)
-
-
 def test_identity_has_zero_error():
-    _, R = _trajectory()
+    _, R = smooth_rotations()
     assert np.max(rotation_angle_error(R, R)) < 1e-7
     assert np.max(tilt_error(R, R)) < 1e-7
 
@@ -50,7 +40,7 @@ def test_angle_error_matches_scipy_including_near_pi():
 
 
 def test_known_yaw_offset_removed_exactly_and_tilt_ignores_heading():
-    _, R = _trajectory()
+    _, R = smooth_rotations()
     psi_true = 0.7
     R_est = so3.rot_z(-psi_true) @ R  # estimate's world turned by -0.7 rad about z
     assert np.max(tilt_error(R_est, R)) < 1e-9
@@ -66,7 +56,7 @@ def test_known_yaw_offset_removed_exactly_and_tilt_ignores_heading():
 
 def test_best_heading_offset_is_a_minimum_with_noise():
     rng = np.random.default_rng(7)
-    _, R = _trajectory()
+    _, R = smooth_rotations()
     R_est = so3.rot_z(0.3) @ R @ so3.exp(rng.normal(0, 0.05, (len(R), 3)))
     psi = best_heading_offset(R_est, R)
 
@@ -109,7 +99,7 @@ def test_align_truth_previous_rule_offset_and_span():
 
 
 def test_score_trajectory_counts_skips_and_rejects_no_overlap():
-    t, R = _trajectory()
+    t, R = smooth_rotations()
     R_gt = R.copy()
     R_gt[100:130] = np.nan
     truth = GroundTruth(t, R_gt, "synthetic")
@@ -127,7 +117,7 @@ def test_score_trajectory_counts_skips_and_rejects_no_overlap():
 
 
 def test_r_body_truth_applied_as_documented():
-    t, R_imu = _trajectory()
+    t, R_imu = smooth_rotations()
     R_body_truth = so3.exp(np.array([0.02, -0.03, 0.05]))
     R_world_truth = R_imu @ R_body_truth  # R_world_imu = R_world_truth @ R_body_truth.T
     truth = GroundTruth(t, R_world_truth)
@@ -139,7 +129,7 @@ def test_r_body_truth_applied_as_documented():
 
 
 def test_segment_alignment_refits_heading_after_dropout():
-    t, R = _trajectory(600)
+    t, R = smooth_rotations(600)
     R_est = R.copy()
     R_est[300:] = so3.rot_z(0.2) @ R[300:]  # heading jump across a dropout
     R_est[280:300] = so3.exp(np.array([0.0, 0.0, 0.5])) @ R[280:300]  # garbage heading inside the dropout
@@ -151,7 +141,7 @@ def test_segment_alignment_refits_heading_after_dropout():
 
 
 def test_mask_and_broad_scoring():
-    t, R = _trajectory()
+    t, R = smooth_rotations()
     movement = np.zeros(len(t), bool)
     movement[50:350] = True
     R_est = so3.rot_z(1.0) @ R
@@ -183,98 +173,3 @@ def test_real_nan_frames_skipped_and_counted(i, nan_frames):
     # ~1.04 IMU samples per VICON frame; the NaN frames come in runs.
     assert nan_frames - 5 <= sc.skipped_nan_truth <= nan_frames * 1.1
     assert sc.skipped_samples >= sc.skipped_nan_truth
-
-
-def test_truth_glitch_detected_and_skipped():
-    t, R = _trajectory(500)
-    R_gt = R.copy()
-    flip = so3.rot_z(0.28)  # a 16 deg marker-swap flip, as in ECE276A VICON set 2
-    R_gt[200:245] = R_gt[200:245] @ flip
-    truth = GroundTruth(t, R_gt)
-    g = detect_truth_glitches(truth)
-    assert np.flatnonzero(g).tolist() == list(range(200, 245))
-    clean = truth_without_glitches(truth)
-    assert np.isnan(clean.R_world_body[200:245]).all() and np.isfinite(clean.R_world_body[:200]).all()
-    assert truth_without_glitches(GroundTruth(t, R)).R_world_body is R  # nothing to drop: the input itself
-    q = quat.from_matrix(R)
-    sc = score_trajectory(t, q, truth)
-    assert sc.skipped_glitch_truth == 45 and sc.skipped_samples == 45 and sc.skipped_nan_truth == 0
-    assert sc.rms_heading_aligned_deg < 1e-5
-    kept = score_trajectory(t, q, truth, reject_truth_glitches=False)
-    assert kept.rms_heading_aligned_deg > 4.0
-    # A genuine fast turn (no jump back) is not a glitch.
-    assert not detect_truth_glitches(GroundTruth(t, so3.rot_z(8.0 * t))).any()
-
-
-def test_truth_gyro_disagreement_finds_a_truth_step_and_skips_bad_windows():
-    t, R = _trajectory(600)
-    # Rates that integrate exactly to the truth (forward rule): every window agrees to rounding.
-    omega = np.zeros((600, 3))
-    omega[:-1] = so3.log(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / np.diff(t)[:, None]
-    valid = np.ones(600, bool)
-    c = truth_gyro_disagreement(t, omega, R, valid, window_s=0.5)
-    assert c.start.tolist() == list(range(0, 550, 50)) and (c.end - c.start == 50).all()
-    assert np.nanmax(c.disagreement_rad) < 1e-9
-    np.testing.assert_allclose(
-        c.gyro_turn_rad, so3.angle(np.swapaxes(R[c.start], -1, -2) @ R[c.end]), atol=1e-9
-    )
-    turn_step = np.linalg.norm(omega, axis=1) * 0.01
-    np.testing.assert_allclose(c.endpoint_turn_rad, turn_step[c.start] + turn_step[c.end - 1])
-    # The same rates stored one sample late are right under the backward rule, and off under the forward one.
-    late = np.vstack([omega[:1], omega[:-1]])
-    assert (
-        np.nanmax(truth_gyro_disagreement(t, late, R, valid, gyro_timing="backward").disagreement_rad) < 1e-9
-    )
-    assert np.nanmin(truth_gyro_disagreement(t, late, R, valid).disagreement_rad) > 1e-4
-    # The truth's world turns by 6 deg at sample 230 (and stays turned), a gyro dropout at 310, no truth at 420.
-    R_gt = R.copy()
-    R_gt[230:] = so3.rot_z(np.radians(6.0)) @ R_gt[230:]
-    valid[420] = False
-    invalid = np.zeros(600, bool)
-    invalid[310] = True
-    c = truth_gyro_disagreement(t, omega, R_gt, valid, window_s=0.5, invalid=invalid)
-    deg = np.degrees(c.disagreement_rad)
-    assert abs(deg[4] - 6.0) < 1e-6  # window 200..250
-    assert np.isnan(deg[[6, 8]]).all()  # 300..350 (dropout); 400..450 (truth gap)
-    assert np.nanmax(np.delete(deg, [4, 6, 8])) < 1e-6  # 350..400 and 450..500 are kept
-    # Allowed here: 1 deg + 2 % of a 57 deg turn + 2 x 1.1 deg turned over one sample at the ends = 4.4 deg.
-    assert flag_truth_windows(c).tolist() == [k == 4 for k in range(11)]
-    assert not flag_truth_windows(c, min_rad=np.radians(2.7)).any()
-    with pytest.raises(OrientrackError, match="expected t_s"):
-        truth_gyro_disagreement(t, omega[:-1], R, valid)
-    with pytest.raises(OrientrackError, match="gyro_timing"):
-        truth_gyro_disagreement(t, omega, R, valid, gyro_timing="midpoint")
-
-
-def test_real_set5_truth_turns_while_the_gyro_rests():
-    # ECE276A set 5, shipped calibration: as the rig is picked up (3.64-4.16 s) VICON turns by over a degree while
-    # the gyro stays at rest (the reason the set's tilt score misses 1 deg); at the final rest both are still.
-    from orientrack import calibration, calibration_fit
-    from orientrack.io import load_imu, load_vicon
-
-    raw = load_imu(require_data("ece276a/trainset/imu/imuRaw5.p"))
-    truth = load_vicon(require_data("ece276a/trainset/vicon/viconRot5.p"))
-    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
-    imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
-    R, valid = align_truth(
-        imu.t_s, calibration_fit.truth_for_scoring(truth, learned), learned.clock_offset_s, interpolate=True
-    )
-    c = truth_gyro_disagreement(imu.t_s, imu.omega_body_rad_s, R @ learned.R_body_vicon.T, valid)
-    t = imu.t_s[c.start] - imu.t_s[0]
-    grab = np.flatnonzero((t > 3.5) & (t < 3.8))
-    rest = np.flatnonzero((t > 29.5) & (t < 31.0))
-    assert len(grab) == 1 and np.degrees(c.disagreement_rad[grab[0]]) > 1.2 and flag_truth_windows(c)[grab[0]]
-    assert len(rest) >= 2 and np.degrees(c.disagreement_rad[rest]).max() < 0.2
-
-
-def test_real_set2_vicon_glitches():
-    from orientrack.io import load_vicon
-
-    truth = load_vicon(require_data("ece276a/trainset/vicon/viconRot2.p"))
-    g = detect_truth_glitches(truth)
-    # Two yaw flips of 15.8 deg: frames 3475-3519 and 3524-3528.
-    assert np.flatnonzero(g).tolist() == list(range(3475, 3520)) + list(range(3524, 3529))
-    for i in (1, 3, 6, 7, 9):
-        assert not detect_truth_glitches(
-            load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{i}.p"))
-        ).any()

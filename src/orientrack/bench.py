@@ -552,7 +552,7 @@ def _bench_ece(
     notes: list[str],
     extra: dict[str, Any],
 ) -> list[dict[str, Any]]:
-    from orientrack import calibration, calibration_fit, dropouts, evaluate
+    from orientrack import calibration, calibration_fit, dropouts, evaluate, truth_check
     from orientrack.pipeline import preset_options, truth_check_report
 
     # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
@@ -615,7 +615,7 @@ def _bench_ece(
         )
         R_true, valid = evaluate.align_truth(
             imu.t_s,
-            evaluate.truth_without_glitches(truth),
+            truth_check.truth_without_glitches(truth),
             offset_s,
             interpolate=calibration_fit.TRUTH_SLERPED,
         )

@@ -22,7 +22,7 @@ accelerometer reads gravity; s, b_a, R_body_vicon and the VICON world's up direc
 nonlinear least squares (scipy ``least_squares`` with a soft-L1 loss). Then G = R_body_vicon M.
 
 Dropouts (:mod:`orientrack.dropouts`), NaN VICON frames and VICON glitches
-(:func:`orientrack.evaluate.detect_truth_glitches`) are left out of every fit.
+(:func:`orientrack.truth_check.detect_truth_glitches`) are left out of every fit.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
-from orientrack.evaluate import detect_truth_glitches
+from orientrack.truth_check import detect_truth_glitches
 
 Array = NDArray[np.float64]
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, dropouts, evaluate, io, quat, trajectory
+from orientrack import calibration, dropouts, evaluate, io, quat, trajectory, truth_check
 from orientrack.data import BroadTrial, GroundTruth, ImuSamples, RawImu, Trajectory
 from orientrack.errors import OrientrackError
 
@@ -303,7 +303,7 @@ def track(
             timing = _solver_options(config, kind).gyro_timing
             _, scored = evaluate.align_truth(
                 imu.t_s,
-                evaluate.truth_without_glitches(truth),
+                truth_check.truth_without_glitches(truth),
                 clock_offset_s=clock_offset,
                 interpolate=outputs.truth_interpolated,
             )
@@ -337,7 +337,7 @@ def truth_check_report(
     dropout_mask: NDArray[np.bool_] | None,
     gyro_timing: str,
 ) -> tuple[dict[str, Any], str | None]:
-    """The truth against the gyro over half-second windows (:func:`evaluate.truth_gyro_disagreement`), as
+    """The truth against the gyro over half-second windows (:func:`truth_check.truth_gyro_disagreement`), as
     ``metrics.json`` reports it, and a note naming the flagged windows (None when there are none).
 
     Args:
@@ -350,7 +350,7 @@ def truth_check_report(
         (report, note).
     """
     window_s = 0.5
-    check = evaluate.truth_gyro_disagreement(
+    check = truth_check.truth_gyro_disagreement(
         imu.t_s,
         imu.omega_body_rad_s,
         R_true,
@@ -360,7 +360,7 @@ def truth_check_report(
         gyro_timing=gyro_timing,
     )
     angle, a, b = check.disagreement_rad, check.start, check.end
-    flagged = np.flatnonzero(evaluate.flag_truth_windows(check))
+    flagged = np.flatnonzero(truth_check.flag_truth_windows(check))
     t_rel = imu.t_s - imu.t_s[0]
     windows = [
         [round(float(t_rel[a[k]]), 3), round(float(t_rel[b[k]]), 3), round(float(np.degrees(angle[k])), 3)]
@@ -381,8 +381,8 @@ def truth_check_report(
         "windows": int(ok.sum()),
         "median_disagreement_deg": float(np.degrees(np.median(angle[ok]))) if ok.any() else None,
         "rule": (
-            f"flagged: disagreement > {np.degrees(evaluate.TRUTH_CHECK_MIN_RAD):.1f} deg + "
-            f"{evaluate.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn + its turn over one sample at each end"
+            f"flagged: disagreement > {np.degrees(truth_check.TRUTH_CHECK_MIN_RAD):.1f} deg + "
+            f"{truth_check.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn + its turn over one sample at each end"
         ),
         "flagged": windows,
     }
