@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from orientrack import pipeline, synth
+from orientrack import io, pipeline, synth
 
 
 def main(out: Path) -> None:
@@ -30,7 +30,7 @@ def main(out: Path) -> None:
     rec_cam = synth.make_recording(synth.SynthConfig(duration_s=250.0, cam_rate_hz=20.0, seed=2))
     cam_files = pipeline.write_synthetic_files(rec_cam, out / "cam")
     (out / "cam" / "truth.csv").write_text(
-        pipeline.trajectory_csv(rec_cam.raw.t_s, rec_cam.q_world_body_true)
+        io.format_trajectory_csv(rec_cam.raw.t_s, rec_cam.q_world_body_true)
     )
     n_frames = len(rec_cam.camera.t_s)
     print(f"camera: {n_frames} frames -> {cam_files['cam']} ({time.perf_counter() - t0:.1f} s)")

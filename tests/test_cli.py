@@ -7,7 +7,7 @@ import pickle
 import numpy as np
 import pytest
 
-from orientrack import pipeline, quat, synth
+from orientrack import io, pipeline, quat, synth
 from orientrack.cli import main
 
 TRACK_OUTPUTS = [
@@ -66,7 +66,7 @@ def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
     assert metrics["gn"]["tilt_rms_deg"] < 1.0
     assert metrics["gn"]["rms_segment_aligned_deg"] < 2.0
     assert metrics["gyro"]["tilt_rms_deg"] > 5.0, "integrating through the dropout must visibly hurt"
-    traj = pipeline.read_trajectory_csv(out / "trajectory.csv")
+    traj = io.load_trajectory_csv(out / "trajectory.csv")
     assert traj.q_world_body.shape == (len(rec.raw.t_s), 4)
     np.testing.assert_allclose(np.linalg.norm(traj.q_world_body, axis=1), 1.0, atol=1e-6)
     before = (rec.raw.t_s - rec.raw.t_s[0]) < 9.0
@@ -101,7 +101,7 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
 def test_panorama_from_trajectory_csv(synthetic_files, tmp_path, capsys):
     rec, files = synthetic_files
     csv_path = tmp_path / "truth.csv"
-    csv_path.write_text(pipeline.trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
+    csv_path.write_text(io.format_trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
     png = tmp_path / "pano.png"
     status = main(
         [
@@ -208,7 +208,7 @@ def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     assert metrics["gn"]["rms_heading_aligned_deg"] > 10.0, "the dropout loses heading without the frames"
     assert metrics["refined"]["rms_heading_aligned_deg"] < 2.0
     assert metrics["refined"]["pairs_used"] > 20
-    refined = pipeline.read_trajectory_csv(out / "trajectory_refined.csv")
+    refined = io.load_trajectory_csv(out / "trajectory_refined.csv")
     err = np.degrees(quat.angle_between(refined.q_world_body, rec.q_world_body_true))
     assert np.sqrt(np.mean(err**2)) < 2.0
 
@@ -246,7 +246,7 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["truth_lookup"] == "slerp"
     assert metrics["truth_check"]["windows"] > 10 and metrics["truth_check"]["flagged"] == []
-    traj = pipeline.read_trajectory_csv(out / "trajectory.csv")
+    traj = io.load_trajectory_csv(out / "trajectory.csv")
     truth = calibration_fit.truth_for_scoring(rec.truth, learned)
     kwargs = dict(clock_offset_s=metrics["clock_offset_s"], R_body_truth=learned.R_body_vicon)
     slerped = evaluate.score_trajectory(traj.t_s, traj.q_world_body, truth, interpolate=True, **kwargs)

@@ -20,11 +20,13 @@ from orientrack.io import (
     atomic_write_bytes,
     atomic_write_text,
     atomic_write_with,
+    format_trajectory_csv,
     is_broad_file,
     load_broad,
     load_camera,
     load_image,
     load_imu,
+    load_trajectory_csv,
     load_vicon,
     safe_pickle_load,
 )
@@ -422,3 +424,41 @@ def test_file_size_cap_from_environment(tmp_path):
         [sys.executable, "-c", code, str(p)], env=env, capture_output=True, text=True, check=True
     )
     assert "more than the 1000-byte cap" in out.stdout and "ORIENTRACK_MAX_FILE_BYTES" in out.stdout
+
+
+def test_trajectory_csv_round_trip_and_bad_files(tmp_path):
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.005, 0.02, 50))
+    q = rng.standard_normal((50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    path = tmp_path / "trajectory.csv"
+    text = format_trajectory_csv(t, q)
+    assert text.splitlines()[0] == "t_s,qw,qx,qy,qz" and len(text.splitlines()) == 51
+    path.write_text(text)
+    traj = load_trajectory_csv(path)
+    np.testing.assert_allclose(traj.t_s, t, atol=1e-6)  # written to the microsecond
+    np.testing.assert_allclose(traj.q_world_body, q, atol=2e-9)
+    assert traj.source == str(path)
+    # Rows that are not unit quaternions are normalised on reading.
+    path.write_text("t_s,qw,qx,qy,qz\n0,2,0,0,0\n0.1,0,0,0,-3\n")
+    np.testing.assert_allclose(load_trajectory_csv(path).q_world_body, [[1, 0, 0, 0], [0, 0, 0, -1]])
+    bad = {
+        "t,w,x,y,z\n0,1,0,0,0\n": "expected header t_s,qw,qx,qy,qz, got t,w,x,y,z",
+        "": "expected a trajectory CSV",
+        "t_s,qw,qx,qy,qz\n": "expected at least one row after the header",
+        "t_s,qw,qx,qy,qz\n0,1,0,0\n": r"expected finite rows of 5 numbers, got array of shape \(1, 4\)",
+        "t_s,qw,qx,qy,qz\n0,1,0,0,zero\n": "expected a trajectory CSV",
+        "t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,nan,0,0,0\n": "expected finite rows of 5 numbers",
+        "t_s,qw,qx,qy,qz\n0.2,1,0,0,0\n0.1,1,0,0,0\n": "expected non-decreasing t_s",
+        "t_s,qw,qx,qy,qz\n0,0,0,0,0\n": "expected nonzero quaternions",
+    }
+    for content, message in bad.items():
+        path.write_text(content)
+        with pytest.raises(OrientrackError, match=message):
+            load_trajectory_csv(path)
+    with pytest.raises(OrientrackError, match="expected a trajectory CSV"):
+        load_trajectory_csv(tmp_path / "missing.csv")
+    with pytest.raises(
+        OrientrackError, match=r"expected t_s \(N,\) and q_world_body \(N, 4\), got \(50,\) and \(50, 3\)"
+    ):
+        format_trajectory_csv(t, q[:, :3])

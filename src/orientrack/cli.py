@@ -250,7 +250,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
     frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
     if args.trajectory is not None:
-        traj = pipeline.read_trajectory_csv(args.trajectory)
+        traj = io.load_trajectory_csv(args.trajectory)
     else:
         config = pipeline.TrackConfig(solver=args.solver)
         out = pipeline.track(args.imu, config=config, progress=bar)

@@ -518,47 +518,6 @@ def build_panorama(
     )
 
 
-def trajectory_csv(t_s: Array, q_world_body: Array) -> str:
-    """The trajectory file format: header ``t_s,qw,qx,qy,qz`` (q_world_body), one row per sample."""
-    buf = _text_io.StringIO()
-    buf.write("t_s,qw,qx,qy,qz\n")
-    data = np.column_stack([t_s, q_world_body])
-    np.savetxt(buf, data, delimiter=",", fmt=["%.6f", "%.9f", "%.9f", "%.9f", "%.9f"])
-    return buf.getvalue()
-
-
-def read_trajectory_csv(path: Path) -> Trajectory:
-    """Read a ``t_s,qw,qx,qy,qz`` trajectory CSV.
-
-    Args:
-        path: the CSV file.
-    Returns:
-        Trajectory with (N,) times and (N, 4) normalised q_world_body.
-    """
-    path = Path(path)
-    try:
-        with path.open(newline="") as f:
-            header = next(csv.reader(f))
-            if [h.strip() for h in header] != ["t_s", "qw", "qx", "qy", "qz"]:
-                raise OrientrackError(f"{path}: expected header t_s,qw,qx,qy,qz, got {','.join(header)}")
-            data = np.loadtxt(f, delimiter=",", ndmin=2)
-    except (OSError, StopIteration, ValueError) as exc:
-        if isinstance(exc, OrientrackError):
-            raise
-        raise OrientrackError(
-            f"{path}: expected a trajectory CSV with header t_s,qw,qx,qy,qz ({exc})"
-        ) from exc
-    if data.shape[1] != 5 or len(data) < 1 or not np.all(np.isfinite(data)):
-        raise OrientrackError(f"{path}: expected finite rows of 5 numbers, got array of shape {data.shape}")
-    if np.any(np.diff(data[:, 0]) < 0):
-        raise OrientrackError(f"{path}: expected non-decreasing t_s")
-    q = data[:, 1:]
-    norms = np.linalg.norm(q, axis=1)
-    if np.any(norms < 1e-6):
-        raise OrientrackError(f"{path}: expected nonzero quaternions, got a zero row")
-    return Trajectory(t_s=data[:, 0], q_world_body=q / norms[:, None], source=str(path))
-
-
 def _json(obj: Any) -> str:
     def default(o: Any) -> Any:
         if isinstance(o, np.ndarray):
@@ -640,10 +599,10 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
     t = outputs.imu.t_s
     main = outputs.metrics["solver"]
     put_text("calibration.json", _json(outputs.calibration_summary))
-    put_text("trajectory.csv", trajectory_csv(t, outputs.results[main].q_world_body))
-    put_text("trajectory_gyro.csv", trajectory_csv(t, outputs.results["gyro"].q_world_body))
+    put_text("trajectory.csv", io.format_trajectory_csv(t, outputs.results[main].q_world_body))
+    put_text("trajectory_gyro.csv", io.format_trajectory_csv(t, outputs.results["gyro"].q_world_body))
     if outputs.refined is not None:
-        put_text("trajectory_refined.csv", trajectory_csv(t, outputs.refined))
+        put_text("trajectory_refined.csv", io.format_trajectory_csv(t, outputs.refined))
     put_text("metrics.json", _json(outputs.metrics))
 
     t_rel = t - t[0]

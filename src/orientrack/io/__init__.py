@@ -17,6 +17,7 @@ from orientrack.io.safe_pickle import (
     safe_pickle_load,
     safe_pickle_loads,
 )
+from orientrack.io.trajectory_csv import format_trajectory_csv, load_trajectory_csv
 
 __all__ = [
     "ADC_MAX_COUNTS",
@@ -29,12 +30,14 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_with",
     "BROAD_GYRO_TIMING",
+    "format_trajectory_csv",
     "is_broad_file",
     "load_broad",
     "load_camera",
     "load_container",
     "load_image",
     "load_imu",
+    "load_trajectory_csv",
     "load_vicon",
     "safe_pickle_load",
     "safe_pickle_loads",
