@@ -9,7 +9,15 @@ import pytest
 from orientrack import quat, synth
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.trajectory import SolverOptions, banded, detect_rest, integrate_gyro, original_cost, solve
+from orientrack.trajectory import (
+    SolverOptions,
+    banded,
+    detect_rest,
+    integrate_gyro,
+    original_cost,
+    problem,
+    solve,
+)
 from orientrack.trajectory import gauss_newton as gn
 from orientrack.trajectory.cost import (
     gravity_jacobian,
@@ -314,7 +322,7 @@ def test_normal_equation_gradient_matches_central_differences(options: SolverOpt
     imu, _ = _imu(T=7, bias=(0.05, -0.02, 0.03), gyro_noise=0.2, acc_noise=0.2, seed=8)
     mask = np.zeros(7, bool)
     mask[3] = True  # one dropout step
-    p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
+    p, q, _, _ = problem.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
     if p.bias != "none":
         p.w_rest = np.array([3.0, 0, 0, 1.0, 0, 0, 2.0])  # zero-rate pseudo-measurements on three samples
     rng = np.random.default_rng(9)
@@ -353,7 +361,7 @@ def test_normal_matrix_is_the_hessian_at_zero_residual(random_walk: bool) -> Non
         bias_prior_rad_s=1e6,
         bias_random_walk_rad_s2=0.01 if random_walk else None,
     )
-    p, _, _, _ = gn.build_problem(t, omega + bias, acc, options, None)
+    p, _, _, _ = problem.build_problem(t, omega + bias, acc, options, None)
     p.q_ref = q_true[0]  # prior centred on the truth: zero residual there too
     b = np.tile(bias, (T, 1)) if random_walk else bias.copy()
     m = 6 if random_walk else 3
@@ -423,7 +431,7 @@ def test_initial_bias_from_gravity_without_rest_samples() -> None:
     bias = np.array([0.04, -0.03, 0.02])
     imu, _ = _imu(T=6000, bias=tuple(bias), seed=3)
     options = SolverOptions()
-    p, q_init, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
+    p, q_init, _, _ = problem.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
     assert p.w_rest is None  # the motion never stops: no rest pseudo-measurement, no rest mean
     assert np.abs(p.b_init - bias).max() < 2.5e-3
     start = gn.evaluate(p, q_init.T.copy(), p.b_init).cost
@@ -481,7 +489,7 @@ def test_plain_first_step_is_dropped_when_it_raises_the_robust_cost(monkeypatch:
     costs: list[float] = []
     evaluate = gn.evaluate
 
-    def spy(p: gn._Problem, q: np.ndarray, b: np.ndarray | None) -> gn._Eval:
+    def spy(p: problem.Problem, q: np.ndarray, b: np.ndarray | None) -> gn._Eval:
         ev = evaluate(p, q, b)
         costs.append(ev.cost)
         return ev
@@ -566,7 +574,7 @@ def test_zero_iterations_report_the_robust_gradient() -> None:
     imu, _ = _imu(T=300, bias=(0.02, 0.0, 0.0), seed=16)
     options = SolverOptions(max_iterations=0)
     res = solve(imu, "gn", options)
-    p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
+    p, q, _, _ = problem.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, None)
     b = gn.initial_bias_state(p, q.shape[0])
     _, _, grad, _, Dg = gn.linearize(p, gn.evaluate(p, q.T.copy(), b), b, hessian=False)
     assert res.iterations == 0 and len(res.cost_history) == 1
@@ -614,7 +622,7 @@ def test_chunked_passes_match_a_single_chunk(options: SolverOptions, monkeypatch
     mask[20:24] = True  # a dropout across a chunk boundary
 
     def run() -> tuple:
-        p, q, _, _ = gn.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
+        p, q, _, _ = problem.build_problem(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g, options, mask)
         b = None if p.bias == "none" else p.b_init + 0.01
         qc = q.T.copy()
         ev = gn.evaluate(p, qc, b)
@@ -659,7 +667,7 @@ def test_chunked_passes_match_a_single_chunk(options: SolverOptions, monkeypatch
 @pytest.mark.parametrize("random_walk", [None, 0.01])
 def test_gradient_only_path_matches_full_linearization(random_walk: float | None) -> None:
     imu, _ = _imu(T=9, bias=(0.05, -0.02, 0.03), gyro_noise=0.2, acc_noise=0.2, seed=18)
-    p, q, _, _ = gn.build_problem(
+    p, q, _, _ = problem.build_problem(
         imu.t_s,
         imu.omega_body_rad_s,
         imu.acc_body_g,
@@ -784,9 +792,9 @@ def test_gyro_scale_sigma_weights_fast_steps_less_and_rescues_a_miscalibrated_gy
     imu, q_true = _imu(T=3000, seed=31)
     scaled = ImuSamples(imu.t_s, 1.1 * imu.omega_body_rad_s, imu.acc_body_g, source="synthetic")
     base = SolverOptions(gyro_noise_rad_s=0.005, estimate_bias=False)
-    p0, _, _, _ = gn.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, base, None)
+    p0, _, _, _ = problem.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, base, None)
     opt = SolverOptions(gyro_noise_rad_s=0.005, estimate_bias=False, gyro_scale_sigma=0.05)
-    p1, _, _, _ = gn.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, opt, None)
+    p1, _, _, _ = problem.build_problem(scaled.t_s, scaled.omega_body_rad_s, scaled.acc_body_g, opt, None)
     assert np.allclose(p0.w_gyro, 1.0 / (0.005 * np.diff(imu.t_s)) ** 2)
     assert np.all(p1.w_gyro <= p0.w_gyro) and np.median(p1.w_gyro) < 0.2 * np.median(p0.w_gyro)
     err0 = _err_deg(solve(scaled, "gn", base).q_world_body, q_true).mean()
@@ -812,8 +820,8 @@ def test_acc_local_std_factor_distrusts_a_vibrating_accelerometer() -> None:
         gyro_noise_rad_s=0.02, estimate_bias=False, acc_magnitude_sigma=None, robust_loss=None,
         acc_local_std_factor=3.0,
     )  # fmt: skip
-    p0, _, _, _ = gn.build_problem(t, shaken.omega_body_rad_s, acc, base, None)
-    p1, _, _, _ = gn.build_problem(t, shaken.omega_body_rad_s, acc, opt, None)
+    p0, _, _, _ = problem.build_problem(t, shaken.omega_body_rad_s, acc, base, None)
+    p1, _, _, _ = problem.build_problem(t, shaken.omega_body_rad_s, acc, opt, None)
     quiet = (t > 20.0) & (t < 29.0)
     ratio_quiet = np.median(p1.w_acc[quiet] / p0.w_acc[quiet])  # the sensor noise itself counts a little
     assert ratio_quiet > 0.15

@@ -11,7 +11,7 @@ import pytest
 from orientrack import quat, synth
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.trajectory import SolverOptions, inertial, solve
+from orientrack.trajectory import SolverOptions, inertial, problem, solve
 from orientrack.trajectory import gauss_newton as gn
 
 RATE_HZ = 100.0
@@ -92,7 +92,7 @@ def _state(p, term, q, b, v):
 def test_gradient_matches_central_differences(bias: str, position: bool, timing: str) -> None:
     T = 7
     t, omega, acc, options, rng = _small_case(T, 3, bias, position, timing, inertial_acc_noise_g=0.1)
-    p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
+    p, q, _, _ = problem.build_problem(t, omega + 0.03, acc, options, None)
     term = inertial.build_term(t, acc, options)
     q = _perturb(q, rng.normal(0, 0.05, (T, 3)))
     v = rng.normal(0, 0.01, (T, 6 if position else 3))
@@ -287,7 +287,7 @@ def test_gyro_scale_state_gradient_and_hessian_match_central_differences(velocit
         velocity_prior_m_s=1e6 if velocity else None,
     )
     omega_meas = omega + bias
-    p, _, _, _ = gn.build_problem(t, omega_meas, acc, options, None)
+    p, _, _, _ = problem.build_problem(t, omega_meas, acc, options, None)
     p.q_ref = q_true[0]
     p.w_rest = np.array([2.0, 0, 0, 1.0, 0, 0])  # rest pseudo-measurements: nonzero residual, kept small
     term = inertial.build_term(t, acc, options) if velocity else None
@@ -481,7 +481,7 @@ def test_gradient_alone_equals_the_linearisation_gradient(
     t, omega, acc, options, rng = _small_case(
         T, 7, bias, position, timing, gyro_scale_prior=0.05 if scale else None
     )
-    p, q, _, _ = gn.build_problem(t, omega + 0.03, acc, options, None)
+    p, q, _, _ = problem.build_problem(t, omega + 0.03, acc, options, None)
     term = inertial.build_term(t, acc, options)
     ref = p.omega_c * np.array([[0.9], [1.1], [1.0]])
     ctx = inertial._Context(p, term, p.omega_c.copy(), ref, 1.0 / 0.05**2 if scale else None)

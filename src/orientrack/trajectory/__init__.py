@@ -22,7 +22,7 @@ from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.trajectory import inertial
 from orientrack.trajectory.cost import original_cost, tangent_gradient
-from orientrack.trajectory.gauss_newton import build_problem, levenberg_marquardt
+from orientrack.trajectory.gauss_newton import levenberg_marquardt
 from orientrack.trajectory.integrate import integrate_gyro
 from orientrack.trajectory.options import (
     ACC_TIMINGS,
@@ -34,6 +34,7 @@ from orientrack.trajectory.options import (
     SolverOptions,
 )
 from orientrack.trajectory.pgd import projected_gradient_descent
+from orientrack.trajectory.problem import build_problem
 from orientrack.trajectory.rest import detect_rest
 
 __all__ = [

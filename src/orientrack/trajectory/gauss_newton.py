@@ -12,10 +12,13 @@ Residuals (see :mod:`orientrack.trajectory.cost`), all optional pieces used by t
 With cost="original" every weight is 1, the accelerometer is used raw, q_0 = identity is held fixed and
 there is no bias: the objective is exactly :func:`orientrack.trajectory.cost.original_cost`.
 
-Speed. Everything per sample is written out component-wise on component-major arrays ((4, T) quaternions,
-(3, T) vectors, (3, 3, T) blocks), so NumPy's inner loops run over T rather than over axes of length 3
-(several times slower), and the 3x3 algebra uses closed forms instead of batched matrix products. The passes
-run over chunks of samples (``_CHUNK``) so that their temporaries stay in the CPU cache; small angles use
+The weights, priors and the start come from :func:`orientrack.trajectory.problem.build_problem`; this module
+evaluates, linearises and steps.
+
+Speed. Everything per sample is written out component-wise on component-major arrays ((4, T) quaternions, (3, T)
+vectors, (3, 3, T) blocks; :mod:`orientrack.trajectory.kernels`), so NumPy's inner loops run over T rather than over
+axes of length 3 (several times slower), and the 3x3 algebra uses closed forms instead of batched matrix products.
+The passes run over chunks of samples (``_CHUNK``) so that their temporaries stay in the CPU cache; small angles use
 Taylor series instead of sin/cos/atan2; and long reductions use einsum, not BLAS (threaded BLAS on such thin
 products costs more in thread overhead than it saves, badly so on a busy machine).
 The Jacobians are those of :func:`orientrack.trajectory.cost.gyro_jacobians` and
@@ -27,20 +30,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from orientrack import quat
-from orientrack.calibration import moving_average
 from orientrack.so3 import right_jacobian_inv
 from orientrack.trajectory import banded
-from orientrack.trajectory.cost import _jr_coeffs, _jr_inv_coeff, gravity_direction_to_quat, robust_rho_weight
-from orientrack.trajectory.integrate import integrate_gyro
+from orientrack.trajectory.cost import _jr_coeffs, _jr_inv_coeff, robust_rho_weight
+from orientrack.trajectory.kernels import cross, gravity_body, qconj_mul, qexp, qlog, qmul, rotmat
 from orientrack.trajectory.options import SolverOptions
-from orientrack.trajectory.rest import detect_rest
+from orientrack.trajectory.problem import Problem
 
 Array = NDArray[np.float64]
 
@@ -48,362 +50,6 @@ _MAX_DAMPING = 1e12
 _DAMPING_UP = 10.0  # after a rejected step
 _DAMPING_DOWN = 3.0  # after an accepted step (slower than up: fewer rejections on kinks)
 _CHUNK = 8192  # samples per pass of evaluate / linearize / _retract: their temporaries stay in the CPU cache
-
-
-@dataclass
-class _Problem:
-    dt: Array  # (T-1,)
-    omega: Array  # (T, 3), invalid samples zeroed
-    gyro_valid: NDArray[np.bool_]  # (T-1,)
-    w_gyro: Array  # (T-1,)
-    acc: Array  # (T, 3)
-    w_acc: Array  # (T,) 1/σ_t², 0 where skipped
-    loss: str | None
-    loss_scale: float
-    fix_q0: bool
-    q_ref: Array | None  # (4,) prior mean of q_0
-    prior_info: Array | None  # (3, 3) Λ
-    bias: str  # "none" | "constant" | "random_walk"
-    bias_info: float  # 1/σ_b²
-    w_rw: Array | None  # (T-1,)
-    omega_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of omega
-    acc_c: Array = None  # type: ignore[assignment]  # (3, T) component-major copy of acc
-
-    b_init: Array = field(default_factory=lambda: np.zeros(3))  # (3,) starting bias
-    w_rest: Array | None = None  # (T,) 1/σ_ω² on rest samples (zero-rate pseudo-measurement ω_t - b = 0)
-    # Without a bias state φ_t, Exp(φ_t) and its matrix never change: computed once, on first use.
-    step_cache: Array | None = None
-    rot_cache: Array | None = None
-
-    def __post_init__(self) -> None:
-        self.omega_c = np.ascontiguousarray(self.omega.T)
-        self.acc_c = np.ascontiguousarray(self.acc.T)
-
-
-_NOISE_PER_REST_STD = 2.5
-_NOISE_FALLBACK_RAD_S = 0.02
-
-
-def gyro_noise_from_rest(omega: Array, rest: NDArray[np.bool_] | None) -> float:
-    """The gyro weight's σ_ω when not given: 2.5 × the gyro standard deviation on rest samples (median over
-    axes), clamped to [0.002, 0.05] rad/s; 0.02 rad/s without enough rest samples.
-
-    The factor 2.5 is what the real-data tuning found best on both ECE276A (rest std 0.010 rad/s, best σ_ω
-    0.02-0.025) and BROAD (rest std 0.002 rad/s, best σ_ω 0.005): the residual covers more than white noise
-    (quantisation, scale and timing errors), roughly in proportion to it.
-    """
-    if rest is None or rest.sum() < 20:
-        return _NOISE_FALLBACK_RAD_S
-    w = omega[rest]
-    w = w[np.all(np.isfinite(w), axis=-1)]
-    if w.shape[0] < 20:
-        return _NOISE_FALLBACK_RAD_S
-    std = float(np.median(np.std(w, axis=0)))
-    return float(np.clip(_NOISE_PER_REST_STD * std, 0.002, 0.05))
-
-
-_SCALE_WINDOW_S = 1.0  # the scale term uses the rate averaged over this window (vibration averages out)
-_ACC_LOCAL_WINDOW_S = 0.2  # window of the local accelerometer spread
-
-
-def _moving_average(x: Array, dt: Array, window_s: float) -> Array:
-    """Centred moving average of (N, 3) rates over about ``window_s`` (edges use the samples available)."""
-    return moving_average(x, max(1, int(round(window_s / float(np.median(dt))))))
-
-
-def _local_spread(x: Array, dt: Array, window_s: float) -> Array:
-    """(T,) RMS deviation of (T, 3) samples from their centred moving average, averaged over ``window_s``."""
-    mean = np.concatenate([_moving_average(x[:-1], dt, window_s), x[-1:]])
-    dev2 = np.sum((x - mean) ** 2, axis=-1)
-    return np.sqrt(np.concatenate([_moving_average(dev2[:-1, None], dt, window_s)[:, 0], dev2[-1:]]))
-
-
-_BIAS_WINDOWS_S = (2.0, 20.0)  # windows of the gravity-based initial bias estimate, one round each
-_BIAS_FIRST_ROUNDS_SAMPLES = 200_000
-_BIAS_WINDOWS_PER_WINDOW = 8  # overlapping windows: a new one starts every window / 8
-_BIAS_INIT_ROUNDS = 3  # Cauchy IRLS rounds of that estimate
-_BIAS_INIT_MAX_RAD_S = 0.5  # larger estimates are not trusted (start from zero instead)
-
-
-def _bias_from_gravity(
-    dt: Array,
-    gyro_ok: NDArray[np.bool_],
-    acc_unit: Array,
-    w_acc: Array,
-    q_gyro: Array,
-    bias_info: float,
-    window_s: float,
-) -> Array:
-    """(3,) correction to the gyro bias that q_gyro was integrated with, from the accelerometer's gravity
-    direction over windows of ``window_s``; zeros when there are too few windows or the estimate is implausible.
-
-    Over a window [s, e) the gyro integration q_gyro predicts the gravity direction at e from the one measured
-    at s: ĝ_e = R_eᵀ R_s â_s. A bias correction b turns the end orientation by δ = -M b (body frame at e,
-    first order), M = R_eᵀ Σ_k R_{k+1} Δt_k over the window's valid gyro steps, so â_e ≈ ĝ_e - [ĝ_e]× M b:
-    linear least squares in b over overlapping windows (weights from the gravity weights of both ends,
-    a zero-mean prior of information ``bias_info``, Cauchy reweighting against windows with linear
-    acceleration). Only the solver's starting point; the solver itself then estimates the bias.
-
-    Args:
-        dt: (T-1,) s; gyro_ok: (T-1,) valid gyro steps; acc_unit: (T, 3) unit accelerometer directions;
-        w_acc: (T,) gravity weights (0 where skipped); q_gyro: (T, 4) wxyz gyro integration;
-        bias_info: 1/σ_b² (rad/s)⁻²; window_s: window length in s.
-    """
-    T = q_gyro.shape[0]
-    W = max(1, int(round(window_s / float(np.median(dt)))))
-    start = np.arange(0, T - W, max(1, W // _BIAS_WINDOWS_PER_WINDOW))
-    start = start[(w_acc[start] > 0) & (w_acc[start + W] > 0)]
-    if start.shape[0] < 3:
-        return np.zeros(3)
-    end = start + W
-    R = _rotmat(np.ascontiguousarray(q_gyro.T))  # (3, 3, T)
-    S = np.zeros((3, 3, T))  # S[:, :, t] = Σ_{k<t} R_{k+1} Δt_k
-    np.cumsum(R[:, :, 1:] * (dt * gyro_ok), axis=-1, out=S[:, :, 1:])
-    R_s, R_e = R[:, :, start].transpose(2, 0, 1), R[:, :, end].transpose(2, 0, 1)
-    g_world = np.einsum("nij,nj->ni", R_s, acc_unit[start])
-    g_hat = np.einsum("nji,nj->ni", R_e, g_world)
-    r0 = acc_unit[end] - g_hat
-    M = np.einsum("nji,jkn->nik", R_e, S[:, :, end] - S[:, :, start])
-    J = np.cross(g_hat[:, :, None], M, axis=1)  # [ĝ]× M, column by column
-    # Each window stands for its W samples (the solver sees them all), shared by the overlapping windows.
-    share = W / max(1, W // _BIAS_WINDOWS_PER_WINDOW)
-    w = W / share / (1.0 / w_acc[start] + 1.0 / w_acc[end])
-    irls = np.ones_like(w)
-    b = np.zeros(3)
-    for _ in range(_BIAS_INIT_ROUNDS):
-        wi = w * irls
-        H = np.einsum("n,nki,nkj->ij", wi, J, J) + bias_info * np.eye(3)
-        b = -np.linalg.solve(H, np.einsum("n,nki,nk->i", wi, J, r0))
-        r = r0 + np.einsum("nij,j->ni", J, b)
-        irls = 1.0 / (1.0 + np.einsum("ni,ni->n", r, r) * w * share / (4.0 * W))  # Cauchy, scale 2 (whitened)
-    if not np.all(np.isfinite(b)) or np.max(np.abs(b)) > _BIAS_INIT_MAX_RAD_S:
-        return np.zeros(3)
-    return b
-
-
-def build_problem(
-    t_s: Array, omega: Array, acc: Array, options: SolverOptions, dropout_mask: NDArray[np.bool_] | None
-) -> tuple[_Problem, Array, int, int]:
-    """Residual weights, masks and the initial trajectory. Returns (problem, q_init, n_gyro_skip, n_acc_skip)."""
-    T = t_s.shape[0]
-    dt = np.diff(t_s)
-    finite_w = np.all(np.isfinite(omega), axis=-1)
-    gyro_ok = finite_w[:-1].copy()
-    if dropout_mask is not None:
-        gyro_ok &= ~dropout_mask[:-1]
-    omega_eff = np.where(finite_w[:, None], omega, 0.0)
-    if dropout_mask is not None:
-        omega_eff[dropout_mask] = 0.0
-    acc_norm = np.linalg.norm(acc, axis=-1)
-    acc_ok = np.isfinite(acc_norm) & (acc_norm > 1e-6)
-    acc_safe = np.where(acc_ok[:, None], acc, 0.0)
-    n_gyro_skip = int(np.sum(~gyro_ok))
-    n_acc_skip = int(np.sum(~acc_ok))
-    if options.cost == "original":
-        # Dropout steps keep weight 1 with φ = 0 ("no rotation"), exactly what integrate_gyro assumes.
-        # Non-finite readings were zeroed; they count like any other sample, as in original_cost.
-        w_acc = np.ones(T)
-        w_acc[0] = 0.0
-        problem = _Problem(
-            dt=dt, omega=omega_eff, gyro_valid=np.ones(T - 1, bool), w_gyro=np.ones(T - 1), acc=acc_safe,
-            w_acc=w_acc, loss=None, loss_scale=1.0, fix_q0=True, q_ref=None, prior_info=None, bias="none",
-            bias_info=0.0, w_rw=None,
-        )  # fmt: skip
-        q_init = integrate_gyro(t_s, omega_eff)
-        return problem, q_init, n_gyro_skip, n_acc_skip
-
-    if options.gyro_timing == "backward":
-        # The sample at t+1 describes the interval [t, t+1] (BROAD's gyro): shift rates and validity by one.
-        omega_eff = np.concatenate([omega_eff[1:], omega_eff[-1:]], axis=0)
-        shifted_ok = finite_w[1:].copy()
-        if dropout_mask is not None:
-            shifted_ok &= ~dropout_mask[1:]
-        gyro_ok = shifted_ok
-    rest = None
-    if options.rest_detection:
-        rest = detect_rest(t_s, omega, acc, window_s=options.rest_window_s, invalid=~np.append(gyro_ok, True))
-    sigma_rate = (
-        gyro_noise_from_rest(omega, rest) if options.gyro_noise_rad_s is None else options.gyro_noise_rad_s
-    )
-    var_rate = np.full(T - 1, sigma_rate**2)
-    if options.gyro_scale_sigma > 0.0:
-        rate_norm = np.linalg.norm(_moving_average(omega_eff[:-1], dt, _SCALE_WINDOW_S), axis=-1)
-        var_rate = var_rate + (options.gyro_scale_sigma * rate_norm) ** 2
-    sigma_w = np.sqrt(var_rate) * dt
-    # Dropout steps: a zero-rate random walk (prior mean "no rotation"). Two ways of making it keep turning
-    # did not help on ECE276A (leave-one-out, "learned" preset). A prior mean that blends, over time, the
-    # rates measured 0.1-0.3 s before and after each gap left tilt the same (±0.01 deg) and made heading
-    # much worse: median rms_deg 1.80 -> 3.9-5.1 deg (0.2 s windows: set 4 13 -> 54, set 5 4.4 -> 47). Across
-    # these gaps the rig's rate does not follow the rates on either side. A constant-rate (second-order)
-    # prior was tried on the set 2, 4 and 5 gaps alone.
-    # Their in-gap tilt went 1.6 -> 1.4-2.2, 1.9 -> 2.0-2.6 and 2.8 -> 3.2-5.1 deg over σ_α 0.1-3 rad/s².
-    # The heading change inside a gap is not observed, and a zero mean invents none.
-    sigma_d = options.dropout_rate_sigma_rad_s * dt
-    w_gyro = np.where(gyro_ok, 1.0 / sigma_w**2, 1.0 / sigma_d**2)
-    acc_unit = np.where(acc_ok[:, None], acc_safe / np.where(acc_ok, acc_norm, 1.0)[:, None], 0.0)
-    var = np.full(T, options.acc_noise_g**2)
-    if options.acc_magnitude_sigma is not None:
-        dev = np.where(acc_ok, acc_norm - 1.0, 0.0)
-        var = var + (options.acc_magnitude_sigma * dev) ** 2
-    if options.acc_local_std_factor > 0.0:
-        var = var + (options.acc_local_std_factor * _local_spread(acc_safe, dt, _ACC_LOCAL_WINDOW_S)) ** 2
-    w_acc = np.where(acc_ok, 1.0 / var, 0.0)
-    first = int(np.argmax(acc_ok)) if acc_ok.any() else 0
-    q_ref = gravity_direction_to_quat(acc_safe[first]) if acc_ok.any() else quat.identity()
-    n = quat.rotate(quat.conjugate(q_ref), np.array([0.0, 0.0, 1.0]))
-    nn = np.outer(n, n)
-    info = nn / options.heading_prior_rad**2 + (np.eye(3) - nn) / options.tilt_prior_rad**2
-    if not options.estimate_bias:
-        bias = "none"
-    elif options.bias_random_walk_rad_s2 is None:
-        bias = "constant"
-    else:
-        bias = "random_walk"
-    w_rw = None
-    if bias == "random_walk":
-        assert options.bias_random_walk_rad_s2 is not None
-        w_rw = 1.0 / (options.bias_random_walk_rad_s2**2 * dt)
-    w_rest = None
-    if bias != "none" and rest is not None and rest.any():
-        w_rest = rest / sigma_rate**2
-    problem = _Problem(
-        w_rest=w_rest,
-        dt=dt, omega=omega_eff, gyro_valid=gyro_ok, w_gyro=w_gyro, acc=acc_unit, w_acc=w_acc,
-        loss=options.robust_loss, loss_scale=options.robust_scale, fix_q0=False, q_ref=q_ref, prior_info=info,
-        bias=bias, bias_info=1.0 / options.bias_prior_rad_s**2, w_rw=w_rw,
-    )  # fmt: skip
-    # Start the bias at the mean rate over rest samples (when there are any): the initial trajectory is then
-    # integrated with corrected rates, far closer to the optimum than with b = 0 (fewer iterations).
-    # Without rest samples, estimate it from how the measured gravity direction turns relative to the
-    # integrated gyro (:func:`_bias_from_gravity`): a bias that starts far off otherwise costs many iterations.
-    if w_rest is not None:
-        rest_rates = omega[w_rest > 0]
-        problem.b_init = rest_rates[np.all(np.isfinite(rest_rates), axis=-1)].mean(axis=0)
-    elif bias != "none":
-        # Short windows first (valid for a large bias), then long ones around that estimate (more precise).
-        # The first rounds only need a linearisation point for the last one: at most 2e5 samples.
-        b_est = np.zeros(3)
-        for i, window_s in enumerate(_BIAS_WINDOWS_S):
-            m = T if i == len(_BIAS_WINDOWS_S) - 1 else min(T, _BIAS_FIRST_ROUNDS_SAMPLES)
-            rates = omega_eff[:m] - b_est
-            rates[:-1][~gyro_ok[: m - 1]] = 0.0
-            q_gyro = integrate_gyro(t_s[:m], rates, q0=q_ref, dropout_mask=None)
-            b_est = b_est + _bias_from_gravity(
-                dt[: m - 1], gyro_ok[: m - 1], acc_unit[:m], w_acc[:m], q_gyro, problem.bias_info, window_s
-            )
-        problem.b_init = b_est
-    start_rates = omega_eff - problem.b_init
-    start_rates[:-1][~gyro_ok] = 0.0
-    q_init = integrate_gyro(t_s, start_rates, q0=q_ref, dropout_mask=None)
-    return problem, q_init, n_gyro_skip, n_acc_skip
-
-
-# ---------------------------------------------------------------- component-major helpers
-# Quaternions are (4, N) arrays of rows w, x, y, z; vectors (3, N); 3x3 blocks (3, 3, N).
-
-
-def _qmul(a: Array, b: Array) -> Array:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[0] = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    out[1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
-    out[2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
-    out[3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
-    return out
-
-
-def _qconj_mul(a: Array, b: Array) -> Array:
-    """a* ⊗ b without forming a*."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[0] = w1 * w2 + x1 * x2 + y1 * y2 + z1 * z2
-    out[1] = w1 * x2 - x1 * w2 - y1 * z2 + z1 * y2
-    out[2] = w1 * y2 + x1 * z2 - y1 * w2 - z1 * x2
-    out[3] = w1 * z2 - x1 * y2 + y1 * x2 - z1 * w2
-    return out
-
-
-_EXP_SERIES_BELOW = 0.1  # rad; below, Exp uses the Taylor series of cos(θ/2) and sin(θ/2)/θ (error < 1e-16)
-
-
-def _exp(phi: Array) -> Array:
-    """Rotation vectors (3, N) -> unit quaternions (4, N) (as quat.from_rotvec)."""
-    theta2 = np.einsum("in,in->n", phi, phi)
-    out = np.empty((4, phi.shape[1]))
-    # Gyro steps and solver updates are almost all small: polynomials instead of sqrt, sin and cos.
-    out[0] = 1.0 - theta2 * (1 / 8 - theta2 * (1 / 384 - theta2 * (1 / 46080 - theta2 * (1 / 10321920))))
-    k = 0.5 - theta2 * (1 / 48 - theta2 * (1 / 3840 - theta2 * (1 / 645120 - theta2 * (1 / 371589120))))
-    big = theta2 >= _EXP_SERIES_BELOW**2
-    if np.any(big):
-        theta = np.sqrt(theta2[big])
-        out[0, big] = np.cos(0.5 * theta)
-        k[big] = np.sin(0.5 * theta) / theta
-    np.multiply(k, phi, out=out[1:])
-    return out
-
-
-_LOG_SERIES_BELOW = 0.03  # |v|/|w| below which Log uses the series of atan(x)/x (error < 1e-16)
-
-
-def _log(q: Array) -> Array:
-    """Unit quaternions (4, N) -> rotation vectors (3, N), angle in [0, π] (as quat.to_rotvec)."""
-    w = q[0]
-    v = q[1:]
-    s2 = np.einsum("in,in->n", v, v)
-    # Residual rotations are almost all tiny: 2 atan(x)/x / w with x = |v|/|w| from its series (no atan2).
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_w = 1.0 / w
-        x2 = s2 * inv_w * inv_w
-        k = (2.0 * inv_w) * (1.0 - x2 * (1 / 3 - x2 * (1 / 5 - x2 * (1 / 7 - x2 / 9))))
-    big = ~(x2 < _LOG_SERIES_BELOW**2)
-    if np.any(big):
-        s = np.sqrt(s2[big])
-        wb = w[big]
-        aw = np.abs(wb)
-        small = s < 1e-6
-        safe = np.where(small, 1.0, s)
-        kb = np.where(
-            small, 2.0 / np.maximum(aw, 0.5) * (1.0 - s * s / 3.0), 2.0 * np.arctan2(safe, aw) / safe
-        )
-        k[big] = np.where(wb < 0.0, -kb, kb)
-    return k * v
-
-
-def _gravity(q: Array) -> Array:
-    """R^T e_z for unit quaternions (4, N): (3, N)."""
-    w, x, y, z = q
-    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
-
-
-def _rotmat(q: Array) -> Array:
-    w, x, y, z = q
-    R = np.empty((3, 3, q.shape[1]))
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    R[0, 0] = 1 - 2 * (yy + zz)
-    R[0, 1] = 2 * (xy - wz)
-    R[0, 2] = 2 * (xz + wy)
-    R[1, 0] = 2 * (xy + wz)
-    R[1, 1] = 1 - 2 * (xx + zz)
-    R[1, 2] = 2 * (yz - wx)
-    R[2, 0] = 2 * (xz - wy)
-    R[2, 1] = 2 * (yz + wx)
-    R[2, 2] = 1 - 2 * (xx + yy)
-    return R
-
-
-def _cross(a: Array, b: Array) -> Array:
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _matmul(a: Array, b: Array) -> Array:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-    return out
 
 
 # ---------------------------------------------------------------- residuals, cost, normal equations
@@ -421,7 +67,7 @@ class _Eval:
     e_prior: Array | None  # (3,)
 
 
-def _phi(p: _Problem, b: Array | None) -> Array:
+def _phi(p: Problem, b: Array | None) -> Array:
     rate = p.omega_c[:, :-1]
     if b is not None:
         rate = rate - (b[:, None] if b.ndim == 1 else b[:, :-1])
@@ -431,7 +77,7 @@ def _phi(p: _Problem, b: Array | None) -> Array:
     return phi
 
 
-def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
+def evaluate(p: Problem, q: Array, b: Array | None) -> _Eval:
     """Residuals and the robust cost at (q, b).
 
     Args:
@@ -452,8 +98,8 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
         if cached:
             st = step[:, lo:hi]
         else:
-            st = step[:, lo:hi] = _exp(phi[:, lo:hi])
-        ec = e[:, lo:hi] = _log(_qconj_mul(q[:, lo + 1 : hi + 1], _qmul(q[:, lo:hi], st)))
+            st = step[:, lo:hi] = qexp(phi[:, lo:hi])
+        ec = e[:, lo:hi] = qlog(qconj_mul(q[:, lo + 1 : hi + 1], qmul(q[:, lo:hi], st)))
         cost += 0.5 * float(np.einsum("n,in,in->", p.w_gyro[lo:hi], ec, ec))
     if b is None:
         p.step_cache = step
@@ -462,7 +108,7 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
     irls = np.ones(T)
     for lo in range(0, T, _CHUNK):
         hi = min(lo + _CHUNK, T)
-        g = g_body[:, lo:hi] = _gravity(q[:, lo:hi])
+        g = g_body[:, lo:hi] = gravity_body(q[:, lo:hi])
         rc = r[:, lo:hi] = p.acc_c[:, lo:hi] - g
         r2 = np.einsum("in,in->n", rc, rc)
         if p.loss is None:
@@ -486,7 +132,7 @@ def evaluate(p: _Problem, q: Array, b: Array | None) -> _Eval:
     return _Eval(cost, phi, e, step, r, g_body, irls, e_prior)
 
 
-def _rest_terms(p: _Problem, b: Array) -> tuple[Array, Any]:
+def _rest_terms(p: Problem, b: Array) -> tuple[Array, Any]:
     """Gradient and (isotropic) Hessian of ½ Σ w_rest |ω_t - b|² with respect to the bias.
 
     Returns (3,) and a float for a constant bias, (3, T) and (T,) for a random walk; zeros without rest.
@@ -498,17 +144,17 @@ def _rest_terms(p: _Problem, b: Array) -> tuple[Array, Any]:
     return -(p.omega_c - b) * p.w_rest, p.w_rest
 
 
-def _step_matrix(p: _Problem, ev: _Eval, b: Array | None) -> Array:
+def _step_matrix(p: Problem, ev: _Eval, b: Array | None) -> Array:
     """Exp(φ_t) as (3, 3, T-1) matrices (cached when there is no bias state)."""
     if b is not None:
-        return _rotmat(ev.step)
+        return rotmat(ev.step)
     if p.rot_cache is None:
-        p.rot_cache = _rotmat(ev.step)
+        p.rot_cache = rotmat(ev.step)
     return p.rot_cache
 
 
 def _gradient_only(
-    p: _Problem, ev: _Eval, b: Array | None
+    p: Problem, ev: _Eval, b: Array | None
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
     """The gradient part of :func:`linearize` (same formulas, no normal-matrix blocks; in chunks)."""
     T = ev.r.shape[1]
@@ -518,7 +164,7 @@ def _gradient_only(
     for lo in range(0, T - 1, _CHUNK):
         hi = min(lo + _CHUNK, T - 1)
         e = ev.e[:, lo:hi]
-        R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
+        R = R_all[:, :, lo:hi] if R_all is not None else rotmat(ev.step[:, lo:hi])
         w = p.w_gyro[lo:hi]
         grad[:, lo:hi] += w * np.einsum("ijn,jn->in", R, e)
         grad[:, lo + 1 : hi + 1] -= w * e
@@ -529,11 +175,11 @@ def _gradient_only(
         p2 = np.einsum("in,in->n", phi, phi)
         a_c, b_c = _jr_coeffs(np.sqrt(p2))
         # J_rᵀ e = (1 - b|φ|²) e + a φ × e + b φ (φ·e)   (J_rᵀ = I + aΦ + bΦ²)
-        Jte = (1.0 - b_c * p2) * e + a_c * _cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
+        Jte = (1.0 - b_c * p2) * e + a_c * cross(phi, e) + b_c * phi * np.einsum("in,in->n", phi, e)
         g_t[:, lo:hi] = -wdt * Jte
     for lo in range(0, T, _CHUNK):
         hi = min(lo + _CHUNK, T)
-        grad[:, lo:hi] += (p.w_acc[lo:hi] * ev.irls[lo:hi]) * _cross(ev.g_body[:, lo:hi], ev.r[:, lo:hi])
+        grad[:, lo:hi] += (p.w_acc[lo:hi] * ev.irls[lo:hi]) * cross(ev.g_body[:, lo:hi], ev.r[:, lo:hi])
     if ev.e_prior is not None and p.prior_info is not None:
         Jp = right_jacobian_inv(ev.e_prior)
         grad[:, 0] += Jp.T @ (p.prior_info @ ev.e_prior)
@@ -559,7 +205,7 @@ def _gradient_only(
 
 
 def _gyro_chunk(
-    p: _Problem,
+    p: Problem,
     ev: _Eval,
     b: Array | None,
     lo: int,
@@ -661,7 +307,7 @@ def _gyro_chunk(
     return C_a, C_b, Jte, phi, d_jj, d_pp, d_ii, g_t
 
 
-def _gravity_chunk(p: _Problem, ev: _Eval, lo: int, hi: int, A: Array, grad: Array) -> None:
+def _gravity_chunk(p: Problem, ev: _Eval, lo: int, hi: int, A: Array, grad: Array) -> None:
     """Gravity residuals of samples lo..hi-1 into A (upper triangle) and grad, in place.
 
     J = -hat(g), JᵀJ = |g|²I - ggᵀ, Jᵀr = g × r (IRLS weights applied)."""
@@ -685,7 +331,7 @@ def _gravity_chunk(p: _Problem, ev: _Eval, lo: int, hi: int, A: Array, grad: Arr
 
 
 def linearize(
-    p: _Problem, ev: _Eval, b: Array | None, hessian: bool = True
+    p: Problem, ev: _Eval, b: Array | None, hessian: bool = True
 ) -> tuple[Array, Array, Array, Array | None, Array | None]:
     """Normal equations H δ = -g in component-major block form (weights and IRLS weights applied).
 
@@ -720,7 +366,7 @@ def linearize(
     parts: tuple[Array, ...] | None = None
     for lo in range(0, T - 1, chunk):
         hi = min(lo + chunk, T - 1)
-        R = R_all[:, :, lo:hi] if R_all is not None else _rotmat(ev.step[:, lo:hi])
+        R = R_all[:, :, lo:hi] if R_all is not None else rotmat(ev.step[:, lo:hi])
         parts = _gyro_chunk(p, ev, b, lo, hi, R, A, B, grad, C)
         if C is not None and parts is not None:
             _, _, Jte, phi, d_jj, d_pp, d_ii, g_t = parts
@@ -853,7 +499,7 @@ def _gradient_norm(grad: Array, grad_border: Array | None) -> float:
     return float(np.sqrt(total))
 
 
-def initial_bias_state(p: _Problem, T: int) -> Array | None:
+def initial_bias_state(p: Problem, T: int) -> Array | None:
     """The bias state LM starts from: (3,) constant, (3, T) random walk, or None without a bias state."""
     if p.bias == "constant":
         return p.b_init.copy()
@@ -914,7 +560,7 @@ def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Ar
     q_new = np.empty_like(q)
     for lo in range(0, q.shape[1], _CHUNK):
         hi = min(lo + _CHUNK, q.shape[1])
-        qc = _qmul(q[:, lo:hi], _exp(dx[:3, lo:hi]))
+        qc = qmul(q[:, lo:hi], qexp(dx[:3, lo:hi]))
         qc /= np.sqrt(np.einsum("in,in->n", qc, qc))
         q_new[:, lo:hi] = qc
     if dx.shape[0] == 6:
@@ -927,7 +573,7 @@ def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Ar
 
 
 def levenberg_marquardt(
-    p: _Problem,
+    p: Problem,
     q_init: Array,
     options: SolverOptions,
     progress: Callable[[int, int, float], None] | None = None,

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from orientrack import quat
 from orientrack.errors import OrientrackError
-from orientrack.trajectory import banded
+from orientrack.trajectory import banded, kernels, problem
 from orientrack.trajectory import gauss_newton as gn
 from orientrack.trajectory.cost import gyro_jacobians
 from orientrack.trajectory.options import SolverOptions
@@ -161,7 +161,7 @@ def step_change_weights(term: InertialTerm, omega: Array, factor: float) -> Arra
     if factor == 0.0:
         return term.w_vel
     acc = term.acc.T
-    step = gn._exp(np.ascontiguousarray((omega[:-1] * term.dt[:, None]).T))
+    step = kernels.qexp(np.ascontiguousarray((omega[:-1] * term.dt[:, None]).T))
     change = quat.rotate(step.T, acc[1:]) - acc[:-1]
     var = (1.0 / np.where(term.w_vel > 0.0, term.w_vel, 1.0)) / term.dt**2
     var = var + factor**2 * np.einsum("ni,ni->n", change, change)
@@ -170,7 +170,7 @@ def step_change_weights(term: InertialTerm, omega: Array, factor: float) -> Arra
 
 def _world_force(q: Array, term: InertialTerm) -> tuple[Array, Array]:
     """Rotation matrices (3, 3, T) and u_t = R_t a_t - g e_z (3, T)."""
-    R = gn._rotmat(q)
+    R = kernels.rotmat(q)
     a = term.acc
     u = np.stack([R[i, 0] * a[0] + R[i, 1] * a[1] + R[i, 2] * a[2] for i in range(3)])
     u[2] -= term.g_mag
@@ -300,7 +300,7 @@ def _velocity_jacobians(R: Array, term: InertialTerm) -> tuple[list[Array] | Non
             jac.append(None)
             continue
         a = term.acc[:, sl]
-        jac.append([-(c * term.dt) * gn._cross(a, R[j, :, sl]) for j in range(3)])
+        jac.append([-(c * term.dt) * kernels.cross(a, R[j, :, sl]) for j in range(3)])
     return jac[0], jac[1]
 
 
@@ -521,7 +521,7 @@ def _solve_step(
 
 
 def _retract(x: _State, dx: Array, dy: Array | None) -> _State:
-    q = gn._qmul(x.q, gn._exp(dx[:3]))
+    q = kernels.qmul(x.q, kernels.qexp(dx[:3]))
     q /= np.sqrt(np.einsum("in,in->n", q, q))
     n_v = 0 if x.v is None else x.v.shape[0]
     m = dx.shape[0] - n_v
@@ -567,7 +567,7 @@ def levenberg_marquardt(
     omega0 = omega_ref = np.zeros((3, 0))  # used only with a scale state
     if s is not None:
         omega0 = p.omega_c.copy()
-        omega_ref = gn._moving_average(p.omega, np.append(p.dt, p.dt[-1]), gn._SCALE_WINDOW_S).T
+        omega_ref = problem.moving_average_s(p.omega, np.append(p.dt, p.dt[-1]), problem.SCALE_WINDOW_S).T
     ctx = _Context(p, term, omega0, np.ascontiguousarray(omega_ref), scale_info)
     x = _State(np.ascontiguousarray(q_init.T), b, s, v)
     ev, r, R, c = evaluate(ctx, x)

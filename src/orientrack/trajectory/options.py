@@ -44,7 +44,7 @@ class SolverOptions:
             the original cost.
         gyro_noise_rad_s: gyro rate noise per sample σ_ω (rad/s); the gyro residual over Δt is weighted by
             1/(σ_ω Δt). None (default): 2.5 × the gyro std on detected rest samples, clamped to
-            [0.002, 0.05] (0.02 when no rest is found), see ``gauss_newton.gyro_noise_from_rest``; larger than
+            [0.002, 0.05] (0.02 when no rest is found), see ``problem.gyro_noise_from_rest``; larger than
             the sensor noise on purpose, to cover quantisation, scale and timing errors.
         gyro_scale_sigma: relative gyro scale / misalignment uncertainty s (dimensionless): the gyro residual
             of step t gets σ_t² = σ_ω² + (s ‖ω_t‖)², so fast rotations, where a scale error of a few percent
