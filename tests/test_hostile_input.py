@@ -303,6 +303,61 @@ def test_absurd_sizes_refused_before_allocation(obj):
         safe_pickle_loads(pickle.dumps(obj, protocol=2), "absurd.p")
 
 
+def test_forged_lengths_allocate_no_more_than_the_file(tmp_path):
+    # pickle's BYTEARRAY8 allocates the length it claims before reading: a 12-byte file claiming 2**34 bytes would
+    # zero 16 GiB. BINBYTES8 from a file object would allocate the claim too (file.read(n) does). Both refused
+    # or truncated by what the input holds; the messages name the claim, so the check ran before allocating.
+    import struct
+    import tracemalloc
+
+    forged = {
+        "bytearray8.p": b"\x80\x05\x96" + struct.pack("<Q", 2**34) + b".",
+        "binbytes8.p": b"\x80\x04\x8e" + struct.pack("<Q", 2**34) + b"abc.",
+    }
+    tracemalloc.start()
+    try:
+        with pytest.raises(UnsafePickleError, match=r"a BYTEARRAY8 of 17179869184 bytes in a 12-byte input"):
+            safe_pickle_loads(forged["bytearray8.p"], "bytearray8.p")
+        for name, raw in forged.items():
+            path = tmp_path / name
+            path.write_bytes(raw)
+            with pytest.raises(OrientrackError, match="BYTEARRAY8 of 17179869184 bytes|truncated"):
+                safe_pickle_load(path)
+            with pytest.raises(OrientrackError, match="BYTEARRAY8 of 17179869184 bytes|truncated"):
+                load_container(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 10 * 2**20  # bytes traced while loading all of them: nothing near the claims
+    # A genuine BYTEARRAY8 still loads, from bytes and from a file.
+    good = pickle.dumps(bytearray(b"x" * 1000), protocol=5)
+    assert safe_pickle_loads(good) == bytearray(b"x" * 1000)
+    (tmp_path / "good.p").write_bytes(good)
+    assert safe_pickle_load(tmp_path / "good.p") == bytearray(b"x" * 1000)
+
+
+@pytest.mark.parametrize("protocol", [0, 2, 4, 5])
+def test_file_and_bytes_loads_agree(tmp_path, protocol):
+    # safe_pickle_load streams from the file; safe_pickle_loads reads bytes: the same object either way.
+    obj = {
+        "cam": np.arange(240 * 32 * 3 * 7, dtype=np.uint8).reshape(240, 32, 3, 7),
+        "ts": np.linspace(0, 1, 7)[None],
+    }
+    raw = pickle.dumps(obj, protocol=protocol)
+    path = tmp_path / f"p{protocol}.p"
+    path.write_bytes(raw)
+    for got in (safe_pickle_load(path), safe_pickle_loads(raw), load_container(path)):
+        assert set(got) == {"cam", "ts"}
+        np.testing.assert_array_equal(got["cam"], obj["cam"])
+        np.testing.assert_array_equal(got["ts"], obj["ts"])
+    path.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(
+        OrientrackError,
+        match=rf"p{protocol}\.p: (expected a pickle, got (a truncated file|unreadable)|.*BYTEARRAY8 of \d+ bytes in a)",
+    ):
+        safe_pickle_load(path)
+
+
 def test_reconstruct_with_huge_shape_is_refused():
     raw = (
         b"\x80\x02cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n"

@@ -15,11 +15,12 @@ from orientrack.errors import OrientrackError
 from orientrack.io.safe_pickle import (
     DEFAULT_MAX_ARRAY_BYTES,
     DEFAULT_MAX_FILE_BYTES,
-    read_capped,
-    safe_pickle_loads,
+    open_capped,
+    unpickle_stream,
 )
 
 PathLike = str | os.PathLike[str]
+_MAT_HEAD_BYTES = 520  # what tells the formats apart: the MAT text header, or the HDF5 signature at byte 512
 
 
 class DataWarning(UserWarning):
@@ -100,11 +101,19 @@ def load_container(
         OrientrackError: naming the file, if it is missing, empty, too big, damaged or neither format.
     """
     name = str(path)
-    data = read_capped(path, max_bytes)
     suffix = os.path.splitext(name)[1].lower()
-    is_mat = data[:6] == b"MATLAB" or (suffix == ".mat" and data[:1] != b"\x80")
-    if not is_mat:
-        return safe_pickle_loads(data, name, max_array_bytes=max_array_bytes)
+    with open_capped(path, max_bytes) as (fh, size):
+        try:
+            head = fh.read(_MAT_HEAD_BYTES)
+            is_mat = head[:6] == b"MATLAB" or (suffix == ".mat" and head[:1] != b"\x80")
+            if not is_mat:  # a pickle: unpickled straight from the file (one copy of its arrays in memory)
+                fh.seek(0)
+                return unpickle_stream(fh, size, name, max_array_bytes=max_array_bytes)
+            data = head + fh.read(max_bytes + 1 - len(head))
+        except OSError as exc:
+            raise OrientrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:  # the file grew while we read it
+        raise OrientrackError(f"{name}: file is more than the {max_bytes}-byte cap for input files")
     if data[:10] == b"MATLAB 7.3" or data[512:516] == b"\x89HDF":
         raise OrientrackError(f"{name}: MATLAB v7.3 (HDF5) files are not supported; re-save it with save -v7")
     _check_mat_inflated_size(data, name, max_array_bytes)

@@ -19,12 +19,14 @@ course files are one large byte string each, so it is fast enough.
 from __future__ import annotations
 
 import collections
+import contextlib
 import io
 import math
 import os
 import pickle
+import struct
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -251,9 +253,10 @@ def _make_callables(limits: _Limits) -> dict[tuple[str, str], Callable[..., Any]
 class _SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined, misc]
     dispatch = dict(pickle._Unpickler.dispatch)  # type: ignore[attr-defined]
 
-    def __init__(self, file: io.BytesIO, limits: _Limits) -> None:
+    def __init__(self, file: Any, limits: _Limits, size: int) -> None:
         super().__init__(file, encoding="latin1")
         self._limits = limits
+        self._size = size
         self._callables = _make_callables(limits)
 
     def find_class(self, module: str, name: str) -> Any:
@@ -284,6 +287,40 @@ class _SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined, misc]
             raise limits.refuse(f"setting the state of a {type(inst).__name__}")
 
     dispatch[pickle.BUILD[0]] = _load_build  # type: ignore[assignment]
+
+    def _load_bytearray8(self) -> None:
+        # pickle's own BYTEARRAY8 allocates the claimed length before it reads: a 12-byte file claiming 2**34
+        # bytes would zero 16 GiB. No claim can be longer than the input it comes from.
+        (n,) = struct.unpack("<Q", self.read(8))  # type: ignore[attr-defined]
+        if n > self._size:
+            raise self._limits.refuse(f"a BYTEARRAY8 of {n} bytes in a {self._size}-byte input")
+        buf = bytearray(n)
+        self.readinto(buf)  # type: ignore[attr-defined]
+        self.append(buf)  # type: ignore[attr-defined]
+
+    dispatch[pickle.BYTEARRAY8[0]] = _load_bytearray8  # type: ignore[assignment]
+
+
+class _BoundedReader:
+    """A binary file as the unpickler reads it, every read capped at what is left of its ``size`` bytes.
+
+    A file object's read(n) allocates n bytes before it reads (a forged BINBYTES8 length would allocate it); a
+    bounded read never asks for more than the file holds.
+    """
+
+    def __init__(self, fh: Any, size: int) -> None:
+        self._fh, self._left = fh, size
+
+    def read(self, n: int = -1) -> bytes:
+        n = self._left if n is None or n < 0 or n > self._left else n
+        data = self._fh.read(n)
+        self._left -= len(data)
+        return data
+
+    def readline(self) -> bytes:
+        line = self._fh.readline(self._left)
+        self._left -= len(line)
+        return line
 
 
 def _check_array_state(state: Any, limits: _Limits) -> None:
@@ -328,38 +365,39 @@ def _check_result(obj: Any, limits: _Limits) -> None:
             raise limits.refuse(f"an object of type {type(item).__name__}")
 
 
-def read_capped(path: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> bytes:
-    """Read a whole input file, refusing missing, empty and implausibly large files.
+@contextlib.contextmanager
+def open_capped(
+    path: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_FILE_BYTES
+) -> Iterator[tuple[Any, int]]:
+    """Open an input file for binary reading, refusing missing, empty and implausibly large files.
 
     Args:
         path: the file.
-        max_bytes: size cap in bytes.
-    Returns:
-        The file's bytes.
+        max_bytes: size cap in bytes (checked on the size before anything is read).
+    Yields:
+        (file object, size in bytes).
     Raises:
         OrientrackError: naming the file, for a missing/unreadable/empty/too large file.
     """
     name = str(path)
     try:
-        with open(path, "rb") as fh:
-            size = os.fstat(fh.fileno()).st_size
-            if size > max_bytes:
-                raise OrientrackError(
-                    f"{name}: file is {size} bytes, more than the {max_bytes}-byte cap for input files "
-                    "(pass a larger max_bytes or set ORIENTRACK_MAX_FILE_BYTES if it is genuine)"
-                )
-            data = fh.read(max_bytes + 1)
+        fh = open(path, "rb")  # noqa: SIM115 - closed below, after the caller's block
     except FileNotFoundError:
         raise OrientrackError(f"{name}: no such file") from None
     except IsADirectoryError:
         raise OrientrackError(f"{name}: expected a file, got a directory") from None
     except OSError as exc:
         raise OrientrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    if len(data) > max_bytes:  # the file grew while we read it
-        raise OrientrackError(f"{name}: file is more than the {max_bytes}-byte cap for input files")
-    if not data:
-        raise OrientrackError(f"{name}: file is empty (0 bytes)")
-    return data
+    with fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size > max_bytes:
+            raise OrientrackError(
+                f"{name}: file is {size} bytes, more than the {max_bytes}-byte cap for input files "
+                "(pass a larger max_bytes or set ORIENTRACK_MAX_FILE_BYTES if it is genuine)"
+            )
+        if size == 0:
+            raise OrientrackError(f"{name}: file is empty (0 bytes)")
+        yield fh, size
 
 
 def safe_pickle_loads(
@@ -377,17 +415,36 @@ def safe_pickle_loads(
         UnsafePickleError: a refused global, object dtype or size (nothing was executed).
         OrientrackError: anything else wrong with the bytes (truncated, not a pickle, ...).
     """
-    limits = _Limits(name, max_array_bytes)
     if not data:
         raise OrientrackError(f"{name}: file is empty (0 bytes)")
+    return unpickle_stream(io.BytesIO(data), len(data), name, max_array_bytes=max_array_bytes)
+
+
+def unpickle_stream(
+    file: Any, size: int, name: str = "<stream>", *, max_array_bytes: int = DEFAULT_MAX_ARRAY_BYTES
+) -> Any:
+    """Unpickle ``size`` bytes from a binary file object with the restricted unpickler.
+
+    Reading from the file, not from a copy of it in memory, keeps the peak at one copy of the arrays (a
+    1.1 GB camera pickle: 1.1 GB, not 2.2 GB). Reads never ask for more than is left of ``size``.
+
+    Args:
+        file: binary file object positioned at the pickle's first byte.
+        size: bytes from there to the end of the input.
+        name: how error messages name the source.
+        max_array_bytes: cap on the total bytes of the arrays rebuilt.
+    Returns:
+        As :func:`safe_pickle_loads`.
+    Raises:
+        As :func:`safe_pickle_loads`.
+    """
+    limits = _Limits(name, max_array_bytes)
     try:
-        obj = _SafeUnpickler(io.BytesIO(data), limits).load()
+        obj = _SafeUnpickler(_BoundedReader(file, size), limits, size).load()
     except OrientrackError:
         raise
     except EOFError:
-        raise OrientrackError(
-            f"{name}: expected a pickle, got a truncated file ({len(data)} bytes)"
-        ) from None
+        raise OrientrackError(f"{name}: expected a pickle, got a truncated file ({size} bytes)") from None
     except (Exception, RecursionError) as exc:  # the pure-Python unpickler fails in many ways on garbage
         detail = str(exc).splitlines()[0][:120] if str(exc) else ""
         raise OrientrackError(
@@ -415,4 +472,6 @@ def safe_pickle_load(
         UnsafePickleError: the file names a refused global (e.g. ``os.system``) or breaks a limit; nothing ran.
         OrientrackError: missing, empty, too large, truncated or not a pickle.
     """
-    return safe_pickle_loads(read_capped(path, max_bytes), str(Path(path)), max_array_bytes=max_array_bytes)
+    name = str(Path(path))
+    with open_capped(path, max_bytes) as (fh, size):
+        return unpickle_stream(fh, size, name, max_array_bytes=max_array_bytes)
