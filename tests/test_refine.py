@@ -271,3 +271,32 @@ def test_featureless_frames_are_rejected_not_crashing() -> None:
     res = refine_rotations(frames, quat.identity((3,)), intrinsics(80, 60, 1.0))
     assert res.rejected_frames.tolist() == [0, 1, 2]
     np.testing.assert_allclose(res.q_world_cam, quat.identity((3,)))
+
+
+def test_sift_matching_equals_opencv_brute_force(rendered_sweep) -> None:
+    # The matrix-product matcher against OpenCV's BFMatcher(NORM_L2) knnMatch with the same ratio test, on real
+    # SIFT descriptors of neighbouring and unrelated frames, and on random descriptors.
+    import cv2
+
+    from orientrack.refine.features import FrameFeatures, detect, match_descriptors
+
+    def reference(fa: FrameFeatures, fb: FrameFeatures, ratio: float) -> set[tuple[int, int]]:
+        knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(fa.descriptors, fb.descriptors, k=2)
+        pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < ratio * m[1].distance]
+        idx = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        _, inv, counts = np.unique(idx[:, 1], return_inverse=True, return_counts=True)
+        return set(map(tuple, idx[counts[inv] == 1].tolist()))
+
+    frames = rendered_sweep[0]
+    feats = [detect(frames[k], "sift") for k in (0, 1, 2, 12)]
+    rng = np.random.default_rng(5)
+    noise = [
+        FrameFeatures(np.zeros((n, 2)), rng.random((n, 128), np.float32) * 100, "sift") for n in (300, 450)
+    ]
+    cases = [(feats[0], feats[1]), (feats[0], feats[2]), (feats[1], feats[3]), tuple(noise)]
+    for fa, fb in cases:
+        for ratio in (0.6, 0.8, 0.95):  # 0.95: the random descriptors pass too
+            got = match_descriptors(fa, fb, ratio)
+            assert got.dtype == np.int64 and got.shape[1] == 2
+            assert set(map(tuple, got.tolist())) == reference(fa, fb, ratio)
+    assert len(match_descriptors(feats[0], feats[1])) > 50  # neighbours share many features

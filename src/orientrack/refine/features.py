@@ -140,18 +140,45 @@ def match_descriptors(fa: FrameFeatures, fb: FrameFeatures, ratio: float = 0.8) 
     """
     if fa.descriptors is None or fb.descriptors is None or len(fa.uv_px) < 2 or len(fb.uv_px) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    cv2 = _cv2()
-    norm = cv2.NORM_HAMMING if fa.feature == "orb" else cv2.NORM_L2
-    knn = cv2.BFMatcher(norm).knnMatch(fa.descriptors, fb.descriptors, k=2)
-    pairs = [
-        (m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance
-    ]
-    if not pairs:
+    if fa.feature == "sift":
+        idx = _ratio_matches_l2(fa.descriptors, fb.descriptors, ratio)
+    else:
+        cv2 = _cv2()
+        knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(fa.descriptors, fb.descriptors, k=2)
+        pairs = [
+            (m[0].queryIdx, m[0].trainIdx)
+            for m in knn
+            if len(m) == 2 and m[0].distance < ratio * m[1].distance
+        ]
+        idx = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(idx) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    idx = np.array(pairs, dtype=np.int64)
     # Keep only matches whose train index is hit once: duplicates are ambiguous on repetitive texture.
     _, inv, counts = np.unique(idx[:, 1], return_inverse=True, return_counts=True)
     return idx[counts[inv] == 1]
+
+
+def _ratio_matches_l2(da: NDArray[Any], db: NDArray[Any], ratio: float) -> NDArray[np.int64]:
+    """Brute-force L2 nearest and second-nearest neighbours of each row of da among the rows of db, by one
+    matrix product (|a|² + |b|² - 2 a·b), and Lowe's ratio test on them: (m, 2) pairs [row of da, row of db].
+
+    The same matches as OpenCV's BFMatcher(NORM_L2).knnMatch(k=2) with the test on distances (checked in the
+    tests), about twice as fast on a few hundred SIFT descriptors, without a Python object per match.
+    """
+    a = np.asarray(da, dtype=np.float32)
+    b = np.asarray(db, dtype=np.float32)
+    d2 = a @ b.T
+    d2 *= -2.0
+    d2 += np.einsum("ij,ij->i", a, a)[:, None]
+    d2 += np.einsum("ij,ij->i", b, b)[None, :]
+    rows = np.arange(len(a))
+    best = np.argmin(d2, axis=1)
+    d_best = d2[rows, best].copy()
+    d2[rows, best] = np.inf
+    d_second = d2.min(axis=1)
+    # Squared distances, so the ratio is squared; rounding can make a tiny d² negative: clip at zero.
+    ok = np.maximum(d_best, 0.0) < (ratio * ratio) * np.maximum(d_second, 0.0)
+    return np.stack([rows[ok], best[ok]], axis=1).astype(np.int64)
 
 
 def fit_rotation(bearings_i: ArrayLike, bearings_j: ArrayLike, weights: ArrayLike | None = None) -> Array:
