@@ -25,6 +25,10 @@ Array = NDArray[np.float64]
 
 @dataclass
 class Problem:
+    """One recording's weighted least-squares problem: the samples, every residual's weight, the priors and the
+    bias model (fields commented with their shapes; per-sample weights are 1/σ², 0 where a residual is skipped).
+    Mutable only for the caches the solvers fill on first use."""
+
     dt: Array  # (T-1,)
     omega: Array  # (T, 3), invalid samples zeroed
     gyro_valid: NDArray[np.bool_]  # (T-1,)
