@@ -2,15 +2,18 @@
 
 Usage:
     python benchmarks/large_input.py DIR
+    python benchmarks/large_input.py --load-peak DIR/cam/cam_synthetic.p
     /usr/bin/time -v orientrack track DIR/imuRaw_synthetic.p --vicon DIR/viconRot_synthetic.p --out DIR/out_imu
     /usr/bin/time -v orientrack panorama DIR/cam/cam_synthetic.p --trajectory DIR/cam/truth.csv --out DIR/pano.png
 
 The script prints the commands with the real paths. "Maximum resident set size" in the output of
-/usr/bin/time -v is the peak memory.
+/usr/bin/time -v is the peak memory. ``--load-peak FILE`` prints the peak resident memory and time of loading one
+file, with ``safe_pickle_load`` and with ``load_camera``, each in a fresh process.
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -45,7 +48,27 @@ def main(out: Path) -> None:
     )
 
 
+_LOAD_PEAK = """
+import resource, sys, time
+from orientrack.io import {fn}
+t0 = time.perf_counter()
+{fn}(sys.argv[1])
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(f"{fn:<17} peak RSS {{peak:7.0f}} MiB  {{time.perf_counter() - t0:5.2f}} s")
+"""
+
+
+def load_peak(path: Path) -> None:
+    """Peak memory of loading ``path`` with each loader, each in a fresh interpreter."""
+    print(f"{path}: {path.stat().st_size / 2**20:.0f} MiB")
+    for fn in ("safe_pickle_load", "load_camera"):
+        subprocess.run([sys.executable, "-c", _LOAD_PEAK.format(fn=fn), str(path)], check=True)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
+    if len(sys.argv) == 3 and sys.argv[1] == "--load-peak":
+        load_peak(Path(sys.argv[2]))
+    elif len(sys.argv) == 2:
+        main(Path(sys.argv[1]))
+    else:
         sys.exit(__doc__)
-    main(Path(sys.argv[1]))
