@@ -141,6 +141,17 @@ def test_demo_runs_everything(tmp_path, capsys):
     assert str(out / "metrics.json") in printed
 
 
+def test_demo_refine_recovers_the_heading(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--duration-s", "8", "--refine"]) == 0, capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert (out / "trajectory_refined.csv").exists() and metrics["panorama"]["refined"] is True
+    # The lock-up costs GN its heading; the frames give it back.
+    assert metrics["gn"]["rms_heading_aligned_deg"] > 5.0
+    assert metrics["refined"]["rms_heading_aligned_deg"] < 1.0
+    assert "refine" in capsys.readouterr().out
+
+
 def test_track_real_set_with_nan_truth(data_dir, tmp_path, capsys):
     """Set 6 has 129 all-NaN VICON frames: every metric is still finite and the skipped frames are counted."""
     root = data_dir / "ece276a" / "trainset"

@@ -136,6 +136,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=30.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene", type=Path, default=None, help="equirectangular image to render the camera from")
+    p.add_argument(
+        "--refine",
+        action="store_true",
+        help="also refine the rotations from the frames (recovers the heading lost in the lock-up; needs OpenCV)",
+    )
 
     p = sub.add_parser(
         "report", help="Table II: RMS error before/after optimisation on every ECE276A train set"
@@ -306,7 +311,7 @@ def _cmd_demo(args: argparse.Namespace, bar: ProgressBar) -> int:
     files = pipeline.write_synthetic_files(rec, args.out / "data")
     for kind, p in files.items():
         print(f"  {kind:<6} {p}")
-    tconfig = pipeline.TrackConfig(solver="gn", compare=True)
+    tconfig = pipeline.TrackConfig(solver="gn", compare=True, refine=args.refine)
     outputs = pipeline.track(files["imu"], files["vicon"], files.get("cam"), tconfig, progress=bar)
     bar.close()
     written = pipeline.write_track_outputs(outputs, args.out, force=True)
