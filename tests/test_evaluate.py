@@ -66,6 +66,14 @@ def test_best_heading_offset_is_a_minimum_with_noise():
     h = 1e-4
     assert abs(f(psi + h) - f(psi - h)) / (2 * h) < 1e-5  # central FD derivative ~ 0 at the optimum
     assert f(psi) <= f(psi + 1e-3) and f(psi) <= f(psi - 1e-3)
+    # A fifth of the samples a radian off in heading: the chordal closed form and the geodesic optimum part, and
+    # the refinement finds the geodesic one (a dense grid of the geodesic objective agrees).
+    R_out = R_est.copy()
+    R_out[::5] = so3.rot_z(1.0) @ R_out[::5]
+    psi = best_heading_offset(R_out, R)
+    grid = np.linspace(psi - 0.05, psi + 0.05, 2001)
+    g = [np.mean(rotation_angle_error(so3.rot_z(p) @ R_out, R) ** 2) for p in grid]
+    assert abs(grid[int(np.argmin(g))] - psi) < 1e-4
     with pytest.raises(OrientrackError, match="at least one sample"):
         best_heading_offset(R_est, R, np.zeros(len(R), bool))
 

@@ -17,6 +17,7 @@ t + clock_offset_s, by the closest-in-the-past rule (or by slerp between neighbo
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -157,10 +158,14 @@ def best_heading_offset(R_est: ArrayLike, R_true: ArrayLike, mask: ArrayLike | N
         raise OrientrackError("expected at least one sample to fit the heading offset, got none")
     Re, Rt = R_est[m], R_true[m]
     psi0 = _heading_closed_form(Re, Rt)
-    rel = np.swapaxes(Rt, -1, -2)
+    # tr(R_true^T Rz(ψ) R_est) = tr(Rz(ψ) N) with N = R_est R_true^T: cos ψ (N00 + N11) + sin ψ (N01 - N10) + N22,
+    # so each evaluation of the objective is a few passes over the samples, not a batch of 3x3 products.
+    N = np.einsum("nij,nkj->nik", Re, Rt)
+    a, b, c = N[:, 0, 0] + N[:, 1, 1], N[:, 0, 1] - N[:, 1, 0], N[:, 2, 2] - 1.0
 
     def mean_sq(psi: float) -> float:
-        return float(np.mean(so3.angle(rel @ (so3.rot_z(psi) @ Re)) ** 2))
+        cos_theta = np.clip(0.5 * (math.cos(psi) * a + math.sin(psi) * b + c), -1.0, 1.0)
+        return float(np.mean(np.arccos(cos_theta) ** 2))
 
     res = minimize_scalar(mean_sq, bounds=(psi0 - 0.5, psi0 + 0.5), method="bounded", options={"xatol": 1e-9})
     psi = float(res.x) if res.fun <= mean_sq(psi0) else psi0
