@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
@@ -434,6 +435,10 @@ def test_trajectory_csv_round_trip_and_bad_files(tmp_path):
     path = tmp_path / "trajectory.csv"
     text = format_trajectory_csv(t, q)
     assert text.splitlines()[0] == "t_s,qw,qx,qy,qz" and len(text.splitlines()) == 51
+    saved = io.StringIO()  # the text np.savetxt writes with the same formats, byte for byte
+    np.savetxt(saved, np.column_stack([t, q]), delimiter=",", fmt=["%.6f"] + ["%.9f"] * 4)
+    assert text == "t_s,qw,qx,qy,qz\n" + saved.getvalue()
+    assert format_trajectory_csv(t[:0], q[:0]) == "t_s,qw,qx,qy,qz\n"
     path.write_text(text)
     traj = load_trajectory_csv(path)
     np.testing.assert_allclose(traj.t_s, t, atol=1e-6)  # written to the microsecond
