@@ -474,13 +474,15 @@ def refine_rotations(
         )
 
     def pair_rms(R_now: Array, ps: list[PairMatch]) -> Array:
+        # Per pair, sqrt(mean over its matches of |r_m|²), from one residual evaluation of all of them (the
+        # stacked problem keeps each pair's matches together, in order; every pair has 9 or more).
+        if not ps:
+            return np.zeros(0)
         empty = (prior_edges[:0], Z_prior[:0], 0.0)
-        return np.array(
-            [
-                float(np.sqrt(3.0 * np.mean(image_residuals(R_now, _problem([p], Ks, *empty))[0] ** 2)))
-                for p in ps
-            ]
-        )
+        r = image_residuals(R_now, _problem(ps, Ks, *empty))[0].reshape(-1, 3)
+        counts = np.array([p.n_inliers for p in ps])
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        return np.sqrt(np.add.reduceat(np.einsum("mi,mi->m", r, r), starts) / counts)
 
     def solve_round(
         R_start: Array, placed: NDArray[np.bool_]
