@@ -300,3 +300,24 @@ def test_sift_matching_equals_opencv_brute_force(rendered_sweep) -> None:
             assert got.dtype == np.int64 and got.shape[1] == 2
             assert set(map(tuple, got.tolist())) == reference(fa, fb, ratio)
     assert len(match_descriptors(feats[0], feats[1])) > 50  # neighbours share many features
+
+
+def test_per_frame_intrinsics_mosaic_follows_the_panorama_convention(rendered_sweep) -> None:
+    # refine._views.stitch_equirect (the photo benchmarks' mosaic, per-frame intrinsics) and panorama.stitch must put
+    # a frame at the same place: with one frame the blend weights cancel, so both mosaics are its bilinear samples.
+    from orientrack.panorama import camera_from_focal, stitch
+    from orientrack.refine._views import stitch_equirect
+
+    frames, q_world_cam, K = rendered_sweep
+    camera = camera_from_focal(frames.shape[2], frames.shape[1], float(K[0, 0]))
+    q_body = quat.multiply(q_world_cam, quat.from_matrix(R_BODY_CAM.T))
+    for k in (0, 5, 17):
+        ours, cover = stitch_equirect(frames[k : k + 1], quat.to_matrix(q_world_cam[k : k + 1]), K, 512)
+        ref = stitch(
+            frames[k : k + 1], q_body[k : k + 1], camera, projection="equirect", method="warp", blend="average",
+            extent="full", size=(512, 256), backend="numpy",
+        )  # fmt: skip
+        both = cover & ref.coverage
+        assert both.sum() > 0.8 * min(cover.sum(), ref.coverage.sum()) > 1000
+        diff = np.abs(ours[both].astype(int) - ref.image[both].astype(int))
+        assert np.median(diff) == 0 and np.mean(diff) < 0.5  # a 2-pixel shift of the frame gives about 30
