@@ -1,13 +1,15 @@
 """The command line end to end: main([...]) on synthetic and real files, checking what it writes."""
 
+import csv
 import json
 import math
 import pickle
 
 import numpy as np
 import pytest
+from conftest import require_data
 
-from orientrack import io, pipeline, quat, synth
+from orientrack import calibration_fit, io, pipeline, quat, synth
 from orientrack.cli import main
 
 TRACK_OUTPUTS = [
@@ -269,3 +271,83 @@ def test_track_with_learned_calibration_slerps_the_truth_as_the_offset_was_fitte
     datasheet = tmp_path / "ds"
     assert main(_track_argv(files, datasheet, "--solver", "gyro")) == 0
     assert json.loads((datasheet / "metrics.json").read_text())["truth_lookup"] == "past"
+
+
+def _ece_subset(tmp_path, sets):
+    """A data directory holding only the given ECE276A train sets (symlinks into the shared data)."""
+    src = require_data("ece276a/trainset")
+    root = tmp_path / "data" / "ece276a" / "trainset"
+    for kind, stem in (("imu", "imuRaw"), ("vicon", "viconRot")):
+        (root / kind).mkdir(parents=True)
+        for n in sets:
+            (root / kind / f"{stem}{n}.p").symlink_to(src / kind / f"{stem}{n}.p")
+    return tmp_path / "data"
+
+
+def test_report_reproduces_table_ii_for_a_set(tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["report", "--data", str(_ece_subset(tmp_path, [9])), "--out", str(out)]) == 0, (
+        capsys.readouterr().err
+    )
+    printed = capsys.readouterr().out
+    rows = list(csv.DictReader((out / "table2.csv").open()))
+    assert [r["set"] for r in rows] == ["9"]
+    # README's Table II, set 9: gyro-only 6.98, PGD 5.82, GN 5.17 deg; GN's tilt 0.79 deg.
+    for key, deg in [
+        ("gyro_rms_deg", 6.98),
+        ("pgd_rms_deg", 5.82),
+        ("gn_rms_deg", 5.17),
+        ("gn_tilt_rms_deg", 0.79),
+    ]:
+        assert float(rows[0][key]) == pytest.approx(deg, abs=0.006), key
+    assert (out / "table2.md").read_text() in printed and "| 9 |" in printed
+
+
+def test_calibrate_fits_sets_and_refuses_bad_arguments(tmp_path, capsys):
+    root = require_data("ece276a/trainset")
+    out = tmp_path / "cal.json"
+    argv = ["calibrate"]
+    for n in (3, 4, 6):
+        argv += [
+            "--imu",
+            str(root / "imu" / f"imuRaw{n}.p"),
+            "--vicon",
+            str(root / "vicon" / f"viconRot{n}.p"),
+        ]
+    argv += ["--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
+    learned = calibration_fit.load_calibration(out)
+    # The issue's quick fit on sets 3-7: gyro scales about 0.915, 0.943 and 1.03 of the datasheet.
+    assert learned.gyro_scale_ratio == pytest.approx([0.915, 0.943, 1.03], abs=0.015)
+    assert f"wrote {out}" in printed
+    assert main(argv) == 2 and "pass --force" in capsys.readouterr().err  # no silent overwrite
+    assert main([*argv, "--force"]) == 0
+    mismatched = ["calibrate", "--imu", argv[2], "--vicon", argv[4], "--vicon", argv[8], "--out", str(out)]
+    assert main(mismatched) == 2
+    assert "expected one --vicon per --imu, got 1 --imu and 2 --vicon" in capsys.readouterr().err
+
+
+def test_bench_and_pano_bench_quick_write_their_tables(data_dir, tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--data", str(data_dir), "--out", str(out), "--quick"]) == 0, (
+        capsys.readouterr().err
+    )
+    printed = capsys.readouterr().out
+    rows = list(csv.DictReader((out / "bench.csv").open()))
+    assert {r["method"] for r in rows} == {"gn", "offline_vqf"} and {r["dataset"] for r in rows} == {
+        "ece276a",
+        "broad",
+    }
+    assert all(math.isfinite(float(r["rms_heading_aligned_deg"])) for r in rows)
+    assert "### ece276a" in printed and f"wrote results to {out}" in printed
+    pano = tmp_path / "pano"
+    assert main(["pano-bench", "--data", str(data_dir), "--out", str(pano), "--quick"]) == 0, (
+        capsys.readouterr().err
+    )
+    table = {
+        (r["source"], r["method"]): float(r["psnr_db"])
+        for r in csv.DictReader((pano / "pano_bench.csv").open())
+    }
+    assert table[("vicon", "warp+feather")] > table[("vicon", "splat+overwrite")]  # the warp beats the splat
+    assert any(p.suffix == ".png" for p in pano.iterdir())
