@@ -351,3 +351,74 @@ def test_bench_and_pano_bench_quick_write_their_tables(data_dir, tmp_path, capsy
     }
     assert table[("vicon", "warp+feather")] > table[("vicon", "splat+overwrite")]  # the warp beats the splat
     assert any(p.suffix == ".png" for p in pano.iterdir())
+
+
+def test_panorama_from_the_imu_matches_the_truth_panorama(synthetic_files, tmp_path, capsys):
+    # panorama CAM --imu IMU runs the tracker first; on this synthetic recording (a 1.2 s lock-up, the frames after it
+    # a heading off) it still gives a panorama of the same size and much of the same content as the truth's.
+    from PIL import Image
+
+    rec, files = synthetic_files
+    common = ["--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp"]
+    csv_path = tmp_path / "truth.csv"
+    csv_path.write_text(io.format_trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
+    truth_png, imu_png = tmp_path / "truth.png", tmp_path / "imu.png"
+    assert (
+        main(["panorama", str(files["cam"]), "--trajectory", str(csv_path), "--out", str(truth_png), *common])
+        == 0
+    )
+    assert (
+        main(["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", str(imu_png), *common]) == 0
+    ), capsys.readouterr().err
+    a = np.asarray(Image.open(truth_png)).astype(float)
+    b = np.asarray(Image.open(imu_png)).astype(float)
+    assert a.shape == b.shape == (200, 400, 3)
+    seen_a, seen_b = a.sum(axis=2) > 0, b.sum(axis=2) > 0
+    assert (seen_a & seen_b).sum() > 0.5 * seen_a.sum()
+    assert (
+        main(["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", str(imu_png), *common]) == 2
+    )
+    assert "pass --force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [
+        ("--max-iterations", "0", "expected --max-iterations >= 1, got 0"),
+        ("--step-size", "-1", "expected --step-size > 0, got -1.0"),
+        ("--step-size", "nan", "expected --step-size > 0, got nan"),
+        ("--pixels-per-rad", "0", "expected --pixels-per-rad > 0, got 0.0"),
+        ("--max-static-s", "0", "expected --max-static-s > 0, got 0.0"),
+    ],
+)
+def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, value, message):
+    _, files = synthetic_files
+    assert main(_track_argv(files, tmp_path / "o", flag, value)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("orientrack: error: ") and message in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_interrupts_and_internal_errors_end_in_one_line(monkeypatch, tmp_path, capsys):
+    from orientrack import cli
+
+    def interrupted(args, bar):  # noqa: ANN001, ANN202
+        raise KeyboardInterrupt
+
+    def broken(args, bar):  # noqa: ANN001, ANN202
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setitem(cli.COMMANDS, "demo", interrupted)
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 130
+    assert capsys.readouterr().err == "orientrack: interrupted; no partial output was left behind\n"
+    monkeypatch.setitem(cli.COMMANDS, "demo", broken)
+    monkeypatch.delenv("ORIENTRACK_DEBUG", raising=False)
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 1
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("orientrack: internal error: ZeroDivisionError: division by zero")
+        and err.count("\n") == 1
+    )
+    monkeypatch.setenv("ORIENTRACK_DEBUG", "1")
+    with pytest.raises(ZeroDivisionError):  # asked for the traceback: it propagates
+        main(["demo", "--out", str(tmp_path / "d")])
