@@ -358,6 +358,72 @@ def test_file_and_bytes_loads_agree(tmp_path, protocol):
         safe_pickle_load(path)
 
 
+def _allowed(module: str, name: str):  # noqa: ANN202 - the real callable the safe unpickler allows under that name
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (("numpy", "dtype", "O"), "holds Python objects"),
+        (("numpy", "dtype", "f8" * 40), r"numpy\.dtype\("),
+        (("numpy", "dtype", "no-such-type"), r"numpy\.dtype\('no-such-type'\): "),
+        (("numpy._core.multiarray", "scalar", np.dtype("f8"), b"abc"), "needs 8 bytes of data, got bytes"),
+        (("numpy._core.multiarray", "scalar", np.dtype("O"), b"\0" * 8), "holds Python objects"),
+        (("numpy._core.multiarray", "_reconstruct", np.ndarray, (0,), b"bb"), "_reconstruct with typecode"),
+        (("numpy._core.multiarray", "_reconstruct", np.dtype("f8"), (0,), b"b"), r"only numpy\.ndarray"),
+        (
+            ("numpy._core.numeric", "_frombuffer", b"abc", np.dtype("f8"), (1,), "C"),
+            "does not match its buffer",
+        ),
+        (
+            ("numpy._core.numeric", "_frombuffer", b"\0" * 8, np.dtype("f8"), (1,), "Z"),
+            "does not match its buffer",
+        ),
+        (("numpy._core.numeric", "_frombuffer", b"", np.dtype("f8"), (-1,), "C"), "non-negative ints"),
+        (("builtins", "complex", "1", 2), "builtins.complex with non-numeric arguments"),
+        (("builtins", "bytes", 1, 2), "builtins.bytes with arguments other than a byte string"),
+        (("builtins", "bytearray", 10**12), "builtins.bytes with arguments other than a byte string"),
+        (("builtins", "set", 5), "container built from int"),
+        (("builtins", "frozenset", "abc"), "container built from str"),
+        (("collections", "OrderedDict", 7), "container built from int"),
+        (("_codecs", "encode", "x", "latin1", "ignore"), "_codecs.encode with encoding 'latin1'"),
+    ],
+    ids=lambda v: v[1] if isinstance(v, tuple) else None,
+)
+def test_every_allowed_callable_checks_its_arguments(call, message):
+    # The safe unpickler resolves a dozen globals, each to a wrapper that refuses arguments that are not what
+    # NumPy's or Python's own pickles pass. Each refusal, one by one, from a pickle that calls it.
+    module, name, *args = call
+    raw = pickle.dumps(_Reduce(_allowed(module, name), *args), protocol=2)
+    with pytest.raises(UnsafePickleError, match=message):
+        safe_pickle_loads(raw, "call.p")
+
+
+def test_allowed_callables_still_build_what_real_pickles_hold():
+    import collections
+
+    obj = {
+        "c": complex(1.5, -2),
+        "s": {1, 2},
+        "f": frozenset([3]),
+        "o": collections.OrderedDict([("a", 1)]),
+        "b": bytearray(b"xy"),
+        "x": np.float32(2.5),
+        "a": np.arange(6, dtype="<i2").reshape(2, 3),
+        "r": np.zeros(2, dtype=[("t", "<f8"), ("n", "<i4")]),
+    }
+    for protocol in (0, 2, 5):
+        got = safe_pickle_loads(pickle.dumps(obj, protocol=protocol), "ok.p")
+        assert got.keys() == obj.keys()
+        for k in ("c", "s", "f", "o", "b", "x"):
+            assert got[k] == obj[k] and type(got[k]) is type(obj[k])
+        np.testing.assert_array_equal(got["a"], obj["a"])
+        assert got["r"].dtype == obj["r"].dtype
+
+
 def test_reconstruct_with_huge_shape_is_refused():
     raw = (
         b"\x80\x02cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n"
