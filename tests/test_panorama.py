@@ -410,7 +410,7 @@ def test_coarse_map_is_accurate(cv2):
     worst = 0.0
     for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.1, 1.45, 0.3)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
-        plan = fast.plan(R)
+        plan = fast.planner.plan(R)
         for rect in plan.rects:
             a = np.stack(fast.rect_map(plan, R, rect), -1) - fast.pad
             b = np.stack(exact.pixel_map(R, rect), -1)
@@ -421,11 +421,11 @@ def test_coarse_map_is_accurate(cv2):
 
 
 def _override_plan(ctx: WarpContext, **fields: object) -> WarpContext:
-    """Make ctx.plan return its plans with these FramePlan fields replaced (forces the general path)."""
+    """Make ctx's planner return its plans with these FramePlan fields replaced (forces the general path)."""
     import dataclasses
 
-    plan = ctx.plan
-    ctx.plan = lambda R_, e=None, **kw: dataclasses.replace(plan(R_, e, **kw), **fields)  # type: ignore[method-assign]
+    plan = ctx.planner.plan
+    ctx.planner.plan = lambda R_, e=None, **kw: dataclasses.replace(plan(R_, e, **kw), **fields)  # type: ignore[method-assign]
     return ctx
 
 
@@ -449,7 +449,7 @@ def test_front_plan_skips_the_depth_check_without_changing_the_result(cv2):
     for rpy in [(0.0, 0.0, 0.5), (0.3, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.1, 1.45, 0.3)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
         fast = WarpContext(g, cam, cv2, feather=True)
-        n_front += fast.plan(R).front
+        n_front += fast.planner.plan(R).front
         slow = _override_plan(WarpContext(g, cam, cv2, feather=True), front=False)
         _assert_same_accumulators(g, cv2, R, frame, fast, slow)
     assert n_front >= 2  # the shortcut ran
@@ -515,7 +515,7 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing(cv2):
     for rpy in [(0.0, 0.0, 0.5), (0.4, 0.9, 2.0), (-0.2, -1.1, -3.0), (0.0, 0.0, math.pi), (0.7, 0.3, -1.0)]:
         R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
         ctx = WarpContext(g, cam, cv2, feather=True)
-        plan = ctx.plan(R)
+        plan = ctx.planner.plan(R)
         if plan.parts is None:
             continue
         n_tight += 1
@@ -538,8 +538,8 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing(cv2):
     from orientrack.panorama.blend import MedianAccumulator
 
     seen = []
-    plan_ctx = ctx.plan
-    ctx.plan = lambda R_, e=None, f=plan_ctx, **kw: seen.append(kw) or f(R_, e, **kw)
+    plan_ctx = ctx.planner.plan
+    ctx.planner.plan = lambda R_, e=None, f=plan_ctx, **kw: seen.append(kw) or f(R_, e, **kw)
     R = so3.from_rpy(np.array([0.4, 0.9, 2.0])) @ R_BODY_CAM
     med = MedianAccumulator(g.height, g.width)
     ctx.warp_frame(R, frame, 1.0, [med])
@@ -571,7 +571,7 @@ def test_footprint_holds_every_pixel_the_frame_sees(projection):
         u, v = ctx.pixel_map(R, Rect(0, g.height, 0, g.width))
         sees = (u > -1) & (u < cam.width) & (v > -1) & (v < cam.height)  # any bilinear weight
         covered = np.zeros_like(sees)
-        plan = ctx.plan(R)
+        plan = ctx.planner.plan(R)
         rects = [] if plan is None else plan.rects
         for r in rects:
             assert r.r0 % ctx.step == 0 and r.c0 % ctx.step == 0

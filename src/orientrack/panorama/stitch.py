@@ -199,7 +199,7 @@ def stitch(
         w_flat = w_cam.reshape(-1)
     else:
         ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step)
-        extents = ctx.extents(R_world_cam)
+        extents = ctx.planner.extents(R_world_cam)
         sinks = [acc] if seams is None else [acc, seams]
 
     done = 0
