@@ -61,12 +61,9 @@ class WarpContext:
         camera: the camera.
         cv2: the cv2 module (fast path) or None (NumPy).
         feather: weight samples by the feather ramp (else 1 inside the frame).
-        band_rows: rows per footprint band (the map is interpolated over a band's column run at once).
-        n_border: border points per frame edge.
-        map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad; with OpenCV the
-            map is interpolated between the nodes (map_step 1: every pixel exact).
-        sub_rows: with OpenCV and a frame wholly in front, each band is cut into parts of about this many rows,
-            each sampled over its own column run (fewer samples outside the frame; same result).
+        band_rows, n_border, map_step, sub_rows: the footprint planning's
+            (:class:`~orientrack.panorama.footprint.FootprintPlanner`); with OpenCV the map is interpolated
+            between the coarse nodes, every ``map_step`` pixels (map_step 1: every pixel exact).
     """
 
     def __init__(
