@@ -422,3 +422,41 @@ def test_interrupts_and_internal_errors_end_in_one_line(monkeypatch, tmp_path, c
     monkeypatch.setenv("ORIENTRACK_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):  # asked for the traceback: it propagates
         main(["demo", "--out", str(tmp_path / "d")])
+
+
+def test_panorama_refine_registers_the_frames(synthetic_files, tmp_path, capsys):
+    # After the lock-up the IMU's heading is off, so the frames after it land in the wrong place; --refine aligns
+    # the frames by their content, and the panorama covers what the ground truth's covers.
+    from PIL import Image
+
+    rec, files = synthetic_files
+    common = ["--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp"]
+    csv_path = tmp_path / "truth.csv"
+    csv_path.write_text(io.format_trajectory_csv(rec.raw.t_s, rec.q_world_body_true))
+    pngs = {k: tmp_path / f"{k}.png" for k in ("truth", "imu", "refined")}
+    assert (
+        main(
+            [
+                "panorama",
+                str(files["cam"]),
+                "--trajectory",
+                str(csv_path),
+                "--out",
+                str(pngs["truth"]),
+                *common,
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", str(pngs["imu"]), *common])
+        == 0
+    )
+    argv = ["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", str(pngs["refined"]), *common]
+    assert main([*argv, "--refine"]) == 0, capsys.readouterr().err
+    seen = {k: np.asarray(Image.open(p)).sum(axis=2) > 0 for k, p in pngs.items()}
+
+    def iou(k: str) -> float:  # overlap of the panorama's footprint with the ground truth's
+        return float((seen[k] & seen["truth"]).sum() / (seen[k] | seen["truth"]).sum())
+
+    assert iou("imu") < 0.85 and iou("refined") > 0.95, (iou("imu"), iou("refined"))  # measured 0.76 and 0.97
