@@ -50,3 +50,26 @@ def test_pano_bench_quick_on_real_data(tmp_path):
     assert names == ["pano_bench.csv", "pano_bench.md", "pano_bench_set1_512x256.png"]
     assert (tmp_path / "pano_bench.csv").read_text().startswith("set,source,size,method,psnr_db")
     assert "| vicon | 512x256 | warp+feather |" in (tmp_path / "pano_bench.md").read_text()
+
+
+def test_pano_bench_gn_learned_source_on_real_data():
+    # The README's GN column: GN on a leave-one-out learned calibration (no set-1 VICON in its fit), orientations
+    # within a degree or so of VICON on set 1 (the README: 0.88 deg RMS), its panorama between VICON's and gyro's.
+    from orientrack.panorama.bench import default_sources
+
+    data = require_data("images/equirect/huginsample_rhein3_rodenkirchen.jpg").parents[2]
+    require_data("ece276a/trainset/vicon/viconRot1.p")
+    every = default_sources()
+    res = run_pano_bench(
+        data,
+        None,
+        quick=True,
+        sources={k: every[k] for k in ("vicon", "gyro", "gn_learned")},
+        max_frames=40,
+        scene_size=(1024, 512),
+        sizes=[(512, 256)],
+    )
+    rows = {(r["source"], r["method"]): r for r in res.rows}
+    gn, vicon, gyro = (rows[(s, "warp+feather")] for s in ("gn_learned", "vicon", "gyro"))
+    assert 0.2 < gn["orient_rms_deg"] < 1.5, gn
+    assert gyro["psnr_db"] < gn["psnr_db"] < vicon["psnr_db"]
