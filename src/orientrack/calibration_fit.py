@@ -286,29 +286,6 @@ def regularize_times(t_s: ArrayLike) -> Array:
     return np.polyval(p, k) + np.median(res[ok])
 
 
-def vicon_body_rates(truth: GroundTruth, window_s: float = 0.05) -> tuple[Array, Array, NDArray[np.bool_]]:
-    """Angular rate of the tracked body in its own frame from VICON frames: log(R_k^T R_{k+L}) / (t_{k+L} - t_k).
-
-    Args:
-        truth: (M,) frames.
-        window_s: span of each difference, s (L = round(window_s / median frame period), at least 1).
-    Returns:
-        (t_mid_s (M-L,), omega_truth_body_rad_s (M-L, 3), valid (M-L,) bool: both frames finite).
-    """
-    t = np.asarray(truth.t_s, dtype=float)
-    R = np.asarray(truth.R_world_body, dtype=float)
-    period = float(np.median(np.diff(t)))
-    L = max(int(round(window_s / period)), 1)
-    ok = np.all(np.isfinite(R.reshape(R.shape[0], -1)), axis=1)
-    valid = ok[:-L] & ok[L:]
-    Ra = np.where(valid[:, None, None], R[:-L], np.eye(3))
-    Rb = np.where(valid[:, None, None], R[L:], np.eye(3))
-    dt = t[L:] - t[:-L]
-    valid &= dt > 0
-    omega = so3.log(np.swapaxes(Ra, -1, -2) @ Rb) / np.where(dt > 0, dt, 1.0)[:, None]
-    return 0.5 * (t[:-L] + t[L:]), omega, valid
-
-
 @dataclass(frozen=True)
 class _Prepared:
     """One recording, preprocessed for the fit."""
