@@ -552,7 +552,7 @@ def _bench_ece(
     notes: list[str],
     extra: dict[str, Any],
 ) -> list[dict[str, Any]]:
-    from orientrack import calibration, calibration_fit, dropouts, evaluate, truth_check
+    from orientrack import calibration, calibration_fit, dropouts
     from orientrack.pipeline import preset_options, truth_check_report
 
     # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
@@ -613,15 +613,14 @@ def _bench_ece(
         rows += _score_methods(
             f"set{number}", "ece276a", imu, truth, setup, setup.ece_peer_timing, intervals, score_kwargs
         )
-        R_true, valid = evaluate.align_truth(
-            imu.t_s,
-            truth_check.truth_without_glitches(truth),
-            offset_s,
-            interpolate=calibration_fit.TRUTH_SLERPED,
-        )
-        mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
         report, note = truth_check_report(
-            imu, R_true @ learned.R_body_vicon.T, valid, mask, setup.options.gyro_timing
+            imu,
+            truth,
+            clock_offset_s=offset_s,
+            interpolate=calibration_fit.TRUTH_SLERPED,
+            R_body_truth=learned.R_body_vicon,
+            dropout_mask=dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None,
+            gyro_timing=setup.options.gyro_timing,
         )
         extra["ece276a"][number]["truth_check"] = report
         if note:

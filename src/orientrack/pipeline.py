@@ -300,14 +300,15 @@ def track(
                 "skipped": "datasheet gyro scales can be 5-10 % off; run with --calibration for this check"
             }
         else:
-            timing = _solver_options(config, kind).gyro_timing
-            _, scored = evaluate.align_truth(
-                imu.t_s,
-                truth_check.truth_without_glitches(truth),
+            metrics["truth_check"], note = truth_check_report(
+                imu,
+                truth,
                 clock_offset_s=clock_offset,
                 interpolate=outputs.truth_interpolated,
+                R_body_truth=R_body_truth,
+                dropout_mask=mask,
+                gyro_timing=_solver_options(config, kind).gyro_timing,
             )
-            metrics["truth_check"], note = truth_check_report(imu, R_true, scored, mask, timing)
             notes += [note] if note else []
 
     if cam_path is not None:
@@ -332,23 +333,36 @@ def track(
 
 def truth_check_report(
     imu: ImuSamples,
-    R_true: Array,
-    valid: NDArray[np.bool_],
+    truth: GroundTruth,
+    *,
+    clock_offset_s: float,
+    interpolate: bool,
+    R_body_truth: Array | None,
     dropout_mask: NDArray[np.bool_] | None,
     gyro_timing: str,
 ) -> tuple[dict[str, Any], str | None]:
     """The truth against the gyro over half-second windows (:func:`truth_check.truth_gyro_disagreement`), as
     ``metrics.json`` reports it, and a note naming the flagged windows (None when there are none).
 
+    The truth is put on the IMU samples as the scores put it (glitch frames left out, the same clock offset and
+    lookup) and into the IMU body frame.
+
     Args:
         imu: calibrated samples (a calibration learned from motion capture, or an already calibrated sensor).
-        R_true: (N, 3, 3) truth orientation of the IMU body at the IMU times.
-        valid: (N,) bool, samples with a valid truth (glitches left out as the scores leave them out).
+        truth: the ground truth as scored.
+        clock_offset_s: truth clock minus IMU clock, s.
+        interpolate: slerp the truth between frames (else the closest frame in the past).
+        R_body_truth: (3, 3) truth body to IMU body, or None for the same body.
         dropout_mask: (N,) bool gyro dropouts, or None.
         gyro_timing: the solvers' ``gyro_timing``.
     Returns:
         (report, note).
     """
+    R_true, valid = evaluate.align_truth(
+        imu.t_s, truth_check.truth_without_glitches(truth), clock_offset_s, interpolate=interpolate
+    )
+    if R_body_truth is not None:
+        R_true = R_true @ np.asarray(R_body_truth).T
     window_s = 0.5
     check = truth_check.truth_gyro_disagreement(
         imu.t_s,
