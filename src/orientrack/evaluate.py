@@ -157,11 +157,12 @@ def best_heading_offset(R_est: ArrayLike, R_true: ArrayLike, mask: ArrayLike | N
     if not np.any(m):
         raise OrientrackError("expected at least one sample to fit the heading offset, got none")
     Re, Rt = R_est[m], R_true[m]
-    psi0 = _heading_closed_form(Re, Rt)
     # tr(R_true^T Rz(ψ) R_est) = tr(Rz(ψ) N) with N = R_est R_true^T: cos ψ (N00 + N11) + sin ψ (N01 - N10) + N22,
-    # so each evaluation of the objective is a few passes over the samples, not a batch of 3x3 products.
+    # so each evaluation of the objective is a few passes over the samples, not a batch of 3x3 products; the
+    # chordal start ψ0 is the same sums' atan2 (M = Σ N, as _heading_closed_form).
     N = np.einsum("nij,nkj->nik", Re, Rt)
     a, b, c = N[:, 0, 0] + N[:, 1, 1], N[:, 0, 1] - N[:, 1, 0], N[:, 2, 2] - 1.0
+    psi0 = float(np.arctan2(b.sum(), a.sum()))
 
     def mean_sq(psi: float) -> float:
         cos_theta = np.clip(0.5 * (math.cos(psi) * a + math.sin(psi) * b + c), -1.0, 1.0)
