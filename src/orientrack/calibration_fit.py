@@ -46,7 +46,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
-from orientrack.truth_check import detect_truth_glitches
+from orientrack.truth_check import detect_truth_glitches, finite_frames
 
 Array = NDArray[np.float64]
 
@@ -348,7 +348,7 @@ def _prepare(
     period = float(np.median(np.diff(tv)))
     L = max(int(round(window_s / period)), 1)
     step = max(int(round(stride_s / period)), 1)
-    ok = np.all(np.isfinite(R.reshape(R.shape[0], -1)), axis=1)
+    ok = finite_frames(R)
     ia = np.arange(0, tv.shape[0] - L, step)
     ib = ia + L
     keep = ok[ia] & ok[ib]
@@ -467,7 +467,7 @@ def _fit_acc(
         Rv = p.truth.R_world_body
         # Nearest frame (rates are small at still samples, so interpolation is not needed).
         nearest = np.where(np.abs(tv[idx + 1] - t_true) < np.abs(tv[idx] - t_true), idx + 1, idx)
-        frame_ok = np.all(np.isfinite(Rv.reshape(Rv.shape[0], -1)), axis=1)[nearest]
+        frame_ok = finite_frames(Rv)[nearest]
         use = still & inside & frame_ok
         acc_rows.append(np.asarray(p.raw.acc_counts, float)[use])
         g_rows.append(np.swapaxes(Rv[nearest[use]], -1, -2))  # R_vicon_world per sample
