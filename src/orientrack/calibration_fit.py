@@ -46,7 +46,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
-from orientrack.truth_check import detect_truth_glitches, finite_frames
+from orientrack.truth_check import finite_frames, truth_without_glitches
 
 Array = NDArray[np.float64]
 
@@ -343,8 +343,8 @@ def _prepare(
         raise OrientrackError(f"expected at least 3 ground-truth frames, got {tv.shape} ({truth.source})")
     if regularize_truth_time:
         tv = regularize_times(tv)
-    R = np.asarray(truth.R_world_body, dtype=float).copy()
-    R[detect_truth_glitches(GroundTruth(tv, R))] = np.nan  # marker-swap flips (set 2) out of every fit
+    # Marker-swap flips (set 2) out of every fit.
+    R = truth_without_glitches(GroundTruth(tv, np.asarray(truth.R_world_body, dtype=float))).R_world_body
     period = float(np.median(np.diff(tv)))
     L = max(int(round(window_s / period)), 1)
     step = max(int(round(stride_s / period)), 1)
