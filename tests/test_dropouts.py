@@ -7,8 +7,8 @@ import pytest
 from conftest import require_data
 
 from orientrack.calibration import detect_static_interval
-from orientrack.data import RawImu
-from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
+from orientrack.data import ImuSamples, RawImu
+from orientrack.dropouts import detect_gyro_dropouts, detect_stuck_gyro, dropout_mask, gyro_resolution
 from orientrack.errors import OrientrackError
 
 LOCK = np.array([383.0, 384.0, 382.0])
@@ -117,3 +117,39 @@ def test_real_sets_exact_lockups(i):
         # Locked at the nominal zero level (the edge samples may be the transition), never in the static start.
         assert np.all(np.abs(raw.gyro_counts[s + 1 : e - 1] - LOCK) <= 1.0)
         assert s >= detect_static_interval(raw).n_samples
+
+
+@pytest.mark.parametrize("i", list(range(1, 12)))
+def test_stuck_gyro_in_calibrated_samples_is_the_lockup_in_counts(i):
+    """The calibrated-unit test (resolution from the data, accelerometer in g) finds on every ECE276A set, once
+    in rad/s and g, exactly the lock-ups that the count test finds."""
+    from orientrack.calibration import apply_calibration, calibrate_datasheet
+    from orientrack.io import load_imu
+
+    raw = load_imu(require_data(f"ece276a/{'trainset' if i < 10 else 'testset'}/imu/imuRaw{i}.p"))
+    imu = apply_calibration(raw, calibrate_datasheet(raw))
+    assert detect_stuck_gyro(imu) == detect_gyro_dropouts(raw, saturation_counts=(-1.0, 1024.0))
+    step = gyro_resolution(imu.omega_body_rad_s)
+    np.testing.assert_allclose(step, np.radians(3300 / 1023 / 3.33), rtol=1e-9)  # one count, datasheet scale
+
+
+def test_stuck_gyro_in_a_float_log():
+    """A float log: a live gyro changes at every sample, a stuck one repeats its reading while the body
+    moves; repeating at rest (a logger holding its value, accelerometer still) is no dropout."""
+    rng = np.random.default_rng(2)
+    n = 1500
+    t = np.arange(n) / 100.0
+    k = np.arange(n)
+    omega = rng.normal(0, 0.01, (n, 3)) + np.where(k[:, None] >= 300, 0.5 * np.sin(0.02 * k)[:, None], 0.0)
+    acc = (
+        rng.normal(0, 0.003, (n, 3))
+        + [0, 0, 1]
+        + np.where(k[:, None] >= 300, 0.2 * np.sin(0.013 * k)[:, None], 0)
+    )
+    omega[700:800] = omega[699]  # stuck for 1 s while moving
+    omega[50:150] = omega[49]  # held at rest
+    found = detect_stuck_gyro(ImuSamples(t, omega, acc))
+    assert found == [(699, 800)]
+    assert detect_stuck_gyro(ImuSamples(t, omega, acc), min_duration_s=1.5) == []
+    with pytest.raises(OrientrackError, match="expected t_s"):
+        detect_stuck_gyro(ImuSamples(t, omega[:, :2], acc))

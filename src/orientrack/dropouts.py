@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from orientrack.calibration import check_raw_imu
-from orientrack.data import RawImu
+from orientrack.data import ImuSamples, RawImu
 from orientrack.errors import OrientrackError
 
 Array = NDArray[np.float64]
@@ -26,10 +26,10 @@ def _runs(flag: NDArray[np.bool_]) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
-def _flat_windows(x: Array, n_window: int, band_counts: float) -> NDArray[np.bool_]:
+def _flat_windows(x: Array, n_window: int, band_counts: float | Array) -> NDArray[np.bool_]:
     """Samples covered by some window of n_window samples in which every axis spans at most band_counts.
 
-    x: (N, 3) counts. Returns (N,) bool.
+    x: (N, 3) counts; band_counts: a scalar or (3,), one per axis. Returns (N,) bool.
     """
     n = x.shape[0]
     if n < n_window:
@@ -78,28 +78,90 @@ def detect_gyro_dropouts(
         Sorted, disjoint [start, end) index ranges.
     """
     t, acc, gyro = check_raw_imu(raw)
-    n = t.shape[0]
-    if n < 2:
+    if t.shape[0] < 2:
         return []
+    found = _locks(t, gyro, acc, min_duration_s, band_counts, acc_motion_std_counts)
     period = float(np.median(np.diff(t)))
-    if not period > 0:
-        raise OrientrackError(f"expected increasing IMU time stamps, got median step {period}")
-
-    found: list[tuple[int, int]] = []
-    n_window = max(int(np.ceil(min_duration_s / period)), 2)
-    flat = _flat_windows(gyro, n_window, band_counts)
-    for s, e in _runs(flat):
-        if np.max(np.std(acc[s:e], axis=0)) > acc_motion_std_counts:
-            found.append((s, e))
 
     low, high = saturation_counts
     sat = np.any((gyro <= low) | (gyro >= high), axis=1)
     n_sat = max(int(np.ceil(min_saturation_s / period)), 1)
     found.extend((s, e) for s, e in _runs(sat) if e - s >= n_sat)
 
-    found.sort()
+    return _merged(found)
+
+
+def detect_stuck_gyro(
+    imu: ImuSamples,
+    *,
+    min_duration_s: float = 0.5,
+    band_rad_s: float | None = None,
+    acc_motion_std_g: float = 0.02,
+) -> list[tuple[int, int]]:
+    """Find [start, end) sample ranges where a calibrated gyro's output is stuck while the body moves.
+
+    The test of :func:`detect_gyro_dropouts` on physical units, for logs that come calibrated (a CSV): at least
+    ``min_duration_s`` in which every gyro axis stays within a band of two steps of its resolution (as the ADC
+    test's ±1 count), while some accelerometer axis has a standard deviation above ``acc_motion_std_g`` (the
+    ECE276A lock-ups show 0.04-0.25 g; a still accelerometer's noise is below 0.01 g). The resolution of an axis
+    is the smallest nonzero change between consecutive samples (one ADC step of a quantised sensor, about
+    nothing for a float log, where only an output that repeats itself is stuck). A saturated calibrated gyro has
+    no known rail, so only locks are found.
+
+    Args:
+        imu: the calibrated samples.
+        min_duration_s: shortest lock that counts, s.
+        band_rad_s: allowed peak-to-peak of a stuck output per axis, rad/s (None: twice the resolution).
+        acc_motion_std_g: accelerometer standard deviation (g, any axis) above which the body moves.
+    Returns:
+        Sorted, disjoint [start, end) index ranges.
+    """
+    t = np.asarray(imu.t_s, dtype=float)
+    gyro = np.asarray(imu.omega_body_rad_s, dtype=float)
+    acc = np.asarray(imu.acc_body_g, dtype=float)
+    if t.ndim != 1 or gyro.shape != (len(t), 3) or acc.shape != (len(t), 3):
+        raise OrientrackError(
+            f"expected t_s (N,), omega_body_rad_s (N, 3) and acc_body_g (N, 3), got {t.shape}, {gyro.shape}, "
+            f"{acc.shape}"
+        )
+    if len(t) < 2:
+        return []
+    # Two steps, and a millionth for rounding (steps of one ADC count differ in the last digits once scaled).
+    band = 2.0 * (1 + 1e-6) * gyro_resolution(gyro) if band_rad_s is None else np.full(3, float(band_rad_s))
+    return _merged(_locks(t, gyro, acc, min_duration_s, band, acc_motion_std_g))
+
+
+def gyro_resolution(omega: Array) -> Array:
+    """Per axis, the smallest nonzero change between consecutive samples: the output's step.
+
+    Args:
+        omega: (N, 3) rates (any unit).
+    Returns:
+        (3,) steps in that unit (0 for an axis that never changes).
+    """
+    step = np.abs(np.diff(np.asarray(omega, dtype=float), axis=0))
+    step[step == 0] = np.inf
+    res = step.min(axis=0) if len(step) else np.full(omega.shape[1], np.inf)
+    return np.where(np.isfinite(res), res, 0.0)
+
+
+def _locks(
+    t: Array, gyro: Array, acc: Array, min_duration_s: float, band: float | Array, acc_motion_std: float
+) -> list[tuple[int, int]]:
+    """The flat-gyro stretches of at least min_duration_s (every axis within band, a scalar or one per axis)
+    with a moving accelerometer."""
+    period = float(np.median(np.diff(t)))
+    if not period > 0:
+        raise OrientrackError(f"expected increasing IMU time stamps, got median step {period}")
+    n_window = max(int(np.ceil(min_duration_s / period)), 2)
+    flat = _flat_windows(gyro, n_window, band)
+    return [(s, e) for s, e in _runs(flat) if np.max(np.std(acc[s:e], axis=0)) > acc_motion_std]
+
+
+def _merged(found: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Sorted [start, end) ranges with the overlapping ones merged."""
     merged: list[tuple[int, int]] = []
-    for s, e in found:
+    for s, e in sorted(found):
         if merged and s <= merged[-1][1]:
             merged[-1] = (merged[-1][0], max(merged[-1][1], e))
         else:
