@@ -1,4 +1,5 @@
-"""Files in and out: one loader per file family, a restricted unpickler and atomic writers.
+"""Files in and out: one loader per file family (ECE276A/ESE650, BROAD, calibrated CSV, camera), a
+restricted unpickler and atomic writers.
 
 Every loader raises :class:`orientrack.errors.OrientrackError` naming the file and saying what was expected and
 what came; data that load but deserve attention (repaired timestamps, ADC saturation, gray frames) raise a
@@ -10,6 +11,7 @@ from orientrack.io.atomic import atomic_save_png, atomic_write_bytes, atomic_wri
 from orientrack.io.broad import BROAD_GYRO_TIMING, is_broad_file, load_broad
 from orientrack.io.camera import load_camera, load_image
 from orientrack.io.ece276a import ADC_MAX_COUNTS, load_imu, load_vicon
+from orientrack.io.imu_csv import format_imu_csv, is_csv_file, load_imu_csv, load_truth_csv
 from orientrack.io.safe_pickle import (
     DEFAULT_MAX_ARRAY_BYTES,
     DEFAULT_MAX_FILE_BYTES,
@@ -30,14 +32,18 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_with",
     "BROAD_GYRO_TIMING",
+    "format_imu_csv",
     "format_trajectory_csv",
+    "is_csv_file",
     "is_broad_file",
     "load_broad",
     "load_camera",
     "load_container",
     "load_image",
     "load_imu",
+    "load_imu_csv",
     "load_trajectory_csv",
+    "load_truth_csv",
     "load_vicon",
     "safe_pickle_load",
     "safe_pickle_loads",

@@ -1,0 +1,152 @@
+"""Calibrated IMU logs and reference orientations as CSV (orientrack.io.imu_csv)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from orientrack import quat
+from orientrack.conventions import G_M_S2
+from orientrack.data import ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.io import DataWarning, format_imu_csv, format_trajectory_csv, load_imu_csv, load_truth_csv
+
+HEADER = "t_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g"
+
+
+def _samples(n: int = 50, seed: int = 0) -> ImuSamples:
+    rng = np.random.default_rng(seed)
+    t = 100.0 + np.cumsum(rng.uniform(0.009, 0.011, n))
+    return ImuSamples(t, rng.normal(0, 2, (n, 3)), rng.normal(0, 0.3, (n, 3)) + [0, 0, 1], "test")
+
+
+def test_imu_csv_round_trip(tmp_path):
+    imu = _samples()
+    path = tmp_path / "imu.csv"
+    path.write_text(format_imu_csv(imu))
+    back = load_imu_csv(path)
+    np.testing.assert_allclose(back.t_s, imu.t_s, atol=5e-7)
+    np.testing.assert_allclose(back.omega_body_rad_s, imu.omega_body_rad_s, atol=5e-10)
+    np.testing.assert_allclose(back.acc_body_g, imu.acc_body_g, atol=5e-10)
+    assert back.source == str(path)
+
+
+def test_imu_csv_units_column_order_and_extra_columns(tmp_path):
+    """deg/s and m/s^2 columns, in another order, with a magnetometer column: the same samples, and a warning
+    that names the ignored column."""
+    imu = _samples()
+    deg, ms2 = np.degrees(imu.omega_body_rad_s).tolist(), (imu.acc_body_g * G_M_S2).tolist()
+    t = imu.t_s.tolist()
+    rows = [
+        f"{ms2[i][2]!r},{deg[i][0]!r},{t[i]!r},{ms2[i][0]!r},{deg[i][1]!r},7.5,{ms2[i][1]!r},{deg[i][2]!r}"
+        for i in range(len(imu.t_s))
+    ]
+    path = tmp_path / "imu.csv"
+    path.write_text("az_m_s2,gx_deg_s,t_s,ax_m_s2,gy_deg_s,mx_uT,ay_m_s2,gz_deg_s\n" + "\n".join(rows) + "\n")
+    with pytest.warns(DataWarning, match="ignored column.*mx_uT"):
+        back = load_imu_csv(path)
+    np.testing.assert_allclose(back.t_s, imu.t_s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back.omega_body_rad_s, imu.omega_body_rad_s, rtol=1e-12)
+    np.testing.assert_allclose(back.acc_body_g, imu.acc_body_g, rtol=1e-12)
+
+
+def test_imu_csv_repeated_time_drops_the_later_row(tmp_path):
+    text = f"{HEADER}\n0,0,0,0,0,0,1\n0.01,1,0,0,0,0,1\n0.01,2,0,0,0,0,1\n0.02,3,0,0,0,0,1\n"
+    path = tmp_path / "imu.csv"
+    path.write_text(text)
+    with pytest.warns(DataWarning, match="repeated"):
+        back = load_imu_csv(path)
+    np.testing.assert_array_equal(back.omega_body_rad_s[:, 0], [0, 1, 3])
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("", "got an empty file"),
+        ("gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n1,2,3,4,5,6\n1,2,3,4,5,6\n", "expected a t_s column"),
+        ("t_s,gx_rad_s,gy_rad_s,ax_g,ay_g,az_g\n0,1,2,4,5,6\n1,1,2,4,5,6\n", "missing gz_rad_s"),
+        (
+            "t_s,ax_g,ay_g,az_g\n0,1,2,3\n1,1,2,3\n",
+            "expected the gyro columns gx_rad_s, gy_rad_s, gz_rad_s or",
+        ),
+        (
+            "t_s,gx_rad_s,gy_rad_s,gz_rad_s,gx_deg_s,gy_deg_s,gz_deg_s,ax_g,ay_g,az_g\n"
+            + "0,1,2,3,4,5,6,7,8,9\n" * 2,
+            "got both",
+        ),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,2,x,4,5,6\n", "expected a number in every cell"),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,2,3,4,5\n", "expected a number in every cell"),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,nan,3,4,5,6\n2,1,2,3,4,5,6\n", r"nan or inf \(first: data row 2\)"),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n", "expected at least 2 IMU samples"),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n2,1,2,3,4,5,6\n1,1,2,3,4,5,6\n", "expected non-decreasing IMU t_s"),
+        (f"{HEADER}\n", "expected at least 2 IMU samples"),
+    ],
+)
+def test_imu_csv_refusals(tmp_path, text, message):
+    path = tmp_path / "imu.csv"
+    path.write_text(text)
+    with pytest.raises(OrientrackError, match=message):
+        load_imu_csv(path)
+
+
+def test_imu_csv_refuses_a_file_over_the_size_cap_and_a_missing_file(tmp_path):
+    path = tmp_path / "imu.csv"
+    path.write_text(format_imu_csv(_samples()))
+    with pytest.raises(OrientrackError, match="at most 100 bytes"):
+        load_imu_csv(path, max_bytes=100)
+    with pytest.raises(OrientrackError, match="cannot read the IMU CSV"):
+        load_imu_csv(tmp_path / "none.csv")
+
+
+def test_truth_csv_missing_frames_and_normalisation(tmp_path):
+    rng = np.random.default_rng(1)
+    q = quat.normalize(rng.normal(size=(6, 4)))
+    t = np.arange(6) * 0.01
+    scaled = q * np.array([1, 2, 0.5, 3, 1, 1])[:, None]  # not unit: normalised on load
+    scaled[2] = np.nan  # lost tracking
+    path = tmp_path / "truth.csv"
+    path.write_text(format_trajectory_csv(t, np.nan_to_num(scaled, nan=0.0)).replace(
+        f"{t[2]:.6f},0.000000000,0.000000000,0.000000000,0.000000000", f"{t[2]:.6f},nan,nan,nan,nan"
+    ))  # fmt: skip
+    truth = load_truth_csv(path)
+    assert np.isnan(truth.R_world_body[2]).all()
+    ok = [0, 1, 3, 4, 5]
+    np.testing.assert_allclose(truth.R_world_body[ok], quat.to_matrix(q[ok]), atol=1e-8)
+    np.testing.assert_allclose(truth.t_s, t)
+
+
+def test_truth_csv_zero_and_partial_quaternions_become_missing_with_a_warning(tmp_path):
+    path = tmp_path / "truth.csv"
+    path.write_text("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.01,0,0,0,0\n0.02,1,nan,0,0\n0.03,1,0,0,0\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        truth = load_truth_csv(path)
+    messages = " ".join(str(w.message) for w in caught if issubclass(w.category, DataWarning))
+    assert "zero quaternion" in messages and "some NaN/Inf entries" in messages
+    assert np.isnan(truth.R_world_body[1]).all() and np.isnan(truth.R_world_body[2]).all()
+    np.testing.assert_allclose(truth.R_world_body[3], np.eye(3))
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("t_s,qx,qy,qz,qw\n0,0,0,0,1\n1,0,0,0,1\n", "expected header t_s,qw,qx,qy,qz"),
+        ("t_s,qw,qx,qy,qz\nnan,1,0,0,0\n1,1,0,0,0\n", "expected finite t_s"),
+        ("t_s,qw,qx,qy,qz\n0,nan,nan,nan,nan\n1,nan,nan,nan,nan\n", "expected some valid reference frames"),
+        ("t_s,qw,qx,qy,qz\n1,1,0,0,0\n0,1,0,0,0\n", "expected non-decreasing reference timestamps"),
+    ],
+)
+def test_truth_csv_refusals(tmp_path, text, message):
+    path = tmp_path / "truth.csv"
+    path.write_text(text)
+    with pytest.raises(OrientrackError, match=message):
+        load_truth_csv(path)
+
+
+def test_format_imu_csv_checks_shapes():
+    with pytest.raises(OrientrackError, match="expected t_s"):
+        format_imu_csv(ImuSamples(np.zeros(3), np.zeros((3, 2)), np.zeros((3, 3))))
+    lines = format_imu_csv(_samples(3)).splitlines()
+    assert lines[0] == HEADER and len(lines) == 4 and all(len(line.split(",")) == 7 for line in lines)
