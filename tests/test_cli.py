@@ -460,3 +460,40 @@ def test_panorama_refine_registers_the_frames(synthetic_files, tmp_path, capsys)
         return float((seen[k] & seen["truth"]).sum() / (seen[k] | seen["truth"]).sum())
 
     assert iou("imu") < 0.85 and iou("refined") > 0.95, (iou("imu"), iou("refined"))  # measured 0.76 and 0.97
+
+
+def _calibrated_csv_files(rec, folder):
+    """The synthetic recording as a calibrated IMU CSV (datasheet counts -> rad/s, g) and a truth CSV."""
+    from orientrack import calibration
+
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    imu_csv, truth_csv = folder / "imu.csv", folder / "truth.csv"
+    imu_csv.write_text(io.format_imu_csv(imu))
+    truth_csv.write_text(io.format_trajectory_csv(rec.truth.t_s, quat.from_matrix(rec.truth.R_world_body)))
+    return imu, imu_csv, truth_csv
+
+
+def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, capsys):
+    """A log in physical units from any IMU, and its motion capture, as CSV: the lock-up is found in the
+    calibrated rates, the truth is slerped at the IMU times, and GN recovers tilt and the segment-aligned
+    heading as it does from the counts."""
+    rec, _ = synthetic_files
+    imu, imu_csv, truth_csv = _calibrated_csv_files(rec, tmp_path)
+    out = tmp_path / "out"
+    assert main(["track", str(imu_csv), "--truth", str(truth_csv), "--out", str(out)]) == 0, (
+        capsys.readouterr()
+    )
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["calibration"] == "none: the input is in rad/s and g"
+    assert json.loads((out / "calibration.json").read_text())["stage"].startswith("skipped: a CSV log")
+    ((start, end),) = metrics["gyro_dropouts"]
+    s, e = rec.dropout_intervals[0]
+    t_rel = imu.t_s - imu.t_s[0]
+    assert abs(start - t_rel[s]) < 0.05 and abs(end - t_rel[e]) < 0.05
+    assert metrics["truth_lookup"] == "slerp"
+    gn = metrics["gn"]
+    assert gn["tilt_rms_deg"] < 0.6 and gn["rms_segment_aligned_deg"] < 0.8
+    assert metrics["gyro"]["tilt_rms_deg"] > 3 * gn["tilt_rms_deg"]
+    # A learned calibration maps ADC counts: with a CSV log it is refused, not ignored.
+    status = main(["track", str(imu_csv), "--calibration", "ece276a", "--out", str(tmp_path / "o2")])
+    assert status == 2 and "expected no --calibration for a CSV log" in capsys.readouterr().err

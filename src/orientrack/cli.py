@@ -95,6 +95,13 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
         help="learned calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
     p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
+    p.add_argument(
+        "--gyro-timing",
+        choices=("forward", "backward"),
+        default=None,
+        help="a gyro sample describes the interval that starts (forward, default) or ends (backward) at it; "
+        "BROAD trials always use backward",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,8 +114,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("track", help="estimate the orientation trajectory of one recording")
-    p.add_argument("imu", type=Path, help="IMU file (.p/.mat) or a BROAD trial .mat")
-    p.add_argument("--vicon", type=Path, default=None)
+    p.add_argument(
+        "imu",
+        type=Path,
+        help="IMU file (.p/.mat), a BROAD trial .mat, or a calibrated IMU .csv (t_s, gx_rad_s, ...)",
+    )
+    p.add_argument(
+        "--vicon",
+        "--truth",
+        dest="vicon",
+        type=Path,
+        default=None,
+        help="ground truth: an ECE276A VICON file, or a .csv with header t_s,qw,qx,qy,qz (q_world_body)",
+    )
     p.add_argument("--cam", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Path("orientrack_out"))
     p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier run")
@@ -182,6 +200,8 @@ def _track_config(args: argparse.Namespace) -> Any:
         if not (args.step_size > 0 and math.isfinite(args.step_size)):
             raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
         options = replace(options, step_size=args.step_size)
+    if args.gyro_timing is not None:
+        options = replace(options, gyro_timing=args.gyro_timing)
     if not args.max_static_s > 0:
         raise OrientrackError(f"expected --max-static-s > 0, got {args.max_static_s}")
     if args.pixels_per_rad <= 0:

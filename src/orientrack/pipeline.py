@@ -107,6 +107,9 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     # 0.61 vs offlineVQF's 0.56); its sigma grows where the specific force jumps within a step (the taps of
     # trial 24: tilt 0.54 -> 0.51); the gyro bias is a slow random walk (4e-5 rad/s per sqrt s), re-measured at
     # every rest (offlineVQF's bias also drifts; heading 04 3.94 -> 3.92, 15 1.50 -> 1.47 deg).
+    # A log that comes calibrated (CSV), from any IMU: what the learned calibration uses, the specific-force
+    # model and the accelerometer's tilt across dropouts, none of it specific to one sensor.
+    "calibrated": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
     "broad": {
         "gyro_timing": io.BROAD_GYRO_TIMING,
         "gyro_scale_sigma": 0.05,
@@ -186,6 +189,11 @@ def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> l
     return [[float(t_rel_s[a]), float(t_rel_s[min(b, n - 1)])] for a, b in intervals]
 
 
+def load_truth(path: Path) -> GroundTruth:
+    """Ground truth from a ``t_s,qw,qx,qy,qz`` CSV (``.csv``) or an ECE276A/ESE650 VICON file."""
+    return io.load_truth_csv(path) if io.is_csv_file(path) else io.load_vicon(path)
+
+
 def track(
     imu_path: Path,
     vicon_path: Path | None = None,
@@ -193,12 +201,14 @@ def track(
     config: TrackConfig | None = None,
     progress: Progress | None = None,
 ) -> TrackOutputs:
-    """Run the whole pipeline on one recording (ECE276A/ESE650 IMU file or BROAD trial).
+    """Run the whole pipeline on one recording (ECE276A/ESE650 IMU file, BROAD trial or calibrated CSV log).
 
     Args:
-        imu_path: raw IMU file (.p or .mat) or a BROAD trial .mat (recognised by its keys, already calibrated,
-            scored against its own ground truth on its movement mask).
-        vicon_path: optional ground truth for an ECE276A recording.
+        imu_path: raw IMU file (.p or .mat), a BROAD trial .mat (recognised by its keys, already calibrated,
+            scored against its own ground truth on its movement mask) or a calibrated IMU CSV (``.csv``,
+            :mod:`orientrack.io.imu_csv`).
+        vicon_path: optional ground truth: an ECE276A VICON file, or a ``t_s,qw,qx,qy,qz`` CSV (slerped at the
+            IMU times).
         cam_path: optional camera file; a panorama is built from it.
         config: what to run.
         progress: optional progress callback.
@@ -210,6 +220,7 @@ def track(
     notes: list[str] = []
     learned = None
     movement: NDArray[np.bool_] | None = None
+    calibrated_input = False
     if io.is_broad_file(imu_path):
         trial: BroadTrial = io.load_broad(imu_path)
         imu = trial.imu
@@ -224,6 +235,22 @@ def track(
         }
         if vicon_path is not None:
             notes.append("--vicon ignored: a BROAD trial carries its own ground truth")
+    elif io.is_csv_file(imu_path):
+        if config.calibration_path is not None:
+            raise OrientrackError(
+                f"{imu_path}: expected no --calibration for a CSV log: it is already in rad/s and g (a learned "
+                "calibration maps ADC counts)"
+            )
+        imu = io.load_imu_csv(imu_path)
+        intervals = dropouts.detect_stuck_gyro(imu) if config.handle_dropouts else []
+        cal_summary = {
+            "source": str(imu_path),
+            "stage": "skipped: a CSV log is already calibrated (gyro rad/s, accelerometer g)",
+            "rate_hz": float(1.0 / np.median(np.diff(imu.t_s))),
+            "samples": int(len(imu.t_s)),
+        }
+        truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
+        calibrated_input = True
     else:
         raw = io.load_imu(imu_path)
         if config.calibration_path is not None:
@@ -238,10 +265,15 @@ def track(
         imu = calibration.apply_calibration(raw, cal)
         cal_summary = calibration.calibration_summary(cal, raw)
         intervals = dropouts.detect_gyro_dropouts(raw) if config.handle_dropouts else []
-        truth = io.load_vicon(Path(vicon_path)) if vicon_path is not None else None
+        truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
 
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
-    kind = "broad" if movement is not None else ("learned" if learned is not None else "datasheet")
+    if movement is not None:
+        kind = "broad"
+    elif calibrated_input:
+        kind = "calibrated"
+    else:
+        kind = "learned" if learned is not None else "datasheet"
     results = _solve_all(imu, config, mask, progress, kind)
     t_rel = imu.t_s - imu.t_s[0]
     metrics: dict[str, Any] = {
@@ -250,7 +282,11 @@ def track(
         "duration_s": float(t_rel[-1]),
         "solver": config.solver,
         "cost": config.cost,
-        "calibration": str(config.calibration_path) if config.calibration_path else "datasheet",
+        "calibration": (
+            str(config.calibration_path)
+            if config.calibration_path
+            else ("none: the input is in rad/s and g" if kind in ("broad", "calibrated") else "datasheet")
+        ),
         "gyro_dropouts": _dropouts_seconds(t_rel, intervals),
     }
     if intervals:
@@ -283,6 +319,8 @@ def track(
             clock_offset = float(learned.clock_offset_s)
             R_body_truth = learned.R_body_vicon
             outputs.truth_interpolated = calibration_fit.TRUTH_SLERPED
+        if calibrated_input:  # a reference in SI units from any system: the accurate lookup
+            outputs.truth_interpolated = True
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
