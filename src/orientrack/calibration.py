@@ -99,6 +99,19 @@ class Calibration:
     meta: dict = field(default_factory=dict)
 
 
+def check_imu_samples(imu: ImuSamples) -> tuple[Array, Array, Array]:
+    """Validate an ImuSamples' shapes; return (t_s (N,), omega_body_rad_s (N, 3), acc_body_g (N, 3)) as floats."""
+    t = np.asarray(imu.t_s, dtype=float)
+    omega = np.asarray(imu.omega_body_rad_s, dtype=float)
+    acc = np.asarray(imu.acc_body_g, dtype=float)
+    if t.ndim != 1 or omega.shape != (len(t), 3) or acc.shape != (len(t), 3):
+        raise OrientrackError(
+            f"expected t_s (N,), omega_body_rad_s (N, 3) and acc_body_g (N, 3), got {t.shape}, {omega.shape}, "
+            f"{acc.shape}"
+        )
+    return t, omega, acc
+
+
 def check_raw_imu(raw: RawImu) -> tuple[Array, Array, Array]:
     """Validate a RawImu's shapes; return (t_s (N,), acc_counts (N, 3), gyro_counts (N, 3)) as float arrays."""
     if not isinstance(raw, RawImu):

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
-from orientrack.calibration import check_raw_imu
+from orientrack.calibration import check_imu_samples, check_raw_imu
 from orientrack.data import ImuSamples, RawImu
 from orientrack.errors import OrientrackError
 
@@ -116,14 +116,7 @@ def detect_stuck_gyro(
     Returns:
         Sorted, disjoint [start, end) index ranges.
     """
-    t = np.asarray(imu.t_s, dtype=float)
-    gyro = np.asarray(imu.omega_body_rad_s, dtype=float)
-    acc = np.asarray(imu.acc_body_g, dtype=float)
-    if t.ndim != 1 or gyro.shape != (len(t), 3) or acc.shape != (len(t), 3):
-        raise OrientrackError(
-            f"expected t_s (N,), omega_body_rad_s (N, 3) and acc_body_g (N, 3), got {t.shape}, {gyro.shape}, "
-            f"{acc.shape}"
-        )
+    t, gyro, acc = check_imu_samples(imu)
     if len(t) < 2:
         return []
     # Two steps, and a millionth for rounding (steps of one ADC count differ in the last digits once scaled).

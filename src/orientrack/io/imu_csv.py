@@ -24,6 +24,7 @@ import warnings
 import numpy as np
 
 from orientrack import quat
+from orientrack.calibration import check_imu_samples
 from orientrack.conventions import G_M_S2
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
@@ -195,13 +196,7 @@ def format_imu_csv(imu: ImuSamples) -> str:
     Returns:
         The file's text (times to 1 µs, rates and specific forces to 9 decimals).
     """
-    t = np.asarray(imu.t_s, dtype=float)
-    w = np.asarray(imu.omega_body_rad_s, dtype=float)
-    a = np.asarray(imu.acc_body_g, dtype=float)
-    if t.ndim != 1 or w.shape != (len(t), 3) or a.shape != (len(t), 3):
-        raise OrientrackError(
-            f"expected t_s (N,), omega_body_rad_s (N, 3) and acc_body_g (N, 3), got {t.shape}, {w.shape}, {a.shape}"
-        )
+    t, w, a = check_imu_samples(imu)
     data = np.column_stack([t, w, a])
     row = "%.6f" + ",%.9f" * 6 + "\n"
     parts = ["t_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n"]
