@@ -497,3 +497,29 @@ def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, cap
     # A learned calibration maps ADC counts: with a CSV log it is refused, not ignored.
     status = main(["track", str(imu_csv), "--calibration", "ece276a", "--out", str(tmp_path / "o2")])
     assert status == 2 and "expected no --calibration for a CSV log" in capsys.readouterr().err
+
+
+def test_track_csv_estimate_does_not_depend_on_the_body_axes(tmp_path, capsys):
+    """The same log given in axes with x up (rates, specific forces and truth rotated alike): the same scores,
+    since the estimate is of whatever frame the log is in."""
+    from orientrack import calibration, so3
+    from orientrack.data import ImuSamples
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=12.0, cam_rate_hz=0.0, seed=5))
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    scores = {}
+    for label, R_body_sensor in (
+        ("body", np.eye(3)),
+        ("x_up", so3.from_rpy(np.array([0.0, -np.pi / 2, 0.3]))),
+    ):
+        sensor = ImuSamples(imu.t_s, imu.omega_body_rad_s @ R_body_sensor, imu.acc_body_g @ R_body_sensor)
+        (tmp_path / f"{label}.csv").write_text(io.format_imu_csv(sensor))
+        q_world_sensor = quat.from_matrix(rec.truth.R_world_body @ R_body_sensor)
+        (tmp_path / f"{label}_truth.csv").write_text(io.format_trajectory_csv(rec.truth.t_s, q_world_sensor))
+        argv = ["track", str(tmp_path / f"{label}.csv"), "--truth", str(tmp_path / f"{label}_truth.csv")]
+        assert main([*argv, "--out", str(tmp_path / label)]) == 0, capsys.readouterr().err
+        scores[label] = json.loads((tmp_path / label / "metrics.json").read_text())["gn"]
+    assert abs(sensor.acc_body_g[0, 0] - 1.0) < 0.05  # the second log's x axis points up at the start
+    for key in ("tilt_rms_deg", "rms_heading_aligned_deg"):
+        assert scores["body"][key] < 0.5
+        assert scores["x_up"][key] == pytest.approx(scores["body"][key], abs=0.02)

@@ -65,22 +65,25 @@ def test_imu_csv_repeated_time_drops_the_later_row(tmp_path):
     "text,message",
     [
         ("", "got an empty file"),
-        ("gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n1,2,3,4,5,6\n1,2,3,4,5,6\n", "expected a t_s column"),
+        (
+            "gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n1,2,3,4,5,6\n1,2,3,4,5,6\n",
+            "expected the time columns t_s or #timestamp",
+        ),
         ("t_s,gx_rad_s,gy_rad_s,ax_g,ay_g,az_g\n0,1,2,4,5,6\n1,1,2,4,5,6\n", "missing gz_rad_s"),
         (
             "t_s,ax_g,ay_g,az_g\n0,1,2,3\n1,1,2,3\n",
-            "expected the gyro columns gx_rad_s, gy_rad_s, gz_rad_s or",
+            "expected the angular rate columns gx_rad_s, gy_rad_s, gz_rad_s or",
         ),
         (
             "t_s,gx_rad_s,gy_rad_s,gz_rad_s,gx_deg_s,gy_deg_s,gz_deg_s,ax_g,ay_g,az_g\n"
             + "0,1,2,3,4,5,6,7,8,9\n" * 2,
-            "got both",
+            "got several",
         ),
         (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,2,x,4,5,6\n", "expected a number in every cell"),
         (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,2,3,4,5\n", "expected a number in every cell"),
         (f"{HEADER}\n0,1,2,3,4,5,6\n1,1,nan,3,4,5,6\n2,1,2,3,4,5,6\n", r"nan or inf \(first: data row 2\)"),
         (f"{HEADER}\n0,1,2,3,4,5,6\n", "expected at least 2 IMU samples"),
-        (f"{HEADER}\n0,1,2,3,4,5,6\n2,1,2,3,4,5,6\n1,1,2,3,4,5,6\n", "expected non-decreasing IMU t_s"),
+        (f"{HEADER}\n0,1,2,3,4,5,6\n2,1,2,3,4,5,6\n1,1,2,3,4,5,6\n", "expected non-decreasing IMU times"),
         (f"{HEADER}\n", "expected at least 2 IMU samples"),
     ],
 )
@@ -132,8 +135,11 @@ def test_truth_csv_zero_and_partial_quaternions_become_missing_with_a_warning(tm
 @pytest.mark.parametrize(
     "text,message",
     [
-        ("t_s,qx,qy,qz,qw\n0,0,0,0,1\n1,0,0,0,1\n", "expected header t_s,qw,qx,qy,qz"),
-        ("t_s,qw,qx,qy,qz\nnan,1,0,0,0\n1,1,0,0,0\n", "expected finite t_s"),
+        (
+            "t_s,w,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n",
+            "expected the quaternion columns qw, qx, qy, qz or q_RS_w",
+        ),
+        ("t_s,qw,qx,qy,qz\nnan,1,0,0,0\n1,1,0,0,0\n", "expected finite times"),
         ("t_s,qw,qx,qy,qz\n0,nan,nan,nan,nan\n1,nan,nan,nan,nan\n", "expected some valid reference frames"),
         ("t_s,qw,qx,qy,qz\n1,1,0,0,0\n0,1,0,0,0\n", "expected non-decreasing reference timestamps"),
     ],
@@ -150,3 +156,44 @@ def test_format_imu_csv_checks_shapes():
         format_imu_csv(ImuSamples(np.zeros(3), np.zeros((3, 2)), np.zeros((3, 3))))
     lines = format_imu_csv(_samples(3)).splitlines()
     assert lines[0] == HEADER and len(lines) == 4 and all(len(line.split(",")) == 7 for line in lines)
+
+
+def test_euroc_layout_imu_and_ground_truth(tmp_path):
+    """The EuRoC / TUM-VI files: ns time stamps, rad/s and m/s^2 under their own names, and a ground truth with
+    spaces after the commas and position, velocity and bias columns (ignored, with a warning)."""
+    imu = _samples()
+    t_ns = np.round(imu.t_s * 1e9).astype(np.int64) + 1_403_636_579_000_000_000
+    ms2 = imu.acc_body_g * G_M_S2
+    lines = ["#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+             "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"]  # fmt: skip
+    for k in range(len(t_ns)):
+        values = [*imu.omega_body_rad_s[k].tolist(), *ms2[k].tolist()]
+        lines.append(f"{t_ns[k]}," + ",".join(repr(v) for v in values))
+    path = tmp_path / "data.csv"
+    path.write_text("\n".join(lines) + "\n")
+    back = load_imu_csv(path)
+    np.testing.assert_allclose(back.t_s - back.t_s[0], (t_ns - t_ns[0]) * 1e-9, atol=1e-6)
+    np.testing.assert_allclose(back.omega_body_rad_s, imu.omega_body_rad_s, rtol=1e-12)
+    np.testing.assert_allclose(back.acc_body_g, imu.acc_body_g, rtol=1e-12)
+
+    q = quat.normalize(np.random.default_rng(4).normal(size=(len(t_ns), 4)))
+    gt = ["#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+          "v_RS_R_x [m s^-1]"]  # fmt: skip
+    for k in range(len(t_ns)):
+        gt.append(f"{t_ns[k]}, 1.0, 2.0, 3.0, " + ", ".join(repr(v) for v in q[k].tolist()) + ", 0.5")
+    gt_path = tmp_path / "groundtruth.csv"
+    gt_path.write_text("\n".join(gt) + "\n")
+    with pytest.warns(
+        DataWarning, match=r"ignored column\(s\) p_RS_R_x \[m\], p_RS_R_y \[m\], p_RS_R_z \[m\], v_RS"
+    ):
+        truth = load_truth_csv(gt_path)
+    np.testing.assert_allclose(truth.t_s, back.t_s, atol=1e-6)
+    np.testing.assert_allclose(truth.R_world_body, quat.to_matrix(q), atol=1e-12)
+
+
+def test_truth_csv_columns_by_name_in_any_order(tmp_path):
+    path = tmp_path / "truth.csv"
+    path.write_text("qx,qy,qz,qw,t_s\n0,0,0,1,0\n0,0,1,0,0.5\n")
+    truth = load_truth_csv(path)
+    np.testing.assert_allclose(truth.t_s, [0, 0.5])
+    np.testing.assert_allclose(truth.R_world_body[1], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)  # 180° about z

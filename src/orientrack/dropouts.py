@@ -105,8 +105,9 @@ def detect_stuck_gyro(
     test's ±1 count), while some accelerometer axis has a standard deviation above ``acc_motion_std_g`` (the
     ECE276A lock-ups show 0.04-0.25 g; a still accelerometer's noise is below 0.01 g). The resolution of an axis
     is the smallest nonzero change between consecutive samples (one ADC step of a quantised sensor, about
-    nothing for a float log, where only an output that repeats itself is stuck). A saturated calibrated gyro has
-    no known rail, so only locks are found.
+    nothing for a float log, where only an output that repeats itself is stuck). The steps are those of the
+    sensor's own axes: a log rotated into other axes mixes them, and the test finds nothing. A saturated
+    calibrated gyro has no known rail, so only locks are found.
 
     Args:
         imu: the calibrated samples.

@@ -1,18 +1,24 @@
 """Calibrated IMU logs and reference orientations as CSV: recordings from any IMU, once in physical units.
 
-IMU file: a header row naming the columns, then one row per sample, comma-separated.
+IMU file: a header row naming the columns, then one row per sample, comma-separated. Columns are found by name,
+in any order:
 
-* ``t_s``: sample time, s (increasing; a repeated time drops the later row, with a DataWarning).
-* ``gx_rad_s, gy_rad_s, gz_rad_s``: angular rate in the body frame, rad/s (or ``gx_deg_s, ...`` in deg/s).
-* ``ax_g, ay_g, az_g``: specific force in the body frame, g (or ``ax_m_s2, ...`` in m/s^2, divided by
-  :data:`orientrack.conventions.G_M_S2`).
+* time: ``t_s`` (s), or ``#timestamp [ns]`` (ns; the EuRoC / TUM-VI ``imu0/data.csv`` layout). Increasing; a
+  repeated time drops the later row, with a DataWarning.
+* angular rate: ``gx_rad_s, gy_rad_s, gz_rad_s`` (rad/s), ``gx_deg_s, ...`` (deg/s), or
+  ``w_RS_S_x [rad s^-1], ...`` (EuRoC).
+* specific force: ``ax_g, ay_g, az_g`` (g), ``ax_m_s2, ...`` (m/s^2, divided by
+  :data:`orientrack.conventions.G_M_S2`), or ``a_RS_S_x [m s^-2], ...`` (EuRoC).
 
-Columns may come in any order. Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that
-names them. The body frame is orientrack's (:mod:`orientrack.conventions`: x forward, y left, z up, and a level
-accelerometer at rest reads +1 g along z); a log in other axes must be rotated into it first.
+Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that names them. Times in ns are
+read as float64: within 0.3 µs at today's epoch. The estimate is the orientation of the frame the rates and
+specific forces are given in; orientrack's body axes (x forward, y left, z up, :mod:`orientrack.conventions`)
+matter only for a camera mounted on the body (panoramas) and for the names roll, pitch and yaw in the plots.
 
-Reference file (motion capture): the trajectory CSV header ``t_s,qw,qx,qy,qz`` (q_world_body, wxyz, world z up),
-one row per frame; a row whose quaternion is ``nan`` is a missing frame (lost tracking).
+Reference file (motion capture): time as above (EuRoC's ground truth writes ``#timestamp``, in ns), and the
+orientation of that same frame as ``qw, qx, qy, qz`` (the trajectory CSV ``t_s,qw,qx,qy,qz``) or
+``q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []`` (EuRoC, TUM-VI): q_world_body, wxyz, world z up. A row whose
+quaternion is ``nan`` is a missing frame (lost tracking); other columns (positions, velocities) are ignored.
 """
 
 from __future__ import annotations
@@ -32,13 +38,26 @@ from orientrack.io._files import PathLike, repair_time_order, warn
 from orientrack.io.ece276a import validate_rotations
 from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES
 
-IMU_CSV_UNITS = {
-    "gyro": {"rad_s": 1.0, "deg_s": np.pi / 180.0},  # to rad/s
-    "acc": {"g": 1.0, "m_s2": 1.0 / G_M_S2},  # to g
-}
-"""The unit suffixes an IMU CSV may use, and the factors to orientrack's units."""
+_NS = 1e-9
+TIME_COLUMNS = (
+    (("t_s",), 1.0),
+    (("#timestamp [ns]",), _NS),
+    (("timestamp [ns]",), _NS),
+    (("#timestamp",), _NS),
+)
+GYRO_COLUMNS = (
+    (("gx_rad_s", "gy_rad_s", "gz_rad_s"), 1.0),
+    (("gx_deg_s", "gy_deg_s", "gz_deg_s"), np.pi / 180.0),
+    (("w_RS_S_x [rad s^-1]", "w_RS_S_y [rad s^-1]", "w_RS_S_z [rad s^-1]"), 1.0),
+)
+ACC_COLUMNS = (
+    (("ax_g", "ay_g", "az_g"), 1.0),
+    (("ax_m_s2", "ay_m_s2", "az_m_s2"), 1.0 / G_M_S2),
+    (("a_RS_S_x [m s^-2]", "a_RS_S_y [m s^-2]", "a_RS_S_z [m s^-2]"), 1.0 / G_M_S2),
+)
+QUAT_COLUMNS = ((("qw", "qx", "qy", "qz"), 1.0), (("q_RS_w []", "q_RS_x []", "q_RS_y []", "q_RS_z []"), 1.0))
+"""The column names each quantity may come under, with the factor to orientrack's units (s, rad/s, g)."""
 
-TRUTH_CSV_HEADER = ("t_s", "qw", "qx", "qy", "qz")
 _ROWS_PER_BLOCK = 50_000
 
 
@@ -90,25 +109,32 @@ def read_csv_table(
     return header, data.reshape(-1, len(header))
 
 
-def _axis_columns(header: list[str], name: str, quantity: str, letter: str) -> tuple[list[int], float]:
-    """The column indices of one quantity's x, y, z (e.g. gx_rad_s, gy_rad_s, gz_rad_s) and its unit factor."""
+def _columns(
+    header: list[str], name: str, quantity: str, alternatives: tuple[tuple[tuple[str, ...], float], ...]
+) -> tuple[list[int], float]:
+    """The column indices of one quantity (the one alternative naming set the header holds) and its factor."""
     found = []
-    for unit, factor in IMU_CSV_UNITS[quantity].items():
-        cols = [f"{letter}{axis}_{unit}" for axis in "xyz"]
+    for cols, factor in alternatives:
         if any(c in header for c in cols):
             missing = [c for c in cols if c not in header]
             if missing:
                 raise OrientrackError(
                     f"{name}: expected columns {', '.join(cols)}, missing {', '.join(missing)}"
                 )
-            found.append(([header.index(c) for c in cols], factor, unit))
+            found.append(([header.index(c) for c in cols], factor))
     if len(found) != 1:
-        options = " or ".join(f"{letter}x_{u}, {letter}y_{u}, {letter}z_{u}" for u in IMU_CSV_UNITS[quantity])
-        got = "both" if found else "neither"
+        options = " or ".join(", ".join(cols) for cols, _ in alternatives)
+        got = "several" if found else "none"
         raise OrientrackError(
             f"{name}: expected the {quantity} columns {options}, got {got} (header: {header})"
         )
-    return found[0][0], found[0][1]
+    return found[0]
+
+
+def _warn_ignored(header: list[str], used: list[int], name: str) -> None:
+    extra = [h for i, h in enumerate(header) if i not in used]
+    if extra:
+        warn(f"{name}: ignored column(s) {', '.join(extra)}")
 
 
 def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> ImuSamples:
@@ -125,14 +151,11 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
     """
     name = str(path)
     header, data = read_csv_table(path, "IMU CSV", max_bytes=max_bytes)
-    if "t_s" not in header:
-        raise OrientrackError(f"{name}: expected a t_s column (time, s), got header {header}")
-    gyro_cols, gyro_factor = _axis_columns(header, name, "gyro", "g")
-    acc_cols, acc_factor = _axis_columns(header, name, "acc", "a")
-    used = [header.index("t_s"), *gyro_cols, *acc_cols]
-    extra = [h for i, h in enumerate(header) if i not in used]
-    if extra:
-        warn(f"{name}: ignored column(s) {', '.join(extra)}")
+    time_col, time_factor = _columns(header, name, "time", TIME_COLUMNS)
+    gyro_cols, gyro_factor = _columns(header, name, "angular rate", GYRO_COLUMNS)
+    acc_cols, acc_factor = _columns(header, name, "specific force", ACC_COLUMNS)
+    used = [*time_col, *gyro_cols, *acc_cols]
+    _warn_ignored(header, used, name)
     table = data[:, used]
     bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
     if bad.size:
@@ -141,10 +164,10 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
         )
     if len(table) < 2:
         raise OrientrackError(f"{name}: expected at least 2 IMU samples, got {len(table)}")
-    keep = repair_time_order(table[:, 0], name, "IMU t_s")
+    keep = repair_time_order(table[:, 0], name, "IMU times")
     table = table[keep]
     return ImuSamples(
-        t_s=np.ascontiguousarray(table[:, 0]),
+        t_s=np.ascontiguousarray(table[:, 0] * time_factor),
         omega_body_rad_s=np.ascontiguousarray(table[:, 1:4] * gyro_factor),
         acc_body_g=np.ascontiguousarray(table[:, 4:7] * acc_factor),
         source=name,
@@ -152,7 +175,8 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
 
 
 def load_truth_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> GroundTruth:
-    """Load reference orientations from a ``t_s,qw,qx,qy,qz`` CSV (q_world_body; nan rows are missing frames).
+    """Load reference orientations from CSV (q_world_body, the format in the module docstring; nan rows are
+    missing frames).
 
     Quaternions are normalised; a zero or partly non-finite one becomes a missing frame with a DataWarning.
 
@@ -162,17 +186,20 @@ def load_truth_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -
     Returns:
         GroundTruth with ``t_s`` (M,) s and ``R_world_body`` (M, 3, 3) (NaN where missing).
     Raises:
-        OrientrackError: another header, a non-finite time, a time earlier than the one before it, or no
-            valid frame.
+        OrientrackError: no time or quaternion columns, a non-finite time, a time earlier than the one before
+            it, or no valid frame.
     """
     name = str(path)
     header, data = read_csv_table(path, "reference CSV", max_bytes=max_bytes)
-    if tuple(header) != TRUTH_CSV_HEADER:
-        raise OrientrackError(f"{name}: expected header {','.join(TRUTH_CSV_HEADER)}, got {','.join(header)}")
-    t_s, q = data[:, 0], data[:, 1:]
+    time_col, time_factor = _columns(header, name, "time", TIME_COLUMNS)
+    quat_cols, _ = _columns(header, name, "quaternion", QUAT_COLUMNS)
+    _warn_ignored(header, [*time_col, *quat_cols], name)
+    t_s, q = data[:, time_col[0]] * time_factor, data[:, quat_cols]
     bad_t = np.flatnonzero(~np.isfinite(t_s))
     if bad_t.size:
-        raise OrientrackError(f"{name}: expected finite t_s, got {t_s[bad_t[0]]} in data row {bad_t[0] + 1}")
+        raise OrientrackError(
+            f"{name}: expected finite times, got {t_s[bad_t[0]]} in data row {bad_t[0] + 1}"
+        )
     norm = np.linalg.norm(q, axis=1)
     finite = np.isfinite(q).all(axis=1)
     zero = finite & (norm < 1e-6)
