@@ -523,3 +523,29 @@ def test_track_csv_estimate_does_not_depend_on_the_body_axes(tmp_path, capsys):
     for key in ("tilt_rms_deg", "rms_heading_aligned_deg"):
         assert scores["body"][key] < 0.5
         assert scores["x_up"][key] == pytest.approx(scores["body"][key], abs=0.02)
+
+
+def test_track_peers_run_on_the_same_samples_and_are_scored(synthetic_files, tmp_path, capsys):
+    """--peers: every installed peer filter on the calibrated samples, scored as our solvers are, in
+    metrics.json and in a second table; an unknown name is refused."""
+    from orientrack import peers
+
+    rec, files = synthetic_files
+    out = tmp_path / "out"
+    assert main([*_track_argv(files, out), "--peers"]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    installed = [p for p in peers.PEERS if peers.peer_available(p)]
+    assert list(metrics["peers"]) == installed and "offline_vqf" in installed  # the test extra has them all
+    for name, m in metrics["peers"].items():
+        assert m["gyro_timing"] == "forward" and m["seconds"] > 0
+        assert m["valid_samples"] == metrics["gn"]["valid_samples"]
+        # With the accelerometer every peer's tilt beats the gyro alone, through the lock-up (5-10° vs 11.6°).
+        assert 0 < m["tilt_rms_deg"] < metrics["gyro"]["tilt_rms_deg"]
+        assert any(line.startswith(name) for line in printed.splitlines())
+    # The peers cannot know the lock-up: their tilt is no better than GN's, which drops it.
+    assert min(m["tilt_rms_deg"] for m in metrics["peers"].values()) > metrics["gn"]["tilt_rms_deg"]
+    assert main([*_track_argv(files, tmp_path / "o2"), "--peers", "vqf", "kalman"]) == 2
+    assert "expected --peers from vqf, offline_vqf" in capsys.readouterr().err
+    assert main([*_track_argv(files, tmp_path / "o3"), "--peers", "offline_vqf"]) == 0
+    assert list(json.loads((tmp_path / "o3" / "metrics.json").read_text())["peers"]) == ["offline_vqf"]

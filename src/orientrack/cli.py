@@ -131,6 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("orientrack_out"))
     p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier run")
     _add_solver_options(p)
+    p.add_argument(
+        "--peers",
+        nargs="*",
+        default=None,
+        metavar="PEER",
+        help="also run other projects' filters on the same samples and score them (extra bench): any of "
+        "vqf, offline_vqf, madgwick, mahony, imufusion; none named: every one installed",
+    )
     _add_panorama_options(p)
 
     p = sub.add_parser("panorama", help="stitch camera frames with IMU orientations")
@@ -186,6 +194,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _peer_names(requested: list[str] | None) -> tuple[str, ...]:
+    """The peers of --peers: the named ones (each checked), or every installed one when none is named."""
+    from orientrack import peers
+
+    if requested is None:
+        return ()
+    for name in requested:
+        if name not in peers.PEERS:
+            raise OrientrackError(f"expected --peers from {', '.join(peers.PEERS)}, got {name!r}")
+        if not peers.peer_available(name):
+            raise OrientrackError(f"--peers {name} needs the bench extra: pip install 'orientrack[bench]'")
+    if requested:
+        return tuple(dict.fromkeys(requested))
+    found = tuple(name for name in peers.PEERS if peers.peer_available(name))
+    if not found:
+        raise OrientrackError("--peers found no peer installed: pip install 'orientrack[bench]'")
+    return found
+
+
 def _track_config(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
@@ -207,6 +234,7 @@ def _track_config(args: argparse.Namespace) -> Any:
     if args.pixels_per_rad <= 0:
         raise OrientrackError(f"expected --pixels-per-rad > 0, got {args.pixels_per_rad}")
     return pipeline.TrackConfig(
+        peers=_peer_names(getattr(args, "peers", None)),
         solver=args.solver,
         compare=args.compare,
         options=options,
@@ -249,6 +277,11 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     refined = m.get("refined")
     if refined:  # the count column holds the image pairs used
         print(row("refine", refined, refined["pairs_used"], refined["seconds"]))
+    if m.get("peers"):  # other projects' filters, on the same samples
+        print(f"{'peer':<11} " + " ".join(f"{c:>24}" for c in cols) + f" {'seconds':>8}")
+        for name, scores in m["peers"].items():
+            cells = [f"{v:24.2f}" if isinstance(v, float) else f"{'n/a':>24}" for v in map(scores.get, cols)]
+            print(f"{name:<11} " + " ".join(cells) + f" {scores['seconds']:8.3f}")
     for note in outputs.notes:
         print(f"note: {note}")
     print("wrote:")

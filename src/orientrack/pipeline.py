@@ -45,6 +45,8 @@ class TrackConfig:
         pixels_per_rad: panorama resolution.
         projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
+        peers: other projects' filters (names of :data:`orientrack.peers.PEERS`) to run on the same calibrated
+            samples and score beside our solvers (the ``bench`` extra).
         cam_rate_hz: frame rate when the camera input is a folder of image files.
     """
 
@@ -61,6 +63,7 @@ class TrackConfig:
     method: str = "warp"
     blend: str = "feather"
     refine: bool = False
+    peers: tuple[str, ...] = ()
     cam_rate_hz: float | None = None
 
 
@@ -82,6 +85,8 @@ class TrackOutputs:
     R_body_truth: Array | None = None
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
+    # Peer filters run beside our solvers: name -> (q_world_body (N, 4), seconds).
+    peer_runs: dict[str, tuple[Array, float]] = field(default_factory=dict)
     # Truth slerped at the IMU times (under a learned clock offset), else the closest frame in the past.
     truth_interpolated: bool = False
 
@@ -307,6 +312,17 @@ def track(
     )
     for name, result in results.items():
         metrics[name] = _result_metrics(result)
+    if config.peers:
+        # The peers take the sample our solvers integrate over the interval that starts at it ("forward"), or,
+        # for a sensor whose sample describes the interval that ends at it, the packages' own pairing.
+        timing = "native" if _solver_options(config, kind).gyro_timing == "backward" else "forward"
+        outputs.peer_runs = _run_peers(
+            imu, config.peers, results[config.solver].q_world_body[0], timing, progress
+        )
+        metrics["peers"] = {
+            name: {"seconds": seconds, "gyro_timing": timing}
+            for name, (_, seconds) in outputs.peer_runs.items()
+        }
 
     if truth is not None:
         clock_offset, R_body_truth = 0.0, None
@@ -326,6 +342,8 @@ def track(
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
         for name, result in results.items():
             metrics[name].update(_score(outputs, result.q_world_body))
+        for name, (q_peer, _) in outputs.peer_runs.items():
+            metrics["peers"][name].update(_score(outputs, q_peer))
         R_true, valid = evaluate.align_truth(
             imu.t_s, truth, clock_offset_s=clock_offset, interpolate=outputs.truth_interpolated
         )
@@ -446,6 +464,34 @@ def _camera(frames: Any, config: TrackConfig) -> Any:
 
     h, w = frames.images.shape[1:3]
     return panorama.camera_from_fov(w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1]))
+
+
+def _run_peers(
+    imu: ImuSamples, names: Sequence[str], q0: Array, gyro_timing: str, progress: Progress | None
+) -> dict[str, tuple[Array, float]]:
+    """Run peer filters on the calibrated samples, their heading at the first sample set to q0's.
+
+    Args:
+        imu: calibrated samples.
+        names: peers (:data:`orientrack.peers.PEERS`), each run once in the given order.
+        q0: (4,) wxyz our solver's first orientation.
+        gyro_timing: :func:`orientrack.peers.run_peer`'s.
+        progress: optional (stage, done, total) callback.
+    Returns:
+        name -> (q_world_body (N, 4) wxyz, seconds).
+    """
+    import time
+
+    from orientrack import peers
+
+    out = {}
+    for k, name in enumerate(dict.fromkeys(names)):
+        if progress is not None:
+            progress("peers", k, len(names))
+        t0 = time.perf_counter()
+        q = peers.run_peer(name, imu, q0, gyro_timing=gyro_timing)
+        out[name] = (q, time.perf_counter() - t0)
+    return out
 
 
 def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
