@@ -181,3 +181,29 @@ def test_real_nan_frames_skipped_and_counted(i, nan_frames):
     # ~1.04 IMU samples per VICON frame; the NaN frames come in runs.
     assert nan_frames - 5 <= sc.skipped_nan_truth <= nan_frames * 1.1
     assert sc.skipped_samples >= sc.skipped_nan_truth
+
+
+def test_truth_at_samples_once_scores_every_estimate_as_score_trajectory_does():
+    """The truth put on the samples once (truth_at_samples), then any estimate scored against it
+    (score_at_samples): the same Scores as score_trajectory, field for field, with NaN truth, a marker swap
+    (glitch), a mask, a body alignment, slerp and dropouts."""
+    from orientrack.evaluate import score_at_samples, truth_at_samples
+
+    t, R = smooth_rotations()
+    R_gt = R.copy()
+    R_gt[100:130] = np.nan
+    R_gt[200:203] = R_gt[200:203] @ so3.rot_z(np.pi / 2)  # a marker swap: a jump and back
+    truth = GroundTruth(t + 0.004, R_gt, "synthetic")
+    mask = np.ones(len(t), bool)
+    mask[:20] = False
+    R_bt = so3.from_rpy(np.array([0.01, -0.02, 0.03]))
+    kw = dict(clock_offset_s=0.004, R_body_truth=R_bt, mask=mask, interpolate=True)
+    at = truth_at_samples(t, truth, **kw)
+    assert at.glitch_truth > 0 and at.nan_truth > 0
+    rng = np.random.default_rng(0)
+    for noise in (0.0, 0.01, 0.05):
+        q = quat.multiply(quat.from_matrix(R), quat.from_rotvec(rng.normal(0, noise, (len(t), 3))))
+        expected = score_trajectory(t, q, truth, dropouts=[(150, 170)], **kw)
+        assert score_at_samples(q, at, dropouts=[(150, 170)]) == expected
+    with pytest.raises(OrientrackError, match=rf"expected q_world_body of shape \({len(t)}, 4\)"):
+        score_at_samples(q[:10], at)

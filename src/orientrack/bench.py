@@ -659,13 +659,16 @@ def _score_methods(
 ) -> list[dict[str, Any]]:
     from orientrack import evaluate
 
+    kwargs = dict(score_kwargs)
+    dropouts = kwargs.pop("dropouts", None)
+    truth_here = evaluate.truth_at_samples(imu.t_s, truth, **kwargs)  # once for every method
     rows = []
     for method in setup.methods:
         if method in setup.variants:
             q, seconds, info = run_method("gn", imu, intervals, setup.variants[method], peer_timing)
         else:
             q, seconds, info = run_method(method, imu, intervals, setup.options, peer_timing)
-        scores = evaluate.score_trajectory(imu.t_s, q, truth, **score_kwargs)
+        scores = evaluate.score_at_samples(q, truth_here, dropouts=dropouts)
         row: dict[str, Any] = {"dataset": dataset, "recording": recording, "method": method}
         row.update(_score_row(scores, dataset))
         row["seconds"] = float(seconds)

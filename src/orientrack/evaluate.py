@@ -296,42 +296,58 @@ def score_rotations(
     )
 
 
-def score_trajectory(
+@dataclass(frozen=True)
+class TruthAtSamples:
+    """The ground truth put on the IMU samples once, to score any number of estimates of them.
+
+    Attributes:
+        R_world_true: (N, 3, 3) true R_world_body of the IMU body at each sample (identity where not valid).
+        valid: (N,) bool, samples inside the mask with a usable truth frame.
+        mask: (N,) bool, the samples asked for.
+        nan_truth: samples in the mask whose truth frame is NaN inside the truth's span (glitches excluded).
+        glitch_truth: samples in the mask whose truth frame is a motion-capture glitch.
+        clock_offset_s: truth clock minus IMU clock, s.
+    """
+
+    R_world_true: Array
+    valid: NDArray[np.bool_]
+    mask: NDArray[np.bool_]
+    nan_truth: int
+    glitch_truth: int
+    clock_offset_s: float
+
+
+def truth_at_samples(
     t_s: ArrayLike,
-    q_world_body: ArrayLike,
     truth: GroundTruth,
     *,
     clock_offset_s: float = 0.0,
     R_body_truth: ArrayLike | None = None,
     mask: ArrayLike | None = None,
-    dropouts: list[tuple[int, int]] | None = None,
     interpolate: bool = False,
     reject_truth_glitches: bool = True,
-) -> Scores:
-    """Score an estimated trajectory against ground truth.
+) -> TruthAtSamples:
+    """The truth orientation of the IMU body at the IMU times: what :func:`score_trajectory` compares against.
 
-    Compares R_world_body_est with R_world_truth(t + clock_offset_s) @ R_body_truth.T (see the module
-    docstring). Samples outside ``mask``, with NaN truth or outside the truth's time span are skipped and
-    counted, never a crash; no scorable sample at all raises OrientrackError.
+    R_world_truth(t + clock_offset_s) @ R_body_truth.T (see the module docstring). Samples outside ``mask``, with
+    NaN truth or outside the truth's time span are not valid (counted, never a crash); no valid sample at all
+    raises OrientrackError.
 
     Args:
         t_s: (N,) IMU times, s.
-        q_world_body: (N, 4) wxyz estimated orientation of the IMU body.
         truth: ground truth of the tracked body.
         clock_offset_s: truth clock minus IMU clock, s.
         R_body_truth: (3, 3) truth-body -> IMU-body rotation (None: identity).
         mask: (N,) bool, samples to score (e.g. BROAD's movement mask); default all.
-        dropouts: [start, end) sample ranges of gyro dropouts (for rms_segment_aligned_deg).
         interpolate: slerp the truth between frames instead of the closest-in-the-past rule.
         reject_truth_glitches: skip (and count) truth frames flagged by
             :func:`orientrack.truth_check.detect_truth_glitches`.
     Returns:
-        Scores.
+        TruthAtSamples.
     """
     t = np.asarray(t_s, dtype=float)
-    q = np.asarray(q_world_body, dtype=float)
-    if t.ndim != 1 or q.shape != (t.shape[0], 4):
-        raise OrientrackError(f"expected t_s (N,) and q_world_body (N, 4), got {t.shape} and {q.shape}")
+    if t.ndim != 1:
+        raise OrientrackError(f"expected t_s (N,), got {t.shape}")
     n = t.shape[0]
     m = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if m.shape != (n,):
@@ -359,31 +375,105 @@ def score_trajectory(
         R_world_true = R_world_truth @ R_bt.T
     else:
         R_world_true = R_world_truth
-    finite_q = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.where(np.isfinite(q), q, 0), axis=1) > 0)
-    R_est = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    R_est[finite_q] = quat.to_matrix(quat.normalize(q[finite_q]))
-
     # Count why samples are skipped: NaN truth frames within the span are "nan truth".
     _, valid_ignoring_nan = align_truth(
         t,
         GroundTruth(truth.t_s, np.nan_to_num(np.asarray(truth.R_world_body, float)), truth.source),
         clock_offset_s,
     )
-    nan_truth = m & valid_ignoring_nan & ~valid  # glitch frames included; subtracted below
-    use = m & valid & finite_q
+    nan_truth = m & valid_ignoring_nan & ~valid  # glitch frames included; subtracted here
+    return TruthAtSamples(
+        R_world_true=R_world_true,
+        valid=m & valid,
+        mask=m,
+        nan_truth=max(int(nan_truth.sum()) - n_glitch, 0),
+        glitch_truth=n_glitch,
+        clock_offset_s=float(clock_offset_s),
+    )
+
+
+def score_at_samples(
+    q_world_body: ArrayLike, truth: TruthAtSamples, *, dropouts: list[tuple[int, int]] | None = None
+) -> Scores:
+    """Score an estimate at the IMU samples against the truth put there by :func:`truth_at_samples`.
+
+    Args:
+        q_world_body: (N, 4) wxyz estimated orientation of the IMU body (non-finite rows are skipped).
+        truth: the truth at the same N samples.
+        dropouts: [start, end) sample ranges of gyro dropouts (for rms_segment_aligned_deg).
+    Returns:
+        Scores.
+    """
+    q = np.asarray(q_world_body, dtype=float)
+    n = truth.mask.shape[0]
+    if q.shape != (n, 4):
+        raise OrientrackError(f"expected q_world_body of shape ({n}, 4), got {q.shape}")
+    finite_q = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.where(np.isfinite(q), q, 0), axis=1) > 0)
+    R_est = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    R_est[finite_q] = quat.to_matrix(quat.normalize(q[finite_q]))
+    use = truth.valid & finite_q
     if not np.any(use):
         raise OrientrackError(
             "expected at least one scorable sample (mask, truth and estimate all valid), got none"
         )
     scores = score_rotations(
         R_est,
-        R_world_true,
+        truth.R_world_true,
         use,
         dropouts=dropouts,
-        skipped_nan_truth=max(int(nan_truth.sum()) - n_glitch, 0),
-        clock_offset_s=clock_offset_s,
+        skipped_nan_truth=truth.nan_truth,
+        clock_offset_s=truth.clock_offset_s,
     )
-    return _replace_skipped(scores, int(m.sum() - use.sum()), n_glitch)
+    return _replace_skipped(scores, int(truth.mask.sum() - use.sum()), truth.glitch_truth)
+
+
+def score_trajectory(
+    t_s: ArrayLike,
+    q_world_body: ArrayLike,
+    truth: GroundTruth,
+    *,
+    clock_offset_s: float = 0.0,
+    R_body_truth: ArrayLike | None = None,
+    mask: ArrayLike | None = None,
+    dropouts: list[tuple[int, int]] | None = None,
+    interpolate: bool = False,
+    reject_truth_glitches: bool = True,
+) -> Scores:
+    """Score an estimated trajectory against ground truth: :func:`truth_at_samples`, then
+    :func:`score_at_samples` (to score several estimates of one recording, call those two, the first once).
+
+    Compares R_world_body_est with R_world_truth(t + clock_offset_s) @ R_body_truth.T (see the module
+    docstring). Samples outside ``mask``, with NaN truth or outside the truth's time span are skipped and
+    counted, never a crash; no scorable sample at all raises OrientrackError.
+
+    Args:
+        t_s: (N,) IMU times, s.
+        q_world_body: (N, 4) wxyz estimated orientation of the IMU body.
+        truth: ground truth of the tracked body.
+        clock_offset_s: truth clock minus IMU clock, s.
+        R_body_truth: (3, 3) truth-body -> IMU-body rotation (None: identity).
+        mask: (N,) bool, samples to score (e.g. BROAD's movement mask); default all.
+        dropouts: [start, end) sample ranges of gyro dropouts (for rms_segment_aligned_deg).
+        interpolate: slerp the truth between frames instead of the closest-in-the-past rule.
+        reject_truth_glitches: skip (and count) truth frames flagged by
+            :func:`orientrack.truth_check.detect_truth_glitches`.
+    Returns:
+        Scores.
+    """
+    t = np.asarray(t_s, dtype=float)
+    q = np.asarray(q_world_body, dtype=float)
+    if t.ndim != 1 or q.shape != (t.shape[0], 4):
+        raise OrientrackError(f"expected t_s (N,) and q_world_body (N, 4), got {t.shape} and {q.shape}")
+    at_samples = truth_at_samples(
+        t,
+        truth,
+        clock_offset_s=clock_offset_s,
+        R_body_truth=R_body_truth,
+        mask=mask,
+        interpolate=interpolate,
+        reject_truth_glitches=reject_truth_glitches,
+    )
+    return score_at_samples(q, at_samples, dropouts=dropouts)
 
 
 def _replace_skipped(scores: Scores, skipped: int, glitch: int) -> Scores:

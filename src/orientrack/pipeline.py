@@ -87,6 +87,8 @@ class TrackOutputs:
     notes: list[str] = field(default_factory=list)
     # Peer filters run beside our solvers: name -> (q_world_body (N, 4), seconds).
     peer_runs: dict[str, tuple[Array, float]] = field(default_factory=dict)
+    # The truth on the IMU samples, made by the first score and kept for the others (see _score).
+    truth_at_samples: evaluate.TruthAtSamples | None = None
     # Truth slerped at the IMU times (under a learned clock offset), else the closest frame in the past.
     truth_interpolated: bool = False
 
@@ -495,18 +497,21 @@ def _run_peers(
 
 
 def _score(outputs: TrackOutputs, q_world_body: Array) -> dict[str, Any]:
-    """Scores of one trajectory against the run's truth, with the run's clock offset, alignment and masks."""
+    """Scores of one trajectory against the run's truth, with the run's clock offset, alignment and masks (the
+    truth is put on the IMU samples once per run, for every trajectory scored)."""
     if outputs.truth is None:
         raise OrientrackError("expected ground truth to score against; this run has none")
-    scores = evaluate.score_trajectory(
-        outputs.imu.t_s,
-        q_world_body,
-        outputs.truth,
-        clock_offset_s=outputs.metrics.get("clock_offset_s", 0.0),
-        R_body_truth=outputs.R_body_truth,
-        mask=outputs.movement,
-        dropouts=outputs.dropout_intervals or None,
-        interpolate=outputs.truth_interpolated,
+    if outputs.truth_at_samples is None:
+        outputs.truth_at_samples = evaluate.truth_at_samples(
+            outputs.imu.t_s,
+            outputs.truth,
+            clock_offset_s=outputs.metrics.get("clock_offset_s", 0.0),
+            R_body_truth=outputs.R_body_truth,
+            mask=outputs.movement,
+            interpolate=outputs.truth_interpolated,
+        )
+    scores = evaluate.score_at_samples(
+        q_world_body, outputs.truth_at_samples, dropouts=outputs.dropout_intervals or None
     )
     return scores.to_dict()
 
