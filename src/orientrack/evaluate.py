@@ -127,12 +127,6 @@ def tilt_error(R_est: ArrayLike, R_true: ArrayLike) -> Array:
     return np.arctan2(s, c)
 
 
-def _heading_closed_form(R_est: Array, R_true: Array) -> float:
-    # argmin_ψ Σ ||Rz(ψ) R_est - R_true||_F² = argmax tr(Rz(ψ) M), M = Σ R_est R_true^T.
-    M = np.einsum("nij,nkj->ik", R_est, R_true)
-    return float(np.arctan2(M[0, 1] - M[1, 0], M[0, 0] + M[1, 1]))
-
-
 def best_heading_offset(R_est: ArrayLike, R_true: ArrayLike, mask: ArrayLike | None = None) -> float:
     """The rotation about world z, ψ, that minimises the RMS angle error of Rz(ψ) R_est against R_true.
 
@@ -156,12 +150,41 @@ def best_heading_offset(R_est: ArrayLike, R_true: ArrayLike, mask: ArrayLike | N
         raise OrientrackError(f"expected mask of shape ({R_est.shape[0]},), got {m.shape}")
     if not np.any(m):
         raise OrientrackError("expected at least one sample to fit the heading offset, got none")
-    Re, Rt = R_est[m], R_true[m]
-    # tr(R_true^T Rz(ψ) R_est) = tr(Rz(ψ) N) with N = R_est R_true^T: cos ψ (N00 + N11) + sin ψ (N01 - N10) + N22,
-    # so each evaluation of the objective is a few passes over the samples, not a batch of 3x3 products; the
-    # chordal start ψ0 is the same sums' atan2 (M = Σ N, as _heading_closed_form).
-    N = np.einsum("nij,nkj->nik", Re, Rt)
-    a, b, c = N[:, 0, 0] + N[:, 1, 1], N[:, 0, 1] - N[:, 1, 0], N[:, 2, 2] - 1.0
+    return _best_heading(_relative(R_est[m], R_true[m]))
+
+
+def _relative(R_est: Array, R_true: Array) -> Array:
+    """N = R_est R_true^T per sample, component-major: (3, 3, K), N[i, j] a contiguous (K,) array.
+
+    The error rotation R_true^T Rz(ψ) R_est is similar to Rz(ψ) N (conjugate by R_true), so every heading-turned
+    angle error comes from N without another 3x3 product.
+    """
+    return np.ascontiguousarray(np.einsum("nij,nkj->ikn", R_est, R_true))
+
+
+def _turned_angle(N: Array, psi: float) -> Array:
+    """Angle of Rz(ψ) N per sample (= the angle error of Rz(ψ) R_est against R_true), via atan2 as so3.angle.
+
+    Args:
+        N: (3, 3, K) from :func:`_relative`.
+        psi: heading turn, rad.
+    Returns:
+        (K,) angles in rad, in [0, π].
+    """
+    c, s = math.cos(psi), math.sin(psi)
+    n0, n1, n2 = N  # rows, each (3, K)
+    m0, m1 = c * n0 - s * n1, s * n0 + c * n1  # rows of Rz(ψ) N; the third is N's
+    trace = m0[0] + m1[1] + n2[2]
+    wx, wy, wz = n2[1] - m1[2], m0[2] - n2[0], m1[0] - m0[1]
+    return np.arctan2(0.5 * np.sqrt(wx * wx + wy * wy + wz * wz), 0.5 * (trace - 1.0))
+
+
+def _best_heading(N: Array) -> float:
+    """best_heading_offset's search on N (:func:`_relative`, (3, 3, K)) of the samples to fit: ψ in (-π, π]."""
+    # tr(R_true^T Rz(ψ) R_est) = tr(Rz(ψ) N): cos ψ (N00 + N11) + sin ψ (N01 - N10) + N22, so each evaluation of
+    # the objective is a few passes over the samples, not a batch of 3x3 products. The chordal start:
+    # argmin_ψ Σ ||Rz(ψ) R_est - R_true||_F² = argmax tr(Rz(ψ) M), M = Σ N, at ψ0 = atan2(M01 - M10, M00 + M11).
+    a, b, c = N[0, 0] + N[1, 1], N[0, 1] - N[1, 0], N[2, 2] - 1.0
     psi0 = float(np.arctan2(b.sum(), a.sum()))
 
     def mean_sq(psi: float) -> float:
@@ -254,28 +277,28 @@ def score_rotations(
             "expected estimate and ground truth to overlap in time with finite frames, got no valid sample "
             "(check the clock offset and the truth file)"
         )
-    R_est = np.where(valid[:, None, None], R_est, np.eye(3))
-    R_true = np.where(valid[:, None, None], R_true, np.eye(3))
-    idx = np.flatnonzero(valid)
+    Re, Rt = R_est[valid], R_true[valid]
+    N = _relative(Re, Rt)
 
-    theta_raw = rotation_angle_error(R_est[valid], R_true[valid])
-    tilt = tilt_error(R_est[valid], R_true[valid])
-    i0 = idx[0]
-    psi_start = _heading_closed_form(R_est[i0 : i0 + 1], R_true[i0 : i0 + 1])
-    theta_start = rotation_angle_error(so3.rot_z(psi_start) @ R_est[valid], R_true[valid])
-    psi = best_heading_offset(R_est, R_true, valid)
-    theta_aligned = rotation_angle_error(so3.rot_z(psi) @ R_est[valid], R_true[valid])
+    theta_raw = _turned_angle(N, 0.0)
+    tilt = tilt_error(Re, Rt)
+    # The heading of the first scored sample (the chordal start of that one sample: M = N[0]).
+    psi_start = float(np.arctan2(N[0, 1, 0] - N[1, 0, 0], N[0, 0, 0] + N[1, 1, 0]))
+    theta_start = _turned_angle(N, psi_start)
+    psi = _best_heading(N)
+    theta_aligned = _turned_angle(N, psi)
 
     in_drop = np.zeros(n, dtype=bool)
     for s, e in dropouts or []:
         in_drop[max(int(s), 0) : max(int(e), 0)] = True
     seg_id = np.cumsum(np.diff(np.concatenate([[0], in_drop.astype(np.int8)])) == -1)  # bumps after a dropout
-    errs = [tilt_error(R_est[valid & in_drop], R_true[valid & in_drop])]
+    drop_v, seg_v = in_drop[valid], seg_id[valid]
+    errs = [tilt[drop_v]]
     segments = 0
-    for k in np.unique(seg_id[valid & ~in_drop]):
-        m = valid & ~in_drop & (seg_id == k)
-        psi_k = best_heading_offset(R_est, R_true, m)
-        errs.append(rotation_angle_error(so3.rot_z(psi_k) @ R_est[m], R_true[m]))
+    for k in np.unique(seg_v[~drop_v]):
+        sel = ~drop_v & (seg_v == k)
+        N_k = N[:, :, sel]
+        errs.append(_turned_angle(N_k, _best_heading(N_k)))
         segments += 1
     theta_seg = np.concatenate(errs)
 
@@ -290,7 +313,7 @@ def score_rotations(
         valid_samples=int(valid.sum()),
         skipped_samples=0,
         skipped_nan_truth=int(skipped_nan_truth),
-        dropout_samples=int((valid & in_drop).sum()),
+        dropout_samples=int(drop_v.sum()),
         segments=segments,
         clock_offset_s=float(clock_offset_s),
     )
