@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="vicon",
         type=Path,
         default=None,
-        help="ground truth: an ECE276A VICON file, or a .csv with header t_s,qw,qx,qy,qz (q_world_body)",
+        help="ground truth: an ECE276A VICON file, or a .csv of q_world_body (t_s,qw,qx,qy,qz or EuRoC's columns)",
     )
     p.add_argument("--cam", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Path("orientrack_out"))
@@ -234,7 +234,7 @@ def _track_config(args: argparse.Namespace) -> Any:
     if args.pixels_per_rad <= 0:
         raise OrientrackError(f"expected --pixels-per-rad > 0, got {args.pixels_per_rad}")
     return pipeline.TrackConfig(
-        peers=_peer_names(getattr(args, "peers", None)),
+        peers=_peer_names(args.peers),
         solver=args.solver,
         compare=args.compare,
         options=options,
@@ -267,10 +267,14 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     cols = ["rms_deg", "rms_heading_aligned_deg", "rms_segment_aligned_deg", "tilt_rms_deg"]
     print(f"{'solver':<6} " + " ".join(f"{c:>24}" for c in cols) + f" {'iterations':>10} {'seconds':>8}")
 
-    def row(label: str, scores: dict, count: int, seconds: float) -> str:
+    def cells(scores: dict) -> str:
         vals = [scores.get(c) for c in cols]
-        cells = [f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}" for v in vals]
-        return f"{label:<6} " + " ".join(cells) + f" {count:>10d} {seconds:8.3f}"
+        return " ".join(
+            f"{v:24.2f}" if isinstance(v, float) and math.isfinite(v) else f"{'n/a':>24}" for v in vals
+        )
+
+    def row(label: str, scores: dict, count: int, seconds: float) -> str:
+        return f"{label:<6} " + cells(scores) + f" {count:>10d} {seconds:8.3f}"
 
     for name, r in outputs.results.items():
         print(row(name, m[name], r.iterations, r.seconds))
@@ -280,8 +284,7 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     if m.get("peers"):  # other projects' filters, on the same samples
         print(f"{'peer':<11} " + " ".join(f"{c:>24}" for c in cols) + f" {'seconds':>8}")
         for name, scores in m["peers"].items():
-            cells = [f"{v:24.2f}" if isinstance(v, float) else f"{'n/a':>24}" for v in map(scores.get, cols)]
-            print(f"{name:<11} " + " ".join(cells) + f" {scores['seconds']:8.3f}")
+            print(f"{name:<11} " + cells(scores) + f" {scores['seconds']:8.3f}")
     for note in outputs.notes:
         print(f"note: {note}")
     print("wrote:")

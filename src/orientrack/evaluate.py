@@ -324,7 +324,7 @@ class TruthAtSamples:
     """The ground truth put on the IMU samples once, to score any number of estimates of them.
 
     Attributes:
-        R_world_true: (N, 3, 3) true R_world_body of the IMU body at each sample (identity where not valid).
+        R_world_true: (N, 3, 3) true R_world_body of the IMU body at each sample (meaningless where not valid).
         valid: (N,) bool, samples inside the mask with a usable truth frame.
         mask: (N,) bool, the samples asked for.
         nan_truth: samples in the mask whose truth frame is NaN inside the truth's span (glitches excluded).

@@ -10,6 +10,7 @@ import csv
 import io as _text_io
 import json
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -482,14 +483,13 @@ def _run_peers(
     Returns:
         name -> (q_world_body (N, 4) wxyz, seconds).
     """
-    import time
-
-    from orientrack import peers
+    from orientrack import peers  # the optional peer packages load only when asked for
 
     out = {}
-    for k, name in enumerate(dict.fromkeys(names)):
+    unique = list(dict.fromkeys(names))
+    for k, name in enumerate(unique):
         if progress is not None:
-            progress("peers", k, len(names))
+            progress("peers", k, len(unique))
         t0 = time.perf_counter()
         q = peers.run_peer(name, imu, q0, gyro_timing=gyro_timing)
         out[name] = (q, time.perf_counter() - t0)
