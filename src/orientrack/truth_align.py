@@ -1,0 +1,232 @@
+"""A reference aligned to the IMU from one recording: the clock offset and the body rotation, from the rates.
+
+Motion capture of one's own rig usually runs on its own clock and tracks a marker frame, not the IMU's axes. Both
+differences are constant and show in the data: over a short window the reference's rotation increment φ_ref
+(truth body frame) equals the integrated gyro over the same stretch of time, turned by the body rotation,
+
+    ∫_{t_a - o}^{t_b - o} ω_body dt  ≈  R_body_truth φ_ref(t_a, t_b),
+
+with o the truth clock minus the IMU clock. The increment's length does not depend on R_body_truth, so the clock
+offset is found first from the lengths (a grid over ±search_s, then a bounded refinement), then R_body_truth by
+orthogonal Procrustes (Kabsch) on the increments, and the offset refined once more on the full vectors. Windows
+with a gyro dropout, a missing or glitching reference frame are left out, and the fits are Huber-weighted.
+
+This uses the recording's own reference, so what it gives is an evaluation-time alignment (like the heading
+offset the scores remove), not a calibration of the IMU: scores after it measure the estimator, not the rig.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize_scalar
+
+from orientrack import so3
+from orientrack.calibration import check_imu_samples
+from orientrack.data import GroundTruth, ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.truth_check import finite_frames, truth_without_glitches
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TruthAlignment:
+    """The reference's clock offset and body rotation, fitted on one recording.
+
+    Attributes:
+        clock_offset_s: truth clock minus IMU clock, s (the truth frame of IMU time t is at t + offset).
+        R_body_truth: (3, 3) truth-body -> IMU-body rotation (what :func:`orientrack.evaluate.score_trajectory`
+            takes).
+        rate_residual_rad_s: RMS over the windows used of |∫ω - R φ_ref| / window length, rad/s.
+        windows: windows used.
+    """
+
+    clock_offset_s: float
+    R_body_truth: Array
+    rate_residual_rad_s: float
+    windows: int
+
+    def to_dict(self) -> dict:
+        """JSON-ready, with the body rotation's angle in degrees."""
+        return {
+            "clock_offset_s": self.clock_offset_s,
+            "R_body_truth": np.asarray(self.R_body_truth).tolist(),
+            "body_rotation_deg": float(np.degrees(so3.angle(self.R_body_truth))),
+            "rate_residual_rad_s": self.rate_residual_rad_s,
+            "windows": self.windows,
+        }
+
+
+@dataclass(frozen=True)
+class _Windows:
+    t_a: Array  # (W,) window starts, truth clock
+    t_b: Array  # (W,) window ends
+    phi: Array  # (W, 3) reference increments, rad, truth body frame
+    t_imu: Array  # (N,)
+    cum_omega: Array  # (N, 3) ∫ ω dt at the IMU samples, rad
+    cum_drop: Array  # (N,) ∫ dropout indicator dt
+
+
+def _cumulative(t: Array, x: Array, timing: str) -> Array:
+    """∫ x dt at the samples, x_k held over [t_k, t_{k+1}] ("forward") or over [t_{k-1}, t_k] ("backward")."""
+    dt = np.diff(t).reshape((-1,) + (1,) * (x.ndim - 1))
+    held = x[:-1] if timing == "forward" else x[1:]
+    out = np.zeros((t.shape[0],) + x.shape[1:])
+    out[1:] = np.cumsum(held * dt, axis=0)
+    return out
+
+
+def _windows(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    dropout_mask: ArrayLike | None,
+    window_s: float,
+    stride_s: float,
+    gyro_timing: str,
+) -> _Windows:
+    t, omega, _ = check_imu_samples(imu)
+    if t.shape[0] < 3:
+        raise OrientrackError(f"expected at least 3 IMU samples to align the truth, got {t.shape[0]}")
+    drop = np.zeros(t.shape[0], bool) if dropout_mask is None else np.asarray(dropout_mask, dtype=bool)
+    if drop.shape != t.shape:
+        raise OrientrackError(f"expected dropout_mask of shape {t.shape}, got {drop.shape}")
+    tv = np.asarray(truth.t_s, dtype=float)
+    if tv.ndim != 1 or tv.shape[0] < 3:
+        raise OrientrackError(f"expected at least 3 reference frames to align, got {tv.shape}")
+    R = truth_without_glitches(truth).R_world_body
+    period = float(np.median(np.diff(tv)))
+    if not period > 0:
+        raise OrientrackError(f"expected increasing reference times, got median step {period}")
+    L = max(int(round(window_s / period)), 1)
+    step = max(int(round(stride_s / period)), 1)
+    ia = np.arange(0, tv.shape[0] - L, step)
+    ib = ia + L
+    ok = finite_frames(R)
+    keep = ok[ia] & ok[ib]
+    ia, ib = ia[keep], ib[keep]
+    phi = so3.log(np.swapaxes(R[ia], -1, -2) @ R[ib])
+    return _Windows(
+        t_a=tv[ia],
+        t_b=tv[ib],
+        phi=phi,
+        t_imu=t,
+        cum_omega=_cumulative(t, omega, gyro_timing),
+        cum_drop=_cumulative(t, drop.astype(float), "forward"),
+    )
+
+
+def _at(tq: Array, t: Array, c: Array) -> Array:
+    return np.stack([np.interp(tq, t, c[:, j]) for j in range(c.shape[1])], axis=-1)
+
+
+def _pairs(w: _Windows, offset_s: float) -> tuple[Array, Array, Array]:
+    """(integrated gyro (K, 3), reference increments (K, 3), window lengths (K,)) of the windows inside the IMU
+    recording and free of dropouts, at this clock offset."""
+    ta, tb = w.t_a - offset_s, w.t_b - offset_s
+    inside = (ta >= w.t_imu[0]) & (tb <= w.t_imu[-1])
+    clean = np.interp(tb, w.t_imu, w.cum_drop) - np.interp(ta, w.t_imu, w.cum_drop) <= 0.0
+    use = inside & clean
+    X = _at(tb[use], w.t_imu, w.cum_omega) - _at(ta[use], w.t_imu, w.cum_omega)
+    return X, w.phi[use], (w.t_b - w.t_a)[use]
+
+
+def _huber_mean(r: Array) -> float:
+    """Mean Huber loss of residual sizes r, at 3 robust standard deviations (smooth in the offset)."""
+    if r.size == 0:
+        return np.inf
+    c = 3.0 * 1.4826 * np.median(r) + 1e-12
+    return float(np.mean(np.where(r <= c, 0.5 * r**2, c * (r - 0.5 * c))))
+
+
+def _length_cost(w: _Windows, offset_s: float) -> float:
+    X, Y, _ = _pairs(w, offset_s)
+    return _huber_mean(np.abs(np.linalg.norm(X, axis=1) - np.linalg.norm(Y, axis=1)))
+
+
+def _vector_cost(w: _Windows, offset_s: float, R: Array) -> float:
+    X, Y, _ = _pairs(w, offset_s)
+    return _huber_mean(np.linalg.norm(X - Y @ R.T, axis=1))
+
+
+def _refine(cost, lo: float, hi: float, best: float, best_cost: float) -> float:  # noqa: ANN001
+    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-5})
+    return float(res.x) if res.fun <= best_cost else best
+
+
+def _procrustes(X: Array, Y: Array, iterations: int = 5) -> Array:
+    """The rotation R minimising the Huber-weighted Σ |X_i - R Y_i|² (Kabsch), (3, 3)."""
+    w = np.ones(X.shape[0])
+    R = np.eye(3)
+    for _ in range(iterations):
+        H = (Y * w[:, None]).T @ X  # Σ w Y X^T
+        U, _, Vt = np.linalg.svd(H)
+        d = np.sign(np.linalg.det(Vt.T @ U.T))
+        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+        r = np.linalg.norm(X - Y @ R.T, axis=1)
+        c = 1.5 * 1.4826 * np.median(r) + 1e-12
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+    return R
+
+
+def align_truth_to_imu(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    *,
+    dropout_mask: ArrayLike | None = None,
+    window_s: float = 0.1,
+    stride_s: float = 0.02,
+    search_s: float = 1.0,
+    gyro_timing: str = "forward",
+) -> TruthAlignment:
+    """Fit the reference's clock offset and body rotation to the gyro (see the module docstring).
+
+    Args:
+        imu: calibrated samples.
+        truth: the reference, on its own clock and in its own body frame (NaN frames allowed).
+        dropout_mask: (N,) bool, gyro dropouts (left out).
+        window_s: length of the rotation increments compared, s (rounded to whole reference frames).
+        stride_s: spacing of the window starts, s.
+        search_s: the clock offset is searched in ±search_s, s.
+        gyro_timing: "forward" (ω_k over [t_k, t_{k+1}], the solvers' default) or "backward".
+    Returns:
+        TruthAlignment.
+    Raises:
+        OrientrackError: bad shapes or too few usable windows (no overlap in time, or no motion).
+    """
+    if gyro_timing not in ("forward", "backward"):
+        raise OrientrackError(f"expected gyro_timing 'forward' or 'backward', got {gyro_timing!r}")
+    if not (window_s > 0 and stride_s > 0 and search_s >= 0):
+        raise OrientrackError(
+            f"expected window_s > 0, stride_s > 0, search_s >= 0, got {window_s}, {stride_s}, {search_s}"
+        )
+    w = _windows(imu, truth, dropout_mask, window_s, stride_s, gyro_timing)
+    step = 0.005
+    grid = np.arange(-search_s, search_s + 1e-12, step)
+    costs = np.array([_length_cost(w, o) for o in grid])
+    if not np.any(np.isfinite(costs)):
+        raise OrientrackError(
+            f"expected the reference to overlap the IMU within ±{search_s} s, got no common window"
+        )
+    k = int(np.nanargmin(costs))
+    offset = _refine(lambda o: _length_cost(w, o), grid[k] - step, grid[k] + step, float(grid[k]), costs[k])
+    X, Y, _ = _pairs(w, offset)
+    if X.shape[0] < 12:
+        raise OrientrackError(
+            f"expected at least 12 usable windows to fit the body rotation, got {X.shape[0]}"
+        )
+    R = _procrustes(X, Y)
+    offset = _refine(
+        lambda o: _vector_cost(w, o, R), offset - step, offset + step, offset, _vector_cost(w, offset, R)
+    )
+    X, Y, lengths = _pairs(w, offset)
+    R = _procrustes(X, Y)
+    rate = np.linalg.norm(X - Y @ R.T, axis=1) / lengths
+    return TruthAlignment(
+        clock_offset_s=float(offset),
+        R_body_truth=R,
+        rate_residual_rad_s=float(np.sqrt(np.mean(rate**2))),
+        windows=int(X.shape[0]),
+    )

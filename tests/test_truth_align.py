@@ -1,0 +1,85 @@
+"""Tests of orientrack.truth_align: the reference's clock offset and body rotation fitted on one recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import require_data
+
+from orientrack import calibration, dropouts, so3, synth
+from orientrack.data import GroundTruth
+from orientrack.errors import OrientrackError
+from orientrack.truth_align import align_truth_to_imu
+
+R_BODY_TRUTH = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
+
+
+@pytest.fixture(scope="module")
+def recording():
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, dropouts=((12.0, 1.5),), seed=3)
+    )
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(rec.raw))
+    return rec, imu, mask
+
+
+@pytest.mark.parametrize("offset_s", [0.137, -0.42, 0.0])
+def test_known_clock_offset_and_body_rotation_are_recovered(recording, offset_s):
+    """A reference 137 ms (or -420 ms) late and of a marker frame turned by 11.7°: both come back, to 1 ms and
+    0.1°; the truth of the IMU body is R_world_truthbody R_body_truth^T, as the scores take it."""
+    rec, imu, mask = recording
+    truth = GroundTruth(rec.truth.t_s + offset_s, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    al = align_truth_to_imu(imu, truth, dropout_mask=mask)
+    assert al.clock_offset_s == pytest.approx(offset_s, abs=1e-3)
+    assert np.degrees(so3.angle(al.R_body_truth.T @ R_BODY_TRUTH)) < 0.1
+    assert al.rate_residual_rad_s < 0.02 and al.windows > 1000
+    d = al.to_dict()
+    assert d["body_rotation_deg"] == pytest.approx(np.degrees(so3.angle(R_BODY_TRUTH)), abs=0.1)
+
+
+def test_dropouts_are_left_out(recording):
+    """Through the lock-up the gyro reads nothing: with the dropout mask the windows there are left out and
+    the fit's residual stays at the noise; without it the lock-up's windows inflate it."""
+    rec, imu, mask = recording
+    truth = GroundTruth(rec.truth.t_s, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    with_mask = align_truth_to_imu(imu, truth, dropout_mask=mask)
+    without = align_truth_to_imu(imu, truth)
+    assert without.windows > with_mask.windows
+    assert without.rate_residual_rad_s > 3 * with_mask.rate_residual_rad_s
+
+
+def test_refusals(recording):
+    rec, imu, mask = recording
+    with pytest.raises(OrientrackError, match="overlap the IMU within"):
+        align_truth_to_imu(imu, GroundTruth(rec.truth.t_s + 100.0, rec.truth.R_world_body), search_s=0.5)
+    with pytest.raises(OrientrackError, match="expected gyro_timing"):
+        align_truth_to_imu(imu, rec.truth, gyro_timing="midpoint")
+    with pytest.raises(OrientrackError, match="expected dropout_mask of shape"):
+        align_truth_to_imu(imu, rec.truth, dropout_mask=mask[:10])
+    with pytest.raises(OrientrackError, match="expected window_s > 0"):
+        align_truth_to_imu(imu, rec.truth, window_s=0.0)
+
+
+@pytest.mark.parametrize("i", [1, 3, 6, 9])
+def test_real_sets_agree_with_the_learned_calibration(i):
+    """On ECE276A sets calibrated with the shipped calibration, the offset fitted on the set alone lands within
+    2 ms of the calibration's per-set offset, and the body rotation within 0.5° of its R_body_vicon (measured:
+    0.2-0.7 ms, 0.04-0.23°)."""
+    from orientrack import calibration_fit, io
+
+    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
+    raw = io.load_imu(require_data(f"ece276a/trainset/imu/imuRaw{i}.p"))
+    imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
+    vicon = io.load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{i}.p"))
+    truth = calibration_fit.truth_for_scoring(vicon, learned)
+    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(raw))
+    al = align_truth_to_imu(imu, truth, dropout_mask=mask)
+    k = [s.endswith(f"imuRaw{i}.p") for s in learned.sources].index(True)
+    angle_deg = float(np.degrees(so3.angle(al.R_body_truth.T @ learned.R_body_vicon)))
+    print(
+        f"set {i}: offset {1e3 * al.clock_offset_s:.1f} ms (calibration: {1e3 * learned.clock_offsets_s[k]:.1f} ms), "
+        f"body rotation {angle_deg:.2f} deg from the calibration's"
+    )
+    assert al.clock_offset_s == pytest.approx(learned.clock_offsets_s[k], abs=2e-3)
+    assert angle_deg < 0.5
