@@ -549,3 +549,37 @@ def test_track_peers_run_on_the_same_samples_and_are_scored(synthetic_files, tmp
     assert "expected --peers from vqf, offline_vqf" in capsys.readouterr().err
     assert main([*_track_argv(files, tmp_path / "o3"), "--peers", "offline_vqf"]) == 0
     assert list(json.loads((tmp_path / "o3" / "metrics.json").read_text())["peers"]) == ["offline_vqf"]
+
+
+def test_track_align_truth_fits_a_mocap_clock_and_marker_frame(synthetic_files, tmp_path, capsys):
+    """A reference 137 ms late, of a marker frame turned by 11.7° from the IMU's: scored as it is, GN looks
+    12° off in tilt; with --align-truth the offset and rotation are fitted on the recording, reported, and the
+    scores are those against the IMU's own truth."""
+    from orientrack import so3
+
+    rec, _ = synthetic_files
+    imu, imu_csv, truth_csv = _calibrated_csv_files(rec, tmp_path)
+    R_bt = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
+    mocap = tmp_path / "mocap.csv"
+    mocap.write_text(
+        io.format_trajectory_csv(rec.truth.t_s + 0.137, quat.from_matrix(rec.truth.R_world_body @ R_bt))
+    )
+    scores = {}
+    for label, extra in (("own", ["--truth", str(truth_csv)]), ("mocap", ["--truth", str(mocap)]),
+                         ("aligned", ["--truth", str(mocap), "--align-truth"])):  # fmt: skip
+        assert main(["track", str(imu_csv), *extra, "--out", str(tmp_path / label)]) == 0
+        scores[label] = json.loads((tmp_path / label / "metrics.json").read_text())
+    printed = capsys.readouterr().out
+    assert scores["mocap"]["gn"]["tilt_rms_deg"] > 5.0
+    al = scores["aligned"]["truth_alignment"]
+    assert (
+        al["clock_offset_s"] == pytest.approx(0.137, abs=1e-3)
+        and al["fitted_on"] == "this recording's own truth"
+    )
+    assert al["body_rotation_deg"] == pytest.approx(np.degrees(so3.angle(R_bt)), abs=0.1)
+    assert scores["aligned"]["clock_offset_s"] == al["clock_offset_s"]
+    for key in ("tilt_rms_deg", "rms_segment_aligned_deg"):
+        assert scores["aligned"]["gn"][key] == pytest.approx(scores["own"]["gn"][key], abs=0.05)
+    assert "the truth was aligned to the IMU on this recording (clock offset 137.0 ms" in printed
+    assert main(["track", str(imu_csv), "--align-truth", "--out", str(tmp_path / "none")]) == 2
+    assert "expected --truth (or --vicon) with --align-truth" in capsys.readouterr().err

@@ -127,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="ground truth: an ECE276A VICON file, or a .csv of q_world_body (t_s,qw,qx,qy,qz or EuRoC's columns)",
     )
+    p.add_argument(
+        "--align-truth",
+        action="store_true",
+        help="fit the truth's clock offset and body rotation to the gyro on this recording, and score with them",
+    )
     p.add_argument("--cam", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Path("orientrack_out"))
     p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier run")
@@ -235,6 +240,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         raise OrientrackError(f"expected --pixels-per-rad > 0, got {args.pixels_per_rad}")
     return pipeline.TrackConfig(
         peers=_peer_names(args.peers),
+        align_truth=args.align_truth,
         solver=args.solver,
         compare=args.compare,
         options=options,

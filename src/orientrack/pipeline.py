@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, dropouts, evaluate, io, quat, trajectory, truth_check
+from orientrack import calibration, dropouts, evaluate, io, quat, trajectory, truth_align, truth_check
 from orientrack.data import BroadTrial, GroundTruth, ImuSamples, RawImu, Trajectory
 from orientrack.errors import OrientrackError
 
@@ -48,6 +48,8 @@ class TrackConfig:
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
         peers: other projects' filters (names of :data:`orientrack.peers.PEERS`) to run on the same calibrated
             samples and score beside our solvers (the ``bench`` extra).
+        align_truth: fit the truth's clock offset and body rotation on this recording
+            (:func:`orientrack.truth_align.align_truth_to_imu`) and score with them.
         cam_rate_hz: frame rate when the camera input is a folder of image files.
     """
 
@@ -65,6 +67,7 @@ class TrackConfig:
     blend: str = "feather"
     refine: bool = False
     peers: tuple[str, ...] = ()
+    align_truth: bool = False
     cam_rate_hz: float | None = None
 
 
@@ -275,6 +278,8 @@ def track(
         intervals = dropouts.detect_gyro_dropouts(raw) if config.handle_dropouts else []
         truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
 
+    if config.align_truth and truth is None:
+        raise OrientrackError("expected --truth (or --vicon) with --align-truth: there is no truth to align")
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
     if movement is not None:
         kind = "broad"
@@ -340,6 +345,18 @@ def track(
             outputs.truth_interpolated = calibration_fit.TRUTH_SLERPED
         if calibrated_input:  # a reference in SI units from any system: the accurate lookup
             outputs.truth_interpolated = True
+        if config.align_truth:
+            aligned = truth_align.align_truth_to_imu(
+                imu, truth, dropout_mask=mask, gyro_timing=_solver_options(config, kind).gyro_timing
+            )
+            clock_offset, R_body_truth = aligned.clock_offset_s, aligned.R_body_truth
+            outputs.truth_interpolated = True
+            metrics["truth_alignment"] = {**aligned.to_dict(), "fitted_on": "this recording's own truth"}
+            notes.append(
+                f"the truth was aligned to the IMU on this recording (clock offset {1e3 * clock_offset:.1f} ms, "
+                f"body rotation {metrics['truth_alignment']['body_rotation_deg']:.2f} deg): the scores measure the "
+                "estimator, not the rig's calibration"
+            )
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
