@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from orientrack import quat
-from orientrack.data import BroadTrial, CameraFrames, GroundTruth, RawImu
+from orientrack.data import BroadTrial, CameraFrames, GroundTruth, ImuSamples, RawImu
 from orientrack.errors import OrientrackError
 from orientrack.io import (
     DataWarning,
@@ -34,6 +34,8 @@ from orientrack.io import (
     load_camera,
     load_container,
     load_imu,
+    load_imu_csv,
+    load_truth_csv,
     load_vicon,
     safe_pickle_load,
     safe_pickle_loads,
@@ -45,7 +47,15 @@ FUZZ = settings(
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
 )
-LOADERS = {"imu": load_imu, "vicon": load_vicon, "camera": load_camera, "broad": load_broad}
+LOADERS = {
+    "imu": load_imu,
+    "vicon": load_vicon,
+    "camera": load_camera,
+    "broad": load_broad,
+    "imu_csv": load_imu_csv,
+    "truth_csv": load_truth_csv,
+}
+PICKLE_LOADERS = ("imu", "vicon", "camera", "broad")  # the CSV loaders read text only
 
 # (loader, sha1 of the input) -> outcome; a dict so the same bytes count once however often hypothesis tries them
 OUTCOMES: dict[tuple[str, str], str] = {}
@@ -90,6 +100,12 @@ def check_result(result) -> None:
         assert k >= 1 and result.images.dtype == np.uint8
         assert result.images.ndim == 4 and result.images.shape[0] == k and result.images.shape[3] == 3
         assert np.isfinite(result.t_s).all() and np.all(np.diff(result.t_s) > 0)
+    elif isinstance(result, ImuSamples):
+        n = result.t_s.size
+        assert n >= 2 and result.omega_body_rad_s.shape == (n, 3) and result.acc_body_g.shape == (n, 3)
+        assert np.all(np.diff(result.t_s) > 0)
+        for a in (result.t_s, result.omega_body_rad_s, result.acc_body_g):
+            assert a.dtype == np.float64 and np.isfinite(a).all()
     elif isinstance(result, BroadTrial):
         n = result.imu.t_s.size
         assert n >= 2 and result.movement.shape == (n,) and result.movement.dtype == np.bool_
@@ -210,7 +226,7 @@ def test_malicious_pickle_is_refused_and_nothing_runs(tmp_path, payload, protoco
     ) as info:
         safe_pickle_load(path)
     assert "nothing was executed" in str(info.value)
-    for kind in LOADERS:  # every loader goes through the safe unpickler
+    for kind in PICKLE_LOADERS:  # every loader of pickles goes through the safe unpickler
         outcome = attempt(kind, path)
         assert outcome[0] == "error" and isinstance(outcome[1], UnsafePickleError)
     assert not marker.exists()
@@ -872,6 +888,56 @@ def test_broad_content(work, defect, n, seed):
         assert outcome[0] == "repaired" and np.isnan(outcome[1].truth.R_world_body[0]).all()
     else:
         assert outcome[0] == "error"
+
+
+_CSV_HEADERS = [
+    "t_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g",
+    "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],"
+    "a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]",
+    "t_s,qw,qx,qy,qz",
+    "#timestamp, p_RS_R_x [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []",
+    "t_s,gx_rad_s,gy_rad_s,gz_rad_s,gx_deg_s,ax_g,ay_g,az_g",
+    "t_s,,,",
+    "",
+    '"t_s","qw","qx","qy","qz"',
+]
+_CSV_CELLS = [
+    "0",
+    "1",
+    "-1.5",
+    "1e308",
+    "1e309",
+    "-0",
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "",
+    "x",
+    "0x10",
+    "1,5",
+    " 2 ",
+]
+
+
+@FUZZ
+@given(
+    kind=st.sampled_from(["imu_csv", "truth_csv"]),
+    header=st.sampled_from(_CSV_HEADERS),
+    rows=st.lists(st.lists(st.sampled_from(_CSV_CELLS), min_size=0, max_size=9), min_size=0, max_size=12),
+    increasing=st.booleans(),
+)
+def test_csv_content(work, kind, header, rows, increasing):
+    """Headers right and wrong, cells of every kind (overflow, nan, text, blanks), ragged rows, times in order
+    or not: a result that keeps every promise, or one OrientrackError naming the file."""
+    lines = [header]
+    for k, cells in enumerate(rows):
+        if increasing and cells:
+            cells = [str(0.01 * k), *cells[1:]]
+        lines.append(",".join(cells))
+    outcome = attempt(kind, put(work, f"fuzz_{kind}.csv", ("\n".join(lines) + "\n").encode()))
+    if outcome[0] != "error" and kind == "truth_csv":
+        assert isinstance(outcome[1], GroundTruth)
 
 
 # ----------------------------------------------------------------------------------- named edge cases

@@ -64,7 +64,7 @@ def test_imu_csv_repeated_time_drops_the_later_row(tmp_path):
 @pytest.mark.parametrize(
     "text,message",
     [
-        ("", "got an empty file"),
+        ("", r"file is empty \(0 bytes\)"),
         (
             "gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n1,2,3,4,5,6\n1,2,3,4,5,6\n",
             "expected the time columns t_s or #timestamp",
@@ -94,13 +94,21 @@ def test_imu_csv_refusals(tmp_path, text, message):
         load_imu_csv(path)
 
 
-def test_imu_csv_refuses_a_file_over_the_size_cap_and_a_missing_file(tmp_path):
+def test_imu_csv_refuses_a_file_over_the_size_cap_a_missing_file_and_a_directory(tmp_path):
     path = tmp_path / "imu.csv"
     path.write_text(format_imu_csv(_samples()))
-    with pytest.raises(OrientrackError, match="at most 100 bytes"):
+    with pytest.raises(OrientrackError, match="more than the 100-byte cap"):
         load_imu_csv(path, max_bytes=100)
-    with pytest.raises(OrientrackError, match="cannot read the IMU CSV"):
+    with pytest.raises(OrientrackError, match=r"none\.csv: no such file"):
         load_imu_csv(tmp_path / "none.csv")
+    with pytest.raises(OrientrackError, match="expected a file, got a directory"):
+        load_truth_csv(tmp_path)
+    path.write_bytes(b'"' + b"t" * 200_000 + b'"\n1\n')  # a header field over the csv module's limit
+    with pytest.raises(OrientrackError, match="unreadable text"):
+        load_imu_csv(path)
+    path.write_bytes(b"t_s,\xff\xfe,x\n1,2,3\n")
+    with pytest.raises(OrientrackError, match="unreadable text"):
+        load_imu_csv(path)
 
 
 def test_truth_csv_missing_frames_and_normalisation(tmp_path):

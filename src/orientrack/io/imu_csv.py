@@ -24,6 +24,7 @@ quaternion is ``nan`` is a missing frame (lost tracking); other columns (positio
 from __future__ import annotations
 
 import csv
+import io
 import os
 import warnings
 
@@ -36,7 +37,7 @@ from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.io._files import PathLike, repair_time_order, warn
 from orientrack.io.ece276a import validate_rotations
-from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES
+from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES, open_capped
 
 _NS = 1e-9
 TIME_COLUMNS = (
@@ -78,30 +79,35 @@ def read_csv_table(
     Returns:
         (column names, stripped), (N, K) float64 rows (``nan`` cells stay NaN).
     Raises:
-        OrientrackError: unreadable or too large file, no header, a cell that is not a number, ragged rows.
+        OrientrackError: a missing, empty, unreadable or too large file (as every loader: open_capped), no
+            header, a cell that is not a number, ragged rows.
     """
     name = str(path)
-    try:
-        size = os.path.getsize(path)
-        if size > max_bytes:
-            raise OrientrackError(f"{name}: expected a {what} of at most {max_bytes} bytes, got {size}")
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            header = [h.strip() for h in next(csv.reader(f))]
+    with open_capped(path, max_bytes) as (fh, _):
+        text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
+        try:
+            header = [h.strip() for h in next(csv.reader(text))]
             with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
                 warnings.simplefilter("ignore", UserWarning)
-                data = np.loadtxt(f, delimiter=",", ndmin=2, dtype=np.float64)
-    except StopIteration:
-        raise OrientrackError(f"{name}: expected a {what} with a header row, got an empty file") from None
-    except UnicodeDecodeError as exc:
+                data = np.loadtxt(text, delimiter=",", ndmin=2, dtype=np.float64)
+        except StopIteration:
+            raise OrientrackError(f"{name}: expected a {what} with a header row, got none") from None
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise OrientrackError(
+                f"{name}: expected a {what} (UTF-8 text), got unreadable text ({exc})"
+            ) from None
+        except ValueError as exc:  # NumPy names the row (counted after the header) and the column
+            raise OrientrackError(
+                f"{name}: expected a number in every cell of the {what}, with nan for a missing value ({exc})"
+            ) from None
+        except OSError as exc:
+            raise OrientrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
+        finally:
+            text.detach()  # the file is open_capped's to close
+    if not any(header):
         raise OrientrackError(
-            f"{name}: expected a {what} (UTF-8 text), got undecodable bytes ({exc})"
-        ) from exc
-    except ValueError as exc:  # NumPy names the row (counted after the header) and the column
-        raise OrientrackError(
-            f"{name}: expected a number in every cell of the {what}, with nan for a missing value ({exc})"
-        ) from exc
-    except OSError as exc:
-        raise OrientrackError(f"{name}: cannot read the {what}: {exc}") from exc
+            f"{name}: expected a {what} whose first row names the columns, got an empty row"
+        )
     if data.size and data.shape[1] != len(header):
         raise OrientrackError(
             f"{name}: expected {len(header)} numbers per row (one per header column), got {data.shape[1]}"
