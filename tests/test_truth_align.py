@@ -9,7 +9,7 @@ from conftest import require_data
 from orientrack import calibration, dropouts, so3, synth
 from orientrack.data import GroundTruth
 from orientrack.errors import OrientrackError
-from orientrack.truth_align import align_truth_to_imu
+from orientrack.truth_align import align_truth_to_imu, coarse_clock_offset
 
 R_BODY_TRUTH = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
 
@@ -51,7 +51,7 @@ def test_dropouts_are_left_out(recording):
 
 def test_refusals(recording):
     rec, imu, mask = recording
-    with pytest.raises(OrientrackError, match="overlap the IMU within"):
+    with pytest.raises(OrientrackError, match=r"overlap the IMU within \+0\.000 ± 0\.5 s"):
         align_truth_to_imu(imu, GroundTruth(rec.truth.t_s + 100.0, rec.truth.R_world_body), search_s=0.5)
     with pytest.raises(OrientrackError, match="expected gyro_timing"):
         align_truth_to_imu(imu, rec.truth, gyro_timing="midpoint")
@@ -83,3 +83,15 @@ def test_real_sets_agree_with_the_learned_calibration(i):
     )
     assert al.clock_offset_s == pytest.approx(learned.clock_offsets_s[k], abs=2e-3)
     assert angle_deg < 0.5
+
+
+@pytest.mark.parametrize("offset_s", [0.137, -3.21, 1000.37, -1.4e9 + 12.5])
+def test_coarse_offset_finds_a_clock_of_another_epoch(recording, offset_s):
+    """A reference seconds or a whole epoch away: the rate magnitudes' best correlation lands within 10 ms, and
+    the fit around it recovers the offset to 1 ms."""
+    rec, imu, mask = recording
+    truth = GroundTruth(rec.truth.t_s + offset_s, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    center = coarse_clock_offset(imu, truth, dropout_mask=mask)
+    assert center == pytest.approx(offset_s, abs=0.01)
+    al = align_truth_to_imu(imu, truth, dropout_mask=mask, center_s=center, search_s=0.1)
+    assert al.clock_offset_s == pytest.approx(offset_s, abs=1e-3)

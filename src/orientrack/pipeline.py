@@ -346,8 +346,15 @@ def track(
         if calibrated_input:  # a reference in SI units from any system: the accurate lookup
             outputs.truth_interpolated = True
         if config.align_truth:
+            # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
+            center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
             aligned = truth_align.align_truth_to_imu(
-                imu, truth, dropout_mask=mask, gyro_timing=_solver_options(config, kind).gyro_timing
+                imu,
+                truth,
+                dropout_mask=mask,
+                center_s=center,
+                search_s=0.25,
+                gyro_timing=_solver_options(config, kind).gyro_timing,
             )
             clock_offset, R_body_truth = aligned.clock_offset_s, aligned.R_body_truth
             outputs.truth_interpolated = True

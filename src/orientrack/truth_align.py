@@ -7,9 +7,11 @@ differences are constant and show in the data: over a short window the reference
     ∫_{t_a - o}^{t_b - o} ω_body dt  ≈  R_body_truth φ_ref(t_a, t_b),
 
 with o the truth clock minus the IMU clock. The increment's length does not depend on R_body_truth, so the clock
-offset is found first from the lengths (a grid over ±search_s, then a bounded refinement), then R_body_truth by
-orthogonal Procrustes (Kabsch) on the increments, and the offset refined once more on the full vectors. Windows
-with a gyro dropout, a missing or glitching reference frame are left out, and the fits are Huber-weighted.
+offset is found first from the lengths (a grid over ±search_s around a start, then a bounded refinement), then
+R_body_truth by orthogonal Procrustes (Kabsch) on the increments, and the offset refined once more on the full
+vectors. Windows with a gyro dropout, a missing or glitching reference frame are left out, and the fits are
+Huber-weighted. The start is 0 (clocks already close) or :func:`coarse_clock_offset`, the lag that best
+correlates the two rotation-rate magnitudes, for clocks with nothing in common (another epoch).
 
 This uses the recording's own reference, so what it gives is an evaluation-time alignment (like the heading
 offset the scores remove), not a calibration of the IMU: scores after it measure the estimator, not the rig.
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
+from scipy.signal import correlate, correlation_lags
 
 from orientrack import so3
 from orientrack.calibration import check_imu_samples
@@ -171,6 +174,53 @@ def _procrustes(X: Array, Y: Array, iterations: int = 5) -> Array:
     return R
 
 
+def _rate_norm_on_grid(t: Array, rate: Array, t0: float, n: int, dt: float) -> Array:
+    """|rate| resampled on t0 + k dt (k < n), mean removed; NaN samples and gaps count as the mean (zero)."""
+    good = np.isfinite(rate)
+    grid = t0 + dt * np.arange(n)
+    out = np.interp(grid, t[good], rate[good]) if good.sum() >= 2 else np.zeros(n)
+    out -= out.mean()
+    return out
+
+
+def coarse_clock_offset(
+    imu: ImuSamples, truth: GroundTruth, *, dropout_mask: ArrayLike | None = None, dt_s: float = 0.01
+) -> float:
+    """The truth-minus-IMU clock offset to within a few dt_s, whatever the two clocks' epochs: the lag that best
+    correlates the gyro's rate magnitude with the reference's (both are independent of the body rotation).
+
+    Args:
+        imu: calibrated samples.
+        truth: the reference, on its own clock (NaN frames allowed).
+        dropout_mask: (N,) bool, gyro dropouts (their rates count as unknown).
+        dt_s: resampling step, s.
+    Returns:
+        Offset in s.
+    """
+    t, omega, _ = check_imu_samples(imu)
+    rate_imu = np.linalg.norm(omega, axis=1)
+    if dropout_mask is not None:
+        rate_imu = np.where(np.asarray(dropout_mask, dtype=bool), np.nan, rate_imu)
+    tv = np.asarray(truth.t_s, dtype=float)
+    R = truth_without_glitches(truth).R_world_body
+    if tv.shape[0] < 3 or t.shape[0] < 3:
+        raise OrientrackError("expected at least 3 IMU samples and 3 reference frames to align the clocks")
+    ok = finite_frames(R)
+    step = np.full(tv.shape[0] - 1, np.nan)
+    pair = ok[:-1] & ok[1:] & (np.diff(tv) > 0)
+    step[pair] = so3.angle(np.swapaxes(R[:-1][pair], -1, -2) @ R[1:][pair]) / np.diff(tv)[pair]
+    t_mid = 0.5 * (tv[:-1] + tv[1:])
+    n_imu = int((t[-1] - t[0]) / dt_s) + 1
+    n_ref = int((t_mid[-1] - t_mid[0]) / dt_s) + 1
+    a = _rate_norm_on_grid(t, rate_imu, t[0], n_imu, dt_s)
+    b = _rate_norm_on_grid(t_mid, step, t_mid[0], n_ref, dt_s)
+    corr = correlate(b, a, mode="full", method="fft")
+    lags = correlation_lags(b.size, a.size, mode="full")  # b[k + lag] ~ a[k]
+    lag = int(lags[int(np.argmax(corr))])
+    # b sample k + lag is at t_mid[0] + (k + lag) dt, matching the IMU at t[0] + k dt: offset = difference.
+    return float(t_mid[0] + lag * dt_s - t[0])
+
+
 def align_truth_to_imu(
     imu: ImuSamples,
     truth: GroundTruth,
@@ -179,6 +229,7 @@ def align_truth_to_imu(
     window_s: float = 0.1,
     stride_s: float = 0.02,
     search_s: float = 1.0,
+    center_s: float = 0.0,
     gyro_timing: str = "forward",
 ) -> TruthAlignment:
     """Fit the reference's clock offset and body rotation to the gyro (see the module docstring).
@@ -189,7 +240,8 @@ def align_truth_to_imu(
         dropout_mask: (N,) bool, gyro dropouts (left out).
         window_s: length of the rotation increments compared, s (rounded to whole reference frames).
         stride_s: spacing of the window starts, s.
-        search_s: the clock offset is searched in ±search_s, s.
+        search_s: the clock offset is searched in center_s ± search_s, s.
+        center_s: the middle of the search (0: the clocks are close; else e.g. :func:`coarse_clock_offset`).
         gyro_timing: "forward" (ω_k over [t_k, t_{k+1}], the solvers' default) or "backward".
     Returns:
         TruthAlignment.
@@ -204,11 +256,11 @@ def align_truth_to_imu(
         )
     w = _windows(imu, truth, dropout_mask, window_s, stride_s, gyro_timing)
     step = 0.005
-    grid = np.arange(-search_s, search_s + 1e-12, step)
+    grid = center_s + np.arange(-search_s, search_s + 1e-12, step)
     costs = np.array([_length_cost(w, o) for o in grid])
     if not np.any(np.isfinite(costs)):
         raise OrientrackError(
-            f"expected the reference to overlap the IMU within ±{search_s} s, got no common window"
+            f"expected the reference to overlap the IMU within {center_s:+.3f} ± {search_s} s, got no common window"
         )
     k = int(np.nanargmin(costs))
     offset = _refine(lambda o: _length_cost(w, o), grid[k] - step, grid[k] + step, float(grid[k]), costs[k])
