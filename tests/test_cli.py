@@ -580,6 +580,6 @@ def test_track_align_truth_fits_a_mocap_clock_and_marker_frame(synthetic_files, 
     assert scores["aligned"]["clock_offset_s"] == al["clock_offset_s"]
     for key in ("tilt_rms_deg", "rms_segment_aligned_deg"):
         assert scores["aligned"]["gn"][key] == pytest.approx(scores["own"]["gn"][key], abs=0.05)
-    assert "the truth was aligned to the IMU on this recording (clock offset 137.0 ms" in printed
+    assert "the truth was aligned to the IMU on this recording (clock offset +0.1370 s" in printed
     assert main(["track", str(imu_csv), "--align-truth", "--out", str(tmp_path / "none")]) == 2
     assert "expected --truth (or --vicon) with --align-truth" in capsys.readouterr().err

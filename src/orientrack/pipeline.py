@@ -360,7 +360,7 @@ def track(
             outputs.truth_interpolated = True
             metrics["truth_alignment"] = {**aligned.to_dict(), "fitted_on": "this recording's own truth"}
             notes.append(
-                f"the truth was aligned to the IMU on this recording (clock offset {1e3 * clock_offset:.1f} ms, "
+                f"the truth was aligned to the IMU on this recording (clock offset {clock_offset:+.4f} s, "
                 f"body rotation {metrics['truth_alignment']['body_rotation_deg']:.2f} deg): the scores measure the "
                 "estimator, not the rig's calibration"
             )
