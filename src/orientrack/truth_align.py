@@ -136,6 +136,28 @@ def _pairs(w: _Windows, offset_s: float) -> tuple[Array, Array, Array]:
     return X, w.phi[use], (w.t_b - w.t_a)[use]
 
 
+def window_increments(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    offset_s: float,
+    *,
+    dropout_mask: ArrayLike | None = None,
+    window_s: float = 0.1,
+    stride_s: float = 0.02,
+    gyro_timing: str = "forward",
+) -> tuple[Array, Array, Array]:
+    """The compared pairs at one clock offset: what the fits here (and a rate calibration) work on.
+
+    Args:
+        imu, truth, dropout_mask, window_s, stride_s, gyro_timing: as :func:`align_truth_to_imu`.
+        offset_s: truth clock minus IMU clock, s.
+    Returns:
+        (K, 3) integrated gyro over each window (IMU body frame, rad), (K, 3) the reference's increment over it
+        (truth body frame, rad), (K,) window lengths, s; windows inside the recording and free of dropouts.
+    """
+    return _pairs(_windows(imu, truth, dropout_mask, window_s, stride_s, gyro_timing), offset_s)
+
+
 def _huber_mean(r: Array) -> float:
     """Mean Huber loss of residual sizes r, at 3 robust standard deviations (smooth in the offset)."""
     if r.size == 0:

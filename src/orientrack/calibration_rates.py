@@ -1,0 +1,336 @@
+"""Calibration of logs already in rad/s and g, learned from motion capture (any IMU, CSV input).
+
+What :mod:`orientrack.calibration_fit` learns from ADC counts, for a log that comes in physical units: the gyro's
+scale factors and axis misalignment, as one symmetric 3x3 correction C (true rate = C ω_measured), the
+accelerometer's per-axis scale and bias, and, for scoring, each recording's clock offset to the motion capture
+and the rotation between the IMU body and the tracked body, fitted jointly over recordings.
+
+The gyro fit compares short windows (:func:`orientrack.truth_align.window_increments`): the reference's rotation
+increment φ_ref (truth body frame) against the integrated measured rate X (IMU frame), φ_ref ≈ B X with
+B = R_body_truth^T C (plus a constant rate per recording, its gyro bias, kept out of B). A Huber-weighted
+least-squares fit of B over all recordings, then its polar decomposition
+B = U P splits it into the rotation U = R_body_truth^T and the symmetric positive definite C = P: a rotation
+part of the gyro's error cannot be told from the body rotation, and goes with it. Each recording's clock offset
+is found first (:func:`orientrack.truth_align.align_truth_to_imu`, from the best rate correlation) and refitted
+once with the corrected rates. The accelerometer gets a bias per axis: the median over the samples at rest
+(corrected rate below ``still_rate_rad_s``) of gravity in the IMU frame, from the reference, minus the reading.
+Its scale stays 1 (``acc_scale``): a scale needs each axis seen at several levels at rest, which a recording
+kept roughly level never shows. The bias also takes up a tilt of the reference's world against gravity.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from orientrack import so3, truth_align
+from orientrack.calibration import check_imu_samples
+from orientrack.data import GroundTruth, ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.evaluate import align_truth
+
+Array = NDArray[np.float64]
+
+KIND = "rates"
+"""The ``kind`` a rate calibration's JSON carries (the count calibration of calibration_fit has none)."""
+
+
+@dataclass(frozen=True)
+class RateCalibration:
+    """A calibration of logs in rad/s and g, learned from motion capture (see the module docstring).
+
+    Attributes:
+        gyro_correction: (3, 3) symmetric C, true rate = C ω_measured (IMU body frame, rad/s).
+        acc_scale: (3,) per-axis factor on the measured specific force (1: not fitted, see the module docstring).
+        acc_bias_g: (3,) added after the scale, g.
+        R_body_truth: (3, 3) truth-body -> IMU-body rotation.
+        clock_offset_s: median over the recordings of the truth-minus-IMU clock offset, s.
+        clock_offsets_s: (K,) each recording's, s.
+        gyro_residual_rms_rad_s: RMS over the windows of |φ_ref - B X| / window length after the fit, rad/s.
+        acc_residual_rms_g: RMS of the accelerometer fit over the samples at rest, g.
+        windows: windows in the gyro fit; still_samples: samples in the accelerometer fit.
+        sources: the IMU files.
+        window_s: the windows' length, s.
+    """
+
+    gyro_correction: Array
+    acc_scale: Array
+    acc_bias_g: Array
+    R_body_truth: Array
+    clock_offset_s: float
+    clock_offsets_s: Array
+    gyro_residual_rms_rad_s: float
+    acc_residual_rms_g: float
+    windows: int
+    still_samples: int
+    sources: tuple[str, ...] = ()
+    window_s: float = 0.1
+    meta: dict = field(default_factory=dict)
+
+    def apply(self, imu: ImuSamples) -> ImuSamples:
+        """The samples corrected: ω' = C ω, a' = s ⊙ a + b."""
+        t, omega, acc = check_imu_samples(imu)
+        return ImuSamples(
+            t, omega @ self.gyro_correction.T, acc * self.acc_scale + self.acc_bias_g, imu.source
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, with the gyro correction's scale factors (eigenvalues) and the body rotation's angle."""
+        return {
+            "kind": KIND,
+            "gyro_correction": self.gyro_correction.tolist(),
+            "gyro_scale_factors": np.linalg.eigvalsh(self.gyro_correction).tolist(),
+            "acc_scale": self.acc_scale.tolist(),
+            "acc_bias_g": self.acc_bias_g.tolist(),
+            "R_body_truth": self.R_body_truth.tolist(),
+            "body_rotation_deg": float(np.degrees(so3.angle(self.R_body_truth))),
+            "clock_offset_s": self.clock_offset_s,
+            "clock_offsets_s": self.clock_offsets_s.tolist(),
+            "gyro_residual_rms_rad_s": self.gyro_residual_rms_rad_s,
+            "acc_residual_rms_g": self.acc_residual_rms_g,
+            "windows": self.windows,
+            "still_samples": self.still_samples,
+            "sources": list(self.sources),
+            "window_s": self.window_s,
+            "meta": self.meta,
+        }
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> RateCalibration:
+        """The inverse of :meth:`to_dict` (OrientrackError for anything else)."""
+        if not isinstance(d, dict) or d.get("kind") != KIND:
+            raise OrientrackError(f"expected a rate calibration (kind {KIND!r}), got {type(d).__name__}")
+        try:
+            C = np.asarray(d["gyro_correction"], dtype=float)
+            R = np.asarray(d["R_body_truth"], dtype=float)
+            s = np.asarray(d["acc_scale"], dtype=float)
+            b = np.asarray(d["acc_bias_g"], dtype=float)
+            offsets = np.asarray(d["clock_offsets_s"], dtype=float).reshape(-1)
+            cal = RateCalibration(
+                gyro_correction=C,
+                acc_scale=s,
+                acc_bias_g=b,
+                R_body_truth=R,
+                clock_offset_s=float(d["clock_offset_s"]),
+                clock_offsets_s=offsets,
+                gyro_residual_rms_rad_s=float(d["gyro_residual_rms_rad_s"]),
+                acc_residual_rms_g=float(d["acc_residual_rms_g"]),
+                windows=int(d["windows"]),
+                still_samples=int(d["still_samples"]),
+                sources=tuple(str(x) for x in d.get("sources", [])),
+                window_s=float(d.get("window_s", 0.1)),
+                meta=dict(d.get("meta", {})),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OrientrackError(f"expected a complete rate calibration, got a bad field: {exc!r}") from None
+        finite = all(np.all(np.isfinite(a)) for a in (C, R, s, b))
+        if C.shape != (3, 3) or R.shape != (3, 3) or s.shape != (3,) or b.shape != (3,) or not finite:
+            raise OrientrackError(
+                "expected finite gyro_correction (3, 3), R_body_truth (3, 3), acc_scale and bias (3,)"
+            )
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+            raise OrientrackError("expected R_body_truth to be a rotation matrix")
+        return cal
+
+
+def is_rate_calibration(path: str | Path) -> bool:
+    """Whether a JSON file holds a rate calibration (never raises: anything unreadable is not one)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8")).get("kind") == KIND
+    except Exception:  # a missing or damaged file is simply not one; the loader says why
+        return False
+
+
+def save_rate_calibration(path: str | Path, cal: RateCalibration) -> None:
+    """Write a rate calibration as JSON."""
+    Path(path).write_text(json.dumps(cal.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+
+def load_rate_calibration(path: str | Path) -> RateCalibration:
+    """Read a rate calibration written by :func:`save_rate_calibration`; OrientrackError names the file."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise OrientrackError(f"{p}: expected a JSON rate calibration, got: {exc}") from None
+    try:
+        return RateCalibration.from_dict(d)
+    except OrientrackError as exc:
+        raise OrientrackError(f"{p}: {exc}") from None
+
+
+def _polar(B: Array) -> tuple[Array, Array]:
+    """B = U P with U a rotation and P symmetric (positive definite for a B near a rotation)."""
+    W, S, Vt = np.linalg.svd(B)
+    d = np.sign(np.linalg.det(W @ Vt))
+    D = np.diag([1.0, 1.0, d])
+    U = W @ D @ Vt
+    P = Vt.T @ D @ np.diag(S) @ Vt
+    return U, 0.5 * (P + P.T)
+
+
+def _fit_B(
+    X: Array, Y: Array, lengths: Array, group: NDArray[np.int64], iterations: int = 8
+) -> tuple[Array, Array]:
+    """Huber-weighted least squares of Y ≈ X B^T + L c_k^T, with a constant-rate term c_k per recording k (a gyro
+    bias, kept out of B), hard rejection past 6 robust sigmas. Returns (B, residual norms)."""
+    n_groups = int(group.max()) + 1
+    D = np.zeros((X.shape[0], 3 + n_groups))
+    D[:, :3] = X
+    D[np.arange(X.shape[0]), 3 + group] = lengths
+    w = np.ones(X.shape[0])
+    B: Array = np.eye(3)
+    r = np.zeros(X.shape[0])
+    for _ in range(iterations):
+        sw = np.sqrt(w)[:, None]
+        theta, *_ = np.linalg.lstsq(D * sw, Y * sw, rcond=None)
+        B = np.asarray(theta[:3].T, dtype=float)
+        r = np.linalg.norm(Y - D @ theta, axis=1)
+        c = 1.5 * 1.4826 * np.median(r) + 1e-12
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+        w[r > 6.0 * c] = 0.0
+    return B, r
+
+
+def fit_rate_calibration(
+    recordings: list[tuple[ImuSamples, GroundTruth]],
+    dropout_masks: Sequence[ArrayLike | None] | None = None,
+    *,
+    window_s: float = 0.1,
+    stride_s: float = 0.02,
+    still_rate_rad_s: float = 0.05,
+) -> RateCalibration:
+    """Learn the gyro correction, the accelerometer biases, the body rotation and the clock offsets
+    jointly from calibrated IMU logs with motion capture (see the module docstring).
+
+    Args:
+        recordings: [(samples, reference on its own clock and body frame)].
+        dropout_masks: per recording, (N,) bool gyro dropouts, or None.
+        window_s, stride_s: the compared windows (:func:`orientrack.truth_align.window_increments`).
+        still_rate_rad_s: samples turning slower than this feed the accelerometer fit, rad/s.
+    Returns:
+        RateCalibration.
+    Raises:
+        OrientrackError: no recording, a bad pairing, too few windows or still samples.
+    """
+    if not recordings:
+        raise OrientrackError("expected at least one (ImuSamples, GroundTruth) recording, got none")
+    masks: list[Any] = list(dropout_masks) if dropout_masks is not None else [None] * len(recordings)
+    if len(masks) != len(recordings):
+        raise OrientrackError(
+            f"expected one dropout mask per recording ({len(recordings)}), got {len(masks)}"
+        )
+    for imu, truth in recordings:
+        if not isinstance(imu, ImuSamples) or not isinstance(truth, GroundTruth):
+            raise OrientrackError(
+                f"expected (ImuSamples, GroundTruth) pairs, got ({type(imu).__name__}, {type(truth).__name__})"
+            )
+    kw: dict[str, Any] = dict(window_s=window_s, stride_s=stride_s)
+    offsets = []
+    for (imu, truth), mask in zip(recordings, masks, strict=True):
+        center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
+        al = truth_align.align_truth_to_imu(
+            imu, truth, dropout_mask=mask, center_s=center, search_s=0.25, **kw
+        )
+        offsets.append(al.clock_offset_s)
+    C = np.eye(3)
+    for refit in (True, False):
+        pairs = [
+            truth_align.window_increments(imu, truth, o, dropout_mask=mask, **kw)
+            for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True)
+        ]
+        X = np.concatenate([p[0] for p in pairs])
+        Y = np.concatenate([p[1] for p in pairs])
+        lengths = np.concatenate([p[2] for p in pairs])
+        group = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(pairs)])
+        if X.shape[0] < 30:
+            raise OrientrackError(f"expected at least 30 usable windows to fit the gyro, got {X.shape[0]}")
+        B, r = _fit_B(X, Y, lengths, group)
+        U, C = _polar(B)
+        if refit:  # the offsets once more, with the corrected rates
+            offsets = [
+                truth_align.align_truth_to_imu(
+                    _corrected(imu, C), truth, dropout_mask=mask, center_s=o, search_s=0.02, **kw
+                ).clock_offset_s
+                for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True)
+            ]
+    R_body_truth = U.T
+    good = r <= 6.0 * (1.5 * 1.4826 * np.median(r) + 1e-12)
+    gyro_rms = float(np.sqrt(np.mean((r[good] / lengths[good]) ** 2)))
+    s, b, acc_rms, n_still = _fit_acc(recordings, masks, offsets, C, R_body_truth, still_rate_rad_s)
+    return RateCalibration(
+        gyro_correction=C,
+        acc_scale=s,
+        acc_bias_g=b,
+        R_body_truth=R_body_truth,
+        clock_offset_s=float(np.median(offsets)),
+        clock_offsets_s=np.asarray(offsets, dtype=float),
+        gyro_residual_rms_rad_s=gyro_rms,
+        acc_residual_rms_g=acc_rms,
+        windows=int(good.sum()),
+        still_samples=n_still,
+        sources=tuple(imu.source for imu, _ in recordings),
+        window_s=float(window_s),
+        meta={"stride_s": stride_s, "still_rate_rad_s": still_rate_rad_s},
+    )
+
+
+def _corrected(imu: ImuSamples, C: Array) -> ImuSamples:
+    return ImuSamples(imu.t_s, np.asarray(imu.omega_body_rad_s) @ C.T, imu.acc_body_g, imu.source)
+
+
+def _fit_acc(
+    recordings: list[tuple[ImuSamples, GroundTruth]],
+    masks: list[ArrayLike | None],
+    offsets: list[float],
+    C: Array,
+    R_body_truth: Array,
+    still_rate_rad_s: float,
+) -> tuple[Array, Array, float, int]:
+    """Per axis, the bias b_j with a_j + b_j ≈ (R_world_body^T ẑ)_j over the samples at rest (the median)."""
+    acc_rows, up_rows = [], []
+    for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True):
+        t, omega, acc = check_imu_samples(imu)
+        R_truth, valid = align_truth(t, truth, o, interpolate=True)
+        still = valid & (np.linalg.norm(omega @ C.T, axis=1) < still_rate_rad_s)
+        if mask is not None:
+            still &= ~np.asarray(mask, dtype=bool)
+        R_world_body = R_truth[still] @ R_body_truth.T
+        acc_rows.append(acc[still])
+        up_rows.append(R_world_body[:, 2, :])  # world z in body coordinates: the third row
+    A = np.concatenate(acc_rows)
+    G = np.concatenate(up_rows)
+    if A.shape[0] < 30:
+        raise OrientrackError(
+            f"expected at least 30 samples at rest to fit the accelerometer, got {A.shape[0]}"
+        )
+    # A scale needs the axis seen at several levels at rest, which a recording kept roughly level never shows
+    # (the z axis reads about 1 g in every pose): only the bias is fitted, robustly, the scale stays 1.
+    s = np.ones(3)
+    b = np.median(G - A, axis=0)
+    rms = float(np.sqrt(np.mean(np.sum((A * s + b - G) ** 2, axis=1))))
+    return s, b, rms, int(A.shape[0])
+
+
+def format_rate_calibration(cal: RateCalibration) -> str:
+    """A short human-readable summary (what ``orientrack calibrate`` prints for CSV logs)."""
+    scales = np.linalg.eigvalsh(cal.gyro_correction)
+    lines = [
+        f"rate calibration from {len(cal.sources)} recording(s): {cal.windows} windows, "
+        f"{cal.still_samples} still samples",
+        f"gyro correction C          {np.array2string(cal.gyro_correction, precision=4, suppress_small=True)}",
+        f"gyro scale factors (eig C) {np.array2string(scales, precision=4)}",
+        f"acc scale / bias (g)       {np.array2string(cal.acc_scale, precision=4)} / "
+        f"{np.array2string(cal.acc_bias_g, precision=4)}",
+        f"body rotation              {np.degrees(so3.angle(cal.R_body_truth)):.3f} deg",
+        f"clock offsets (ms)         {np.array2string(1e3 * cal.clock_offsets_s, precision=1)}",
+        f"gyro residual              {cal.gyro_residual_rms_rad_s:.4f} rad/s RMS",
+        f"acc residual               {cal.acc_residual_rms_g:.4f} g RMS",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,84 @@
+"""Tests of orientrack.calibration_rates: a calibration of logs in rad/s and g, learned from motion capture."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from orientrack import calibration, so3, synth
+from orientrack.calibration_rates import (
+    RateCalibration,
+    fit_rate_calibration,
+    is_rate_calibration,
+    load_rate_calibration,
+    save_rate_calibration,
+)
+from orientrack.data import GroundTruth, ImuSamples
+from orientrack.errors import OrientrackError
+
+# What the sensor reports: measured = E true (scale errors of -4..+5 %, axes off by about a degree).
+E = np.array([[1.05, 0.01, -0.02], [0.01, 0.96, 0.015], [-0.02, 0.015, 1.02]])
+ACC_BIAS = np.array([0.01, -0.02, 0.015])  # g, added by the sensor
+R_BODY_TRUTH = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
+OFFSETS = (0.137, -0.05, 0.3)
+
+
+@pytest.fixture(scope="module")
+def recordings():
+    out = []
+    for seed, offset in zip((3, 4, 5), OFFSETS, strict=True):
+        rec = synth.make_recording(synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, seed=seed))
+        imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+        measured = ImuSamples(imu.t_s, imu.omega_body_rad_s @ E.T, imu.acc_body_g + ACC_BIAS, f"rec{seed}")
+        out.append((measured, GroundTruth(rec.truth.t_s + offset, rec.truth.R_world_body @ R_BODY_TRUTH)))
+    return out
+
+
+def test_gyro_correction_body_rotation_offsets_and_bias_are_recovered(recordings):
+    """Three logs with a known gyro error matrix, accelerometer bias, marker-frame rotation and clock offsets:
+    C E = I to 1e-3, the rotation to 0.05°, each offset to 1 ms, the bias to 5 mg."""
+    cal = fit_rate_calibration(recordings)
+    assert np.abs(cal.gyro_correction @ E - np.eye(3)).max() < 1e-3
+    np.testing.assert_allclose(cal.gyro_correction, cal.gyro_correction.T)  # symmetric: the gauge
+    assert np.degrees(so3.angle(cal.R_body_truth.T @ R_BODY_TRUTH)) < 0.05
+    np.testing.assert_allclose(cal.clock_offsets_s, OFFSETS, atol=1e-3)
+    assert cal.clock_offset_s == pytest.approx(np.median(OFFSETS), abs=1e-3)
+    np.testing.assert_allclose(cal.acc_bias_g, -ACC_BIAS, atol=0.005)
+    np.testing.assert_array_equal(cal.acc_scale, 1.0)
+    assert cal.gyro_residual_rms_rad_s < 0.02 and cal.windows > 3000 and cal.still_samples > 100
+    fixed = cal.apply(recordings[0][0])
+    np.testing.assert_allclose(
+        fixed.omega_body_rad_s, recordings[0][0].omega_body_rad_s @ cal.gyro_correction.T
+    )
+
+
+def test_json_round_trip_and_refusals(recordings, tmp_path):
+    cal = fit_rate_calibration(recordings[:2])
+    path = tmp_path / "cal.json"
+    save_rate_calibration(path, cal)
+    assert is_rate_calibration(path) and not is_rate_calibration(tmp_path / "none.json")
+    back = load_rate_calibration(path)
+    np.testing.assert_array_equal(back.gyro_correction, cal.gyro_correction)
+    np.testing.assert_array_equal(back.R_body_truth, cal.R_body_truth)
+    assert back.clock_offsets_s.tolist() == cal.clock_offsets_s.tolist() and back.sources == cal.sources
+    d = json.loads(path.read_text())
+    assert d["kind"] == "rates" and len(d["gyro_scale_factors"]) == 3
+    d["R_body_truth"] = (2 * np.eye(3)).tolist()
+    path.write_text(json.dumps(d))
+    with pytest.raises(OrientrackError, match="R_body_truth to be a rotation"):
+        load_rate_calibration(path)
+    del d["gyro_correction"]
+    path.write_text(json.dumps(d))
+    with pytest.raises(OrientrackError, match="bad field"):
+        load_rate_calibration(path)
+    with pytest.raises(OrientrackError, match="expected a rate calibration"):
+        RateCalibration.from_dict({"kind": "counts"})
+    path.write_text("{")
+    with pytest.raises(OrientrackError, match="expected a JSON rate calibration"):
+        load_rate_calibration(path)
+    with pytest.raises(OrientrackError, match="expected at least one"):
+        fit_rate_calibration([])
+    with pytest.raises(OrientrackError, match="expected one dropout mask per recording"):
+        fit_rate_calibration(recordings[:2], [None])
