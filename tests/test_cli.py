@@ -496,7 +496,7 @@ def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, cap
     assert metrics["gyro"]["tilt_rms_deg"] > 3 * gn["tilt_rms_deg"]
     # A learned calibration maps ADC counts: with a CSV log it is refused, not ignored.
     status = main(["track", str(imu_csv), "--calibration", "ece276a", "--out", str(tmp_path / "o2")])
-    assert status == 2 and "expected no --calibration for a CSV log" in capsys.readouterr().err
+    assert status == 2 and "expected a rate calibration" in capsys.readouterr().err
 
 
 def test_track_csv_estimate_does_not_depend_on_the_body_axes(tmp_path, capsys):
@@ -583,3 +583,62 @@ def test_track_align_truth_fits_a_mocap_clock_and_marker_frame(synthetic_files, 
     assert "the truth was aligned to the IMU on this recording (clock offset +0.1370 s" in printed
     assert main(["track", str(imu_csv), "--align-truth", "--out", str(tmp_path / "none")]) == 2
     assert "expected --truth (or --vicon) with --align-truth" in capsys.readouterr().err
+
+
+def test_calibrate_csv_logs_then_track_a_held_out_log(tmp_path, capsys):
+    """calibrate on two CSV logs from a gyro 4-5 % off in scale with its mocap 0.1 s late in a marker frame, then
+    track a third: with the rate calibration, heading drift is gone (the held-out log is never in the fit).
+    A calibration of the wrong kind is refused either way."""
+    from orientrack import calibration, so3
+    from orientrack.data import ImuSamples
+
+    E = np.diag([1.05, 0.96, 1.04])
+    R_bt = so3.from_rpy(np.radians([3.0, -4.0, 8.0]))
+    paths = []
+    for seed in (11, 12, 13):
+        rec = synth.make_recording(
+            synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, seed=seed, yaw_turns=2.0)
+        )
+        imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+        imu_csv, truth_csv = tmp_path / f"imu{seed}.csv", tmp_path / f"mocap{seed}.csv"
+        imu_csv.write_text(io.format_imu_csv(ImuSamples(imu.t_s, imu.omega_body_rad_s @ E.T, imu.acc_body_g)))
+        q = quat.from_matrix(rec.truth.R_world_body @ R_bt)
+        truth_csv.write_text(io.format_trajectory_csv(rec.truth.t_s + 0.1, q))
+        paths.append((imu_csv, truth_csv))
+    cal = tmp_path / "cal.json"
+    argv = ["calibrate", "--out", str(cal)]
+    for imu_csv, truth_csv in paths[:2]:
+        argv += ["--imu", str(imu_csv), "--truth", str(truth_csv)]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "gyro scale factors" in capsys.readouterr().out
+    fitted = json.loads(cal.read_text())
+    np.testing.assert_allclose(sorted(fitted["gyro_scale_factors"]), sorted(1 / np.diag(E)), atol=2e-3)
+    imu_csv, truth_csv = paths[2]
+    scores = {}
+    for label, extra in (("plain", ["--align-truth"]), ("calibrated", ["--calibration", str(cal)])):
+        assert (
+            main(["track", str(imu_csv), "--truth", str(truth_csv), *extra, "--out", str(tmp_path / label)])
+            == 0
+        )
+        scores[label] = json.loads((tmp_path / label / "metrics.json").read_text())
+    capsys.readouterr()
+    assert scores["calibrated"]["clock_offset_s"] == pytest.approx(0.1, abs=2e-3)
+    plain, calibrated = scores["plain"]["gn"], scores["calibrated"]["gn"]
+    assert calibrated["rms_heading_aligned_deg"] < 0.5 * plain["rms_heading_aligned_deg"]
+    assert calibrated["tilt_rms_deg"] < 1.0
+    # The wrong kind of calibration, or a mix of inputs, is refused with a message that says why.
+    raw_rec = synth.make_recording(synth.SynthConfig(duration_s=10.0, cam_rate_hz=0.0, seed=2))
+    files = pipeline.write_synthetic_files(raw_rec, tmp_path / "raw")
+    assert main(["track", str(files["imu"]), "--calibration", str(cal), "--out", str(tmp_path / "x1")]) == 2
+    assert "a rate calibration applies to CSV logs" in capsys.readouterr().err
+    mixed = [
+        "calibrate",
+        "--out",
+        str(tmp_path / "c2.json"),
+        "--imu",
+        str(imu_csv),
+        "--truth",
+        str(truth_csv),
+    ]
+    mixed += ["--imu", str(files["imu"]), "--truth", str(files["vicon"])]
+    assert main(mixed) == 2 and "expected every --imu a CSV log" in capsys.readouterr().err

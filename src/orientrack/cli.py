@@ -181,7 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="learn the IMU calibration from recordings with motion capture")
     p.add_argument("--imu", type=Path, action="append", required=True)
-    p.add_argument("--vicon", type=Path, action="append", required=True)
+    p.add_argument(
+        "--vicon",
+        "--truth",
+        dest="vicon",
+        type=Path,
+        action="append",
+        required=True,
+        help="the motion capture of each --imu: an ECE276A VICON file, or a reference CSV",
+    )
     p.add_argument("--out", type=Path, required=True, help="calibration JSON to write")
     p.add_argument("--force", action="store_true")
 
@@ -401,6 +409,13 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
         )
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    csv_logs = [io.is_csv_file(p) for p in args.imu]
+    if any(csv_logs):
+        if not all(csv_logs):
+            raise OrientrackError(
+                "expected every --imu a CSV log (rad/s, g) or none: a calibration is of one kind"
+            )
+        return _calibrate_csv_logs(args)
     recordings = []
     drops: list[list[tuple[int, int]] | None] = []
     for imu_path, vicon_path in zip(args.imu, args.vicon, strict=True):
@@ -411,6 +426,23 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     calibration_fit.save_calibration(args.out, learned)
     print(calibration_fit.format_learned_calibration(learned))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _calibrate_csv_logs(args: argparse.Namespace) -> int:
+    """calibrate for logs already in rad/s and g: a rate calibration (orientrack.calibration_rates)."""
+    from orientrack import calibration_rates, dropouts, io, pipeline
+
+    recordings, masks = [], []
+    for imu_path, truth_path in zip(args.imu, args.vicon, strict=True):
+        imu = io.load_imu_csv(imu_path)
+        recordings.append((imu, pipeline.load_truth(truth_path)))
+        masks.append(dropouts.dropout_mask(len(imu.t_s), dropouts.detect_stuck_gyro(imu)))
+    cal = calibration_rates.fit_rate_calibration(recordings, masks)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    calibration_rates.save_rate_calibration(args.out, cal)
+    print(calibration_rates.format_rate_calibration(cal))
     print(f"wrote {args.out}")
     return 0
 

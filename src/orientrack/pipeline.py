@@ -19,7 +19,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, dropouts, evaluate, io, quat, trajectory, truth_align, truth_check
+from orientrack import (
+    calibration,
+    calibration_rates,
+    dropouts,
+    evaluate,
+    io,
+    quat,
+    trajectory,
+    truth_align,
+    truth_check,
+)
 from orientrack.data import BroadTrial, GroundTruth, ImuSamples, RawImu, Trajectory
 from orientrack.errors import OrientrackError
 
@@ -200,6 +210,16 @@ def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> l
     return [[float(t_rel_s[a]), float(t_rel_s[min(b, n - 1)])] for a, b in intervals]
 
 
+def _rate_calibration(imu_path: Path, calibration_path: Path) -> calibration_rates.RateCalibration:
+    """The rate calibration for a CSV log; a calibration of ADC counts is refused, naming both files."""
+    if not calibration_rates.is_rate_calibration(calibration_path):
+        raise OrientrackError(
+            f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs) for a CSV log in rad/s "
+            f"and g, got {calibration_path}, which is not one (a learned calibration of ADC counts?)"
+        )
+    return calibration_rates.load_rate_calibration(calibration_path)
+
+
 def load_truth(path: Path) -> GroundTruth:
     """Ground truth from a ``t_s,qw,qx,qy,qz`` CSV (``.csv``) or an ECE276A/ESE650 VICON file."""
     return io.load_truth_csv(path) if io.is_csv_file(path) else io.load_vicon(path)
@@ -230,6 +250,7 @@ def track(
     imu_path = Path(imu_path)
     notes: list[str] = []
     learned = None
+    rate_cal = None
     movement: NDArray[np.bool_] | None = None
     calibrated_input = False
     if io.is_broad_file(imu_path):
@@ -247,12 +268,8 @@ def track(
         if vicon_path is not None:
             notes.append("--vicon ignored: a BROAD trial carries its own ground truth")
     elif io.is_csv_file(imu_path):
-        if config.calibration_path is not None:
-            raise OrientrackError(
-                f"{imu_path}: expected no --calibration for a CSV log: it is already in rad/s and g (a learned "
-                "calibration maps ADC counts)"
-            )
         imu = io.load_imu_csv(imu_path)
+        # Lock-ups are found in the rates as logged (the test needs the sensor's own output steps).
         intervals = dropouts.detect_stuck_gyro(imu) if config.handle_dropouts else []
         cal_summary = {
             "source": str(imu_path),
@@ -260,12 +277,25 @@ def track(
             "rate_hz": float(1.0 / np.median(np.diff(imu.t_s))),
             "samples": int(len(imu.t_s)),
         }
+        if config.calibration_path is not None:
+            rate_cal = _rate_calibration(imu_path, config.calibration_path)
+            imu = rate_cal.apply(imu)
+            cal_summary["stage"] = (
+                f"rate calibration {config.calibration_path} (orientrack calibrate on CSV logs)"
+            )
+            cal_summary["rate_calibration"] = rate_cal.to_dict()
         truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
         calibrated_input = True
     else:
         raw = io.load_imu(imu_path)
         if config.calibration_path is not None:
             from orientrack import calibration_fit
+
+            if calibration_rates.is_rate_calibration(config.calibration_path):
+                raise OrientrackError(
+                    f"{config.calibration_path}: a rate calibration applies to CSV logs in rad/s and g, not to the "
+                    f"ADC counts of {imu_path}"
+                )
 
             learned = calibration_fit.load_calibration(
                 calibration_fit.resolve_calibration_path(config.calibration_path)
@@ -345,6 +375,8 @@ def track(
             outputs.truth_interpolated = calibration_fit.TRUTH_SLERPED
         if calibrated_input:  # a reference in SI units from any system: the accurate lookup
             outputs.truth_interpolated = True
+        if rate_cal is not None:  # its clock offset and body rotation, fitted with the gyro correction
+            clock_offset, R_body_truth = rate_cal.clock_offset_s, rate_cal.R_body_truth
         if config.align_truth:
             # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
             center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
