@@ -46,6 +46,14 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
+from orientrack.truth_align import (
+    Windows,
+    huber_mean,
+    huber_weights,
+    integrated,
+    reference_increments,
+    robust_lstsq,
+)
 from orientrack.truth_check import finite_frames, truth_without_glitches
 
 Array = NDArray[np.float64]
@@ -292,28 +300,11 @@ class _Prepared:
 
     source: str
     t_imu: Array  # (N,)
-    cum_counts_s: Array  # (N, 3) ∫ (w - b_w) dt at the IMU sample times (zero-order hold)
-    cum_drop: Array  # (N,) ∫ dropout indicator dt
-    t_a: Array  # (W,) window starts, VICON clock
-    t_b: Array  # (W,) window ends
-    phi_v: Array  # (W, 3) VICON increments, rad, VICON body frame
+    windows: Windows  # VICON increments (VICON clock and body frame) and ∫ (w - b_w) dt in counts·s (forward)
     raw: RawImu
     gyro_bias_counts: Array
     drop: NDArray[np.bool_]
     truth: GroundTruth
-
-
-def _cumulative(t: Array, x: Array) -> Array:
-    dt = np.diff(t)
-    c = np.zeros((t.shape[0],) + x.shape[1:])
-    c[1:] = np.cumsum(x[:-1] * dt.reshape((-1,) + (1,) * (x.ndim - 1)), axis=0)
-    return c
-
-
-def _interp_rows(tq: Array, t: Array, c: Array) -> Array:
-    if c.ndim == 1:
-        return np.interp(tq, t, c)
-    return np.stack([np.interp(tq, t, c[:, j]) for j in range(c.shape[1])], axis=-1)
 
 
 def _prepare(
@@ -335,8 +326,8 @@ def _prepare(
         drops = detect_gyro_dropouts(raw)
     t = np.asarray(raw.t_s, dtype=float)
     drop = dropout_mask(t.shape[0], drops)
-    cum = _cumulative(t, np.asarray(raw.gyro_counts, dtype=float) - b_w)
-    cum_drop = _cumulative(t, drop.astype(float))
+    cum = integrated(t, np.asarray(raw.gyro_counts, dtype=float) - b_w)
+    cum_drop = integrated(t, drop.astype(float))
 
     tv = np.asarray(truth.t_s, dtype=float)
     if tv.ndim != 1 or tv.shape[0] < 3:
@@ -345,24 +336,12 @@ def _prepare(
         tv = regularize_times(tv)
     # Marker-swap flips (set 2) out of every fit.
     R = truth_without_glitches(GroundTruth(tv, np.asarray(truth.R_world_body, dtype=float))).R_world_body
-    period = float(np.median(np.diff(tv)))
-    L = max(int(round(window_s / period)), 1)
-    step = max(int(round(stride_s / period)), 1)
-    ok = finite_frames(R)
-    ia = np.arange(0, tv.shape[0] - L, step)
-    ib = ia + L
-    keep = ok[ia] & ok[ib]
-    ia, ib = ia[keep], ib[keep]
-    phi = so3.log(np.swapaxes(R[ia], -1, -2) @ R[ib])
+    t_a, t_b, phi = reference_increments(tv, R, window_s, stride_s)
     truth_used = GroundTruth(t_s=tv, R_world_body=R, source=truth.source)
     return _Prepared(
         source=raw.source,
         t_imu=t,
-        cum_counts_s=cum,
-        cum_drop=cum_drop,
-        t_a=tv[ia],
-        t_b=tv[ib],
-        phi_v=phi,
+        windows=Windows(t_a=t_a, t_b=t_b, phi=phi, t_imu=t, cum_rate=cum, cum_drop=cum_drop),
         raw=raw,
         gyro_bias_counts=b_w,
         drop=drop,
@@ -372,17 +351,7 @@ def _prepare(
 
 def _window_rows(p: _Prepared, offset_s: float) -> tuple[Array, Array, Array]:
     """Integrated counts over each window on the IMU clock, the VICON increments, and the window lengths."""
-    ta = p.t_a - offset_s
-    tb = p.t_b - offset_s
-    inside = (ta >= p.t_imu[0]) & (tb <= p.t_imu[-1])
-    no_drop = (np.interp(tb, p.t_imu, p.cum_drop) - np.interp(ta, p.t_imu, p.cum_drop)) <= 0.0
-    use = inside & no_drop
-    X = _interp_rows(tb[use], p.t_imu, p.cum_counts_s) - _interp_rows(ta[use], p.t_imu, p.cum_counts_s)
-    return X, p.phi_v[use], (p.t_b - p.t_a)[use]
-
-
-def _huber_weights(r_norm: Array, scale: float) -> Array:
-    return np.where(r_norm <= scale, 1.0, scale / np.maximum(r_norm, 1e-300))
+    return p.windows.pairs(offset_s)
 
 
 def _fit_M(rows: list[tuple[Array, Array, Array]], iterations: int = 8) -> tuple[Array, Array, Array]:
@@ -393,28 +362,14 @@ def _fit_M(rows: list[tuple[Array, Array, Array]], iterations: int = 8) -> tuple
         raise OrientrackError(
             f"expected at least 12 usable gyro windows to fit the gyro matrix, got {X.shape[0]}"
         )
-    w = np.ones(X.shape[0])
-    M = np.zeros((3, 3))
-    rn = np.zeros(X.shape[0])
-    for _ in range(iterations):
-        sw = np.sqrt(w)[:, None]
-        Mt, *_ = np.linalg.lstsq(X * sw, Y * sw, rcond=None)
-        M = Mt.T
-        rn = np.linalg.norm(Y - X @ M.T, axis=1)
-        scale = 1.5 * 1.4826 * np.median(rn) + 1e-9
-        w = _huber_weights(rn, scale)
-        w[rn > 6.0 * scale] = 0.0  # hard rejection of VICON glitches
-    return M, rn, w
+    Mt, rn, w = robust_lstsq(X, Y, iterations)
+    return Mt.T, rn, w
 
 
 def _recording_cost(p: _Prepared, M: Array, offset_s: float) -> float:
     X, Y, _ = _window_rows(p, offset_s)
-    if X.shape[0] == 0:
-        return np.inf
-    rn = np.linalg.norm(Y - X @ M.T, axis=1)
-    c = 1.4826 * np.median(rn) + 1e-9
-    # Huber cost normalised per window (robust to glitches, smooth in the offset).
-    return float(np.mean(np.where(rn <= 3 * c, 0.5 * rn**2, 3 * c * (rn - 1.5 * c))))
+    # Huber cost normalised per window (robust to glitches, smooth in the offset; inf without a window).
+    return huber_mean(np.linalg.norm(Y - X @ M.T, axis=1))
 
 
 def _fit_offset(p: _Prepared, M: Array, search_s: float, center_s: float = 0.0) -> float:
@@ -512,7 +467,7 @@ def _fit_acc(
     for _ in range(30):
         r = data_resid(x)
         rn3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
-        w = np.repeat(_huber_weights(rn3, 2.0 * sigma_data_g), 3)
+        w = np.repeat(huber_weights(rn3, 2.0 * sigma_data_g), 3)
         J = np.empty((r.shape[0], n_par))
         for j in range(n_par):
             h = 1e-6

@@ -166,36 +166,20 @@ def load_rate_calibration(path: str | Path) -> RateCalibration:
 
 
 def _polar(B: Array) -> tuple[Array, Array]:
-    """B = U P with U a rotation and P symmetric (positive definite for a B near a rotation)."""
-    W, S, Vt = np.linalg.svd(B)
-    d = np.sign(np.linalg.det(W @ Vt))
-    D = np.diag([1.0, 1.0, d])
-    U = W @ D @ Vt
-    P = Vt.T @ D @ np.diag(S) @ Vt
+    """B = U P with U the rotation nearest B and P = U^T B symmetric (positive definite for a B near a rotation)."""
+    U = so3.project_to_so3(B)
+    P = U.T @ B
     return U, 0.5 * (P + P.T)
 
 
-def _fit_B(
-    X: Array, Y: Array, lengths: Array, group: NDArray[np.int64], iterations: int = 8
-) -> tuple[Array, Array]:
+def _fit_B(X: Array, Y: Array, lengths: Array, group: NDArray[np.int64]) -> tuple[Array, Array, Array]:
     """Huber-weighted least squares of Y ≈ X B^T + L c_k^T, with a constant-rate term c_k per recording k (a gyro
-    bias, kept out of B), hard rejection past 6 robust sigmas. Returns (B, residual norms)."""
-    n_groups = int(group.max()) + 1
-    D = np.zeros((X.shape[0], 3 + n_groups))
+    bias, kept out of B). Returns (B, residual norms, final weights: 0 for a rejected window)."""
+    D = np.zeros((X.shape[0], 3 + int(group.max()) + 1))
     D[:, :3] = X
     D[np.arange(X.shape[0]), 3 + group] = lengths
-    w = np.ones(X.shape[0])
-    B: Array = np.eye(3)
-    r = np.zeros(X.shape[0])
-    for _ in range(iterations):
-        sw = np.sqrt(w)[:, None]
-        theta, *_ = np.linalg.lstsq(D * sw, Y * sw, rcond=None)
-        B = np.asarray(theta[:3].T, dtype=float)
-        r = np.linalg.norm(Y - D @ theta, axis=1)
-        c = 1.5 * 1.4826 * np.median(r) + 1e-12
-        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
-        w[r > 6.0 * c] = 0.0
-    return B, r
+    theta, r, w = truth_align.robust_lstsq(D, Y)
+    return np.asarray(theta[:3].T, dtype=float), r, w
 
 
 def fit_rate_calibration(
@@ -251,7 +235,7 @@ def fit_rate_calibration(
         group = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(pairs)])
         if X.shape[0] < 30:
             raise OrientrackError(f"expected at least 30 usable windows to fit the gyro, got {X.shape[0]}")
-        B, r = _fit_B(X, Y, lengths, group)
+        B, r, w = _fit_B(X, Y, lengths, group)
         U, C = _polar(B)
         if refit:  # the offsets once more, with the corrected rates
             offsets = [
@@ -261,7 +245,7 @@ def fit_rate_calibration(
                 for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True)
             ]
     R_body_truth = U.T
-    good = r <= 6.0 * (1.5 * 1.4826 * np.median(r) + 1e-12)
+    good = w > 0  # the windows the fit kept
     gyro_rms = float(np.sqrt(np.mean((r[good] / lengths[good]) ** 2)))
     s, b, acc_rms, n_still = _fit_acc(recordings, masks, offsets, C, R_body_truth, still_rate_rad_s)
     return RateCalibration(

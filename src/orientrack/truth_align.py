@@ -64,22 +64,71 @@ class TruthAlignment:
 
 
 @dataclass(frozen=True)
-class _Windows:
+class Windows:
+    """Rotation increments of a reference over short windows, beside the integrated rate they are compared with.
+
+    What this module and the count calibration (:mod:`orientrack.calibration_fit`) fit on. The rate may be in
+    rad/s or in ADC counts.
+    """
+
     t_a: Array  # (W,) window starts, truth clock
     t_b: Array  # (W,) window ends
     phi: Array  # (W, 3) reference increments, rad, truth body frame
     t_imu: Array  # (N,)
-    cum_omega: Array  # (N, 3) ∫ ω dt at the IMU samples, rad
+    cum_rate: Array  # (N, 3) ∫ rate dt at the IMU samples
     cum_drop: Array  # (N,) ∫ dropout indicator dt
 
+    def pairs(self, offset_s: float) -> tuple[Array, Array, Array]:
+        """(integrated rate (K, 3), reference increments (K, 3), window lengths (K,)) of the windows inside the
+        IMU recording and free of dropouts, at this clock offset (truth clock minus IMU clock, s)."""
+        ta, tb = self.t_a - offset_s, self.t_b - offset_s
+        inside = (ta >= self.t_imu[0]) & (tb <= self.t_imu[-1])
+        clean = np.interp(tb, self.t_imu, self.cum_drop) - np.interp(ta, self.t_imu, self.cum_drop) <= 0.0
+        use = inside & clean
+        X = _at(tb[use], self.t_imu, self.cum_rate) - _at(ta[use], self.t_imu, self.cum_rate)
+        return X, self.phi[use], (self.t_b - self.t_a)[use]
 
-def _cumulative(t: Array, x: Array, timing: str) -> Array:
-    """∫ x dt at the samples, x_k held over [t_k, t_{k+1}] ("forward") or over [t_{k-1}, t_k] ("backward")."""
+
+def integrated(t: Array, x: Array, timing: str = "forward") -> Array:
+    """∫ x dt at the samples, x_k held over [t_k, t_{k+1}] ("forward") or over [t_{k-1}, t_k] ("backward").
+
+    Args:
+        t: (N,) times, s.
+        x: (N, ...) values.
+        timing: "forward" or "backward".
+    Returns:
+        (N, ...), 0 at the first sample.
+    """
     dt = np.diff(t).reshape((-1,) + (1,) * (x.ndim - 1))
     held = x[:-1] if timing == "forward" else x[1:]
     out = np.zeros((t.shape[0],) + x.shape[1:])
     out[1:] = np.cumsum(held * dt, axis=0)
     return out
+
+
+def reference_increments(
+    t_s: Array, R_world_body: Array, window_s: float, stride_s: float
+) -> tuple[Array, Array, Array]:
+    """A reference's rotation increments over windows of about window_s, one starting every stride_s.
+
+    Args:
+        t_s: (M,) frame times, s.
+        R_world_body: (M, 3, 3) frames (NaN: missing; a window with a missing end is left out).
+        window_s, stride_s: rounded to whole frames (at least one).
+    Returns:
+        (W,) window starts, (W,) ends, (W, 3) increments Log(R_a^T R_b), rad, in the reference's body frame.
+    """
+    period = float(np.median(np.diff(t_s)))
+    if not period > 0:
+        raise OrientrackError(f"expected increasing reference times, got median step {period}")
+    L = max(int(round(window_s / period)), 1)
+    step = max(int(round(stride_s / period)), 1)
+    ia = np.arange(0, t_s.shape[0] - L, step)
+    ib = ia + L
+    ok = finite_frames(R_world_body)
+    keep = ok[ia] & ok[ib]
+    ia, ib = ia[keep], ib[keep]
+    return t_s[ia], t_s[ib], so3.log(np.swapaxes(R_world_body[ia], -1, -2) @ R_world_body[ib])
 
 
 def _windows(
@@ -89,7 +138,7 @@ def _windows(
     window_s: float,
     stride_s: float,
     gyro_timing: str,
-) -> _Windows:
+) -> Windows:
     t, omega, _ = check_imu_samples(imu)
     if t.shape[0] < 3:
         raise OrientrackError(f"expected at least 3 IMU samples to align the truth, got {t.shape[0]}")
@@ -99,25 +148,14 @@ def _windows(
     tv = np.asarray(truth.t_s, dtype=float)
     if tv.ndim != 1 or tv.shape[0] < 3:
         raise OrientrackError(f"expected at least 3 reference frames to align, got {tv.shape}")
-    R = truth_without_glitches(truth).R_world_body
-    period = float(np.median(np.diff(tv)))
-    if not period > 0:
-        raise OrientrackError(f"expected increasing reference times, got median step {period}")
-    L = max(int(round(window_s / period)), 1)
-    step = max(int(round(stride_s / period)), 1)
-    ia = np.arange(0, tv.shape[0] - L, step)
-    ib = ia + L
-    ok = finite_frames(R)
-    keep = ok[ia] & ok[ib]
-    ia, ib = ia[keep], ib[keep]
-    phi = so3.log(np.swapaxes(R[ia], -1, -2) @ R[ib])
-    return _Windows(
-        t_a=tv[ia],
-        t_b=tv[ib],
+    t_a, t_b, phi = reference_increments(tv, truth_without_glitches(truth).R_world_body, window_s, stride_s)
+    return Windows(
+        t_a=t_a,
+        t_b=t_b,
         phi=phi,
         t_imu=t,
-        cum_omega=_cumulative(t, omega, gyro_timing),
-        cum_drop=_cumulative(t, drop.astype(float), "forward"),
+        cum_rate=integrated(t, omega, gyro_timing),
+        cum_drop=integrated(t, drop.astype(float)),
     )
 
 
@@ -125,15 +163,40 @@ def _at(tq: Array, t: Array, c: Array) -> Array:
     return np.stack([np.interp(tq, t, c[:, j]) for j in range(c.shape[1])], axis=-1)
 
 
-def _pairs(w: _Windows, offset_s: float) -> tuple[Array, Array, Array]:
-    """(integrated gyro (K, 3), reference increments (K, 3), window lengths (K,)) of the windows inside the IMU
-    recording and free of dropouts, at this clock offset."""
-    ta, tb = w.t_a - offset_s, w.t_b - offset_s
-    inside = (ta >= w.t_imu[0]) & (tb <= w.t_imu[-1])
-    clean = np.interp(tb, w.t_imu, w.cum_drop) - np.interp(ta, w.t_imu, w.cum_drop) <= 0.0
-    use = inside & clean
-    X = _at(tb[use], w.t_imu, w.cum_omega) - _at(ta[use], w.t_imu, w.cum_omega)
-    return X, w.phi[use], (w.t_b - w.t_a)[use]
+def huber_weights(r: Array, scale: float) -> Array:
+    """IRLS weights of the Huber loss at ``scale``: 1 inside, scale / r beyond."""
+    return np.where(r <= scale, 1.0, scale / np.maximum(r, 1e-300))
+
+
+def huber_mean(r: Array) -> float:
+    """Mean Huber loss of residual sizes r at 3 robust standard deviations (smooth in what moves r; inf for
+    none): the cost both clock-offset searches minimise."""
+    if r.size == 0:
+        return np.inf
+    c = 1.4826 * np.median(r) + 1e-9
+    return float(np.mean(np.where(r <= 3 * c, 0.5 * r**2, 3 * c * (r - 1.5 * c))))
+
+
+def robust_lstsq(D: Array, Y: Array, iterations: int = 8) -> tuple[Array, Array, Array]:
+    """Huber-weighted least squares of Y ≈ D Θ (IRLS at 1.5 robust sigmas, rows past 6 of them rejected).
+
+    Args:
+        D: (K, P) design; Y: (K, Q) targets.
+        iterations: reweighting passes.
+    Returns:
+        Θ (P, Q), residual norms (K,), final weights (K,) (0: rejected).
+    """
+    w = np.ones(D.shape[0])
+    theta: NDArray[np.floating] = np.zeros((D.shape[1], Y.shape[1]))
+    r = np.zeros(D.shape[0])
+    for _ in range(iterations):
+        sw = np.sqrt(w)[:, None]
+        theta, *_ = np.linalg.lstsq(D * sw, Y * sw, rcond=None)
+        r = np.linalg.norm(Y - D @ theta, axis=1)
+        scale = 1.5 * 1.4826 * np.median(r) + 1e-9
+        w = huber_weights(r, scale)
+        w[r > 6.0 * scale] = 0.0  # hard rejection of reference glitches
+    return np.asarray(theta, dtype=float), r, w
 
 
 def window_increments(
@@ -155,25 +218,17 @@ def window_increments(
         (K, 3) integrated gyro over each window (IMU body frame, rad), (K, 3) the reference's increment over it
         (truth body frame, rad), (K,) window lengths, s; windows inside the recording and free of dropouts.
     """
-    return _pairs(_windows(imu, truth, dropout_mask, window_s, stride_s, gyro_timing), offset_s)
+    return _windows(imu, truth, dropout_mask, window_s, stride_s, gyro_timing).pairs(offset_s)
 
 
-def _huber_mean(r: Array) -> float:
-    """Mean Huber loss of residual sizes r, at 3 robust standard deviations (smooth in the offset)."""
-    if r.size == 0:
-        return np.inf
-    c = 3.0 * 1.4826 * np.median(r) + 1e-12
-    return float(np.mean(np.where(r <= c, 0.5 * r**2, c * (r - 0.5 * c))))
+def _length_cost(w: Windows, offset_s: float) -> float:
+    X, Y, _ = w.pairs(offset_s)
+    return huber_mean(np.abs(np.linalg.norm(X, axis=1) - np.linalg.norm(Y, axis=1)))
 
 
-def _length_cost(w: _Windows, offset_s: float) -> float:
-    X, Y, _ = _pairs(w, offset_s)
-    return _huber_mean(np.abs(np.linalg.norm(X, axis=1) - np.linalg.norm(Y, axis=1)))
-
-
-def _vector_cost(w: _Windows, offset_s: float, R: Array) -> float:
-    X, Y, _ = _pairs(w, offset_s)
-    return _huber_mean(np.linalg.norm(X - Y @ R.T, axis=1))
+def _vector_cost(w: Windows, offset_s: float, R: Array) -> float:
+    X, Y, _ = w.pairs(offset_s)
+    return huber_mean(np.linalg.norm(X - Y @ R.T, axis=1))
 
 
 def _refine(cost, lo: float, hi: float, best: float, best_cost: float) -> float:  # noqa: ANN001
@@ -182,17 +237,13 @@ def _refine(cost, lo: float, hi: float, best: float, best_cost: float) -> float:
 
 
 def _procrustes(X: Array, Y: Array, iterations: int = 5) -> Array:
-    """The rotation R minimising the Huber-weighted Σ |X_i - R Y_i|² (Kabsch), (3, 3)."""
+    """The rotation R minimising the Huber-weighted Σ |X_i - R Y_i|² (Kabsch: the rotation nearest Σ w X Y^T)."""
     w = np.ones(X.shape[0])
     R = np.eye(3)
     for _ in range(iterations):
-        H = (Y * w[:, None]).T @ X  # Σ w Y X^T
-        U, _, Vt = np.linalg.svd(H)
-        d = np.sign(np.linalg.det(Vt.T @ U.T))
-        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+        R = so3.project_to_so3((X * w[:, None]).T @ Y)
         r = np.linalg.norm(X - Y @ R.T, axis=1)
-        c = 1.5 * 1.4826 * np.median(r) + 1e-12
-        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+        w = huber_weights(r, 1.5 * 1.4826 * np.median(r) + 1e-9)
     return R
 
 
@@ -286,7 +337,7 @@ def align_truth_to_imu(
         )
     k = int(np.nanargmin(costs))
     offset = _refine(lambda o: _length_cost(w, o), grid[k] - step, grid[k] + step, float(grid[k]), costs[k])
-    X, Y, _ = _pairs(w, offset)
+    X, Y, _ = w.pairs(offset)
     if X.shape[0] < 12:
         raise OrientrackError(
             f"expected at least 12 usable windows to fit the body rotation, got {X.shape[0]}"
@@ -295,7 +346,7 @@ def align_truth_to_imu(
     offset = _refine(
         lambda o: _vector_cost(w, o, R), offset - step, offset + step, offset, _vector_cost(w, offset, R)
     )
-    X, Y, lengths = _pairs(w, offset)
+    X, Y, lengths = w.pairs(offset)
     R = _procrustes(X, Y)
     rate = np.linalg.norm(X - Y @ R.T, axis=1) / lengths
     return TruthAlignment(
