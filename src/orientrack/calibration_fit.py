@@ -46,6 +46,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
+from orientrack.io.atomic import atomic_write_text
 from orientrack.truth_align import (
     Windows,
     huber_mean,
@@ -242,8 +243,8 @@ def resolve_calibration_path(name_or_path: str | Path) -> Path:
 
 
 def save_calibration(path: str | Path, cal: LearnedCalibration) -> None:
-    """Write a learned calibration as JSON (plain write; the CLI uses its atomic writer with to_dict())."""
-    Path(path).write_text(json.dumps(cal.to_dict(), indent=2) + "\n", encoding="utf-8")
+    """Write a learned calibration as JSON, through a temporary file and a rename (never half-written)."""
+    atomic_write_text(path, json.dumps(cal.to_dict(), indent=2) + "\n")
 
 
 def load_calibration(path: str | Path) -> LearnedCalibration:

@@ -34,6 +34,7 @@ from orientrack.calibration import check_imu_samples
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.evaluate import align_truth
+from orientrack.io.atomic import atomic_write_text
 
 Array = NDArray[np.float64]
 
@@ -148,8 +149,8 @@ def is_rate_calibration(path: str | Path) -> bool:
 
 
 def save_rate_calibration(path: str | Path, cal: RateCalibration) -> None:
-    """Write a rate calibration as JSON."""
-    Path(path).write_text(json.dumps(cal.to_dict(), indent=2) + "\n", encoding="utf-8")
+    """Write a rate calibration as JSON, through a temporary file and a rename (never half-written)."""
+    atomic_write_text(path, json.dumps(cal.to_dict(), indent=2) + "\n")
 
 
 def load_rate_calibration(path: str | Path) -> RateCalibration:
