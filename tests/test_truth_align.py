@@ -95,3 +95,36 @@ def test_coarse_offset_finds_a_clock_of_another_epoch(recording, offset_s):
     assert center == pytest.approx(offset_s, abs=0.01)
     al = align_truth_to_imu(imu, truth, dropout_mask=mask, center_s=center, search_s=0.1)
     assert al.clock_offset_s == pytest.approx(offset_s, abs=1e-3)
+
+
+def test_coarse_offset_ignores_near_duplicate_stamps(recording):
+    """One reference frame in 50 stamped 15 us after the one before it, as the ECE276A VICON stamps some: a rate
+    over that frame pair is a spike of hundreds of rad/s, which decided the correlation before the rates were
+    taken over a baseline of frames (ECE276A set 1 came out 24 s off). The offset still lands within 10 ms."""
+    rec, imu, mask = recording
+    t = rec.truth.t_s + 0.137
+    bad = np.arange(25, len(t) - 1, 50)
+    t = t.copy()
+    t[bad] = t[bad - 1] + 15e-6
+    truth = GroundTruth(t, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    step = so3.angle(np.swapaxes(truth.R_world_body[bad - 1], -1, -2) @ truth.R_world_body[bad]) / 15e-6
+    assert np.median(step) > 100.0  # the spikes are there
+    assert coarse_clock_offset(imu, truth, dropout_mask=mask) == pytest.approx(0.137, abs=0.01)
+
+
+@pytest.mark.parametrize("i", [1, 3])
+def test_coarse_offset_on_raw_vicon_stamps(i):
+    """ECE276A sets 1 and 3 with the datasheet's gyro scales and the VICON's own stamps (near-duplicates
+    included): within 10 ms of the shipped calibration's offsets (these came out 24 s and 0.9 s off when one
+    frame pair's rate fed the correlation)."""
+    from orientrack import calibration_fit, io
+
+    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
+    raw = io.load_imu(require_data(f"ece276a/trainset/imu/imuRaw{i}.p"))
+    imu = calibration.apply_calibration(raw, calibration.calibrate_datasheet(raw))
+    vicon = io.load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{i}.p"))
+    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(raw))
+    k = [s.endswith(f"imuRaw{i}.p") for s in learned.sources].index(True)
+    assert coarse_clock_offset(imu, vicon, dropout_mask=mask) == pytest.approx(
+        learned.clock_offsets_s[k], abs=0.01
+    )

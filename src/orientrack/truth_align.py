@@ -279,17 +279,31 @@ def coarse_clock_offset(
     if tv.shape[0] < 3 or t.shape[0] < 3:
         raise OrientrackError("expected at least 3 IMU samples and 3 reference frames to align the clocks")
     ok = finite_frames(R)
-    step = np.full(tv.shape[0] - 1, np.nan)
-    pair = ok[:-1] & ok[1:] & (np.diff(tv) > 0)
-    step[pair] = so3.angle(np.swapaxes(R[:-1][pair], -1, -2) @ R[1:][pair]) / np.diff(tv)[pair]
-    t_mid = 0.5 * (tv[:-1] + tv[1:])
+    # The reference's rate over a baseline of m frames spanning about 2 dt_s: motion capture stamps jitter (the
+    # ECE276A VICON stamps some frames 15 us apart), and a rate over one frame pair with a near-duplicate stamp
+    # is a spike of hundreds of rad/s that decides the correlation; pairs spanning under half their nominal
+    # time are dropped.
+    dv = np.diff(tv)
+    frame_s = float(np.median(dv[dv > 0])) if np.any(dv > 0) else dt_s
+    m = int(min(max(1, round(2 * dt_s / frame_s)), tv.shape[0] - 1))
+    span = tv[m:] - tv[:-m]
+    step = np.full(tv.shape[0] - m, np.nan)
+    pair = ok[:-m] & ok[m:] & (span > 0.5 * m * frame_s)
+    step[pair] = so3.angle(np.swapaxes(R[:-m][pair], -1, -2) @ R[m:][pair]) / span[pair]
+    t_mid = 0.5 * (tv[:-m] + tv[m:])
     n_imu = int((t[-1] - t[0]) / dt_s) + 1
     n_ref = int((t_mid[-1] - t_mid[0]) / dt_s) + 1
     a = _rate_norm_on_grid(t, rate_imu, t[0], n_imu, dt_s)
     b = _rate_norm_on_grid(t_mid, step, t_mid[0], n_ref, dt_s)
     corr = correlate(b, a, mode="full", method="fft")
     lags = correlation_lags(b.size, a.size, mode="full")  # b[k + lag] ~ a[k]
-    lag = int(lags[int(np.argmax(corr))])
+    k = int(np.argmax(corr))
+    lag = float(lags[k])
+    if 0 < k < corr.size - 1:  # the parabola through the peak and its neighbours: a fraction of dt_s
+        c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
+        curvature = c0 - 2.0 * c1 + c2
+        if curvature < 0:
+            lag += float(np.clip(0.5 * (c0 - c2) / curvature, -0.5, 0.5))
     # b sample k + lag is at t_mid[0] + (k + lag) dt, matching the IMU at t[0] + k dt: offset = difference.
     return float(t_mid[0] + lag * dt_s - t[0])
 
