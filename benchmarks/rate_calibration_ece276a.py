@@ -4,7 +4,7 @@ Each set is exported as a user with another IMU would have it: the IMU in rad/s 
 (the ADC stage of ``orientrack.calibration``, static-interval biases), the VICON as a reference CSV with its own
 stamps. For each set, a rate calibration (``orientrack calibrate`` on CSV logs) is fitted on the other eight, and
 ``orientrack track`` runs on the set with and without it; GN's scores are printed beside each other, with the
-fitted gyro scale factors.
+fitted gyro scale factors and accelerometer scales, and the medians over the sets.
 
     python benchmarks/rate_calibration_ece276a.py [--data ../shared/data] [--out DIR]
 """
@@ -69,9 +69,11 @@ def main() -> None:
             *(f"{k} (datasheet)" for k in KEYS),
             *(f"{k} (rate cal.)" for k in KEYS),
             "gyro scales",
+            "acc scales",
         ]
         print("| " + " | ".join(header) + " |")
         print("|" + "---|" * len(header))
+        rows: list[list[float]] = []
         for i in SETS:
             others = [j for j in SETS if j != i]
             cal = out / f"cal_without_{i}.json"
@@ -96,9 +98,13 @@ def main() -> None:
                 )
                 gn = json.loads((run / "metrics.json").read_text())["gn"]
                 row += [f"{gn[k]:.2f}" for k in KEYS]
-            scales = json.loads(cal.read_text())["gyro_scale_factors"]
-            row.append(", ".join(f"{x:.3f}" for x in scales))
+            d = json.loads(cal.read_text())
+            row.append(", ".join(f"{x:.3f}" for x in d["gyro_scale_factors"]))
+            row.append(", ".join(f"{x:.3f}" for x in d["acc_scale"]))
+            rows.append([float(x) for x in row[1 : 1 + 2 * len(KEYS)]])
             print("| " + " | ".join(row) + " |", flush=True)
+        med = np.median(np.array(rows), axis=0)
+        print("| **median** | " + " | ".join(f"{x:.2f}" for x in med) + " | | |")
 
 
 if __name__ == "__main__":

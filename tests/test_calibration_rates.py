@@ -45,13 +45,50 @@ def test_gyro_correction_body_rotation_offsets_and_bias_are_recovered(recordings
     assert np.degrees(so3.angle(cal.R_body_truth.T @ R_BODY_TRUTH)) < 0.05
     np.testing.assert_allclose(cal.clock_offsets_s, OFFSETS, atol=1e-3)
     assert cal.clock_offset_s == pytest.approx(np.median(OFFSETS), abs=1e-3)
-    np.testing.assert_allclose(cal.acc_bias_g, -ACC_BIAS, atol=0.005)
-    np.testing.assert_array_equal(cal.acc_scale, 1.0)
+    np.testing.assert_allclose(cal.acc_scale, 1.0, atol=0.01)  # the synthetic accelerometer's scale is right
+    # A level body's corrected reading is gravity, to 5 mg.
+    np.testing.assert_allclose(
+        cal.acc_scale * (np.array([0.0, 0.0, 1.0]) + ACC_BIAS) + cal.acc_bias_g, [0, 0, 1], atol=0.005
+    )
     assert cal.gyro_residual_rms_rad_s < 0.02 and cal.windows > 3000 and cal.still_samples > 100
     fixed = cal.apply(recordings[0][0])
     np.testing.assert_allclose(
         fixed.omega_body_rad_s, recordings[0][0].omega_body_rad_s @ cal.gyro_correction.T
     )
+
+
+def _level_right(acc_g, gain):
+    """What a datasheet calibration with static-interval biases reports for a sensor whose gain is off: the level
+    reading is right (the biases make it so), every departure from it is scaled by the gain."""
+    return (acc_g - np.array([0.0, 0.0, 1.0])) * gain + np.array([0.0, 0.0, 1.0]) + ACC_BIAS
+
+
+@pytest.mark.parametrize("tilt_rad", [0.35, 1.2])
+def test_accelerometer_scales_are_recovered(tilt_rad):
+    """An accelerometer reading 9-10 % high on every axis (a datasheet sensitivity 10 % off, as on the ECE276A
+    rig), three 60 s logs: the common scale comes back to 1 %, each axis's to 2 % (the samples turning slowly
+    enough, about 1000-2000, set that precision). x and y are seen at levels spanning 0.68 g
+    with a 20° wobble; z, which that body sees only between 0.88 and 1 g, is not fitted and takes the common
+    scale; tilting 69° shows z at enough levels to fit it too. The corrected reading of a level or tilted body
+    then points along gravity to 0.5° (uncorrected: 1.5-1.7° at 17° tilt) and measures 1 g to 1 %."""
+    gain = np.array([1.10, 1.09, 1.095])
+    recs = []
+    for seed, offset in zip((3, 4, 5), OFFSETS, strict=True):
+        cfg = synth.SynthConfig(duration_s=60.0, cam_rate_hz=0.0, tilt_amplitude_rad=tilt_rad, seed=seed)
+        rec = synth.make_recording(cfg)
+        imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+        acc = _level_right(imu.acc_body_g, gain)
+        measured = ImuSamples(imu.t_s, imu.omega_body_rad_s, acc, f"rec{seed}")
+        recs.append((measured, GroundTruth(rec.truth.t_s + offset, rec.truth.R_world_body)))
+    cal = fit_rate_calibration(recs)
+    assert cal.meta["acc_scale_fitted"] == [True, True, tilt_rad > 1.0]
+    assert np.mean(cal.acc_scale) == pytest.approx(np.mean(1.0 / gain), rel=0.01)
+    np.testing.assert_allclose(cal.acc_scale, 1.0 / gain, rtol=0.02)
+    for g in ([0.0, 0.0, 1.0], [np.sin(0.3), 0.0, np.cos(0.3)], [0.0, -np.sin(0.3), np.cos(0.3)]):
+        reading = _level_right(np.asarray(g), gain)  # level, and tilted 17° about y and x
+        fixed = cal.acc_scale * reading + cal.acc_bias_g
+        assert np.degrees(np.arccos(fixed @ g / np.linalg.norm(fixed))) < 0.5  # the tilt it reads
+        assert np.linalg.norm(fixed) == pytest.approx(1.0, abs=0.01)
 
 
 def test_json_round_trip_and_refusals(recordings, tmp_path):

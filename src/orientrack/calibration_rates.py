@@ -12,10 +12,17 @@ least-squares fit of B over all recordings, then its polar decomposition
 B = U P splits it into the rotation U = R_body_truth^T and the symmetric positive definite C = P: a rotation
 part of the gyro's error cannot be told from the body rotation, and goes with it. Each recording's clock offset
 is found first (:func:`orientrack.truth_align.align_truth_to_imu`, from the best rate correlation) and refitted
-once with the corrected rates. The accelerometer gets a bias per axis: the median over the samples at rest
-(corrected rate below ``still_rate_rad_s``) of gravity in the IMU frame, from the reference, minus the reading.
-Its scale stays 1 (``acc_scale``): a scale needs each axis seen at several levels at rest, which a recording
-kept roughly level never shows. The bias also takes up a tilt of the reference's world against gravity.
+once with the corrected rates.
+
+The accelerometer gets a scale and a bias per axis, from the samples turning slowly (corrected rate below
+``still_rate_rad_s``): each axis's reading against gravity on that axis, from the reference, a line through the
+median reading at each level, the axes' gains pooled and each shrunk toward the pool by its own precision (one
+sensor's axes share most of their sensitivity). A scale needs the axis seen at levels spanning half a g or more;
+an axis that never is (the z axis of a body kept roughly level, which reads about 1 g in every pose) takes the
+pooled scale (1 if no axis is fitted) and only its bias is fitted. The bias also takes up a tilt of the
+reference's world against gravity. A datasheet's accelerometer sensitivity can be 10 % off (the ECE276A rig's
+ADXL335: 300 mV/g on paper, about 335 at 3.3 V); with biases that make the level reading right, its tilt
+readings are then about 12 % too large.
 """
 
 from __future__ import annotations
@@ -48,7 +55,8 @@ class RateCalibration:
 
     Attributes:
         gyro_correction: (3, 3) symmetric C, true rate = C ω_measured (IMU body frame, rad/s).
-        acc_scale: (3,) per-axis factor on the measured specific force (1: not fitted, see the module docstring).
+        acc_scale: (3,) per-axis factor on the measured specific force (an axis not seen at enough levels takes
+            the fitted axes' mean; ``meta["acc_scale_fitted"]`` says which were fitted).
         acc_bias_g: (3,) added after the scale, g.
         R_body_truth: (3, 3) truth-body -> IMU-body rotation.
         clock_offset_s: median over the recordings of the truth-minus-IMU clock offset, s.
@@ -189,7 +197,7 @@ def fit_rate_calibration(
     *,
     window_s: float = 0.1,
     stride_s: float = 0.02,
-    still_rate_rad_s: float = 0.05,
+    still_rate_rad_s: float = 0.3,
 ) -> RateCalibration:
     """Learn the gyro correction, the accelerometer biases, the body rotation and the clock offsets
     jointly from calibrated IMU logs with motion capture (see the module docstring).
@@ -198,7 +206,9 @@ def fit_rate_calibration(
         recordings: [(samples, reference on its own clock and body frame)].
         dropout_masks: per recording, (N,) bool gyro dropouts, or None.
         window_s, stride_s: the compared windows (:func:`orientrack.truth_align.window_increments`).
-        still_rate_rad_s: samples turning slower than this feed the accelerometer fit, rad/s.
+        still_rate_rad_s: samples turning slower than this (corrected rate) feed the accelerometer fit, rad/s (at
+            0.3 rad/s the centripetal and tangential accelerations of a hand-held turn stay near 0.01 g; the fit is
+            robust to the rest).
     Returns:
         RateCalibration.
     Raises:
@@ -248,7 +258,7 @@ def fit_rate_calibration(
     R_body_truth = U.T
     good = w > 0  # the windows the fit kept
     gyro_rms = float(np.sqrt(np.mean((r[good] / lengths[good]) ** 2)))
-    s, b, acc_rms, n_still = _fit_acc(recordings, masks, offsets, C, R_body_truth, still_rate_rad_s)
+    s, b, fitted, acc_rms, n_still = _fit_acc(recordings, masks, offsets, C, R_body_truth, still_rate_rad_s)
     return RateCalibration(
         gyro_correction=C,
         acc_scale=s,
@@ -262,7 +272,11 @@ def fit_rate_calibration(
         still_samples=n_still,
         sources=tuple(imu.source for imu, _ in recordings),
         window_s=float(window_s),
-        meta={"stride_s": stride_s, "still_rate_rad_s": still_rate_rad_s},
+        meta={
+            "stride_s": stride_s,
+            "still_rate_rad_s": still_rate_rad_s,
+            "acc_scale_fitted": [bool(x) for x in fitted],
+        },
     )
 
 
@@ -277,8 +291,22 @@ def _fit_acc(
     C: Array,
     R_body_truth: Array,
     still_rate_rad_s: float,
-) -> tuple[Array, Array, float, int]:
-    """Per axis, the bias b_j with a_j + b_j ≈ (R_world_body^T ẑ)_j over the samples at rest (the median)."""
+    min_span_g: float = 0.5,
+    axis_spread: float = 0.01,
+) -> tuple[Array, Array, NDArray[np.bool_], float, int]:
+    """Per axis j, the scale s_j and bias b_j with s_j a_j + b_j ≈ (R_world_body^T ẑ)_j over slowly turning samples.
+
+    The reading is the noisy side (linear accelerations, noise) and the reference's gravity component g_j the
+    exact one, so the reading is regressed on it, a_j ≈ k_j g_j + c_j (:func:`_reading_gain`; the other way
+    round the slope shrinks toward 0 with the reading's noise, and on a body kept roughly level that sent a
+    scale to 0.05). The axes' gains k_j are pooled into their precision-weighted mean, and each is shrunk toward
+    it as far as its standard error allows against a spread of ``axis_spread`` between the axes of one sensor.
+    An axis whose levels span less than ``min_span_g`` (the z axis of a body that never tilts far) takes the
+    pooled gain; with none fitted the scale stays 1. s_j = 1 / k_j, and b_j is the median of g_j - s_j a_j.
+
+    Returns:
+        s (3,), b (3,) g, fitted (3,) bool, RMS of |s a + b - g| over the samples (g), the sample count.
+    """
     acc_rows, up_rows = [], []
     for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True):
         t, omega, acc = check_imu_samples(imu)
@@ -293,14 +321,56 @@ def _fit_acc(
     G = np.concatenate(up_rows)
     if A.shape[0] < 30:
         raise OrientrackError(
-            f"expected at least 30 samples at rest to fit the accelerometer, got {A.shape[0]}"
+            f"expected at least 30 slowly turning samples to fit the accelerometer, got {A.shape[0]}"
         )
-    # A scale needs the axis seen at several levels at rest, which a recording kept roughly level never shows
-    # (the z axis reads about 1 g in every pose): only the bias is fitted, robustly, the scale stays 1.
-    s = np.ones(3)
-    b = np.median(G - A, axis=0)
+    fits = [_reading_gain(G[:, j], A[:, j], min_span_g) for j in range(3)]
+    fitted = np.array([f is not None for f in fits])
+    gain = np.ones(3)
+    if fitted.any():
+        g = np.array([f[0] for f in fits if f is not None])
+        prec = np.array([f[1] for f in fits if f is not None]) ** -2.0
+        common = float(np.sum(prec * g) / np.sum(prec))
+        # Each axis's gain shrunk toward the common one as far as its own standard error allows.
+        gain[:] = common
+        gain[fitted] = (prec * g + common / axis_spread**2) / (prec + 1.0 / axis_spread**2)
+    s = 1.0 / gain
+    b = np.median(G - s * A, axis=0)
     rms = float(np.sqrt(np.mean(np.sum((A * s + b - G) ** 2, axis=1))))
-    return s, b, rms, int(A.shape[0])
+    return s, b, fitted, rms, int(A.shape[0])
+
+
+def _reading_gain(
+    g: Array, a: Array, min_span_g: float, bin_g: float = 0.05, min_count: int = 5
+) -> tuple[float, float] | None:
+    """The gain of the line a ≈ gain g + offset through the median reading in each bin of g, and its standard error.
+
+    Args:
+        g: (K,) the reference's gravity component on one axis; a: (K,) the readings, g.
+        min_span_g: the bins used must span at least this, g.
+        bin_g: bin width, g; bins holding fewer than ``min_count`` samples are left out.
+    Returns:
+        (gain, standard error) of the count-weighted least-squares line through (mean g, median a) of the bins
+        (the error from the bins' scatter about it), or None when fewer than 3 bins are left, they span less than
+        ``min_span_g``, or the gain is not positive.
+    """
+    _, inverse, counts = np.unique(
+        np.floor(g / bin_g).astype(np.int64), return_inverse=True, return_counts=True
+    )
+    keep = np.flatnonzero(counts >= min_count)
+    if keep.size < 3:
+        return None
+    gm = np.array([np.mean(g[inverse == i]) for i in keep])
+    if gm.max() - gm.min() < min_span_g:
+        return None
+    am = np.array([np.median(a[inverse == i]) for i in keep])
+    sw = np.sqrt(counts[keep].astype(float))
+    D = np.stack([gm, np.ones_like(gm)], axis=1) * sw[:, None]
+    (gain, offset), *_ = np.linalg.lstsq(D, am * sw, rcond=None)
+    if not gain > 0.1:  # a reading that falls as gravity on its axis grows: not this axis
+        return None
+    r = am * sw - D @ np.array([gain, offset])
+    se = float(np.sqrt(np.sum(r**2) / max(1, len(gm) - 2) * np.linalg.inv(D.T @ D)[0, 0]))
+    return float(gain), max(se, 1e-6)
 
 
 def format_rate_calibration(cal: RateCalibration) -> str:
