@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from orientrack import quat
-from orientrack.data import BroadTrial, CameraFrames, GroundTruth, ImuSamples, RawImu
+from orientrack.data import BroadTrial, CameraFrames, GroundTruth, ImuSamples, RawImu, Trajectory
 from orientrack.errors import OrientrackError
 from orientrack.io import (
     DataWarning,
@@ -35,6 +35,7 @@ from orientrack.io import (
     load_container,
     load_imu,
     load_imu_csv,
+    load_trajectory_csv,
     load_truth_csv,
     load_vicon,
     safe_pickle_load,
@@ -54,6 +55,7 @@ LOADERS = {
     "broad": load_broad,
     "imu_csv": load_imu_csv,
     "truth_csv": load_truth_csv,
+    "trajectory_csv": load_trajectory_csv,
 }
 PICKLE_LOADERS = ("imu", "vicon", "camera", "broad")  # the CSV loaders read text only
 
@@ -106,6 +108,11 @@ def check_result(result) -> None:
         assert np.all(np.diff(result.t_s) > 0)
         for a in (result.t_s, result.omega_body_rad_s, result.acc_body_g):
             assert a.dtype == np.float64 and np.isfinite(a).all()
+    elif isinstance(result, Trajectory):
+        n = result.t_s.size
+        assert n >= 1 and result.q_world_body.shape == (n, 4)
+        assert np.isfinite(result.t_s).all() and np.all(np.diff(result.t_s) >= 0)
+        assert np.abs(np.linalg.norm(result.q_world_body, axis=1) - 1.0).max() < 1e-9
     elif isinstance(result, BroadTrial):
         n = result.imu.t_s.size
         assert n >= 2 and result.movement.shape == (n,) and result.movement.dtype == np.bool_
@@ -922,7 +929,7 @@ _CSV_CELLS = [
 
 @FUZZ
 @given(
-    kind=st.sampled_from(["imu_csv", "truth_csv"]),
+    kind=st.sampled_from(["imu_csv", "truth_csv", "trajectory_csv"]),
     header=st.sampled_from(_CSV_HEADERS),
     rows=st.lists(st.lists(st.sampled_from(_CSV_CELLS), min_size=0, max_size=9), min_size=0, max_size=12),
     increasing=st.booleans(),

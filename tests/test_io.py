@@ -449,11 +449,11 @@ def test_trajectory_csv_round_trip_and_bad_files(tmp_path):
     np.testing.assert_allclose(load_trajectory_csv(path).q_world_body, [[1, 0, 0, 0], [0, 0, 0, -1]])
     bad = {
         "t,w,x,y,z\n0,1,0,0,0\n": "expected header t_s,qw,qx,qy,qz, got t,w,x,y,z",
-        "": "expected a trajectory CSV",
+        "": "file is empty",
         "t_s,qw,qx,qy,qz\n": "expected at least one row after the header",
-        "t_s,qw,qx,qy,qz\n0,1,0,0\n": r"expected finite rows of 5 numbers, got array of shape \(1, 4\)",
-        "t_s,qw,qx,qy,qz\n0,1,0,0,zero\n": "expected a trajectory CSV",
-        "t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,nan,0,0,0\n": "expected finite rows of 5 numbers",
+        "t_s,qw,qx,qy,qz\n0,1,0,0\n": r"expected 5 numbers per row \(one per header column\), got 4",
+        "t_s,qw,qx,qy,qz\n0,1,0,0,zero\n": "expected a number in every cell of the trajectory CSV",
+        "t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,nan,0,0,0\n": "finite rows of 5 numbers, got nan or inf in data row 2",
         "t_s,qw,qx,qy,qz\n0.2,1,0,0,0\n0.1,1,0,0,0\n": "expected non-decreasing t_s",
         "t_s,qw,qx,qy,qz\n0,0,0,0,0\n": "expected nonzero quaternions",
     }
@@ -461,8 +461,12 @@ def test_trajectory_csv_round_trip_and_bad_files(tmp_path):
         path.write_text(content)
         with pytest.raises(OrientrackError, match=message):
             load_trajectory_csv(path)
-    with pytest.raises(OrientrackError, match="expected a trajectory CSV"):
+    with pytest.raises(OrientrackError, match="missing.csv: no such file"):
         load_trajectory_csv(tmp_path / "missing.csv")
+    # Read through open_capped, as every loader: a file past the cap is refused before it is read.
+    path.write_text(text)
+    with pytest.raises(OrientrackError, match="cap"):
+        load_trajectory_csv(path, max_bytes=100)
     with pytest.raises(
         OrientrackError, match=r"expected t_s \(N,\) and q_world_body \(N, 4\), got \(50,\) and \(50, 3\)"
     ):

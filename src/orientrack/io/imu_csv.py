@@ -23,10 +23,7 @@ quaternion is ``nan`` is a missing frame (lost tracking); other columns (positio
 
 from __future__ import annotations
 
-import csv
-import io
 import os
-import warnings
 
 import numpy as np
 
@@ -35,9 +32,10 @@ from orientrack.calibration import check_imu_samples
 from orientrack.conventions import G_M_S2
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
+from orientrack.io._csv import format_csv, read_csv_table
 from orientrack.io._files import PathLike, repair_time_order, warn
 from orientrack.io.ece276a import validate_rotations
-from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES, open_capped
+from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES
 
 _NS = 1e-9
 TIME_COLUMNS = (
@@ -59,60 +57,10 @@ ACC_COLUMNS = (
 QUAT_COLUMNS = ((("qw", "qx", "qy", "qz"), 1.0), (("q_RS_w []", "q_RS_x []", "q_RS_y []", "q_RS_z []"), 1.0))
 """The column names each quantity may come under, with the factor to orientrack's units (s, rad/s, g)."""
 
-_ROWS_PER_BLOCK = 50_000
-
 
 def is_csv_file(path: PathLike) -> bool:
     """Whether ``path`` names a CSV file (by its suffix, ``.csv`` in any case)."""
     return os.path.splitext(os.fspath(path))[1].lower() == ".csv"
-
-
-def read_csv_table(
-    path: PathLike, what: str, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES
-) -> tuple[list[str], np.ndarray]:
-    """The header and the numbers of a comma-separated file with one header row.
-
-    Args:
-        path: the file.
-        what: what the file should hold, for messages ("IMU CSV").
-        max_bytes: refuse larger files.
-    Returns:
-        (column names, stripped), (N, K) float64 rows (``nan`` cells stay NaN).
-    Raises:
-        OrientrackError: a missing, empty, unreadable or too large file (as every loader: open_capped), no
-            header, a cell that is not a number, ragged rows.
-    """
-    name = str(path)
-    with open_capped(path, max_bytes) as (fh, _):
-        text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
-        try:
-            header = [h.strip() for h in next(csv.reader(text))]
-            with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
-                warnings.simplefilter("ignore", UserWarning)
-                data = np.loadtxt(text, delimiter=",", ndmin=2, dtype=np.float64)
-        except StopIteration:
-            raise OrientrackError(f"{name}: expected a {what} with a header row, got none") from None
-        except (UnicodeDecodeError, csv.Error) as exc:
-            raise OrientrackError(
-                f"{name}: expected a {what} (UTF-8 text), got unreadable text ({exc})"
-            ) from None
-        except ValueError as exc:  # NumPy names the row (counted after the header) and the column
-            raise OrientrackError(
-                f"{name}: expected a number in every cell of the {what}, with nan for a missing value ({exc})"
-            ) from None
-        except OSError as exc:
-            raise OrientrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
-        finally:
-            text.detach()  # the file is open_capped's to close
-    if not any(header):
-        raise OrientrackError(
-            f"{name}: expected a {what} whose first row names the columns, got an empty row"
-        )
-    if data.size and data.shape[1] != len(header):
-        raise OrientrackError(
-            f"{name}: expected {len(header)} numbers per row (one per header column), got {data.shape[1]}"
-        )
-    return header, data.reshape(-1, len(header))
 
 
 def _columns(
@@ -230,10 +178,6 @@ def format_imu_csv(imu: ImuSamples) -> str:
         The file's text (times to 1 µs, rates and specific forces to 9 decimals).
     """
     t, w, a = check_imu_samples(imu)
-    data = np.column_stack([t, w, a])
-    row = "%.6f" + ",%.9f" * 6 + "\n"
-    parts = ["t_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n"]
-    for i in range(0, len(data), _ROWS_PER_BLOCK):  # one % per block of rows: the text of np.savetxt, faster
-        block = data[i : i + _ROWS_PER_BLOCK]
-        parts.append((row * len(block)) % tuple(block.ravel().tolist()))
-    return "".join(parts)
+    return format_csv(
+        "t_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g", "%.6f" + ",%.9f" * 6, np.column_stack([t, w, a])
+    )

@@ -1,0 +1,85 @@
+"""Comma-separated tables with one header row: the reading and writing the CSV loaders share."""
+
+from __future__ import annotations
+
+import csv
+import io
+import warnings
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack.errors import OrientrackError
+from orientrack.io._files import PathLike
+from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES, open_capped
+
+_ROWS_PER_BLOCK = 50_000
+
+
+def read_csv_table(
+    path: PathLike, what: str, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES
+) -> tuple[list[str], np.ndarray]:
+    """The header and the numbers of a comma-separated file with one header row.
+
+    Args:
+        path: the file.
+        what: what the file should hold, for messages ("IMU CSV").
+        max_bytes: refuse larger files.
+    Returns:
+        (column names, stripped), (N, K) float64 rows (``nan`` cells stay NaN).
+    Raises:
+        OrientrackError: a missing, empty, unreadable or too large file (as every loader: open_capped), no
+            header, a cell that is not a number, ragged rows.
+    """
+    name = str(path)
+    with open_capped(path, max_bytes) as (fh, _):
+        text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
+        try:
+            header = [h.strip() for h in next(csv.reader(text))]
+            with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
+                warnings.simplefilter("ignore", UserWarning)
+                data = np.loadtxt(text, delimiter=",", ndmin=2, dtype=np.float64)
+        except StopIteration:
+            raise OrientrackError(f"{name}: expected a {what} with a header row, got none") from None
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise OrientrackError(
+                f"{name}: expected a {what} (UTF-8 text), got unreadable text ({exc})"
+            ) from None
+        except ValueError as exc:  # NumPy names the row (counted after the header) and the column
+            raise OrientrackError(
+                f"{name}: expected a number in every cell of the {what}, with nan for a missing value ({exc})"
+            ) from None
+        except OSError as exc:
+            raise OrientrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
+        finally:
+            text.detach()  # the file is open_capped's to close
+    if not any(header):
+        raise OrientrackError(
+            f"{name}: expected a {what} whose first row names the columns, got an empty row"
+        )
+    if data.size and data.shape[1] != len(header):
+        raise OrientrackError(
+            f"{name}: expected {len(header)} numbers per row (one per header column), got {data.shape[1]}"
+        )
+    return header, data.reshape(-1, len(header))
+
+
+def format_csv(header: str, row_format: str, data: NDArray[np.float64]) -> str:
+    """The text of a CSV table: the header line, then one line per row of ``data`` in ``row_format``.
+
+    The text np.savetxt writes with that format, byte for byte, at twice its speed: one % over a block of rows
+    instead of one per row.
+
+    Args:
+        header: the header line, without its newline.
+        row_format: a %-format of one row, e.g. "%.6f,%.9f" (no newline).
+        data: (N, K) rows, K the number of fields in row_format.
+    Returns:
+        The text.
+    """
+    row = row_format + "\n"
+    parts = [header + "\n"]
+    for i in range(0, len(data), _ROWS_PER_BLOCK):
+        block = data[i : i + _ROWS_PER_BLOCK]
+        parts.append((row * len(block)) % tuple(block.ravel().tolist()))
+    return "".join(parts)
