@@ -27,7 +27,6 @@ Dropouts (:mod:`orientrack.dropouts`), NaN VICON frames and VICON glitches
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +45,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
-from orientrack.io.atomic import atomic_write_text
+from orientrack.io.json_file import load_json, save_json
 from orientrack.truth_align import (
     Windows,
     huber_mean,
@@ -244,20 +243,16 @@ def resolve_calibration_path(name_or_path: str | Path) -> Path:
 
 def save_calibration(path: str | Path, cal: LearnedCalibration) -> None:
     """Write a learned calibration as JSON, through a temporary file and a rename (never half-written)."""
-    atomic_write_text(path, json.dumps(cal.to_dict(), indent=2) + "\n")
+    save_json(path, cal.to_dict())
 
 
 def load_calibration(path: str | Path) -> LearnedCalibration:
     """Read a learned calibration written by :func:`save_calibration`; OrientrackError names the file."""
-    p = Path(path)
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise OrientrackError(f"expected a JSON learned calibration in {p}, got: {e}") from e
+    d = load_json(path, "learned calibration")
     try:
         return LearnedCalibration.from_dict(d)
     except OrientrackError as e:
-        raise OrientrackError(f"{p}: {e}") from e
+        raise OrientrackError(f"{path}: {e}") from None
 
 
 # ----------------------------------------------------------------------------------------------------------

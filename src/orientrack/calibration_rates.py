@@ -27,7 +27,6 @@ readings are then about 12 % too large.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +40,7 @@ from orientrack.calibration import check_imu_samples
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.evaluate import align_truth
-from orientrack.io.atomic import atomic_write_text
+from orientrack.io.json_file import load_json, save_json
 
 Array = NDArray[np.float64]
 
@@ -151,27 +150,23 @@ class RateCalibration:
 def is_rate_calibration(path: str | Path) -> bool:
     """Whether a JSON file holds a rate calibration (never raises: anything unreadable is not one)."""
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8")).get("kind") == KIND
+        return load_json(path, "rate calibration").get("kind") == KIND
     except Exception:  # a missing or damaged file is simply not one; the loader says why
         return False
 
 
 def save_rate_calibration(path: str | Path, cal: RateCalibration) -> None:
     """Write a rate calibration as JSON, through a temporary file and a rename (never half-written)."""
-    atomic_write_text(path, json.dumps(cal.to_dict(), indent=2) + "\n")
+    save_json(path, cal.to_dict())
 
 
 def load_rate_calibration(path: str | Path) -> RateCalibration:
     """Read a rate calibration written by :func:`save_rate_calibration`; OrientrackError names the file."""
-    p = Path(path)
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise OrientrackError(f"{p}: expected a JSON rate calibration, got: {exc}") from None
+    d = load_json(path, "rate calibration")
     try:
         return RateCalibration.from_dict(d)
     except OrientrackError as exc:
-        raise OrientrackError(f"{p}: {exc}") from None
+        raise OrientrackError(f"{path}: {exc}") from None
 
 
 def _polar(B: Array) -> tuple[Array, Array]:
