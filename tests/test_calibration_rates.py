@@ -119,3 +119,31 @@ def test_json_round_trip_and_refusals(recordings, tmp_path):
         fit_rate_calibration([])
     with pytest.raises(OrientrackError, match="expected one dropout mask per recording"):
         fit_rate_calibration(recordings[:2], [None])
+
+
+def test_gyro_timing_backward():
+    """Logs whose gyro sample describes the interval that ends at it (BROAD's sensor): fitted with that pairing,
+    each clock offset comes back to 1.5 ms; fitted with the forward pairing, the offsets come out about one sample early
+    (10 ms), which is why the calibration keeps the timing it was fitted with."""
+    recs = []
+    for seed, offset in zip((3, 4), OFFSETS[:2], strict=True):
+        rec = synth.make_recording(synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, seed=seed))
+        imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+        late = np.concatenate([imu.omega_body_rad_s[:1], imu.omega_body_rad_s[:-1]])  # sample k: (k-1, k]
+        recs.append(
+            (
+                ImuSamples(imu.t_s, late, imu.acc_body_g, f"rec{seed}"),
+                GroundTruth(rec.truth.t_s + offset, rec.truth.R_world_body),
+            )
+        )
+    back = fit_rate_calibration(recs, gyro_timing="backward")
+    assert back.gyro_timing == "backward"
+    np.testing.assert_allclose(back.clock_offsets_s, OFFSETS[:2], atol=1.5e-3)
+    fwd = fit_rate_calibration(recs)
+    assert fwd.gyro_timing == "forward"
+    np.testing.assert_allclose(fwd.clock_offsets_s - back.clock_offsets_s, -0.01, atol=3e-3)
+    assert RateCalibration.from_dict(back.to_dict()).gyro_timing == "backward"
+    with pytest.raises(OrientrackError, match="expected gyro_timing in"):
+        RateCalibration.from_dict({**back.to_dict(), "gyro_timing": "sideways"})
+    with pytest.raises(OrientrackError, match="expected gyro_timing in"):
+        fit_rate_calibration(recs, gyro_timing="sideways")

@@ -642,3 +642,58 @@ def test_calibrate_csv_logs_then_track_a_held_out_log(tmp_path, capsys):
     ]
     mixed += ["--imu", str(files["imu"]), "--truth", str(files["vicon"])]
     assert main(mixed) == 2 and "expected every --imu a CSV log" in capsys.readouterr().err
+
+
+def test_calibrate_keeps_the_gyro_timing_and_track_integrates_with_it(tmp_path, capsys):
+    """CSV logs whose gyro sample closes its interval: calibrate --gyro-timing backward writes that timing, track
+    --calibration then integrates backward without being told (and scores with the offset fitted for it); asking
+    track for the other timing is refused, naming both, and so is --gyro-timing for ADC-count logs."""
+    from orientrack import calibration
+    from orientrack.data import ImuSamples
+
+    paths = []
+    for seed in (21, 22):
+        rec = synth.make_recording(synth.SynthConfig(duration_s=20.0, cam_rate_hz=0.0, seed=seed))
+        imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+        late = np.concatenate([imu.omega_body_rad_s[:1], imu.omega_body_rad_s[:-1]])
+        imu_csv, truth_csv = tmp_path / f"imu{seed}.csv", tmp_path / f"mocap{seed}.csv"
+        imu_csv.write_text(io.format_imu_csv(ImuSamples(imu.t_s, late, imu.acc_body_g)))
+        truth_csv.write_text(
+            io.format_trajectory_csv(rec.truth.t_s + 0.05, quat.from_matrix(rec.truth.R_world_body))
+        )
+        paths.append((imu_csv, truth_csv))
+    cal = tmp_path / "cal.json"
+    argv = ["calibrate", "--out", str(cal), "--gyro-timing", "backward"]
+    argv += ["--imu", str(paths[0][0]), "--truth", str(paths[0][1])]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "(gyro timing backward)" in capsys.readouterr().out
+    assert json.loads(cal.read_text())["gyro_timing"] == "backward"
+    imu_csv, truth_csv = paths[1]
+    out = tmp_path / "run"
+    assert (
+        main(["track", str(imu_csv), "--truth", str(truth_csv), "--calibration", str(cal), "--out", str(out)])
+        == 0
+    )
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["clock_offset_s"] == pytest.approx(0.05, abs=2e-3)
+    assert metrics["gn"]["tilt_rms_deg"] < 1.0
+    capsys.readouterr()
+    argv = [
+        "track",
+        str(imu_csv),
+        "--calibration",
+        str(cal),
+        "--gyro-timing",
+        "forward",
+        "--out",
+        str(tmp_path / "x"),
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "fitted with gyro timing 'backward'" in err and "--gyro-timing backward" in err
+    files = pipeline.write_synthetic_files(
+        synth.make_recording(synth.SynthConfig(duration_s=10.0, cam_rate_hz=0.0)), tmp_path / "raw"
+    )
+    argv = ["calibrate", "--out", str(tmp_path / "c.json"), "--gyro-timing", "backward"]
+    assert main([*argv, "--imu", str(files["imu"]), "--vicon", str(files["vicon"])]) == 2
+    assert "expected --gyro-timing with CSV logs only" in capsys.readouterr().err

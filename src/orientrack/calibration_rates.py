@@ -45,6 +45,7 @@ from orientrack.io.json_file import load_json, save_json
 Array = NDArray[np.float64]
 
 KIND = "rates"
+GYRO_TIMINGS = ("forward", "backward")
 """The ``kind`` a rate calibration's JSON carries (the count calibration of calibration_fit has none)."""
 
 
@@ -65,6 +66,9 @@ class RateCalibration:
         windows: windows in the gyro fit; still_samples: samples in the accelerometer fit.
         sources: the IMU files.
         window_s: the windows' length, s.
+        gyro_timing: the pairing of each gyro sample with its interval the fit used ("forward" or "backward", as
+            :class:`orientrack.trajectory.SolverOptions`); the clock offsets hold for it, and the solvers should
+            integrate with it.
     """
 
     gyro_correction: Array
@@ -79,6 +83,7 @@ class RateCalibration:
     still_samples: int
     sources: tuple[str, ...] = ()
     window_s: float = 0.1
+    gyro_timing: str = "forward"
     meta: dict = field(default_factory=dict)
 
     def apply(self, imu: ImuSamples) -> ImuSamples:
@@ -106,6 +111,7 @@ class RateCalibration:
             "still_samples": self.still_samples,
             "sources": list(self.sources),
             "window_s": self.window_s,
+            "gyro_timing": self.gyro_timing,
             "meta": self.meta,
         }
 
@@ -133,10 +139,13 @@ class RateCalibration:
                 still_samples=int(d["still_samples"]),
                 sources=tuple(str(x) for x in d.get("sources", [])),
                 window_s=float(d.get("window_s", 0.1)),
+                gyro_timing=str(d.get("gyro_timing", "forward")),
                 meta=dict(d.get("meta", {})),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise OrientrackError(f"expected a complete rate calibration, got a bad field: {exc!r}") from None
+        if cal.gyro_timing not in GYRO_TIMINGS:
+            raise OrientrackError(f"expected gyro_timing in {GYRO_TIMINGS}, got {cal.gyro_timing!r}")
         finite = all(np.all(np.isfinite(a)) for a in (C, R, s, b))
         if C.shape != (3, 3) or R.shape != (3, 3) or s.shape != (3,) or b.shape != (3,) or not finite:
             raise OrientrackError(
@@ -193,6 +202,7 @@ def fit_rate_calibration(
     window_s: float = 0.1,
     stride_s: float = 0.02,
     still_rate_rad_s: float = 0.3,
+    gyro_timing: str = "forward",
 ) -> RateCalibration:
     """Learn the gyro correction, the accelerometer biases, the body rotation and the clock offsets
     jointly from calibrated IMU logs with motion capture (see the module docstring).
@@ -201,6 +211,8 @@ def fit_rate_calibration(
         recordings: [(samples, reference on its own clock and body frame)].
         dropout_masks: per recording, (N,) bool gyro dropouts, or None.
         window_s, stride_s: the compared windows (:func:`orientrack.truth_align.window_increments`).
+        gyro_timing: "forward" (a gyro sample describes the interval that starts at it) or "backward" (that ends
+            at it, as BROAD's sensor); the fitted clock offsets are for that pairing.
         still_rate_rad_s: samples turning slower than this (corrected rate) feed the accelerometer fit, rad/s (at
             0.3 rad/s the centripetal and tangential accelerations of a hand-held turn stay near 0.01 g; the fit is
             robust to the rest).
@@ -221,7 +233,9 @@ def fit_rate_calibration(
             raise OrientrackError(
                 f"expected (ImuSamples, GroundTruth) pairs, got ({type(imu).__name__}, {type(truth).__name__})"
             )
-    kw: dict[str, Any] = dict(window_s=window_s, stride_s=stride_s)
+    if gyro_timing not in GYRO_TIMINGS:
+        raise OrientrackError(f"expected gyro_timing in {GYRO_TIMINGS}, got {gyro_timing!r}")
+    kw: dict[str, Any] = dict(window_s=window_s, stride_s=stride_s, gyro_timing=gyro_timing)
     offsets = []
     for (imu, truth), mask in zip(recordings, masks, strict=True):
         center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
@@ -267,6 +281,7 @@ def fit_rate_calibration(
         still_samples=n_still,
         sources=tuple(imu.source for imu, _ in recordings),
         window_s=float(window_s),
+        gyro_timing=gyro_timing,
         meta={
             "stride_s": stride_s,
             "still_rate_rad_s": still_rate_rad_s,
@@ -379,7 +394,8 @@ def format_rate_calibration(cal: RateCalibration) -> str:
         f"acc scale / bias (g)       {np.array2string(cal.acc_scale, precision=4)} / "
         f"{np.array2string(cal.acc_bias_g, precision=4)}",
         f"body rotation              {np.degrees(so3.angle(cal.R_body_truth)):.3f} deg",
-        f"clock offsets (ms)         {np.array2string(1e3 * cal.clock_offsets_s, precision=1)}",
+        f"clock offsets (ms)         {np.array2string(1e3 * cal.clock_offsets_s, precision=1)} "
+        f"(gyro timing {cal.gyro_timing})",
         f"gyro residual              {cal.gyro_residual_rms_rad_s:.4f} rad/s RMS",
         f"acc residual               {cal.acc_residual_rms_g:.4f} g RMS",
     ]

@@ -192,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, required=True, help="calibration JSON to write")
     p.add_argument("--force", action="store_true")
+    p.add_argument(
+        "--gyro-timing",
+        choices=("forward", "backward"),
+        default=None,
+        help="CSV logs: a gyro sample describes the interval that starts (forward, default) or ends (backward) "
+        "at it; the calibration keeps it, and track --calibration integrates with it",
+    )
 
     p = sub.add_parser(
         "bench", help="accuracy benchmark against VQF, Madgwick, Mahony, imufusion (extra: bench)"
@@ -229,7 +236,7 @@ def _peer_names(requested: list[str] | None) -> tuple[str, ...]:
 def _track_config(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
-    from orientrack import pipeline, trajectory
+    from orientrack import io, pipeline, trajectory
 
     options = trajectory.SolverOptions()
     if args.max_iterations is not None:
@@ -240,8 +247,14 @@ def _track_config(args: argparse.Namespace) -> Any:
         if not (args.step_size > 0 and math.isfinite(args.step_size)):
             raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
         options = replace(options, step_size=args.step_size)
-    if args.gyro_timing is not None:
-        options = replace(options, gyro_timing=args.gyro_timing)
+    timing = args.gyro_timing
+    if timing is None and args.calibration is not None and io.is_csv_file(args.imu):
+        from orientrack import calibration_rates
+
+        if calibration_rates.is_rate_calibration(args.calibration):  # the timing it was fitted with
+            timing = calibration_rates.load_rate_calibration(args.calibration).gyro_timing
+    if timing is not None:
+        options = replace(options, gyro_timing=timing)
     if not args.max_static_s > 0:
         raise OrientrackError(f"expected --max-static-s > 0, got {args.max_static_s}")
     if args.pixels_per_rad <= 0:
@@ -416,6 +429,11 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
                 "expected every --imu a CSV log (rad/s, g) or none: a calibration is of one kind"
             )
         return _calibrate_csv_logs(args)
+    if args.gyro_timing is not None:
+        raise OrientrackError(
+            "expected --gyro-timing with CSV logs only: the ADC-count calibration pairs each gyro sample with the "
+            "interval that starts at it"
+        )
     recordings = []
     drops: list[list[tuple[int, int]] | None] = []
     for imu_path, vicon_path in zip(args.imu, args.vicon, strict=True):
@@ -439,7 +457,7 @@ def _calibrate_csv_logs(args: argparse.Namespace) -> int:
         imu = io.load_imu_csv(imu_path)
         recordings.append((imu, pipeline.load_truth(truth_path)))
         masks.append(dropouts.dropout_mask(len(imu.t_s), dropouts.detect_stuck_gyro(imu)))
-    cal = calibration_rates.fit_rate_calibration(recordings, masks)
+    cal = calibration_rates.fit_rate_calibration(recordings, masks, gyro_timing=args.gyro_timing or "forward")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     calibration_rates.save_rate_calibration(args.out, cal)
     print(calibration_rates.format_rate_calibration(cal))

@@ -279,6 +279,13 @@ def track(
         }
         if config.calibration_path is not None:
             rate_cal = _rate_calibration(imu_path, config.calibration_path)
+            timing = _solver_options(config, "calibrated").gyro_timing
+            if rate_cal.gyro_timing != timing:
+                raise OrientrackError(
+                    f"{config.calibration_path}: fitted with gyro timing {rate_cal.gyro_timing!r} (its clock offset "
+                    f"holds for that pairing), but the solvers integrate {imu_path} with {timing!r}: pass "
+                    f"--gyro-timing {rate_cal.gyro_timing} or fit the calibration with --gyro-timing {timing}"
+                )
             imu = rate_cal.apply(imu)
             cal_summary["stage"] = (
                 f"rate calibration {config.calibration_path} (orientrack calibrate on CSV logs)"
