@@ -1,10 +1,11 @@
 """A rate calibration learned from CSV logs, checked leave-one-out on the ECE276A train sets.
 
 Each set is exported as a user with another IMU would have it: the IMU in rad/s and g with the datasheet's scales
-(the ADC stage of ``orientrack.calibration``, static-interval biases), the VICON as a reference CSV with its own
-stamps. For each set, a rate calibration (``orientrack calibrate`` on CSV logs) is fitted on the other eight, and
-``orientrack track`` runs on the set with and without it; GN's scores are printed beside each other, with the
-fitted gyro scale factors and accelerometer scales, and the medians over the sets.
+(the ADC stage of ``orientrack.calibration``), the gyro's biases from the static interval and the accelerometer's
+at its datasheet zero-g level, the VICON as a reference CSV with its own stamps. For each set, a rate calibration
+(``orientrack calibrate`` on CSV logs) is fitted on the other eight, and ``orientrack track`` runs on the set with
+and without it; GN's scores are printed beside each other, with the fitted gyro scale factors and accelerometer
+scales, and the medians over the sets.
 
     python benchmarks/rate_calibration_ece276a.py [--data ../shared/data] [--out DIR]
 """
@@ -17,6 +18,7 @@ import io as _io
 import json
 import os
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,7 @@ from orientrack import calibration, io, quat
 from orientrack.cli import main as cli
 
 SETS = range(1, 10)
+ZERO_G_COUNTS = 511.5  # ADXL335 zero-g output, Vs / 2, in counts of a 10-bit ADC at Vref = Vs = 3.3 V
 KEYS = ("rms_deg", "rms_heading_aligned_deg", "rms_segment_aligned_deg", "tilt_rms_deg")
 
 
@@ -32,7 +35,13 @@ def _export(data: Path, out: Path) -> dict[int, tuple[Path, Path]]:
     files = {}
     for i in SETS:
         raw = io.load_imu(data / f"ece276a/trainset/imu/imuRaw{i}.p")
-        imu = calibration.apply_calibration(raw, calibration.calibrate_datasheet(raw))
+        ds = calibration.calibrate_datasheet(raw)
+        # The accelerometer at its datasheet zero-g level (ratiometric, half the 3.3 V supply: 511.5 counts; x and
+        # y are sign-flipped in this layout), not at the static interval's: those biases make the start read
+        # level, which discards the rig's initial tilt (set 4 starts 1.6 deg off level) where another IMU's log
+        # keeps it.
+        ds = replace(ds, acc_bias_counts=np.array([-ZERO_G_COUNTS, -ZERO_G_COUNTS, ZERO_G_COUNTS]))
+        imu = calibration.apply_calibration(raw, ds)
         vicon = io.load_vicon(data / f"ece276a/trainset/vicon/viconRot{i}.p")
         q = np.full((len(vicon.t_s), 4), np.nan)
         ok = np.isfinite(vicon.R_world_body).all(axis=(1, 2))
