@@ -38,7 +38,7 @@ def _export(data: Path, out: Path) -> dict[int, tuple[Path, Path]]:
         ds = calibration.calibrate_datasheet(raw)
         # The accelerometer at its datasheet zero-g level (ratiometric, half the 3.3 V supply: 511.5 counts; x and
         # y are sign-flipped in this layout), not at the static interval's: those biases make the start read
-        # level, which discards the rig's initial tilt (set 4 starts 1.6 deg off level) where another IMU's log
+        # level, which discards the rig's initial tilt (set 4 starts 1.7 deg off level) where another IMU's log
         # keeps it.
         ds = replace(ds, acc_bias_counts=np.array([-ZERO_G_COUNTS, -ZERO_G_COUNTS, ZERO_G_COUNTS]))
         imu = calibration.apply_calibration(raw, ds)
