@@ -12,7 +12,9 @@ least-squares fit of B over all recordings, then its polar decomposition
 B = U P splits it into the rotation U = R_body_truth^T and the symmetric positive definite C = P: a rotation
 part of the gyro's error cannot be told from the body rotation, and goes with it. Each recording's clock offset
 is found first (:func:`orientrack.truth_align.align_truth_to_imu`, from the best rate correlation) and refitted
-once with the corrected rates.
+once with the corrected rates. The windows pair each gyro sample with the interval it describes (``gyro_timing``:
+the one that starts at it, or the one that ends at it); the offsets hold for that pairing, and the calibration
+keeps it for the solvers.
 
 The accelerometer gets a scale and a bias per axis, from the samples turning slowly (corrected rate below
 ``still_rate_rad_s``): each axis's reading against gravity on that axis, from the reference, a line through the
@@ -45,8 +47,10 @@ from orientrack.io.json_file import load_json, save_json
 Array = NDArray[np.float64]
 
 KIND = "rates"
-GYRO_TIMINGS = ("forward", "backward")
 """The ``kind`` a rate calibration's JSON carries (the count calibration of calibration_fit has none)."""
+
+GYRO_TIMINGS = ("forward", "backward")
+"""How a gyro sample may pair with its interval (as ``orientrack.trajectory.SolverOptions.gyro_timing``)."""
 
 
 @dataclass(frozen=True)
@@ -214,8 +218,8 @@ def fit_rate_calibration(
         gyro_timing: "forward" (a gyro sample describes the interval that starts at it) or "backward" (that ends
             at it, as BROAD's sensor); the fitted clock offsets are for that pairing.
         still_rate_rad_s: samples turning slower than this (corrected rate) feed the accelerometer fit, rad/s (at
-            0.3 rad/s the centripetal and tangential accelerations of a hand-held turn stay near 0.01 g; the fit is
-            robust to the rest).
+            0.3 rad/s a 10 cm lever arm adds 0.001 g of centripetal acceleration; the medians the fit takes stand
+            up to the linear accelerations of the hand that turns the body).
     Returns:
         RateCalibration.
     Raises:
