@@ -697,3 +697,34 @@ def test_calibrate_keeps_the_gyro_timing_and_track_integrates_with_it(tmp_path, 
     argv = ["calibrate", "--out", str(tmp_path / "c.json"), "--gyro-timing", "backward"]
     assert main([*argv, "--imu", str(files["imu"]), "--vicon", str(files["vicon"])]) == 2
     assert "expected --gyro-timing with CSV logs only" in capsys.readouterr().err
+
+
+def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
+    """calibrate on BROAD trials 04 and 08 (their own optical truth, backward gyro timing) and track trial 01 with
+    it: the heading-aligned RMS falls from 4.48° to 2.72° (measured; asserted: by a third) and tilt stays within
+    0.05° of its 0.36°. A calibration of ADC counts, a --vicon beside a trial, a mix with other logs and the
+    forward timing are refused, each with a message."""
+    root = require_data("broad/data_mat")
+    trials = {p.name[:2]: p for p in root.glob("*.mat")}
+    cal = tmp_path / "broad.json"
+    assert main(["calibrate", "--imu", str(trials["04"]), "--imu", str(trials["08"]), "--out", str(cal)]) == 0
+    assert "(gyro timing backward)" in capsys.readouterr().out
+    scores = {}
+    for label, extra in (("given", []), ("calibrated", ["--calibration", str(cal)])):
+        assert main(["track", str(trials["01"]), *extra, "--out", str(tmp_path / label)]) == 0
+        scores[label] = json.loads((tmp_path / label / "metrics.json").read_text())
+    capsys.readouterr()
+    given, fixed = scores["given"]["gn"], scores["calibrated"]["gn"]
+    assert fixed["rms_heading_aligned_deg"] < 0.67 * given["rms_heading_aligned_deg"]
+    assert fixed["tilt_rms_deg"] == pytest.approx(given["tilt_rms_deg"], abs=0.05)
+    assert scores["calibrated"]["calibration"] == str(cal)
+    assert scores["calibrated"]["clock_offset_s"] == pytest.approx(-0.0023, abs=5e-4)
+    out = tmp_path / "x"
+    assert main(["track", str(trials["01"]), "--calibration", "ece276a", "--out", str(out)]) == 2
+    assert "expected a rate calibration" in capsys.readouterr().err
+    for argv, message in (
+        (["--imu", str(trials["04"]), "--vicon", str(trials["08"])], "no --vicon/--truth"),
+        (["--imu", str(trials["04"]), "--gyro-timing", "forward"], "expected --gyro-timing backward"),
+    ):
+        assert main(["calibrate", *argv, "--out", str(tmp_path / "c.json")]) == 2
+        assert message in capsys.readouterr().err

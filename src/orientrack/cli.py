@@ -187,8 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
         dest="vicon",
         type=Path,
         action="append",
-        required=True,
-        help="the motion capture of each --imu: an ECE276A VICON file, or a reference CSV",
+        default=[],
+        help="the motion capture of each --imu: an ECE276A VICON file, or a reference CSV (none for BROAD trials, "
+        "which carry their own)",
     )
     p.add_argument("--out", type=Path, required=True, help="calibration JSON to write")
     p.add_argument("--force", action="store_true")
@@ -416,12 +417,19 @@ def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
 def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import calibration_fit, dropouts, io
 
+    if args.out.exists() and not args.force:
+        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    broad = [io.is_broad_file(p) for p in args.imu]
+    if any(broad):
+        if not all(broad) or args.vicon:
+            raise OrientrackError(
+                "expected every --imu a BROAD trial and no --vicon/--truth (a trial carries its own), or none"
+            )
+        return _calibrate_broad_trials(args)
     if len(args.imu) != len(args.vicon):
         raise OrientrackError(
             f"expected one --vicon per --imu, got {len(args.imu)} --imu and {len(args.vicon)} --vicon"
         )
-    if args.out.exists() and not args.force:
-        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
     csv_logs = [io.is_csv_file(p) for p in args.imu]
     if any(csv_logs):
         if not all(csv_logs):
@@ -448,6 +456,31 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     return 0
 
 
+def _calibrate_broad_trials(args: argparse.Namespace) -> int:
+    """calibrate on BROAD trials: a rate calibration of their sensor, fitted with its gyro timing (backward)."""
+    from orientrack import calibration_rates, io
+
+    timing = args.gyro_timing or io.BROAD_GYRO_TIMING
+    if timing != io.BROAD_GYRO_TIMING:
+        raise OrientrackError(
+            f"expected --gyro-timing {io.BROAD_GYRO_TIMING} (or none) for BROAD trials: their gyro sample ends its "
+            f"interval, and track integrates them so"
+        )
+    trials = [io.load_broad(p) for p in args.imu]
+    cal = calibration_rates.fit_rate_calibration([(t.imu, t.truth) for t in trials], gyro_timing=timing)
+    return _write_rate_calibration(args, cal)
+
+
+def _write_rate_calibration(args: argparse.Namespace, cal: Any) -> int:
+    from orientrack import calibration_rates
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    calibration_rates.save_rate_calibration(args.out, cal)
+    print(calibration_rates.format_rate_calibration(cal))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _calibrate_csv_logs(args: argparse.Namespace) -> int:
     """calibrate for logs already in rad/s and g: a rate calibration (orientrack.calibration_rates)."""
     from orientrack import calibration_rates, dropouts, io, pipeline
@@ -458,11 +491,7 @@ def _calibrate_csv_logs(args: argparse.Namespace) -> int:
         recordings.append((imu, pipeline.load_truth(truth_path)))
         masks.append(dropouts.dropout_mask(len(imu.t_s), dropouts.detect_stuck_gyro(imu)))
     cal = calibration_rates.fit_rate_calibration(recordings, masks, gyro_timing=args.gyro_timing or "forward")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    calibration_rates.save_rate_calibration(args.out, cal)
-    print(calibration_rates.format_rate_calibration(cal))
-    print(f"wrote {args.out}")
-    return 0
+    return _write_rate_calibration(args, cal)
 
 
 def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:

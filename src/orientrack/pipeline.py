@@ -210,14 +210,24 @@ def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> l
     return [[float(t_rel_s[a]), float(t_rel_s[min(b, n - 1)])] for a, b in intervals]
 
 
-def _rate_calibration(imu_path: Path, calibration_path: Path) -> calibration_rates.RateCalibration:
-    """The rate calibration for a CSV log; a calibration of ADC counts is refused, naming both files."""
+def _rate_calibration(
+    imu_path: Path, calibration_path: Path, gyro_timing: str
+) -> calibration_rates.RateCalibration:
+    """The rate calibration for a log in rad/s and g (CSV, BROAD), fitted with the solvers' gyro timing; a
+    calibration of ADC counts, or one fitted with the other timing, is refused, naming both files."""
     if not calibration_rates.is_rate_calibration(calibration_path):
         raise OrientrackError(
-            f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs) for a CSV log in rad/s "
-            f"and g, got {calibration_path}, which is not one (a learned calibration of ADC counts?)"
+            f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs or BROAD trials) for a log "
+            f"in rad/s and g, got {calibration_path}, which is not one (a learned calibration of ADC counts?)"
         )
-    return calibration_rates.load_rate_calibration(calibration_path)
+    cal = calibration_rates.load_rate_calibration(calibration_path)
+    if cal.gyro_timing != gyro_timing:
+        raise OrientrackError(
+            f"{calibration_path}: fitted with gyro timing {cal.gyro_timing!r} (its clock offset holds for that "
+            f"pairing), but the solvers integrate {imu_path} with {gyro_timing!r}: pass --gyro-timing "
+            f"{cal.gyro_timing} or fit the calibration with --gyro-timing {gyro_timing}"
+        )
+    return cal
 
 
 def load_truth(path: Path) -> GroundTruth:
@@ -267,6 +277,11 @@ def track(
         }
         if vicon_path is not None:
             notes.append("--vicon ignored: a BROAD trial carries its own ground truth")
+        if config.calibration_path is not None:  # a rate calibration of BROAD's sensor (orientrack calibrate)
+            rate_cal = _rate_calibration(imu_path, config.calibration_path, io.BROAD_GYRO_TIMING)
+            imu = rate_cal.apply(imu)
+            cal_summary["stage"] = f"rate calibration {config.calibration_path} (orientrack calibrate)"
+            cal_summary["rate_calibration"] = rate_cal.to_dict()
     elif io.is_csv_file(imu_path):
         imu = io.load_imu_csv(imu_path)
         # Lock-ups are found in the rates as logged (the test needs the sensor's own output steps).
@@ -278,14 +293,8 @@ def track(
             "samples": int(len(imu.t_s)),
         }
         if config.calibration_path is not None:
-            rate_cal = _rate_calibration(imu_path, config.calibration_path)
             timing = _solver_options(config, "calibrated").gyro_timing
-            if rate_cal.gyro_timing != timing:
-                raise OrientrackError(
-                    f"{config.calibration_path}: fitted with gyro timing {rate_cal.gyro_timing!r} (its clock offset "
-                    f"holds for that pairing), but the solvers integrate {imu_path} with {timing!r}: pass "
-                    f"--gyro-timing {rate_cal.gyro_timing} or fit the calibration with --gyro-timing {timing}"
-                )
+            rate_cal = _rate_calibration(imu_path, config.calibration_path, timing)
             imu = rate_cal.apply(imu)
             cal_summary["stage"] = (
                 f"rate calibration {config.calibration_path} (orientrack calibrate on CSV logs)"
@@ -384,6 +393,7 @@ def track(
             outputs.truth_interpolated = True
         if rate_cal is not None:  # its clock offset and body rotation, fitted with the gyro correction
             clock_offset, R_body_truth = rate_cal.clock_offset_s, rate_cal.R_body_truth
+            outputs.truth_interpolated = True  # a fraction of a sample off the truth's own stamps
         if config.align_truth:
             # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
             center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
