@@ -417,19 +417,19 @@ def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
 def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import calibration_fit, dropouts, io
 
-    if args.out.exists() and not args.force:
-        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
     broad = [io.is_broad_file(p) for p in args.imu]
-    if any(broad):
-        if not all(broad) or args.vicon:
-            raise OrientrackError(
-                "expected every --imu a BROAD trial and no --vicon/--truth (a trial carries its own), or none"
-            )
-        return _calibrate_broad_trials(args)
-    if len(args.imu) != len(args.vicon):
+    if any(broad) and (not all(broad) or args.vicon):
+        raise OrientrackError(
+            "expected every --imu a BROAD trial and no --vicon/--truth (a trial carries its own), or none"
+        )
+    if not any(broad) and len(args.imu) != len(args.vicon):
         raise OrientrackError(
             f"expected one --vicon per --imu, got {len(args.imu)} --imu and {len(args.vicon)} --vicon"
         )
+    if args.out.exists() and not args.force:
+        raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    if any(broad):
+        return _calibrate_broad_trials(args)
     csv_logs = [io.is_csv_file(p) for p in args.imu]
     if any(csv_logs):
         if not all(csv_logs):
