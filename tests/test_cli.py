@@ -702,8 +702,8 @@ def test_calibrate_keeps_the_gyro_timing_and_track_integrates_with_it(tmp_path, 
 def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
     """calibrate on BROAD trials 04 and 08 (their own optical truth, backward gyro timing) and track trial 01 with
     it: the heading-aligned RMS falls from 4.48° to 2.72° (measured; asserted: by a third) and tilt stays within
-    0.05° of its 0.36°. A calibration of ADC counts, a --vicon beside a trial, a mix with other logs and the
-    forward timing are refused, each with a message."""
+    0.05° of its 0.36°. A calibration of ADC counts, a --vicon beside a trial and the forward timing (to calibrate
+    or to track) are refused, each with a message."""
     root = require_data("broad/data_mat")
     trials = {p.name[:2]: p for p in root.glob("*.mat")}
     cal = tmp_path / "broad.json"
@@ -722,6 +722,8 @@ def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
     out = tmp_path / "x"
     assert main(["track", str(trials["01"]), "--calibration", "ece276a", "--out", str(out)]) == 2
     assert "expected a rate calibration" in capsys.readouterr().err
+    assert main(["track", str(trials["01"]), "--gyro-timing", "forward", "--out", str(out)]) == 2
+    assert "expected no --gyro-timing (or backward) for the BROAD trial" in capsys.readouterr().err
     for argv, message in (
         (["--imu", str(trials["04"]), "--vicon", str(trials["08"])], "no --vicon/--truth"),
         (["--imu", str(trials["04"]), "--gyro-timing", "forward"], "expected --gyro-timing backward"),

@@ -249,6 +249,11 @@ def _track_config(args: argparse.Namespace) -> Any:
             raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
         options = replace(options, step_size=args.step_size)
     timing = args.gyro_timing
+    if timing not in (None, io.BROAD_GYRO_TIMING) and io.is_broad_file(args.imu):
+        raise OrientrackError(
+            f"expected no --gyro-timing (or {io.BROAD_GYRO_TIMING}) for the BROAD trial {args.imu}: its gyro sample "
+            "ends its interval, and the BROAD preset integrates it so"
+        )
     if timing is None and args.calibration is not None and io.is_csv_file(args.imu):
         from orientrack import calibration_rates
 
