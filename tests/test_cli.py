@@ -381,6 +381,34 @@ def test_panorama_from_the_imu_matches_the_truth_panorama(synthetic_files, tmp_p
     assert "pass --force" in capsys.readouterr().err
 
 
+def test_panorama_from_the_imu_takes_a_calibration(synthetic_files, tmp_path, capsys):
+    """panorama --imu --calibration tracks with that calibration: its panorama is the one stitched from track
+    --calibration's trajectory.csv (to the CSV's rounding), and far from the datasheet's; with --trajectory the
+    flag is refused."""
+    from PIL import Image
+
+    _, files = synthetic_files
+    common = ["--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp"]
+    assert main([*_track_argv(files, tmp_path / "t", "--calibration", "ece276a")]) == 0
+    pngs = {k: tmp_path / f"{k}.png" for k in ("via_csv", "calibrated", "datasheet")}
+    traj = str(tmp_path / "t" / "trajectory.csv")
+    runs = {
+        "via_csv": ["--trajectory", traj],
+        "calibrated": ["--imu", str(files["imu"]), "--calibration", "ece276a"],
+        "datasheet": ["--imu", str(files["imu"])],
+    }
+    for key, extra in runs.items():
+        assert main(["panorama", str(files["cam"]), *extra, "--out", str(pngs[key]), *common]) == 0
+    img = {k: np.asarray(Image.open(p)).astype(float) for k, p in pngs.items()}
+    near = np.abs(img["calibrated"] - img["via_csv"]).mean()
+    far = np.abs(img["datasheet"] - img["via_csv"]).mean()
+    assert far > 1.0 and near < 0.05 * far
+    capsys.readouterr()
+    argv = ["panorama", str(files["cam"]), "--trajectory", traj, "--calibration", "ece276a"]
+    assert main([*argv, "--out", str(tmp_path / "x.png"), *common]) == 2
+    assert "expected --calibration with --imu only" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "flag, value, message",
     [

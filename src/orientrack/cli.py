@@ -159,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-offset-s", type=float, default=0.0, help="camera clock minus IMU clock, s")
     p.add_argument("--gain-compensation", action="store_true")
     p.add_argument("--solver", choices=("gyro", "pgd", "gn"), default="gn")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="with --imu: a calibration JSON (orientrack calibrate), or the built-in name ece276a",
+    )
     _add_panorama_options(p)
 
     p = sub.add_parser("demo", help="generate a synthetic recording and run the whole pipeline on it")
@@ -234,10 +240,27 @@ def _peer_names(requested: list[str] | None) -> tuple[str, ...]:
     return found
 
 
+def _gyro_timing(imu: Path, requested: str | None, calibration: Path | None) -> str | None:
+    """The solvers' gyro timing for an IMU file: the one requested; else, for a CSV log with a rate calibration,
+    the one it was fitted with; else None (the defaults and presets). The forward timing for a BROAD trial is
+    refused."""
+    from orientrack import calibration_rates, io
+
+    if requested not in (None, io.BROAD_GYRO_TIMING) and io.is_broad_file(imu):
+        raise OrientrackError(
+            f"expected no --gyro-timing (or {io.BROAD_GYRO_TIMING}) for the BROAD trial {imu}: its gyro sample "
+            "ends its interval, and the BROAD preset integrates it so"
+        )
+    if requested is None and calibration is not None and io.is_csv_file(imu):
+        if calibration_rates.is_rate_calibration(calibration):  # the timing it was fitted with
+            return calibration_rates.load_rate_calibration(calibration).gyro_timing
+    return requested
+
+
 def _track_config(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
-    from orientrack import io, pipeline, trajectory
+    from orientrack import pipeline, trajectory
 
     options = trajectory.SolverOptions()
     if args.max_iterations is not None:
@@ -248,17 +271,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         if not (args.step_size > 0 and math.isfinite(args.step_size)):
             raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
         options = replace(options, step_size=args.step_size)
-    timing = args.gyro_timing
-    if timing not in (None, io.BROAD_GYRO_TIMING) and io.is_broad_file(args.imu):
-        raise OrientrackError(
-            f"expected no --gyro-timing (or {io.BROAD_GYRO_TIMING}) for the BROAD trial {args.imu}: its gyro sample "
-            "ends its interval, and the BROAD preset integrates it so"
-        )
-    if timing is None and args.calibration is not None and io.is_csv_file(args.imu):
-        from orientrack import calibration_rates
-
-        if calibration_rates.is_rate_calibration(args.calibration):  # the timing it was fitted with
-            timing = calibration_rates.load_rate_calibration(args.calibration).gyro_timing
+    timing = _gyro_timing(args.imu, args.gyro_timing, args.calibration)
     if timing is not None:
         options = replace(options, gyro_timing=timing)
     if not args.max_static_s > 0:
@@ -342,11 +355,21 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
 
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    if args.trajectory is not None and args.calibration is not None:
+        raise OrientrackError("expected --calibration with --imu only: a trajectory CSV is already estimated")
     frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
     if args.trajectory is not None:
         traj = io.load_trajectory_csv(args.trajectory)
     else:
-        config = pipeline.TrackConfig(solver=args.solver)
+        from dataclasses import replace
+
+        from orientrack import trajectory
+
+        options = trajectory.SolverOptions()
+        timing = _gyro_timing(args.imu, None, args.calibration)
+        if timing is not None:
+            options = replace(options, gyro_timing=timing)
+        config = pipeline.TrackConfig(solver=args.solver, options=options, calibration_path=args.calibration)
         out = pipeline.track(args.imu, config=config, progress=bar)
         traj = pipeline.Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     config = pipeline.TrackConfig(
