@@ -11,6 +11,7 @@ from orientrack import calibration, so3, synth
 from orientrack.calibration_rates import (
     RateCalibration,
     fit_rate_calibration,
+    format_rate_calibration,
     is_rate_calibration,
     load_rate_calibration,
     save_rate_calibration,
@@ -82,6 +83,7 @@ def test_accelerometer_scales_are_recovered(tilt_rad):
         recs.append((measured, GroundTruth(rec.truth.t_s + offset, rec.truth.R_world_body)))
     cal = fit_rate_calibration(recs)
     assert cal.meta["acc_scale_fitted"] == [True, True, tilt_rad > 1.0]
+    assert ("z: the pooled scale" in format_rate_calibration(cal)) == (tilt_rad < 1.0)
     assert np.mean(cal.acc_scale) == pytest.approx(np.mean(1.0 / gain), rel=0.01)
     np.testing.assert_allclose(cal.acc_scale, 1.0 / gain, rtol=0.02)
     for g in ([0.0, 0.0, 1.0], [np.sin(0.3), 0.0, np.cos(0.3)], [0.0, -np.sin(0.3), np.cos(0.3)]):

@@ -387,6 +387,17 @@ def _reading_gain(
     return float(gain), max(se, 1e-6)
 
 
+def _pooled_note(cal: RateCalibration) -> str:
+    """Which accelerometer axes took the pooled scale (not seen at levels half a g apart), for the summary."""
+    fitted = cal.meta.get("acc_scale_fitted")
+    if not isinstance(fitted, list) or len(fitted) != 3 or all(fitted):
+        return ""
+    pooled = [axis for axis, f in zip("xyz", fitted, strict=True) if not f]
+    if len(pooled) == 3:
+        return " (scale not fitted: no axis seen at levels half a g apart)"
+    return f" ({', '.join(pooled)}: the pooled scale, not seen at levels half a g apart)"
+
+
 def format_rate_calibration(cal: RateCalibration) -> str:
     """A short human-readable summary (what ``orientrack calibrate`` prints for CSV logs)."""
     scales = np.linalg.eigvalsh(cal.gyro_correction)
@@ -396,7 +407,7 @@ def format_rate_calibration(cal: RateCalibration) -> str:
         f"gyro correction C          {np.array2string(cal.gyro_correction, precision=4, suppress_small=True)}",
         f"gyro scale factors (eig C) {np.array2string(scales, precision=4)}",
         f"acc scale / bias (g)       {np.array2string(cal.acc_scale, precision=4)} / "
-        f"{np.array2string(cal.acc_bias_g, precision=4)}",
+        f"{np.array2string(cal.acc_bias_g, precision=4)}{_pooled_note(cal)}",
         f"body rotation              {np.degrees(so3.angle(cal.R_body_truth)):.3f} deg",
         f"clock offsets (ms)         {np.array2string(1e3 * cal.clock_offsets_s, precision=1)} "
         f"(gyro timing {cal.gyro_timing})",
