@@ -752,6 +752,10 @@ def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
     assert "expected a rate calibration" in capsys.readouterr().err
     assert main(["track", str(trials["01"]), "--gyro-timing", "forward", "--out", str(out)]) == 2
     assert "expected no --gyro-timing (or backward) for the BROAD trial" in capsys.readouterr().err
+    forward = tmp_path / "forward.json"  # as if fitted on forward-timed logs
+    forward.write_text(json.dumps({**json.loads(cal.read_text()), "gyro_timing": "forward"}))
+    assert main(["track", str(trials["01"]), "--calibration", str(forward), "--out", str(out)]) == 2
+    assert "fit the calibration on BROAD trials" in capsys.readouterr().err
     for argv, message in (
         (["--imu", str(trials["04"]), "--vicon", str(trials["08"])], "no --vicon/--truth"),
         (["--imu", str(trials["04"]), "--gyro-timing", "forward"], "expected --gyro-timing backward"),

@@ -222,10 +222,14 @@ def _rate_calibration(
         )
     cal = calibration_rates.load_rate_calibration(calibration_path)
     if cal.gyro_timing != gyro_timing:
+        fix = (
+            f"fit the calibration on BROAD trials (their timing is {gyro_timing})"
+            if io.is_broad_file(imu_path)
+            else f"pass --gyro-timing {cal.gyro_timing} or fit the calibration with --gyro-timing {gyro_timing}"
+        )
         raise OrientrackError(
             f"{calibration_path}: fitted with gyro timing {cal.gyro_timing!r} (its clock offset holds for that "
-            f"pairing), but the solvers integrate {imu_path} with {gyro_timing!r}: pass --gyro-timing "
-            f"{cal.gyro_timing} or fit the calibration with --gyro-timing {gyro_timing}"
+            f"pairing), but the solvers integrate {imu_path} with {gyro_timing!r}: {fix}"
         )
     return cal
 
