@@ -149,3 +149,16 @@ def test_gyro_timing_backward():
         RateCalibration.from_dict({**back.to_dict(), "gyro_timing": "sideways"})
     with pytest.raises(OrientrackError, match="expected gyro_timing in"):
         fit_rate_calibration(recs, gyro_timing="sideways")
+
+
+def test_reference_with_another_up_axis(recordings):
+    """References in a y-up world (OptiTrack's default): the gyro fit never looks at the world, and the
+    accelerometer fit turns each reference to z up first, so the calibration is the z-up one's (the world's turn
+    shows only in meta)."""
+    R_yup_zup = so3.exp(np.array([-np.pi / 2, 0.0, 0.0]))
+    yup = [(imu, GroundTruth(truth.t_s, R_yup_zup @ truth.R_world_body)) for imu, truth in recordings]
+    a, b = fit_rate_calibration(recordings), fit_rate_calibration(yup)
+    assert a.meta["reference_up_axes"] == ["+z"] * 3 and b.meta["reference_up_axes"] == ["+y"] * 3
+    np.testing.assert_allclose(b.gyro_correction, a.gyro_correction, atol=1e-9)
+    np.testing.assert_allclose(b.acc_scale, a.acc_scale, atol=1e-9)
+    np.testing.assert_allclose(b.acc_bias_g, a.acc_bias_g, atol=1e-9)

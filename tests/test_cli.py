@@ -762,3 +762,41 @@ def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
     ):
         assert main(["calibrate", *argv, "--out", str(tmp_path / "c.json")]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_track_levels_a_reference_with_another_up_axis(tmp_path, capsys):
+    """A CSV log with its reference given in a y-up world (OptiTrack's default): track finds the up axis from the
+    accelerometer, scores in the world turned to z up, says so, and the tilt and heading-aligned scores are those
+    of the z-up reference (without the turn the tilt would be about 90° off). A reference with -z up is only
+    noted: turning it would hide an accelerometer that reports gravity instead of specific force."""
+    from orientrack import calibration, so3
+    from orientrack.data import ImuSamples
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=20.0, cam_rate_hz=0.0, seed=31))
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    imu_csv = tmp_path / "imu.csv"
+    imu_csv.write_text(io.format_imu_csv(ImuSamples(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g)))
+    R_yup_zup = so3.exp(np.array([-np.pi / 2, 0.0, 0.0]))
+    metrics = {}
+    R_zdown_zup = so3.exp(np.array([np.pi, 0.0, 0.0]))
+    for label, R in (("zup", np.eye(3)), ("yup", R_yup_zup), ("zdown", R_zdown_zup)):
+        ref = tmp_path / f"{label}.csv"
+        ref.write_text(io.format_trajectory_csv(rec.truth.t_s, quat.from_matrix(R @ rec.truth.R_world_body)))
+        assert main(["track", str(imu_csv), "--truth", str(ref), "--out", str(tmp_path / label)]) == 0
+        metrics[label] = json.loads((tmp_path / label / "metrics.json").read_text())
+    out = capsys.readouterr().out
+    assert "has its up along +y" in out
+    assert metrics["yup"]["truth_world_up"]["axis"] == "+y" and metrics["yup"]["truth_world_up"]["levelled"]
+    assert (
+        metrics["zup"]["truth_world_up"]["axis"] == "+z" and not metrics["zup"]["truth_world_up"]["levelled"]
+    )
+    for key in ("tilt_rms_deg", "rms_heading_aligned_deg"):
+        assert metrics["yup"]["gn"][key] == pytest.approx(metrics["zup"]["gn"][key], abs=1e-6)
+    assert metrics["zup"]["gn"]["tilt_rms_deg"] < 1.0
+    # Up along -z: a z-down world, or an accelerometer reporting gravity? Said, and scored as given (~180° off).
+    assert (
+        metrics["zdown"]["truth_world_up"]["axis"] == "-z"
+        and not metrics["zdown"]["truth_world_up"]["levelled"]
+    )
+    assert "a z-down (NED) world, or an accelerometer that reports gravity" in out
+    assert metrics["zdown"]["gn"]["tilt_rms_deg"] > 170.0

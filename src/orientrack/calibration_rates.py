@@ -24,7 +24,8 @@ an axis that never is (the z axis of a body kept roughly level, which reads abou
 pooled scale (1 if no axis is fitted) and only its bias is fitted. The bias also takes up a tilt of the
 reference's world against gravity. A datasheet's accelerometer sensitivity can be 10 % off (the ECE276A rig's
 ADXL335: 300 mV/g on paper, about 335 at 3.3 V); with biases that make the level reading right, its tilt
-readings are then about 12 % too large.
+readings are then about 12 % too large. A reference whose world has x or y up (OptiTrack's default is y) is turned
+to z up for this fit by the quarter turn :func:`orientrack.truth_align.world_up` finds.
 """
 
 from __future__ import annotations
@@ -271,7 +272,16 @@ def fit_rate_calibration(
     R_body_truth = U.T
     good = w > 0  # the windows the fit kept
     gyro_rms = float(np.sqrt(np.mean((r[good] / lengths[good]) ** 2)))
-    s, b, fitted, acc_rms, n_still = _fit_acc(recordings, masks, offsets, C, R_body_truth, still_rate_rad_s)
+    # A reference world may have another axis up (OptiTrack's y): the accelerometer fit needs it z up.
+    ups = [
+        truth_align.world_up(imu, truth, clock_offset_s=o, R_body_truth=R_body_truth, dropout_mask=mask)
+        for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True)
+    ]
+    level = [
+        (imu, truth_align.levelled(truth, up.R_zup_world) if up is not None and _turns(up) else truth)
+        for (imu, truth), up in zip(recordings, ups, strict=True)
+    ]
+    s, b, fitted, acc_rms, n_still = _fit_acc(level, masks, offsets, C, R_body_truth, still_rate_rad_s)
     return RateCalibration(
         gyro_correction=C,
         acc_scale=s,
@@ -290,8 +300,15 @@ def fit_rate_calibration(
             "stride_s": stride_s,
             "still_rate_rad_s": still_rate_rad_s,
             "acc_scale_fitted": [bool(x) for x in fitted],
+            "reference_up_axes": [None if up is None else up.axis for up in ups],
+            "reference_levelled": [_turns(up) for up in ups],
         },
     )
+
+
+def _turns(up: truth_align.WorldUp | None) -> bool:
+    """Whether a reference is turned to z up for the accelerometer fit (:data:`truth_align.LEVELLED_AXES`)."""
+    return up is not None and up.axis in truth_align.LEVELLED_AXES
 
 
 def _corrected(imu: ImuSamples, C: Array) -> ImuSamples:

@@ -239,6 +239,52 @@ def load_truth(path: Path) -> GroundTruth:
     return io.load_truth_csv(path) if io.is_csv_file(path) else io.load_vicon(path)
 
 
+def _level_world(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    clock_offset_s: float,
+    R_body_truth: Array | None,
+    mask: NDArray[np.bool_] | None,
+    metrics: dict[str, Any],
+    notes: list[str],
+) -> GroundTruth:
+    """The reference in a z-up world: turned by the quarter turn that takes its up axis (as the accelerometer sees
+    it, :func:`orientrack.truth_align.world_up`) to +z when that is +x or +y, with a note; a -x, -y or -z up is
+    only noted (:data:`orientrack.truth_align.LEVELLED_AXES` says why)."""
+    up = truth_align.world_up(
+        imu, truth, clock_offset_s=clock_offset_s, R_body_truth=R_body_truth, dropout_mask=mask
+    )
+    if up is None:
+        return truth
+    turn = up.axis in truth_align.LEVELLED_AXES
+    metrics["truth_world_up"] = {
+        "up_world": up.up_world.tolist(),
+        "axis": up.axis,
+        "off_axis_deg": up.off_axis_deg,
+        "samples": up.samples,
+        "levelled": turn,
+    }
+    seen = f"{up.off_axis_deg:.1f} deg off it, as the accelerometer sees it at {up.samples} slow samples"
+    if turn:
+        notes.append(
+            f"the reference's world has its up along {up.axis} ({seen}), not +z: it is scored in the world turned "
+            "to z up"
+        )
+        return truth_align.levelled(truth, up.R_zup_world)
+    if up.axis != "+z":
+        notes.append(
+            f"the reference's world has its up along {up.axis} ({seen}): a z-down (NED) world, or an accelerometer "
+            "that reports gravity rather than specific force (+1 g up at rest)? Scored as given; check the "
+            "conventions"
+        )
+    elif up.off_axis_deg > 10.0:
+        notes.append(
+            f"the reference's world up is {up.off_axis_deg:.1f} deg from its z axis, as the accelerometer sees it: "
+            "every tilt score includes that much"
+        )
+    return truth
+
+
 def track(
     imu_path: Path,
     vicon_path: Path | None = None,
@@ -417,6 +463,9 @@ def track(
                 f"body rotation {metrics['truth_alignment']['body_rotation_deg']:.2f} deg): the scores measure the "
                 "estimator, not the rig's calibration"
             )
+        if calibrated_input:  # a reference from any system: its world may not be z up (OptiTrack's is y up)
+            truth = _level_world(imu, truth, clock_offset, R_body_truth, mask, metrics, notes)
+            outputs.truth = truth
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
