@@ -427,6 +427,14 @@ def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, valu
     assert not (tmp_path / "o").exists()
 
 
+def test_track_refine_without_a_camera_is_refused(synthetic_files, tmp_path, capsys):
+    """--refine registers the camera frames: without --cam it would do nothing, so it is refused."""
+    _, files = synthetic_files
+    assert main(_track_argv(files, tmp_path / "o", "--refine")) == 2
+    assert "expected --cam with --refine" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_interrupts_and_internal_errors_end_in_one_line(monkeypatch, tmp_path, capsys):
     from orientrack import cli
 

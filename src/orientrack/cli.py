@@ -341,6 +341,8 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
 def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import pipeline
 
+    if args.refine and args.cam is None:
+        raise OrientrackError("expected --cam with --refine: the refinement registers the camera frames")
     config = _track_config(args)
     pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES, create=False)
     outputs = pipeline.track(args.imu, args.vicon, args.cam, config, progress=bar)
