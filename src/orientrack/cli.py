@@ -186,7 +186,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None)
 
     p = sub.add_parser("calibrate", help="learn the IMU calibration from recordings with motion capture")
-    p.add_argument("--imu", type=Path, action="append", required=True)
+    p.add_argument(
+        "--imu",
+        type=Path,
+        action="append",
+        required=True,
+        help="a recording: ECE276A/ESE650 ADC counts, a CSV log in rad/s and g, or a BROAD trial (all of one kind)",
+    )
     p.add_argument(
         "--vicon",
         "--truth",
