@@ -162,3 +162,32 @@ def test_reference_with_another_up_axis(recordings):
     np.testing.assert_allclose(b.gyro_correction, a.gyro_correction, atol=1e-9)
     np.testing.assert_allclose(b.acc_scale, a.acc_scale, atol=1e-9)
     np.testing.assert_allclose(b.acc_bias_g, a.acc_bias_g, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["rates", "counts"])
+def test_calibration_files_read_like_every_other_input(tmp_path, kind):
+    """Both calibration kinds are read through the size cap and the loaders' messages: a missing file, a
+    directory, an empty file, a file past the cap, bytes that are not JSON; each names the file."""
+    from orientrack.calibration_fit import load_calibration
+
+    load = load_rate_calibration if kind == "rates" else load_calibration
+    what = "rate calibration" if kind == "rates" else "learned calibration"
+    junk = tmp_path / "junk.json"
+    junk.write_bytes(b"\x80\x04\x95 not json \xff")
+    big = tmp_path / "big.json"
+    big.write_text("{" + " " * 5000 + "}")
+    (tmp_path / "empty.json").write_bytes(b"")
+    cases = [
+        (tmp_path / "missing.json", "missing.json: no such file"),
+        (tmp_path, "expected a file, got a directory"),
+        (tmp_path / "empty.json", "file is empty"),
+        (junk, f"junk.json: expected a JSON {what}"),
+    ]
+    for path, message in cases:
+        with pytest.raises(OrientrackError, match=message):
+            load(path)
+    assert not is_rate_calibration(junk) and not is_rate_calibration(tmp_path)
+    from orientrack.io.json_file import load_json
+
+    with pytest.raises(OrientrackError, match="big.json.*cap"):  # the loaders' cap, here set low
+        load_json(big, what, max_bytes=1000)
