@@ -272,16 +272,9 @@ def fit_rate_calibration(
     R_body_truth = U.T
     good = w > 0  # the windows the fit kept
     gyro_rms = float(np.sqrt(np.mean((r[good] / lengths[good]) ** 2)))
-    # A reference world may have another axis up (OptiTrack's y): the accelerometer fit needs it z up.
-    ups = [
-        truth_align.world_up(imu, truth, clock_offset_s=o, R_body_truth=R_body_truth, dropout_mask=mask)
-        for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True)
-    ]
-    level = [
-        (imu, truth_align.levelled(truth, up.R_zup_world) if up is not None and _turns(up) else truth)
-        for (imu, truth), up in zip(recordings, ups, strict=True)
-    ]
-    s, b, fitted, acc_rms, n_still = _fit_acc(level, masks, offsets, C, R_body_truth, still_rate_rad_s)
+    s, b, fitted, ups, acc_rms, n_still = _fit_acc(
+        recordings, masks, offsets, C, R_body_truth, still_rate_rad_s
+    )
     return RateCalibration(
         gyro_correction=C,
         acc_scale=s,
@@ -301,14 +294,9 @@ def fit_rate_calibration(
             "still_rate_rad_s": still_rate_rad_s,
             "acc_scale_fitted": [bool(x) for x in fitted],
             "reference_up_axes": [None if up is None else up.axis for up in ups],
-            "reference_levelled": [_turns(up) for up in ups],
+            "reference_levelled": [up is not None and up.levels for up in ups],
         },
     )
-
-
-def _turns(up: truth_align.WorldUp | None) -> bool:
-    """Whether a reference is turned to z up for the accelerometer fit (:data:`truth_align.LEVELLED_AXES`)."""
-    return up is not None and up.axis in truth_align.LEVELLED_AXES
 
 
 def _corrected(imu: ImuSamples, C: Array) -> ImuSamples:
@@ -324,7 +312,7 @@ def _fit_acc(
     still_rate_rad_s: float,
     min_span_g: float = 0.5,
     axis_spread: float = 0.01,
-) -> tuple[Array, Array, NDArray[np.bool_], float, int]:
+) -> tuple[Array, Array, NDArray[np.bool_], list[truth_align.WorldUp | None], float, int]:
     """Per axis j, the scale s_j and bias b_j with s_j a_j + b_j ≈ (R_world_body^T ẑ)_j over slowly turning samples.
 
     The reading is the noisy side (linear accelerations, noise) and the reference's gravity component g_j the
@@ -335,17 +323,23 @@ def _fit_acc(
     An axis whose levels span less than ``min_span_g`` (the z axis of a body that never tilts far) takes the
     pooled gain; with none fitted the scale stays 1. s_j = 1 / k_j, and b_j is the median of g_j - s_j a_j.
 
+    A reference whose world has x or y up (OptiTrack's default is y) is turned to z up first, by the quarter turn
+    :func:`orientrack.truth_align.world_up_from_samples` finds on the same samples.
+
     Returns:
-        s (3,), b (3,) g, fitted (3,) bool, RMS of |s a + b - g| over the samples (g), the sample count.
+        s (3,), b (3,) g, fitted (3,) bool, each recording's WorldUp (None: too few samples), RMS of
+        |s a + b - g| over the samples (g), the sample count.
     """
-    acc_rows, up_rows = [], []
+    acc_rows, up_rows, ups = [], [], []
     for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True):
         t, omega, acc = check_imu_samples(imu)
         R_truth, valid = align_truth(t, truth, o, interpolate=True)
-        still = valid & (np.linalg.norm(omega @ C.T, axis=1) < still_rate_rad_s)
-        if mask is not None:
-            still &= ~np.asarray(mask, dtype=bool)
+        still = truth_align.slow_samples(omega @ C.T, valid, mask, still_rate_rad_s)
         R_world_body = R_truth[still] @ R_body_truth.T
+        up = truth_align.world_up_from_samples(R_world_body, acc[still])
+        if up is not None and up.levels:
+            R_world_body = up.R_zup_world @ R_world_body
+        ups.append(up)
         acc_rows.append(acc[still])
         up_rows.append(R_world_body[:, 2, :])  # world z in body coordinates: the third row
     A = np.concatenate(acc_rows)
@@ -367,7 +361,7 @@ def _fit_acc(
     s = 1.0 / gain
     b = np.median(G - s * A, axis=0)
     rms = float(np.sqrt(np.mean(np.sum((A * s + b - G) ** 2, axis=1))))
-    return s, b, fitted, rms, int(A.shape[0])
+    return s, b, fitted, ups, rms, int(A.shape[0])
 
 
 def _reading_gain(

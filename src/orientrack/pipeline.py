@@ -239,38 +239,27 @@ def load_truth(path: Path) -> GroundTruth:
     return io.load_truth_csv(path) if io.is_csv_file(path) else io.load_vicon(path)
 
 
-def _level_world(
-    imu: ImuSamples,
-    truth: GroundTruth,
-    clock_offset_s: float,
-    R_body_truth: Array | None,
-    mask: NDArray[np.bool_] | None,
-    metrics: dict[str, Any],
-    notes: list[str],
-) -> GroundTruth:
-    """The reference in a z-up world: turned by the quarter turn that takes its up axis (as the accelerometer sees
-    it, :func:`orientrack.truth_align.world_up`) to +z when that is +x or +y, with a note; a -x, -y or -z up is
-    only noted (:data:`orientrack.truth_align.LEVELLED_AXES` says why)."""
-    up = truth_align.world_up(
-        imu, truth, clock_offset_s=clock_offset_s, R_body_truth=R_body_truth, dropout_mask=mask
-    )
+def _level_world(up: truth_align.WorldUp | None, metrics: dict[str, Any], notes: list[str]) -> Array | None:
+    """What to do with a reference whose world up the accelerometer measured
+    (:func:`orientrack.truth_align.world_up_from_samples`): the quarter turn R_zup_world to score it in a z-up
+    world when its up is +x or +y, with a note; None otherwise (a -x, -y or -z up is only noted,
+    :data:`orientrack.truth_align.LEVELLED_AXES` says why). Records ``truth_world_up`` in the metrics."""
     if up is None:
-        return truth
-    turn = up.axis in truth_align.LEVELLED_AXES
+        return None
     metrics["truth_world_up"] = {
         "up_world": up.up_world.tolist(),
         "axis": up.axis,
         "off_axis_deg": up.off_axis_deg,
         "samples": up.samples,
-        "levelled": turn,
+        "levelled": up.levels,
     }
     seen = f"{up.off_axis_deg:.1f} deg off it, as the accelerometer sees it at {up.samples} slow samples"
-    if turn:
+    if up.levels:
         notes.append(
             f"the reference's world has its up along {up.axis} ({seen}), not +z: it is scored in the world turned "
             "to z up"
         )
-        return truth_align.levelled(truth, up.R_zup_world)
+        return up.R_zup_world
     if up.axis != "+z":
         notes.append(
             f"the reference's world has its up along {up.axis} ({seen}): a z-down (NED) world, or an accelerometer "
@@ -282,7 +271,7 @@ def _level_world(
             f"the reference's world up is {up.off_axis_deg:.1f} deg from its z axis, as the accelerometer sees it: "
             "every tilt score includes that much"
         )
-    return truth
+    return None
 
 
 def track(
@@ -463,9 +452,18 @@ def track(
                 f"body rotation {metrics['truth_alignment']['body_rotation_deg']:.2f} deg): the scores measure the "
                 "estimator, not the rig's calibration"
             )
+        R_true, valid = evaluate.align_truth(
+            imu.t_s, truth, clock_offset_s=clock_offset, interpolate=outputs.truth_interpolated
+        )
+        if R_body_truth is not None:
+            R_true = R_true @ np.asarray(R_body_truth).T
         if calibrated_input:  # a reference from any system: its world may not be z up (OptiTrack's is y up)
-            truth = _level_world(imu, truth, clock_offset, R_body_truth, mask, metrics, notes)
-            outputs.truth = truth
+            use = truth_align.slow_samples(imu.omega_body_rad_s, valid, mask)
+            up = truth_align.world_up_from_samples(R_true[use], imu.acc_body_g[use])
+            R_zup_world = _level_world(up, metrics, notes)
+            if R_zup_world is not None:
+                truth = outputs.truth = truth_align.levelled(truth, R_zup_world)
+                R_true = R_zup_world @ R_true
         outputs.R_body_truth = R_body_truth
         metrics["clock_offset_s"] = clock_offset
         metrics["truth_lookup"] = "slerp" if outputs.truth_interpolated else "past"
@@ -473,11 +471,6 @@ def track(
             metrics[name].update(_score(outputs, result.q_world_body))
         for name, (q_peer, _) in outputs.peer_runs.items():
             metrics["peers"][name].update(_score(outputs, q_peer))
-        R_true, valid = evaluate.align_truth(
-            imu.t_s, truth, clock_offset_s=clock_offset, interpolate=outputs.truth_interpolated
-        )
-        if R_body_truth is not None:
-            R_true = R_true @ np.asarray(R_body_truth).T
         outputs.truth_R_at_imu = R_true
         outputs.truth_valid = valid if movement is None else valid & movement
         if kind == "datasheet":  # 5-10 % scale errors: the check would blame the truth for the calibration's

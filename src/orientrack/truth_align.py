@@ -393,6 +393,11 @@ class WorldUp:
     R_zup_world: Array
     samples: int
 
+    @property
+    def levels(self) -> bool:
+        """Whether a reference is turned to z up by R_zup_world (:data:`LEVELLED_AXES`: x or y up)."""
+        return self.axis in LEVELLED_AXES
+
 
 def world_up(
     imu: ImuSamples,
@@ -424,19 +429,42 @@ def world_up(
 
     t, omega, acc = check_imu_samples(imu)
     R_truth, valid = align_truth(t, truth, clock_offset_s, interpolate=True)
-    use = valid & (np.linalg.norm(omega, axis=1) < still_rate_rad_s)
+    use = slow_samples(omega, valid, dropout_mask, still_rate_rad_s)
+    R_bt = np.eye(3) if R_body_truth is None else np.asarray(R_body_truth, dtype=float)
+    return world_up_from_samples(R_truth[use] @ R_bt.T, acc[use])
+
+
+def slow_samples(
+    omega_body_rad_s: Array,
+    valid: NDArray[np.bool_],
+    dropout_mask: ArrayLike | None = None,
+    still_rate_rad_s: float = 0.3,
+) -> NDArray[np.bool_]:
+    """The samples :func:`world_up` averages: with a truth frame (``valid``), turning slower than
+    ``still_rate_rad_s`` (rad/s, of the (N, 3) rates), outside the gyro dropouts."""
+    use = valid & (np.linalg.norm(omega_body_rad_s, axis=1) < still_rate_rad_s)
     if dropout_mask is not None:
         use &= ~np.asarray(dropout_mask, dtype=bool)
-    if use.sum() < 20:
+    return use
+
+
+def world_up_from_samples(R_world_imu: Array, acc_body_g: Array) -> WorldUp | None:
+    """:func:`world_up` from samples already chosen: the IMU body's reference orientation and its specific force.
+
+    Args:
+        R_world_imu: (K, 3, 3) R_world_truthbody R_body_truth^T at the chosen samples.
+        acc_body_g: (K, 3) specific force there, g.
+    Returns:
+        WorldUp, or None for fewer than 20 samples.
+    """
+    if len(acc_body_g) < 20:
         return None
-    R_bt = np.eye(3) if R_body_truth is None else np.asarray(R_body_truth, dtype=float)
-    R_world_imu = R_truth[use] @ R_bt.T
-    v = np.einsum("nij,nj->i", R_world_imu, acc[use])
+    v = np.einsum("nij,nj->i", R_world_imu, acc_body_g)
     up = v / max(float(np.linalg.norm(v)), 1e-12)
     k = int(np.argmax(_AXES @ up))
     names = ("+x", "-x", "+y", "-y", "+z", "-z")
     off = float(np.degrees(np.arccos(np.clip(_AXES[k] @ up, -1.0, 1.0))))
-    return WorldUp(up, names[k], off, _to_z(_AXES[k]), int(use.sum()))
+    return WorldUp(up, names[k], off, _to_z(_AXES[k]), int(len(acc_body_g)))
 
 
 def _to_z(axis: Array) -> Array:
