@@ -45,7 +45,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
-from orientrack.io.json_file import load_json, save_json
+from orientrack.io.json_file import load_json_as, save_json
 from orientrack.truth_align import (
     Windows,
     huber_mean,
@@ -248,11 +248,7 @@ def save_calibration(path: str | Path, cal: LearnedCalibration) -> None:
 
 def load_calibration(path: str | Path) -> LearnedCalibration:
     """Read a learned calibration written by :func:`save_calibration`; OrientrackError names the file."""
-    d = load_json(path, "learned calibration")
-    try:
-        return LearnedCalibration.from_dict(d)
-    except OrientrackError as e:
-        raise OrientrackError(f"{path}: {e}") from None
+    return load_json_as(path, "learned calibration", LearnedCalibration.from_dict)
 
 
 # ----------------------------------------------------------------------------------------------------------

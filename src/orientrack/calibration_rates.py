@@ -43,7 +43,7 @@ from orientrack.calibration import check_imu_samples
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.evaluate import align_truth
-from orientrack.io.json_file import load_json, save_json
+from orientrack.io.json_file import load_json, load_json_as, save_json
 
 Array = NDArray[np.float64]
 
@@ -176,11 +176,7 @@ def save_rate_calibration(path: str | Path, cal: RateCalibration) -> None:
 
 def load_rate_calibration(path: str | Path) -> RateCalibration:
     """Read a rate calibration written by :func:`save_rate_calibration`; OrientrackError names the file."""
-    d = load_json(path, "rate calibration")
-    try:
-        return RateCalibration.from_dict(d)
-    except OrientrackError as exc:
-        raise OrientrackError(f"{path}: {exc}") from None
+    return load_json_as(path, "rate calibration", RateCalibration.from_dict)
 
 
 def _polar(B: Array) -> tuple[Array, Array]:

@@ -485,11 +485,9 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
         recordings.append((raw, io.load_vicon(vicon_path)))
         drops.append(dropouts.detect_gyro_dropouts(raw))
     learned = calibration_fit.fit_calibration(recordings, dropouts=drops)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    calibration_fit.save_calibration(args.out, learned)
-    print(calibration_fit.format_learned_calibration(learned))
-    print(f"wrote {args.out}")
-    return 0
+    return _write_calibration(
+        args.out, learned, calibration_fit.save_calibration, calibration_fit.format_learned_calibration
+    )
 
 
 def _calibrate_broad_trials(args: argparse.Namespace) -> int:
@@ -510,10 +508,17 @@ def _calibrate_broad_trials(args: argparse.Namespace) -> int:
 def _write_rate_calibration(args: argparse.Namespace, cal: Any) -> int:
     from orientrack import calibration_rates
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    calibration_rates.save_rate_calibration(args.out, cal)
-    print(calibration_rates.format_rate_calibration(cal))
-    print(f"wrote {args.out}")
+    return _write_calibration(
+        args.out, cal, calibration_rates.save_rate_calibration, calibration_rates.format_rate_calibration
+    )
+
+
+def _write_calibration(out: Path, cal: Any, save: Any, summary: Any) -> int:
+    """Write a fitted calibration with ``save`` (creating the folder), print its ``summary`` and where it went."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save(out, cal)
+    print(summary(cal))
+    print(f"wrote {out}")
     return 0
 
 

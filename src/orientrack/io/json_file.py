@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from orientrack.errors import OrientrackError
 from orientrack.io._files import PathLike
 from orientrack.io.atomic import atomic_write_text
 from orientrack.io.safe_pickle import DEFAULT_MAX_FILE_BYTES, open_capped
+
+T = TypeVar("T")
 
 
 def save_json(path: PathLike, obj: Any) -> None:
@@ -35,3 +38,13 @@ def load_json(path: PathLike, what: str, *, max_bytes: int = DEFAULT_MAX_FILE_BY
             return json.loads(fh.read().decode("utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise OrientrackError(f"{path}: expected a JSON {what}, got: {exc}") from None
+
+
+def load_json_as(path: PathLike, what: str, parse: Callable[[Any], T]) -> T:
+    """:func:`load_json`, then ``parse`` (e.g. a ``from_dict``) on the value; its OrientrackError gets the file's
+    name in front."""
+    value = load_json(path, what)
+    try:
+        return parse(value)
+    except OrientrackError as exc:
+        raise OrientrackError(f"{path}: {exc}") from None
