@@ -211,10 +211,11 @@ def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> l
 
 
 def _rate_calibration(
-    imu_path: Path, calibration_path: Path, gyro_timing: str
+    imu_path: Path, calibration_path: Path, gyro_timing: str, cal_summary: dict[str, Any]
 ) -> calibration_rates.RateCalibration:
-    """The rate calibration for a log in rad/s and g (CSV, BROAD), fitted with the solvers' gyro timing; a
-    calibration of ADC counts, or one fitted with the other timing, is refused, naming both files."""
+    """The rate calibration for a log in rad/s and g (CSV, BROAD), fitted with the solvers' gyro timing, entered in
+    the calibration summary; a calibration of ADC counts, or one fitted with the other timing, is refused, naming
+    both files."""
     if not calibration_rates.is_rate_calibration(calibration_path):
         raise OrientrackError(
             f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs or BROAD trials) for a log "
@@ -231,6 +232,8 @@ def _rate_calibration(
             f"{calibration_path}: fitted with gyro timing {cal.gyro_timing!r} (its clock offset holds for that "
             f"pairing), but the solvers integrate {imu_path} with {gyro_timing!r}: {fix}"
         )
+    cal_summary["stage"] = f"rate calibration {calibration_path} (orientrack calibrate)"
+    cal_summary["rate_calibration"] = cal.to_dict()
     return cal
 
 
@@ -317,10 +320,8 @@ def track(
         if vicon_path is not None:
             notes.append("--vicon ignored: a BROAD trial carries its own ground truth")
         if config.calibration_path is not None:  # a rate calibration of BROAD's sensor (orientrack calibrate)
-            rate_cal = _rate_calibration(imu_path, config.calibration_path, io.BROAD_GYRO_TIMING)
+            rate_cal = _rate_calibration(imu_path, config.calibration_path, io.BROAD_GYRO_TIMING, cal_summary)
             imu = rate_cal.apply(imu)
-            cal_summary["stage"] = f"rate calibration {config.calibration_path} (orientrack calibrate)"
-            cal_summary["rate_calibration"] = rate_cal.to_dict()
     elif io.is_csv_file(imu_path):
         imu = io.load_imu_csv(imu_path)
         # Lock-ups are found in the rates as logged (the test needs the sensor's own output steps).
@@ -333,12 +334,8 @@ def track(
         }
         if config.calibration_path is not None:
             timing = _solver_options(config, "calibrated").gyro_timing
-            rate_cal = _rate_calibration(imu_path, config.calibration_path, timing)
+            rate_cal = _rate_calibration(imu_path, config.calibration_path, timing, cal_summary)
             imu = rate_cal.apply(imu)
-            cal_summary["stage"] = (
-                f"rate calibration {config.calibration_path} (orientrack calibrate on CSV logs)"
-            )
-            cal_summary["rate_calibration"] = rate_cal.to_dict()
         truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
         calibrated_input = True
     else:
