@@ -24,7 +24,7 @@ from _data import broad_trials
 
 from orientrack import evaluate, io, quat
 from orientrack.bench import run_method
-from orientrack.pipeline import preset_options
+from orientrack.presets import preset_options
 
 METHODS = ("gn", "offline_vqf")
 

@@ -21,7 +21,7 @@ from _data import broad_trials
 from orientrack import evaluate, io, so3
 from orientrack.bench import run_method
 from orientrack.calibration_rates import fit_rate_calibration
-from orientrack.pipeline import preset_options
+from orientrack.presets import preset_options
 
 METHODS = ("gn", "offline_vqf")
 

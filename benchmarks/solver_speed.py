@@ -54,7 +54,7 @@ from _data import DATA, broad_imu, broad_trials, ece276a_imu  # noqa: E402
 
 from orientrack import quat  # noqa: E402
 from orientrack.data import ImuSamples  # noqa: E402
-from orientrack.pipeline import preset_options  # noqa: E402
+from orientrack.presets import preset_options  # noqa: E402
 from orientrack.synth import body_rates  # noqa: E402
 from orientrack.trajectory import SolveResult, SolverOptions, solve  # noqa: E402
 
@@ -234,7 +234,7 @@ def main() -> None:
         compare(imu, f"BROAD {trials[0].stem}", pgd_iterations=100 if args.quick else 1000)
         print(
             "  every BROAD trial: gn with the default full cost, and with the BROAD preset the accuracy bench uses"
-            " (pipeline.SOLVER_PRESETS['broad']: backward timing, specific-force model with a velocity state)"
+            " (presets.SOLVER_PRESETS['broad']: backward timing, specific-force model with a velocity state)"
         )
         print(
             "  stop check: largest angle (deg) and relative cost gap to a tolerance-1e-10 solve of the same"

@@ -34,7 +34,7 @@ from orientrack import (
     trajectory,
     truth_check,
 )
-from orientrack.pipeline import preset_options
+from orientrack.presets import preset_options
 
 
 def _load(n: int):  # noqa: ANN202 - (raw, truth, dropout intervals)

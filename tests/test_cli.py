@@ -11,6 +11,7 @@ from conftest import require_data
 
 from orientrack import calibration_fit, io, pipeline, quat, synth
 from orientrack.cli import main
+from orientrack.pipeline import tracking
 
 TRACK_OUTPUTS = [
     "calibration.json",
@@ -231,9 +232,9 @@ def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):
     name where a count goes (it did: `track --refine` with stderr on a terminal stopped with a TypeError)."""
     from orientrack.cli import ProgressBar
 
-    assert pipeline._stage_progress(None) is None
+    assert tracking._stage_progress(None) is None
     bar = ProgressBar(enabled=True)
-    report = pipeline._stage_progress(bar)
+    report = tracking._stage_progress(bar)
     assert report is not None
     report("features", 0.5)
     report("adjust", 1.0)

@@ -553,7 +553,8 @@ def _bench_ece(
     extra: dict[str, Any],
 ) -> list[dict[str, Any]]:
     from orientrack import calibration, calibration_fit, dropouts
-    from orientrack.pipeline import preset_options, truth_check_report
+    from orientrack.pipeline import truth_check_report
+    from orientrack.presets import preset_options
 
     # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
     setup = replace(
@@ -631,7 +632,7 @@ def _bench_ece(
 
 def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[str, Any]]:
     from orientrack import io
-    from orientrack.pipeline import preset_options
+    from orientrack.presets import preset_options
 
     trial = _truncate_broad(io.load_broad(path), setup.broad_seconds)
     movement = np.asarray(trial.movement, dtype=bool)

@@ -246,23 +246,6 @@ def _peer_names(requested: list[str] | None) -> tuple[str, ...]:
     return found
 
 
-def _gyro_timing(imu: Path, requested: str | None, calibration: Path | None) -> str | None:
-    """The solvers' gyro timing for an IMU file: the one requested; else, for a CSV log with a rate calibration,
-    the one it was fitted with; else None (the defaults and presets). The forward timing for a BROAD trial is
-    refused."""
-    from orientrack import calibration_rates, io
-
-    if requested not in (None, io.BROAD_GYRO_TIMING) and io.is_broad_file(imu):
-        raise OrientrackError(
-            f"expected no --gyro-timing (or {io.BROAD_GYRO_TIMING}) for the BROAD trial {imu}: its gyro sample "
-            "ends its interval, and the BROAD preset integrates it so"
-        )
-    if requested is None and calibration is not None and io.is_csv_file(imu):
-        if calibration_rates.is_rate_calibration(calibration):  # the timing it was fitted with
-            return calibration_rates.load_rate_calibration(calibration).gyro_timing
-    return requested
-
-
 def _track_config(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
@@ -277,9 +260,6 @@ def _track_config(args: argparse.Namespace) -> Any:
         if not (args.step_size > 0 and math.isfinite(args.step_size)):
             raise OrientrackError(f"expected --step-size > 0, got {args.step_size}")
         options = replace(options, step_size=args.step_size)
-    timing = _gyro_timing(args.imu, args.gyro_timing, args.calibration)
-    if timing is not None:
-        options = replace(options, gyro_timing=timing)
     if not args.max_static_s > 0:
         raise OrientrackError(f"expected --max-static-s > 0, got {args.max_static_s}")
     if args.pixels_per_rad <= 0:
@@ -301,6 +281,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         blend=args.blend,
         refine=args.refine,
         cam_rate_hz=args.cam_rate_hz,
+        gyro_timing=args.gyro_timing,
     )
 
 
@@ -369,17 +350,11 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     if args.trajectory is not None:
         traj = io.load_trajectory_csv(args.trajectory)
     else:
-        from dataclasses import replace
+        from orientrack.data import Trajectory
 
-        from orientrack import trajectory
-
-        options = trajectory.SolverOptions()
-        timing = _gyro_timing(args.imu, None, args.calibration)
-        if timing is not None:
-            options = replace(options, gyro_timing=timing)
-        config = pipeline.TrackConfig(solver=args.solver, options=options, calibration_path=args.calibration)
+        config = pipeline.TrackConfig(solver=args.solver, calibration_path=args.calibration)
         out = pipeline.track(args.imu, config=config, progress=bar)
-        traj = pipeline.Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
+        traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     config = pipeline.TrackConfig(
         fov_deg=_fov(args.fov_deg),
         pixels_per_rad=args.pixels_per_rad,

@@ -129,7 +129,7 @@ def _gn_learned(ctx: SourceContext) -> Array:
     intervals = list(dropouts.detect_gyro_dropouts(raw))
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
     # As ``track --calibration`` runs it: the solver preset for a learned calibration.
-    from orientrack.pipeline import preset_options
+    from orientrack.presets import preset_options
 
     options = preset_options(trajectory.SolverOptions(), "learned")
     res = trajectory.solve(imu, solver="gn", options=options, dropout_mask=mask)

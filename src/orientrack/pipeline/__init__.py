@@ -1,0 +1,38 @@
+"""The end-to-end runs behind the command line: files in, calibrated samples, trajectories, scores, pictures out.
+
+The stages, in the order a run takes them: :mod:`~orientrack.pipeline.inputs` (a recording loaded, calibrated,
+its gyro dropouts found), :mod:`~orientrack.pipeline.tracking` (the solvers, the peers, :func:`track`),
+:mod:`~orientrack.pipeline.scoring` (the truth on the IMU samples, the scores, the truth check),
+:mod:`~orientrack.pipeline.stitching` (the panorama) and :mod:`~orientrack.pipeline.writing` (the output files);
+:mod:`~orientrack.pipeline.table2` runs the original report's table, :mod:`~orientrack.pipeline.synthetic_files`
+saves a synthetic recording in the ECE276A formats. The package strings the stages together and holds no math of
+its own. Every output file is written through a temporary file and renamed, so an interrupted run never leaves a
+half-written one.
+"""
+
+from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
+from orientrack.pipeline.inputs import Recording, load_recording, load_truth
+from orientrack.pipeline.scoring import truth_check_report
+from orientrack.pipeline.stitching import build_panorama
+from orientrack.pipeline.synthetic_files import write_synthetic_files
+from orientrack.pipeline.table2 import report
+from orientrack.pipeline.tracking import track
+from orientrack.pipeline.writing import TRACK_FILES, prepare_out_dir, write_track_outputs
+
+__all__ = [
+    "SOLVERS",
+    "TRACK_FILES",
+    "Progress",
+    "Recording",
+    "TrackConfig",
+    "TrackOutputs",
+    "build_panorama",
+    "load_recording",
+    "load_truth",
+    "prepare_out_dir",
+    "report",
+    "track",
+    "truth_check_report",
+    "write_synthetic_files",
+    "write_track_outputs",
+]

@@ -1,0 +1,93 @@
+"""What ``orientrack track`` runs (:class:`TrackConfig`) and what a run produced (:class:`TrackOutputs`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack import evaluate, trajectory
+from orientrack.data import GroundTruth, ImuSamples
+
+Array = NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total): called as long steps advance, so a front end can draw a bar."""
+
+
+SOLVERS = ("gyro", "pgd", "gn")
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """What ``orientrack track`` runs.
+
+    Attributes:
+        solver: the solver whose trajectory is written to trajectory.csv ("gyro", "pgd" or "gn").
+        compare: also run every other solver and report each in metrics.json.
+        options: solver knobs (None: the defaults of :class:`orientrack.trajectory.SolverOptions`).
+        cost: "full" (weights, robust loss, bias state; the default) or "original" (the original method's cost).
+        calibration_path: a learned calibration JSON (``orientrack calibrate``); None keeps the datasheet.
+        max_static_s: cap on the initial static interval used for the biases, s.
+        handle_dropouts: detect gyro lock-ups and drop their gyro residuals.
+        fov_deg: camera field of view (horizontal, vertical), degrees.
+        pixels_per_rad: panorama resolution.
+        projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
+        refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
+        peers: other projects' filters (names of :data:`orientrack.peers.PEERS`) to run on the same calibrated
+            samples and score beside our solvers (the ``bench`` extra).
+        align_truth: fit the truth's clock offset and body rotation on this recording
+            (:func:`orientrack.truth_align.align_truth_to_imu`) and score with them.
+        cam_rate_hz: frame rate when the camera input is a folder of image files.
+        gyro_timing: the solvers' gyro timing ("forward" or "backward", see
+            :class:`orientrack.trajectory.SolverOptions`); None: the input's own (a BROAD trial's, the one a rate
+            calibration was fitted with), else ``options.gyro_timing``. A BROAD trial, or a rate calibration, with
+            another timing is refused.
+    """
+
+    solver: str = "gn"
+    compare: bool = False
+    options: trajectory.SolverOptions | None = None
+    cost: str = "full"
+    calibration_path: Path | None = None
+    max_static_s: float = 5.0
+    handle_dropouts: bool = True
+    fov_deg: tuple[float, float] = (60.0, 45.0)
+    pixels_per_rad: float = 300.0
+    projection: str = "cylindrical"
+    method: str = "warp"
+    blend: str = "feather"
+    refine: bool = False
+    peers: tuple[str, ...] = ()
+    align_truth: bool = False
+    cam_rate_hz: float | None = None
+    gyro_timing: str | None = None
+
+
+@dataclass
+class TrackOutputs:
+    """Everything a track run produced, before it is written out."""
+
+    source: str
+    imu: ImuSamples
+    calibration_summary: dict[str, Any]
+    results: dict[str, trajectory.SolveResult]
+    metrics: dict[str, Any]
+    dropout_intervals: list[tuple[int, int]]
+    truth: GroundTruth | None = None
+    truth_R_at_imu: Array | None = None
+    truth_valid: NDArray[np.bool_] | None = None
+    panorama: Any = None
+    refined: Array | None = None
+    R_body_truth: Array | None = None
+    movement: NDArray[np.bool_] | None = None
+    notes: list[str] = field(default_factory=list)
+    # Peer filters run beside our solvers: name -> (q_world_body (N, 4), seconds).
+    peer_runs: dict[str, tuple[Array, float]] = field(default_factory=dict)
+    # The truth on the IMU samples, made by the first score and kept for the others (see _score).
+    truth_at_samples: evaluate.TruthAtSamples | None = None
+    # Truth slerped at the IMU times (under a learned clock offset), else the closest frame in the past.
+    truth_interpolated: bool = False

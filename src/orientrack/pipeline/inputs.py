@@ -1,0 +1,186 @@
+"""A recording in: its IMU samples in rad/s and g, its ground truth, its gyro dropouts, its calibration and the
+solvers' gyro timing, for each kind of input (ECE276A/ESE650 ADC counts, a BROAD trial, a calibrated CSV log)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack import calibration, calibration_rates, dropouts, io
+from orientrack.data import GroundTruth, ImuSamples
+from orientrack.errors import OrientrackError
+from orientrack.pipeline.config import TrackConfig
+
+
+@dataclass
+class Recording:
+    """One recording as the solvers and the scores take it.
+
+    Attributes:
+        imu: calibrated samples (gyro rad/s, accelerometer g).
+        truth: the ground truth, or None.
+        dropout_intervals: gyro lock-ups, [start, end) sample ranges.
+        calibration_summary: what ``calibration.json`` reports.
+        kind: the input's key of :data:`orientrack.presets.SOLVER_PRESETS` ("datasheet", "learned", "calibrated"
+            or "broad").
+        gyro_timing: the solvers' gyro timing (:class:`orientrack.trajectory.SolverOptions`).
+        learned: the learned calibration of ADC counts (``orientrack calibrate`` on ECE276A files), or None.
+        rate_calibration: the rate calibration of a log in rad/s and g, or None.
+        movement: (N,) bool BROAD's movement mask (the samples scored), or None.
+        notes: what the loading noticed, for the run's notes.
+    """
+
+    imu: ImuSamples
+    truth: GroundTruth | None
+    dropout_intervals: list[tuple[int, int]]
+    calibration_summary: dict[str, Any]
+    kind: str
+    gyro_timing: str
+    learned: Any = None
+    rate_calibration: calibration_rates.RateCalibration | None = None
+    movement: NDArray[np.bool_] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def load_truth(path: Path) -> GroundTruth:
+    """Ground truth from a ``t_s,qw,qx,qy,qz`` CSV (``.csv``) or an ECE276A/ESE650 VICON file."""
+    return io.load_truth_csv(path) if io.is_csv_file(path) else io.load_vicon(path)
+
+
+def load_recording(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
+    """Load, calibrate and check one recording for :func:`orientrack.pipeline.track`.
+
+    Args:
+        imu_path: raw IMU file (.p or .mat), a BROAD trial .mat (recognised by its keys) or a calibrated IMU CSV.
+        vicon_path: optional ground truth (VICON file or ``t_s,qw,qx,qy,qz`` CSV); a BROAD trial carries its own.
+        config: the run's calibration, static-interval, dropout and gyro-timing settings.
+    Returns:
+        Recording.
+    """
+    imu_path = Path(imu_path)
+    if io.is_broad_file(imu_path):
+        return _load_broad(imu_path, vicon_path, config)
+    if io.is_csv_file(imu_path):
+        return _load_csv(imu_path, vicon_path, config)
+    return _load_counts(imu_path, vicon_path, config)
+
+
+def _load_broad(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
+    timing = io.BROAD_GYRO_TIMING
+    if config.gyro_timing not in (None, timing):
+        raise OrientrackError(
+            f"expected no --gyro-timing (or {timing}) for the BROAD trial {imu_path}: its gyro sample ends its "
+            "interval, and the BROAD preset integrates it so"
+        )
+    trial = io.load_broad(imu_path)
+    summary: dict[str, Any] = {
+        "source": str(imu_path),
+        "stage": "skipped: BROAD trials are already calibrated (gyro rad/s, accelerometer m/s^2 -> g)",
+        "rate_hz": trial.rate_hz,
+        "samples": int(len(trial.imu.t_s)),
+    }
+    notes = ["--vicon ignored: a BROAD trial carries its own ground truth"] if vicon_path is not None else []
+    imu, rate_cal = trial.imu, None
+    if config.calibration_path is not None:  # a rate calibration of BROAD's sensor (orientrack calibrate)
+        rate_cal = _rate_calibration(imu_path, config.calibration_path, timing, summary)
+        imu = rate_cal.apply(imu)
+    return Recording(
+        imu,
+        trial.truth,
+        [],
+        summary,
+        "broad",
+        timing,
+        rate_calibration=rate_cal,
+        movement=trial.movement,
+        notes=notes,
+    )
+
+
+def _load_csv(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
+    imu = io.load_imu_csv(imu_path)
+    # Lock-ups are found in the rates as logged (the test needs the sensor's own output steps).
+    intervals = dropouts.detect_stuck_gyro(imu) if config.handle_dropouts else []
+    summary: dict[str, Any] = {
+        "source": str(imu_path),
+        "stage": "skipped: a CSV log is already calibrated (gyro rad/s, accelerometer g)",
+        "rate_hz": float(1.0 / np.median(np.diff(imu.t_s))),
+        "samples": int(len(imu.t_s)),
+    }
+    timing, rate_cal = config.gyro_timing, None
+    if config.calibration_path is not None:
+        rate_cal = _rate_calibration(imu_path, config.calibration_path, timing, summary)
+        imu, timing = rate_cal.apply(imu), rate_cal.gyro_timing
+    truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
+    timing = timing or _options_timing(config)
+    return Recording(imu, truth, intervals, summary, "calibrated", timing, rate_calibration=rate_cal)
+
+
+def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
+    raw = io.load_imu(imu_path)
+    learned = None
+    if config.calibration_path is not None:
+        from orientrack import calibration_fit
+
+        if calibration_rates.is_rate_calibration(config.calibration_path):
+            raise OrientrackError(
+                f"{config.calibration_path}: a rate calibration applies to CSV logs in rad/s and g, not to the "
+                f"ADC counts of {imu_path}"
+            )
+        learned = calibration_fit.load_calibration(
+            calibration_fit.resolve_calibration_path(config.calibration_path)
+        )
+        cal = calibration_fit.calibration_from_learned(learned, raw, max_static_s=config.max_static_s)
+    else:
+        cal = calibration.calibrate_datasheet(raw, max_static_s=config.max_static_s)
+    intervals = dropouts.detect_gyro_dropouts(raw) if config.handle_dropouts else []
+    truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
+    return Recording(
+        calibration.apply_calibration(raw, cal),
+        truth,
+        intervals,
+        calibration.calibration_summary(cal, raw),
+        "learned" if learned is not None else "datasheet",
+        config.gyro_timing or _options_timing(config),
+        learned=learned,
+    )
+
+
+def _options_timing(config: TrackConfig) -> str:
+    from orientrack import trajectory
+
+    return (config.options or trajectory.SolverOptions()).gyro_timing
+
+
+def _rate_calibration(
+    imu_path: Path, calibration_path: Path, gyro_timing: str | None, cal_summary: dict[str, Any]
+) -> calibration_rates.RateCalibration:
+    """The rate calibration for a log in rad/s and g (CSV, BROAD), entered in the calibration summary.
+
+    A calibration of ADC counts is refused, and so is one fitted with another gyro timing than ``gyro_timing``
+    (the one the solvers must use; None: any, the calibration's then holds), naming both files.
+    """
+    if not calibration_rates.is_rate_calibration(calibration_path):
+        raise OrientrackError(
+            f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs or BROAD trials) for a log "
+            f"in rad/s and g, got {calibration_path}, which is not one (a learned calibration of ADC counts?)"
+        )
+    cal = calibration_rates.load_rate_calibration(calibration_path)
+    if gyro_timing is not None and cal.gyro_timing != gyro_timing:
+        fix = (
+            f"fit the calibration on BROAD trials (their timing is {gyro_timing})"
+            if io.is_broad_file(imu_path)
+            else f"pass --gyro-timing {cal.gyro_timing} (or none) or fit the calibration with --gyro-timing "
+            f"{gyro_timing}"
+        )
+        raise OrientrackError(
+            f"{calibration_path}: fitted with gyro timing {cal.gyro_timing!r} (its clock offset holds for that "
+            f"pairing), but the solvers integrate {imu_path} with {gyro_timing!r}: {fix}"
+        )
+    cal_summary["stage"] = f"rate calibration {calibration_path} (orientrack calibrate)"
+    cal_summary["rate_calibration"] = cal.to_dict()
+    return cal

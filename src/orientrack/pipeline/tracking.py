@@ -1,0 +1,244 @@
+"""``orientrack track``: one recording in, every solver's trajectory, the peers beside them, the scores and the
+panorama out (:func:`track`)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack import dropouts, io, trajectory
+from orientrack.data import ImuSamples, Trajectory
+from orientrack.errors import OrientrackError
+from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
+from orientrack.pipeline.inputs import load_recording
+from orientrack.pipeline.scoring import score, score_truth
+from orientrack.pipeline.stitching import build_panorama, camera_for_frames
+from orientrack.presets import preset_options
+
+Array = NDArray[np.float64]
+
+
+def solver_options(config: TrackConfig, kind: str, gyro_timing: str) -> trajectory.SolverOptions:
+    """The solvers' options for a run: the user's (with the run's cost), the input's preset over them, and the gyro
+    timing the input was resolved to (:class:`orientrack.pipeline.inputs.Recording`)."""
+    options = config.options or trajectory.SolverOptions()
+    if config.cost != options.cost:
+        options = replace(options, cost=config.cost)
+    return replace(preset_options(options, kind), gyro_timing=gyro_timing)
+
+
+def _solve_all(
+    imu: ImuSamples,
+    config: TrackConfig,
+    options: trajectory.SolverOptions,
+    dropout_mask: NDArray[np.bool_] | None,
+    progress: Progress | None,
+) -> dict[str, trajectory.SolveResult]:
+    if config.solver not in SOLVERS:
+        raise OrientrackError(f"expected solver in {SOLVERS}, got {config.solver!r}")
+    names = list(SOLVERS) if config.compare else ["gyro", config.solver]
+    names = list(dict.fromkeys(names))
+    results = {}
+    for name in names:
+        cb = None
+        if progress is not None and name != "gyro":
+
+            def cb(it: int, total: int, cost: float, _name: str = name) -> None:
+                progress(f"solve {_name}", it, total)
+
+        results[name] = trajectory.solve(
+            imu, solver=name, options=options, dropout_mask=dropout_mask, progress=cb
+        )
+    return results
+
+
+def _result_metrics(result: trajectory.SolveResult) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "final_cost": float(result.final_cost),
+        "final_original_cost": float(result.final_original_cost),
+        "iterations": int(result.iterations),
+        "seconds": float(result.seconds),
+        "gradient_norm": float(result.gradient_norm),
+        "converged": bool(result.converged),
+    }
+    if result.bias_rad_s is not None:
+        b = np.asarray(result.bias_rad_s)
+        out["estimated_gyro_bias_rad_s"] = (b if b.ndim == 1 else b.mean(axis=0)).tolist()
+    return out
+
+
+def _dropouts_seconds(t_rel_s: Array, intervals: Sequence[tuple[int, int]]) -> list[list[float]]:
+    n = len(t_rel_s)
+    return [[float(t_rel_s[a]), float(t_rel_s[min(b, n - 1)])] for a, b in intervals]
+
+
+def track(
+    imu_path: Path,
+    vicon_path: Path | None = None,
+    cam_path: Path | None = None,
+    config: TrackConfig | None = None,
+    progress: Progress | None = None,
+) -> TrackOutputs:
+    """Run the whole pipeline on one recording (ECE276A/ESE650 IMU file, BROAD trial or calibrated CSV log).
+
+    Args:
+        imu_path: raw IMU file (.p or .mat), a BROAD trial .mat (recognised by its keys, already calibrated,
+            scored against its own ground truth on its movement mask) or a calibrated IMU CSV (``.csv``,
+            :mod:`orientrack.io.imu_csv`).
+        vicon_path: optional ground truth: an ECE276A VICON file, or a ``t_s,qw,qx,qy,qz`` CSV (slerped at the
+            IMU times).
+        cam_path: optional camera file; a panorama is built from it.
+        config: what to run.
+        progress: optional progress callback.
+    Returns:
+        The outputs (see :func:`orientrack.pipeline.write_track_outputs`).
+    """
+    config = config or TrackConfig()
+    rec = load_recording(Path(imu_path), vicon_path, config)
+    if config.align_truth and rec.truth is None:
+        raise OrientrackError("expected --truth (or --vicon) with --align-truth: there is no truth to align")
+    imu, intervals = rec.imu, rec.dropout_intervals
+    mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
+    options = solver_options(config, rec.kind, rec.gyro_timing)
+    results = _solve_all(imu, config, options, mask, progress)
+    t_rel = imu.t_s - imu.t_s[0]
+    metrics: dict[str, Any] = {
+        "source": str(imu_path),
+        "samples": int(len(imu.t_s)),
+        "duration_s": float(t_rel[-1]),
+        "solver": config.solver,
+        "cost": config.cost,
+        "calibration": (
+            str(config.calibration_path)
+            if config.calibration_path
+            else ("none: the input is in rad/s and g" if rec.kind in ("broad", "calibrated") else "datasheet")
+        ),
+        "gyro_dropouts": _dropouts_seconds(t_rel, intervals),
+    }
+    notes = list(rec.notes)
+    if intervals:
+        notes.append(
+            f"{len(intervals)} gyro dropout(s): heading change inside them is unobservable from the IMU; "
+            "tilt is carried by the accelerometer, heading is held by a smoothness prior"
+        )
+    outputs = TrackOutputs(
+        source=str(imu_path),
+        imu=imu,
+        calibration_summary=rec.calibration_summary,
+        results=results,
+        metrics=metrics,
+        dropout_intervals=intervals,
+        truth=rec.truth,
+        movement=rec.movement,
+        notes=notes,
+    )
+    for name, result in results.items():
+        metrics[name] = _result_metrics(result)
+    if config.peers:
+        # The peers take the sample our solvers integrate over the interval that starts at it ("forward"), or,
+        # for a sensor whose sample describes the interval that ends at it, the packages' own pairing.
+        timing = "native" if options.gyro_timing == "backward" else "forward"
+        outputs.peer_runs = _run_peers(
+            imu, config.peers, results[config.solver].q_world_body[0], timing, progress
+        )
+        metrics["peers"] = {
+            name: {"seconds": seconds, "gyro_timing": timing}
+            for name, (_, seconds) in outputs.peer_runs.items()
+        }
+    if rec.truth is not None:
+        score_truth(outputs, rec, align=config.align_truth, dropout_mask=mask)
+    if cam_path is not None:
+        frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
+        q_traj = results[config.solver].q_world_body
+        if config.refine:
+            q_traj = _refine(outputs, frames, q_traj, config, progress)
+        traj = Trajectory(imu.t_s, q_traj, config.solver)
+        outputs.panorama = build_panorama(frames, traj, config, progress)
+        metrics["panorama"] = {
+            "frames": int(len(frames.t_s)),
+            "size": list(outputs.panorama.image.shape[1::-1]),
+            "coverage": float(np.mean(outputs.panorama.coverage)),
+            "projection": config.projection,
+            "method": config.method,
+            "blend": config.blend,
+            "refined": bool(config.refine),
+        }
+    metrics["notes"] = notes
+    return outputs
+
+
+def _run_peers(
+    imu: ImuSamples, names: Sequence[str], q0: Array, gyro_timing: str, progress: Progress | None
+) -> dict[str, tuple[Array, float]]:
+    """Run peer filters on the calibrated samples, their heading at the first sample set to q0's.
+
+    Args:
+        imu: calibrated samples.
+        names: peers (:data:`orientrack.peers.PEERS`), each run once in the given order.
+        q0: (4,) wxyz our solver's first orientation.
+        gyro_timing: :func:`orientrack.peers.run_peer`'s.
+        progress: optional (stage, done, total) callback.
+    Returns:
+        name -> (q_world_body (N, 4) wxyz, seconds).
+    """
+    from orientrack import peers  # the optional peer packages load only when asked for
+
+    out = {}
+    unique = list(dict.fromkeys(names))
+    for k, name in enumerate(unique):
+        if progress is not None:
+            progress("peers", k, len(unique))
+        t0 = time.perf_counter()
+        q = peers.run_peer(name, imu, q0, gyro_timing=gyro_timing)
+        out[name] = (q, time.perf_counter() - t0)
+    return out
+
+
+def _stage_progress(progress: Progress | None) -> Callable[[str, float], None] | None:
+    """Adapt a (stage, done, total) progress callback to refine's (stage, fraction in [0, 1]) one."""
+    if progress is None:
+        return None
+
+    def report(stage: str, fraction: float) -> None:
+        progress(f"refine {stage}", int(round(100 * min(max(fraction, 0.0), 1.0))), 100)
+
+    return report
+
+
+def _refine(
+    outputs: TrackOutputs,
+    frames: Any,
+    q_world_body: Array,
+    config: TrackConfig,
+    progress: Progress | None,
+) -> Array:
+    """Correct the IMU trajectory by the camera frames (rotation-only bundle adjustment with an IMU prior)."""
+    from orientrack import refine
+
+    imu = outputs.imu
+    q_refined, res = refine.refine_trajectory(
+        imu.t_s,
+        q_world_body,
+        frames.t_s,
+        frames.images,
+        camera_for_frames(frames, config).K,
+        progress=_stage_progress(progress),
+    )
+    outputs.refined = q_refined
+    info: dict[str, Any] = {
+        "pairs_used": int(len(res.pairs_used)),
+        "rejected_frames": [int(k) for k in res.rejected_frames],
+        "median_pair_rms_px": float(np.median(res.rms_px)) if len(res.rms_px) else math.nan,
+        "seconds": float(res.seconds),
+    }
+    if outputs.truth is not None:
+        info.update(score(outputs, q_refined))
+    outputs.metrics["refined"] = info
+    return q_refined

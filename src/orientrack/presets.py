@@ -1,0 +1,57 @@
+"""Solver settings that follow from what is known about the input: the calibration's source and the sensor."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from orientrack import io, trajectory
+
+SOLVER_PRESETS: dict[str, dict[str, Any]] = {
+    # Datasheet scales are 5-10 % off on the ECE276A rig (a fit against VICON gives 0.92, 0.95, 1.03): the
+    # gyro residual's sigma grows with the rate, so the accelerometer may correct fast turns (set 6 tilt
+    # 11.9 -> 1.6 deg).
+    "datasheet": {"gyro_scale_sigma": 0.05},
+    # A calibration learned from motion capture: the specific-force model (world velocity state, sigma_v 0.1 m/s)
+    # lets only the low-frequency accelerometer inform tilt (ECE276A leave-one-out tilt: set 4 1.01 -> 0.95,
+    # set 5 1.80 -> 1.29 deg, median 0.89 -> 0.83).
+    # Across gyro dropouts the accelerometer is the only tilt information: its gravity residual keeps sigma
+    # <= 0.1 g there (set 5 tilt 1.29 -> 1.18 deg, set 4 0.95 -> 0.90; segment-aligned max 1.43 -> 1.33).
+    # (These figures were scored with the closest VICON frame in the past; with the slerped truth that scores now
+    # use, set 5 tilt is 1.007 deg.)
+    "learned": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
+    # BROAD: gyro samples describe the period ending at them; the trials include vibration and taps, so the
+    # gravity residual is also trusted less where the accelerometer spreads about its local mean (median
+    # tilt over the 8 trials 0.89 -> 0.64 deg); the specific-force model brings it to 0.51 deg (worst trial
+    # 1.15 -> 0.62; offlineVQF 0.51). Its accelerometer sample t is rotated by R_t, as in the gravity residual
+    # and in offlineVQF (pairing it with R_{t-1} left trial 15 with a 0.06 deg larger world tilt offset: tilt
+    # 0.61 vs offlineVQF's 0.56); its sigma grows where the specific force jumps within a step (the taps of
+    # trial 24: tilt 0.54 -> 0.51); the gyro bias is a slow random walk (4e-5 rad/s per sqrt s), re-measured at
+    # every rest (offlineVQF's bias also drifts; heading 04 3.94 -> 3.92, 15 1.50 -> 1.47 deg).
+    # A log that comes calibrated (CSV), from any IMU: what the learned calibration uses, the specific-force
+    # model and the accelerometer's tilt across dropouts, none of it specific to one sensor.
+    "calibrated": {"velocity_prior_m_s": 0.1, "dropout_acc_noise_g": 0.1},
+    "broad": {
+        "gyro_timing": io.BROAD_GYRO_TIMING,
+        "gyro_scale_sigma": 0.05,
+        "acc_local_std_factor": 6.0,
+        "velocity_prior_m_s": 0.1,
+        "inertial_acc_timing": "forward",
+        "inertial_step_change_factor": 0.5,
+        "bias_random_walk_rad_s2": 4e-5,
+    },
+}
+"""Solver settings that follow from what is known about the input (calibration source, sensor), applied on
+top of the user's options by ``track`` and ``bench``; ``orientrack.trajectory.SolverOptions`` holds the rest."""
+
+
+def preset_options(options: trajectory.SolverOptions | None, kind: str) -> trajectory.SolverOptions:
+    """The options for one kind of input: the preset's fields over ``options`` (or the defaults).
+
+    Args:
+        options: the user's options (None: defaults).
+        kind: a key of :data:`SOLVER_PRESETS`.
+    Returns:
+        SolverOptions.
+    """
+    return replace(options or trajectory.SolverOptions(), **SOLVER_PRESETS[kind])

@@ -1,0 +1,85 @@
+"""The pipeline's stages through their Python interface: the input's gyro timing, decided in one place
+(:func:`orientrack.pipeline.load_recording`) for the command line and for Python callers alike."""
+
+import numpy as np
+import pytest
+from conftest import require_data
+
+from orientrack import calibration, calibration_rates, io, pipeline, synth, trajectory
+from orientrack.data import ImuSamples
+from orientrack.errors import OrientrackError
+
+
+def _identity_rate_calibration(gyro_timing: str) -> calibration_rates.RateCalibration:
+    return calibration_rates.RateCalibration(
+        gyro_correction=np.eye(3),
+        acc_scale=np.ones(3),
+        acc_bias_g=np.zeros(3),
+        R_body_truth=np.eye(3),
+        clock_offset_s=0.0,
+        clock_offsets_s=np.zeros(1),
+        gyro_residual_rms_rad_s=0.0,
+        acc_residual_rms_g=0.0,
+        windows=1,
+        still_samples=1,
+        gyro_timing=gyro_timing,
+    )
+
+
+@pytest.fixture(scope="module")
+def csv_log(tmp_path_factory):
+    rec = synth.make_recording(synth.SynthConfig(duration_s=8.0, cam_rate_hz=0.0, seed=3))
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    path = tmp_path_factory.mktemp("log") / "imu.csv"
+    path.write_text(io.format_imu_csv(ImuSamples(imu.t_s, imu.omega_body_rad_s, imu.acc_body_g)))
+    return path
+
+
+def test_a_csv_log_takes_its_rate_calibrations_gyro_timing_unless_told_otherwise(csv_log, tmp_path):
+    """No timing asked for: the calibration's (both ways); the other one asked for: refused, naming both files and
+    the fix; the same one asked for: taken. Without a calibration: the one asked for, else the options'."""
+    for timing in ("forward", "backward"):
+        cal = tmp_path / f"{timing}.json"
+        calibration_rates.save_rate_calibration(cal, _identity_rate_calibration(timing))
+        rec = pipeline.load_recording(csv_log, None, pipeline.TrackConfig(calibration_path=cal))
+        assert rec.gyro_timing == timing and rec.kind == "calibrated"
+        assert rec.rate_calibration is not None and rec.rate_calibration.gyro_timing == timing
+        assert rec.calibration_summary["rate_calibration"]["gyro_timing"] == timing
+        same = pipeline.TrackConfig(calibration_path=cal, gyro_timing=timing)
+        assert pipeline.load_recording(csv_log, None, same).gyro_timing == timing
+        other = "forward" if timing == "backward" else "backward"
+        with pytest.raises(
+            OrientrackError, match=f"fitted with gyro timing '{timing}'.*--gyro-timing {timing}"
+        ):
+            pipeline.load_recording(
+                csv_log, None, pipeline.TrackConfig(calibration_path=cal, gyro_timing=other)
+            )
+    assert pipeline.load_recording(csv_log, None, pipeline.TrackConfig()).gyro_timing == "forward"
+    asked = pipeline.TrackConfig(gyro_timing="backward")
+    assert pipeline.load_recording(csv_log, None, asked).gyro_timing == "backward"
+    by_options = pipeline.TrackConfig(options=trajectory.SolverOptions(gyro_timing="backward"))
+    assert pipeline.load_recording(csv_log, None, by_options).gyro_timing == "backward"
+
+
+def test_track_runs_the_solvers_with_the_resolved_gyro_timing(csv_log, tmp_path):
+    """pipeline.track with a backward-fitted calibration and no timing asked for integrates backward: the same
+    trajectory as asking for backward without the calibration (an identity one changes no sample)."""
+    cal = tmp_path / "backward.json"
+    calibration_rates.save_rate_calibration(cal, _identity_rate_calibration("backward"))
+    by_cal = pipeline.track(csv_log, config=pipeline.TrackConfig(calibration_path=cal))
+    asked = pipeline.track(csv_log, config=pipeline.TrackConfig(gyro_timing="backward"))
+    forward = pipeline.track(csv_log, config=pipeline.TrackConfig())
+    q_cal, q_asked = by_cal.results["gn"].q_world_body, asked.results["gn"].q_world_body
+    np.testing.assert_allclose(q_cal, q_asked, atol=1e-9)
+    assert np.abs(q_cal - forward.results["gn"].q_world_body).max() > 1e-4
+
+
+def test_a_broad_trial_refuses_the_forward_timing_from_python_too(tmp_path):
+    """The refusal is the pipeline's, not only the command line's (it used to be checked in cli.py alone)."""
+    trial = sorted(require_data("broad/data_mat").glob("01_*.mat"))[0]
+    with pytest.raises(
+        OrientrackError, match="expected no --gyro-timing \\(or backward\\) for the BROAD trial"
+    ):
+        pipeline.load_recording(trial, None, pipeline.TrackConfig(gyro_timing="forward"))
+    rec = pipeline.load_recording(trial, None, pipeline.TrackConfig(gyro_timing="backward"))
+    assert rec.kind == "broad" and rec.gyro_timing == "backward" and rec.movement is not None
