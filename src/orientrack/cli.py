@@ -426,88 +426,15 @@ def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
-    from orientrack import calibration_fit, dropouts, io
+    from orientrack import pipeline
 
-    broad = [io.is_broad_file(p) for p in args.imu]
-    if any(broad) and (not all(broad) or args.vicon):
-        raise OrientrackError(
-            "expected every --imu a BROAD trial and no --vicon/--truth (a trial carries its own), or none"
-        )
-    if not any(broad) and len(args.imu) != len(args.vicon):
-        raise OrientrackError(
-            f"expected one --vicon per --imu, got {len(args.imu)} --imu and {len(args.vicon)} --vicon"
-        )
+    pipeline.calibration_input(args.imu, args.vicon, args.gyro_timing)  # the arguments first, then the output
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
-    if any(broad):
-        return _calibrate_broad_trials(args)
-    csv_logs = [io.is_csv_file(p) for p in args.imu]
-    if any(csv_logs):
-        if not all(csv_logs):
-            raise OrientrackError(
-                "expected every --imu a CSV log (rad/s, g) or none: a calibration is of one kind"
-            )
-        return _calibrate_csv_logs(args)
-    if args.gyro_timing is not None:
-        raise OrientrackError(
-            "expected --gyro-timing with CSV logs only: the ADC-count calibration pairs each gyro sample with the "
-            "interval that starts at it"
-        )
-    recordings = []
-    drops: list[list[tuple[int, int]] | None] = []
-    for imu_path, vicon_path in zip(args.imu, args.vicon, strict=True):
-        raw = io.load_imu(imu_path)
-        recordings.append((raw, io.load_vicon(vicon_path)))
-        drops.append(dropouts.detect_gyro_dropouts(raw))
-    learned = calibration_fit.fit_calibration(recordings, dropouts=drops)
-    return _write_calibration(
-        args.out, learned, calibration_fit.save_calibration, calibration_fit.format_learned_calibration
-    )
-
-
-def _calibrate_broad_trials(args: argparse.Namespace) -> int:
-    """calibrate on BROAD trials: a rate calibration of their sensor, fitted with its gyro timing (backward)."""
-    from orientrack import calibration_rates, io
-
-    timing = args.gyro_timing or io.BROAD_GYRO_TIMING
-    if timing != io.BROAD_GYRO_TIMING:
-        raise OrientrackError(
-            f"expected --gyro-timing {io.BROAD_GYRO_TIMING} (or none) for BROAD trials: their gyro sample ends its "
-            f"interval, and track integrates them so"
-        )
-    trials = [io.load_broad(p) for p in args.imu]
-    cal = calibration_rates.fit_rate_calibration([(t.imu, t.truth) for t in trials], gyro_timing=timing)
-    return _write_rate_calibration(args, cal)
-
-
-def _write_rate_calibration(args: argparse.Namespace, cal: Any) -> int:
-    from orientrack import calibration_rates
-
-    return _write_calibration(
-        args.out, cal, calibration_rates.save_rate_calibration, calibration_rates.format_rate_calibration
-    )
-
-
-def _write_calibration(out: Path, cal: Any, save: Any, summary: Any) -> int:
-    """Write a fitted calibration with ``save`` (creating the folder), print its ``summary`` and where it went."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save(out, cal)
-    print(summary(cal))
-    print(f"wrote {out}")
+    cal = pipeline.calibrate(args.imu, args.vicon, args.gyro_timing)
+    print(pipeline.save_calibration(args.out, cal))
+    print(f"wrote {args.out}")
     return 0
-
-
-def _calibrate_csv_logs(args: argparse.Namespace) -> int:
-    """calibrate for logs already in rad/s and g: a rate calibration (orientrack.calibration_rates)."""
-    from orientrack import calibration_rates, dropouts, io, pipeline
-
-    recordings, masks = [], []
-    for imu_path, truth_path in zip(args.imu, args.vicon, strict=True):
-        imu = io.load_imu_csv(imu_path)
-        recordings.append((imu, pipeline.load_truth(truth_path)))
-        masks.append(dropouts.dropout_mask(len(imu.t_s), dropouts.detect_stuck_gyro(imu)))
-    cal = calibration_rates.fit_rate_calibration(recordings, masks, gyro_timing=args.gyro_timing or "forward")
-    return _write_rate_calibration(args, cal)
 
 
 def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:

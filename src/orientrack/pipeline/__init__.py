@@ -5,11 +5,13 @@ its gyro dropouts found), :mod:`~orientrack.pipeline.tracking` (the solvers, the
 :mod:`~orientrack.pipeline.scoring` (the truth on the IMU samples, the scores, the truth check),
 :mod:`~orientrack.pipeline.stitching` (the panorama) and :mod:`~orientrack.pipeline.writing` (the output files);
 :mod:`~orientrack.pipeline.table2` runs the original report's table, :mod:`~orientrack.pipeline.synthetic_files`
-saves a synthetic recording in the ECE276A formats. The package strings the stages together and holds no math of
+saves a synthetic recording in the ECE276A formats, :mod:`~orientrack.pipeline.calibrating` fits a calibration
+(``orientrack calibrate``). The package strings the stages together and holds no math of
 its own. Every output file is written through a temporary file and renamed, so an interrupted run never leaves a
 half-written one.
 """
 
+from orientrack.pipeline.calibrating import calibrate, calibration_input, save_calibration
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import Recording, load_recording, load_truth
 from orientrack.pipeline.scoring import truth_check_report
@@ -27,10 +29,13 @@ __all__ = [
     "TrackConfig",
     "TrackOutputs",
     "build_panorama",
+    "calibrate",
+    "calibration_input",
     "load_recording",
     "load_truth",
     "prepare_out_dir",
     "report",
+    "save_calibration",
     "track",
     "truth_check_report",
     "write_synthetic_files",
