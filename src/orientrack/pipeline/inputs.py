@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, calibration_rates, dropouts, io
+from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackConfig
@@ -40,7 +40,7 @@ class Recording:
     calibration_summary: dict[str, Any]
     kind: str
     gyro_timing: str
-    learned: Any = None
+    learned: calibration_fit.LearnedCalibration | None = None
     rate_calibration: calibration_rates.RateCalibration | None = None
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
@@ -124,8 +124,6 @@ def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -
     raw = io.load_imu(imu_path)
     learned = None
     if config.calibration_path is not None:
-        from orientrack import calibration_fit
-
         if calibration_rates.is_rate_calibration(config.calibration_path):
             raise OrientrackError(
                 f"{config.calibration_path}: a rate calibration applies to CSV logs in rad/s and g, not to the "

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import evaluate, truth_align, truth_check
+from orientrack import calibration_fit, evaluate, truth_align, truth_check
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackOutputs
@@ -42,8 +42,6 @@ def score_truth(
         raise OrientrackError("expected ground truth to score against; this run has none")
     clock_offset, R_body_truth = 0.0, None
     if rec.learned is not None:
-        from orientrack import calibration_fit
-
         # The learned clock offset refers to regularised VICON stamps, in a levelled VICON world.
         truth = outputs.truth = calibration_fit.truth_for_scoring(truth, rec.learned)
         clock_offset = float(rec.learned.clock_offset_s)
