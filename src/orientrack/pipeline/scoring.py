@@ -49,10 +49,9 @@ def score_truth(
         outputs.truth_interpolated = calibration_fit.TRUTH_SLERPED
     if rec.kind == "calibrated":  # a reference in SI units from any system: the accurate lookup
         outputs.truth_interpolated = True
-    if (
-        rec.rate_calibration is not None
-    ):  # its clock offset and body rotation, fitted with the gyro correction
-        clock_offset, R_body_truth = rec.rate_calibration.clock_offset_s, rec.rate_calibration.R_body_truth
+    rate_cal = rec.rate_calibration
+    if rate_cal is not None:  # its clock offset and body rotation, fitted with the gyro correction
+        clock_offset, R_body_truth = rate_cal.clock_offset_s, rate_cal.R_body_truth
         outputs.truth_interpolated = True  # a fraction of a sample off the truth's own stamps
     if align:
         # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
@@ -73,9 +72,7 @@ def score_truth(
     )
     if R_body_truth is not None:
         R_true = R_true @ np.asarray(R_body_truth).T
-    if (
-        rec.kind == "calibrated"
-    ):  # a reference from any system: its world may not be z up (OptiTrack's is y up)
+    if rec.kind == "calibrated":  # a reference from any system: its world may not be z up (OptiTrack's: y up)
         use = truth_align.slow_samples(imu.omega_body_rad_s, valid, dropout_mask)
         up = truth_align.world_up_from_samples(R_true[use], imu.acc_body_g[use])
         R_zup_world = _level_world(up, metrics, notes)
