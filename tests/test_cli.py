@@ -91,6 +91,22 @@ def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, cap
     assert main(["track", str(files["imu"]), "--out", str(out), "--solver", "gyro", "--force"]) == 0
 
 
+def test_track_without_truth_prints_the_solvers_figures_not_empty_scores(synthetic_files, tmp_path, capsys):
+    """No --vicon: the table has each solver's final cost, iterations and seconds, says nothing was scored, and has
+    no column of n/a scores; metrics.json has no score keys."""
+    _, files = synthetic_files
+    out = tmp_path / "out"
+    assert main(["track", str(files["imu"]), "--out", str(out), "--compare"]) == 0
+    printed = capsys.readouterr().out
+    assert "nothing scored" in printed and "n/a" not in printed and "rms_deg" not in printed
+    lines = {line.split()[0]: line.split() for line in printed.splitlines() if line.split()}
+    metrics = json.loads((out / "metrics.json").read_text())
+    for solver in ("gyro", "pgd", "gn"):
+        assert float(lines[solver][1]) == pytest.approx(metrics[solver]["final_cost"], rel=1e-5)
+        assert int(lines[solver][2]) == metrics[solver]["iterations"]
+        assert "rms_deg" not in metrics[solver]
+
+
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
     bad = tmp_path / "imuRawBad.p"
     bad.write_bytes(pickle.dumps(np.zeros((6, 3)), protocol=4))

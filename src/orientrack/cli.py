@@ -285,18 +285,22 @@ def _track_config(args: argparse.Namespace) -> Any:
     )
 
 
-def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
-    from orientrack import calibration
+def _print_unscored(outputs: Any) -> None:
+    """Without ground truth: each solver's (and peer's) own figures, and why nothing is scored."""
+    print(f"{'solver':<11} {'final_cost':>14} {'iterations':>10} {'seconds':>8}")
+    for name, r in outputs.results.items():
+        print(f"{name:<11} {r.final_cost:14.6g} {r.iterations:>10d} {r.seconds:8.3f}")
+    refined = outputs.metrics.get("refined")
+    if refined:  # the count column holds the image pairs used
+        print(f"{'refine':<11} {'':>14} {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
+    for name, peer in outputs.metrics.get("peers", {}).items():
+        print(f"{name:<11} {'':>14} {'':>10} {peer['seconds']:8.3f}")
+    print("no ground truth given (--vicon or --truth): nothing scored")
 
-    summary = outputs.calibration_summary
-    if "static_duration_s" in summary:
-        print(calibration.format_calibration_summary(summary))
-    else:
-        print(f"calibration: {summary.get('stage', 'none')}")
+
+def _print_scores(outputs: Any) -> None:
+    """The scores of every solver, the refinement and the peers against the ground truth."""
     m = outputs.metrics
-    if m["gyro_dropouts"]:
-        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
-        print(f"gyro dropouts: {spans}")
     cols = ["rms_deg", "rms_heading_aligned_deg", "rms_segment_aligned_deg", "tilt_rms_deg"]
     print(f"{'solver':<6} " + " ".join(f"{c:>24}" for c in cols) + f" {'iterations':>10} {'seconds':>8}")
 
@@ -318,6 +322,24 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
         print(f"{'peer':<11} " + " ".join(f"{c:>24}" for c in cols) + f" {'seconds':>8}")
         for name, scores in m["peers"].items():
             print(f"{name:<11} " + cells(scores) + f" {scores['seconds']:8.3f}")
+
+
+def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
+    from orientrack import calibration
+
+    summary = outputs.calibration_summary
+    if "static_duration_s" in summary:
+        print(calibration.format_calibration_summary(summary))
+    else:
+        print(f"calibration: {summary.get('stage', 'none')}")
+    m = outputs.metrics
+    if m["gyro_dropouts"]:
+        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
+        print(f"gyro dropouts: {spans}")
+    if outputs.truth is None:
+        _print_unscored(outputs)
+    else:
+        _print_scores(outputs)
     for note in outputs.notes:
         print(f"note: {note}")
     print("wrote:")
