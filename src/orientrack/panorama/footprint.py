@@ -85,7 +85,9 @@ class FootprintPlanner:
         camera: the camera.
         opencv: the maps are for OpenCV's remap: interpolated between the nodes (when map_step > 1) and in the
             pixels of the frame padded by :attr:`pad` zero pixels, every coordinate clamped into it (:attr:`clamp`).
-        band_rows: rows per footprint band (the map is interpolated over a band's column run at once).
+        band_rows: rows per footprint band (the map is interpolated over a band's column run at once, plus one
+            node beyond it on every side: 144 rather than 96 rows interpolates fewer pixels outside the parts and
+            stitches about 3 % faster at 4096 x 2048, with the same result).
         n_border: border points per frame edge.
         map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad (map_step 1: every
             pixel exact).
@@ -99,10 +101,10 @@ class FootprintPlanner:
         camera: Camera,
         *,
         opencv: bool,
-        band_rows: int = 96,
+        band_rows: int = 144,
         n_border: int = 64,
         map_step: int = 8,
-        sub_rows: int = 32,
+        sub_rows: int = 36,
     ) -> None:
         self.grid, self.camera = grid, camera
         # Interpolate over at most ~0.01 rad, where the map's curvature error stays below ~0.01 px.

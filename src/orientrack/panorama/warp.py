@@ -72,10 +72,10 @@ class WarpContext:
         camera: Camera,
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
-        band_rows: int = 96,
+        band_rows: int = 144,
         n_border: int = 64,
         map_step: int = 8,
-        sub_rows: int = 32,
+        sub_rows: int = 36,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
         self.planner = FootprintPlanner(
