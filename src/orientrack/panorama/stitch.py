@@ -28,7 +28,7 @@ from orientrack.panorama.camera import (
 from orientrack.panorama.gain import estimate_gains
 from orientrack.panorama.projection import PROJECTIONS, PanoGrid, auto_grid, full_grid
 from orientrack.panorama.splat import splat_indices
-from orientrack.panorama.warp import WarpContext, load_cv2
+from orientrack.panorama.warp import WarpContext, load_cv2, parts_ok
 
 METHODS = ("splat", "warp")
 EXTENTS = ("auto", "full")
@@ -137,9 +137,10 @@ def stitch(
 ) -> PanoramaResult:
     """Stitch frames with known orientations into a panorama.
 
-    Frames are streamed: memory is the panorama's accumulator plus one frame, so thousands of frames are fine
-    when ``images`` is a generator (except with ``gain_compensation``, which reads the frames twice and keeps
-    a one-shot iterator in memory).
+    Frames are streamed: memory is the panorama's accumulator plus one frame (and, for the warp, the footprint
+    plans of the next few dozen, their coarse node maps), so thousands of frames are fine when ``images`` is a
+    generator (except with ``gain_compensation``, which reads the frames twice and keeps a one-shot iterator in
+    memory).
 
     Args:
         images: (K, H, W, 3) uint8 frames, or an iterable of K (H, W, 3) uint8 frames.
@@ -199,8 +200,8 @@ def stitch(
         w_flat = w_cam.reshape(-1)
     else:
         ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step)
-        extents = ctx.planner.extents(R_world_cam)
         sinks = [acc] if seams is None else [acc, seams]
+        plans = ctx.plan_frames(R_world_cam, ctx.planner.extents(R_world_cam), parts_ok(sinks))
 
     done = 0
     for k, img in enumerate(_iter_frames(frames)):
@@ -222,7 +223,7 @@ def stitch(
             if seams is not None:
                 seams.add_sparse(lin, (flat[valid] if cols is None else cols).mean(axis=1, dtype=np.float32))
         else:
-            ctx.warp_frame(R, a, 1.0 if gains is None else float(gains[k]), sinks, extents[k])
+            ctx.warp_planned(next(plans), R, a, 1.0 if gains is None else float(gains[k]), sinks)
         done = k + 1
         if progress is not None:
             progress(done, k_total)

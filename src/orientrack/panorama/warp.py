@@ -21,6 +21,7 @@ faults); the patches handed to the sinks are therefore only valid until the next
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -194,10 +195,45 @@ class WarpContext:
                 (valid during the call only); a sink with ``split_ok = False`` gets the band rectangles, no parts.
             extent: the frame's row of :meth:`FootprintPlanner.extents`, or None.
         """
-        # Parts skip only zero samples: the sums are the same, but a sink that draws random numbers per sample (the
-        # median's reservoir) would see the samples in another order; it gets the band rectangles of old.
-        split = all(getattr(sink, "split_ok", True) for sink in sinks)
-        plan = self.planner.plan(R_world_cam, extent, tight=split)
+        plan = self.planner.plan(R_world_cam, extent, tight=parts_ok(sinks))
+        self.warp_planned(plan, R_world_cam, frame, gain, sinks)
+
+    def plan_frames(
+        self,
+        R_world_cam: NDArray,  # noqa: N803
+        extents: NDArray,
+        tight: bool,
+        chunk: int = 32,
+    ) -> Iterator[FramePlan | None]:
+        """Each frame's plan (:meth:`FootprintPlanner.plan`), in order, planned ``chunk`` frames at a time.
+
+        Planning a few dozen frames back to back and then warping them keeps each loop's code and small arrays in
+        the caches, which alternating for every frame evicts: 1-2 % of the stitch at 4096 x 2048.
+
+        Args:
+            R_world_cam: (K, 3, 3) camera orientations.
+            extents: (K, 4) their rows of :meth:`FootprintPlanner.extents`.
+            tight: plan parts (``parts_ok(sinks)`` for the sinks the plans will be warped into).
+            chunk: frames planned at a time.
+        Yields:
+            K plans (None where a frame misses the grid).
+        """
+        plan = self.planner.plan
+        for k0 in range(0, len(R_world_cam), chunk):
+            k1 = k0 + chunk
+            yield from [
+                plan(R, e, tight=tight) for R, e in zip(R_world_cam[k0:k1], extents[k0:k1], strict=True)
+            ]
+
+    def warp_planned(
+        self,
+        plan: FramePlan | None,
+        R_world_cam: NDArray,  # noqa: N803
+        frame: NDArray[np.uint8],
+        gain: float,
+        sinks: list,
+    ) -> None:
+        """:meth:`warp_frame` with the frame's plan already made (``tight=parts_ok(sinks)``; None: unseen)."""
         if plan is None:
             return
         cv2 = self.cv2
@@ -293,6 +329,15 @@ class WarpContext:
         if buf is None or buf.size < n:
             buf = self._buf[name] = np.empty(max(n, 1 << 16, 0 if buf is None else 2 * buf.size), np.float32)
         return buf
+
+
+def parts_ok(sinks: list) -> bool:
+    """The sinks may get a frame's samples as parts (tight plans) rather than band rectangles.
+
+    Parts skip only zero samples: the sums are the same, but a sink that draws random numbers per sample (the
+    median's reservoir) would see the samples in another order; it gets the band rectangles of old.
+    """
+    return all(getattr(sink, "split_ok", True) for sink in sinks)
 
 
 def _combine(M: NDArray, cs: NDArray, sn: NDArray, rho: NDArray, zeta: NDArray) -> NDArray[np.float32]:
