@@ -289,20 +289,25 @@ class WarpContext:
         only = sinks[0] if len(sinks) == 1 else None
         acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
         accumulate = cv2.accumulate
-        ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
+        nbuf, uvbuf, pbuf = self._flat("nodes"), self._flat("uv"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
             r0, r1, c0, c1 = rect
             nr, nc = (r1 - r0 - 1) // s + 3, (c1 - c0 - 1) // s + 3
             i0, j0 = r0 // s - 1 - kr0, c0 // s - 1 - kc0
             h, w = nr * s, nc * s
-            if h * w > ubuf.size:
-                ubuf, vbuf = self._flat("u", h * w), self._flat("v", h * w)
-            u = resize(
-                nodes_u[i0 : i0 + nr, j0 : j0 + nc], (w, h), ubuf[: h * w].reshape(h, w), interpolation=lin
+            if 2 * nr * nc > nbuf.size:
+                nbuf = self._flat("nodes", 2 * nr * nc)
+            if 2 * h * w > uvbuf.size:
+                uvbuf = self._flat("uv", 2 * h * w)
+            # u's nodes above v's, one resize (each call costs several microseconds of set-up; about 10 % of the
+            # resizes' time, same values): the rows that blend u's last nodes with v's first lie within half a
+            # step of the seam, in the node of margin below u's rectangle and above v's.
+            nodes = nbuf[: 2 * nr * nc].reshape(2 * nr, nc)
+            np.concatenate(
+                (nodes_u[i0 : i0 + nr, j0 : j0 + nc], nodes_v[i0 : i0 + nr, j0 : j0 + nc]), out=nodes
             )
-            v = resize(
-                nodes_v[i0 : i0 + nr, j0 : j0 + nc], (w, h), vbuf[: h * w].reshape(h, w), interpolation=lin
-            )
+            uv = resize(nodes, (w, 2 * h), uvbuf[: 2 * h * w].reshape(2 * h, w), interpolation=lin)
+            u, v = uv[:h], uv[h:]
             dr, dc = s - r0, s - c0  # map row of panorama row r: r + dr (the block starts one node early)
             for pr0, pr1, pc0, pc1 in parts:
                 m = (pr1 - pr0) * (pc1 - pc0) * 4
