@@ -86,8 +86,8 @@ class FootprintPlanner:
         opencv: the maps are for OpenCV's remap: interpolated between the nodes (when map_step > 1) and in the
             pixels of the frame padded by :attr:`pad` zero pixels, every coordinate clamped into it (:attr:`clamp`).
         band_rows: rows per footprint band (the map is interpolated over a band's column run at once, plus one
-            node beyond it on every side: 144 rather than 96 rows interpolates fewer pixels outside the parts and
-            stitches about 3 % faster at 4096 x 2048, with the same result).
+            node beyond it on every side). 144 rather than 96 rows: 4.4 rather than 6.6 rectangles per frame at
+            4096 x 2048 (so fewer resize calls; about as many pixels interpolated), about 3 % faster, same result.
         n_border: border points per frame edge.
         map_step: coarse node spacing in panorama pixels, capped so a step spans <= 0.01 rad (map_step 1: every
             pixel exact).
