@@ -21,6 +21,7 @@ faults); the patches handed to the sinks are therefore only valid until the next
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,10 +73,10 @@ class WarpContext:
         camera: Camera,
         cv2=None,  # noqa: ANN001 - the cv2 module, or None for NumPy
         feather: bool = False,
-        band_rows: int = 96,
+        band_rows: int = 144,
         n_border: int = 64,
         map_step: int = 8,
-        sub_rows: int = 32,
+        sub_rows: int = 36,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
         self.planner = FootprintPlanner(
@@ -194,10 +195,45 @@ class WarpContext:
                 (valid during the call only); a sink with ``split_ok = False`` gets the band rectangles, no parts.
             extent: the frame's row of :meth:`FootprintPlanner.extents`, or None.
         """
-        # Parts skip only zero samples: the sums are the same, but a sink that draws random numbers per sample (the
-        # median's reservoir) would see the samples in another order; it gets the band rectangles of old.
-        split = all(getattr(sink, "split_ok", True) for sink in sinks)
-        plan = self.planner.plan(R_world_cam, extent, tight=split)
+        plan = self.planner.plan(R_world_cam, extent, tight=parts_ok(sinks))
+        self.warp_planned(plan, R_world_cam, frame, gain, sinks)
+
+    def plan_frames(
+        self,
+        R_world_cam: NDArray,  # noqa: N803
+        extents: NDArray,
+        tight: bool,
+        chunk: int = 32,
+    ) -> Iterator[FramePlan | None]:
+        """Each frame's plan (:meth:`FootprintPlanner.plan`), in order, planned ``chunk`` frames at a time.
+
+        Planning a few dozen frames back to back and then warping them keeps each loop's code and small arrays in
+        the caches, which alternating for every frame evicts: 1-2 % of the stitch at 4096 x 2048.
+
+        Args:
+            R_world_cam: (K, 3, 3) camera orientations.
+            extents: (K, 4) their rows of :meth:`FootprintPlanner.extents`.
+            tight: plan parts (``parts_ok(sinks)`` for the sinks the plans will be warped into).
+            chunk: frames planned at a time.
+        Yields:
+            K plans (None where a frame misses the grid).
+        """
+        plan = self.planner.plan
+        for k0 in range(0, len(R_world_cam), chunk):
+            k1 = k0 + chunk
+            yield from [
+                plan(R, e, tight=tight) for R, e in zip(R_world_cam[k0:k1], extents[k0:k1], strict=True)
+            ]
+
+    def warp_planned(
+        self,
+        plan: FramePlan | None,
+        R_world_cam: NDArray,  # noqa: N803
+        frame: NDArray[np.uint8],
+        gain: float,
+        sinks: list,
+    ) -> None:
+        """:meth:`warp_frame` with the frame's plan already made (``tight=parts_ok(sinks)``; None: unseen)."""
         if plan is None:
             return
         cv2 = self.cv2
@@ -253,20 +289,25 @@ class WarpContext:
         only = sinks[0] if len(sinks) == 1 else None
         acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
         accumulate = cv2.accumulate
-        ubuf, vbuf, pbuf = self._flat("u"), self._flat("v"), self._flat("patch")
+        nbuf, uvbuf, pbuf = self._flat("nodes"), self._flat("uv"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
             r0, r1, c0, c1 = rect
             nr, nc = (r1 - r0 - 1) // s + 3, (c1 - c0 - 1) // s + 3
             i0, j0 = r0 // s - 1 - kr0, c0 // s - 1 - kc0
             h, w = nr * s, nc * s
-            if h * w > ubuf.size:
-                ubuf, vbuf = self._flat("u", h * w), self._flat("v", h * w)
-            u = resize(
-                nodes_u[i0 : i0 + nr, j0 : j0 + nc], (w, h), ubuf[: h * w].reshape(h, w), interpolation=lin
+            if 2 * nr * nc > nbuf.size:
+                nbuf = self._flat("nodes", 2 * nr * nc)
+            if 2 * h * w > uvbuf.size:
+                uvbuf = self._flat("uv", 2 * h * w)
+            # u's nodes above v's, one resize (each call costs several microseconds of set-up; about 10 % of the
+            # resizes' time, same values): the rows that blend u's last nodes with v's first lie within half a
+            # step of the seam, in the node of margin below u's rectangle and above v's.
+            nodes = nbuf[: 2 * nr * nc].reshape(2 * nr, nc)
+            np.concatenate(
+                (nodes_u[i0 : i0 + nr, j0 : j0 + nc], nodes_v[i0 : i0 + nr, j0 : j0 + nc]), out=nodes
             )
-            v = resize(
-                nodes_v[i0 : i0 + nr, j0 : j0 + nc], (w, h), vbuf[: h * w].reshape(h, w), interpolation=lin
-            )
+            uv = resize(nodes, (w, 2 * h), uvbuf[: 2 * h * w].reshape(2 * h, w), interpolation=lin)
+            u, v = uv[:h], uv[h:]
             dr, dc = s - r0, s - c0  # map row of panorama row r: r + dr (the block starts one node early)
             for pr0, pr1, pc0, pc1 in parts:
                 m = (pr1 - pr0) * (pc1 - pc0) * 4
@@ -293,6 +334,15 @@ class WarpContext:
         if buf is None or buf.size < n:
             buf = self._buf[name] = np.empty(max(n, 1 << 16, 0 if buf is None else 2 * buf.size), np.float32)
         return buf
+
+
+def parts_ok(sinks: list) -> bool:
+    """The sinks may get a frame's samples as parts (tight plans) rather than band rectangles.
+
+    Parts skip only zero samples: the sums are the same, but a sink that draws random numbers per sample (the
+    median's reservoir) would see the samples in another order; it gets the band rectangles of old.
+    """
+    return all(getattr(sink, "split_ok", True) for sink in sinks)
 
 
 def _combine(M: NDArray, cs: NDArray, sn: NDArray, rho: NDArray, zeta: NDArray) -> NDArray[np.float32]:
