@@ -36,7 +36,7 @@ def test_summary_rows_are_mean_and_median_per_dataset_and_method() -> None:
     ]
     rows += [_row("ece276a", f"set{k}", "vqf", 3.0) for k in range(3)]
     rows += [_row("broad", "01_x", "gn", 2.0), _row("broad", "02_y", "gn", 4.0)]
-    out = bench._with_summaries(rows, ("gn", "vqf"))
+    out = bench.with_summaries(rows, ("gn", "vqf"))
     res = BenchResult(out, ("gn", "vqf"))
     assert res.lookup("ece276a:mean", "gn")["rms_deg"] == pytest.approx(3.0)
     assert res.lookup("ece276a:median", "gn")["rms_deg"] == pytest.approx(2.0)
@@ -49,7 +49,7 @@ def test_summary_rows_are_mean_and_median_per_dataset_and_method() -> None:
 
 
 def test_markdown_and_csv_hold_every_number() -> None:
-    rows = bench._with_summaries(
+    rows = bench.with_summaries(
         [_row("ece276a", "set1", "gn", 1.234), _row("broad", "01_x", "gn", 2.5)], ("gn",)
     )
     res = BenchResult(rows, ("gn",), notes=["a note"])
@@ -137,7 +137,7 @@ def test_targets_are_checked_against_the_issue_thresholds() -> None:
     rows[2] = _row("ece276a", "set3", "gn", 4.4)  # heading-aligned 2.2 > 2.0, tilt 1.1 > 1.0
     rows += [_row("broad", "01_x", "gn", 2.0), _row("broad", "01_x", "offline_vqf", 3.0)]
     rows += [_row("broad", "02_y", "gn", 2.0), _row("broad", "02_y", "offline_vqf", 1.0)]
-    res = BenchResult(bench._with_summaries(rows, ("gn", "offline_vqf")), ("gn", "offline_vqf"))
+    res = BenchResult(bench.with_summaries(rows, ("gn", "offline_vqf")), ("gn", "offline_vqf"))
     checks = bench.check_targets(res)
     failed = {(c["target"], c["recording"]) for c in checks if not c["passed"]}
     assert failed == {
