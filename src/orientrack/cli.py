@@ -99,8 +99,8 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
         "--gyro-timing",
         choices=("forward", "backward"),
         default=None,
-        help="a gyro sample describes the interval that starts (forward, default) or ends (backward) at it; "
-        "BROAD trials always use backward",
+        help="a gyro sample describes the interval that starts (forward) or ends (backward) at it; default: the "
+        "one a rate calibration (--calibration) was fitted with, else forward; BROAD trials always use backward",
     )
 
 
