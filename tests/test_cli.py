@@ -426,6 +426,33 @@ def test_panorama_from_the_imu_takes_a_calibration(synthetic_files, tmp_path, ca
     assert "expected --calibration with --imu only" in capsys.readouterr().err
 
 
+def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, capsys):
+    """panorama --imu --gyro-timing backward tracks as track --gyro-timing backward does (the panorama of its
+    trajectory.csv, to the CSV's rounding), not as the default forward; with --trajectory the flag is refused."""
+    from PIL import Image
+
+    _, files = synthetic_files
+    common = ["--projection", "equirect", "--extent", "full", "--size", "400", "200", "--method", "warp"]
+    assert main([*_track_argv(files, tmp_path / "t", "--gyro-timing", "backward")]) == 0
+    traj = str(tmp_path / "t" / "trajectory.csv")
+    runs = {
+        "via_csv": ["--trajectory", traj],
+        "backward": ["--imu", str(files["imu"]), "--gyro-timing", "backward"],
+        "forward": ["--imu", str(files["imu"])],
+    }
+    pngs = {k: tmp_path / f"{k}.png" for k in runs}
+    for key, extra in runs.items():
+        assert main(["panorama", str(files["cam"]), *extra, "--out", str(pngs[key]), *common]) == 0
+    img = {k: np.asarray(Image.open(p)).astype(float) for k, p in pngs.items()}
+    near = np.abs(img["backward"] - img["via_csv"]).mean()
+    other = np.abs(img["forward"] - img["via_csv"]).mean()
+    assert other > 0.5 and near < 0.05 * other  # measured: 0.0 and 1.66 (mean absolute difference, 8-bit)
+    capsys.readouterr()
+    argv = ["panorama", str(files["cam"]), "--trajectory", traj, "--gyro-timing", "backward"]
+    assert main([*argv, "--out", str(tmp_path / "x.png"), *common]) == 2
+    assert "expected --gyro-timing with --imu only" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "flag, value, message",
     [

@@ -95,6 +95,10 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
         help="learned calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
     p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
+    _add_gyro_timing(p)
+
+
+def _add_gyro_timing(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--gyro-timing",
         choices=("forward", "backward"),
@@ -165,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="with --imu: a calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
+    _add_gyro_timing(p)
     _add_panorama_options(p)
 
     p = sub.add_parser("demo", help="generate a synthetic recording and run the whole pipeline on it")
@@ -366,15 +371,18 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
 
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
-    if args.trajectory is not None and args.calibration is not None:
-        raise OrientrackError("expected --calibration with --imu only: a trajectory CSV is already estimated")
+    for flag, value in (("--calibration", args.calibration), ("--gyro-timing", args.gyro_timing)):
+        if args.trajectory is not None and value is not None:
+            raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
     frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
     if args.trajectory is not None:
         traj = io.load_trajectory_csv(args.trajectory)
     else:
         from orientrack.data import Trajectory
 
-        config = pipeline.TrackConfig(solver=args.solver, calibration_path=args.calibration)
+        config = pipeline.TrackConfig(
+            solver=args.solver, calibration_path=args.calibration, gyro_timing=args.gyro_timing
+        )
         out = pipeline.track(args.imu, config=config, progress=bar)
         traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     config = pipeline.TrackConfig(
