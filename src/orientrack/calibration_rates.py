@@ -25,7 +25,7 @@ pooled scale (1 if no axis is fitted) and only its bias is fitted. The bias also
 reference's world against gravity. A datasheet's accelerometer sensitivity can be 10 % off (the ECE276A rig's
 ADXL335: 300 mV/g on paper, about 335 at 3.3 V); with biases that make the level reading right, its tilt
 readings are then about 12 % too large. A reference whose world has x or y up (OptiTrack's default is y) is turned
-to z up for this fit by the quarter turn :func:`orientrack.truth_align.world_up` finds.
+to z up for this fit by the quarter turn :func:`orientrack.truth_world.world_up` finds.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from orientrack import so3, truth_align
+from orientrack import so3, truth_align, truth_world
 from orientrack.calibration import check_imu_samples
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
@@ -308,7 +308,7 @@ def _fit_acc(
     still_rate_rad_s: float,
     min_span_g: float = 0.5,
     axis_spread: float = 0.01,
-) -> tuple[Array, Array, NDArray[np.bool_], list[truth_align.WorldUp | None], float, int]:
+) -> tuple[Array, Array, NDArray[np.bool_], list[truth_world.WorldUp | None], float, int]:
     """Per axis j, the scale s_j and bias b_j with s_j a_j + b_j ≈ (R_world_body^T ẑ)_j over slowly turning samples.
 
     The reading is the noisy side (linear accelerations, noise) and the reference's gravity component g_j the
@@ -320,7 +320,7 @@ def _fit_acc(
     pooled gain; with none fitted the scale stays 1. s_j = 1 / k_j, and b_j is the median of g_j - s_j a_j.
 
     A reference whose world has x or y up (OptiTrack's default is y) is turned to z up first, by the quarter turn
-    :func:`orientrack.truth_align.world_up_from_samples` finds on the same samples.
+    :func:`orientrack.truth_world.world_up_from_samples` finds on the same samples.
 
     Returns:
         s (3,), b (3,) g, fitted (3,) bool, each recording's WorldUp (None: too few samples), RMS of
@@ -330,9 +330,9 @@ def _fit_acc(
     for (imu, truth), mask, o in zip(recordings, masks, offsets, strict=True):
         t, omega, acc = check_imu_samples(imu)
         R_truth, valid = align_truth(t, truth, o, interpolate=True)
-        still = truth_align.slow_samples(omega @ C.T, valid, mask, still_rate_rad_s)
+        still = truth_world.slow_samples(omega @ C.T, valid, mask, still_rate_rad_s)
         R_world_body = R_truth[still] @ R_body_truth.T
-        up = truth_align.world_up_from_samples(R_world_body, acc[still])
+        up = truth_world.world_up_from_samples(R_world_body, acc[still])
         if up is not None and up.levels:
             R_world_body = up.R_zup_world @ R_world_body
         ups.append(up)

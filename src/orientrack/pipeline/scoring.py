@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration_fit, evaluate, truth_align, truth_check
+from orientrack import calibration_fit, evaluate, truth_align, truth_check, truth_world
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackOutputs
@@ -73,11 +73,11 @@ def score_truth(
     if R_body_truth is not None:
         R_true = R_true @ np.asarray(R_body_truth).T
     if rec.kind == "calibrated":  # a reference from any system: its world may not be z up (OptiTrack's: y up)
-        use = truth_align.slow_samples(imu.omega_body_rad_s, valid, dropout_mask)
-        up = truth_align.world_up_from_samples(R_true[use], imu.acc_body_g[use])
+        use = truth_world.slow_samples(imu.omega_body_rad_s, valid, dropout_mask)
+        up = truth_world.world_up_from_samples(R_true[use], imu.acc_body_g[use])
         R_zup_world = _level_world(up, metrics, notes)
         if R_zup_world is not None:
-            truth = outputs.truth = truth_align.levelled(truth, R_zup_world)
+            truth = outputs.truth = truth_world.levelled(truth, R_zup_world)
             R_true = R_zup_world @ R_true
     outputs.R_body_truth = R_body_truth
     metrics["clock_offset_s"] = clock_offset
@@ -105,11 +105,11 @@ def score_truth(
         notes += [note] if note else []
 
 
-def _level_world(up: truth_align.WorldUp | None, metrics: dict[str, Any], notes: list[str]) -> Array | None:
+def _level_world(up: truth_world.WorldUp | None, metrics: dict[str, Any], notes: list[str]) -> Array | None:
     """What to do with a reference whose world up the accelerometer measured
-    (:func:`orientrack.truth_align.world_up_from_samples`): the quarter turn R_zup_world to score it in a z-up
+    (:func:`orientrack.truth_world.world_up_from_samples`): the quarter turn R_zup_world to score it in a z-up
     world when its up is +x or +y, with a note; None otherwise (a -x, -y or -z up is only noted,
-    :data:`orientrack.truth_align.LEVELLED_AXES` says why). Records ``truth_world_up`` in the metrics."""
+    :data:`orientrack.truth_world.LEVELLED_AXES` says why). Records ``truth_world_up`` in the metrics."""
     if up is None:
         return None
     metrics["truth_world_up"] = {
