@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data
 
 from orientrack import bench, calibration_fit
 from orientrack.bench import COLUMNS, METHODS, BenchResult, run_bench
@@ -85,6 +86,8 @@ def test_bad_arguments_raise(tmp_path: Path) -> None:
         run_bench(tmp_path, methods=["gn"], broad_peer_timing="late")
     with pytest.raises(OrientrackError, match="expected a method"):
         bench.run_method("kalman", None)  # type: ignore[arg-type]
+    with pytest.raises(OrientrackError, match="broad_calibration"):
+        run_bench(tmp_path, methods=["gn"], broad_calibration="all_trials")
 
 
 def test_quick_run_on_real_data(
@@ -125,6 +128,51 @@ def test_quick_run_on_real_data(
     parsed = list(csv.DictReader((tmp_path / "bench.csv").open()))
     assert len(parsed) == len(res.rows)
     assert np.isclose(float(parsed[0]["rms_deg"]), res.rows[0]["rms_deg"])
+
+
+def test_broad_leave_one_out_calibration_rows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, data_dir: Path
+) -> None:
+    """broad_calibration="leave_one_out": trial 04 as distributed and, as the dataset broad_loo_calibrated,
+    corrected by a rate calibration fitted on the seven other trials only (a spy on the fit) and scored with its
+    clock offset and body rotation. Its heading-aligned RMS falls from 3.92° to 0.63° for GN (measured; asserted:
+    below a quarter, for offlineVQF too), tilt stays within 0.1° (0.40° -> 0.47°), the fit's figures are in extra;
+    a data folder with one trial has nothing to fit on."""
+    from orientrack import calibration_rates
+
+    root = require_data("broad/data_mat")
+    seen: list[int] = []
+    real_fit = calibration_rates.fit_rate_calibration
+
+    def spy(recordings, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        seen.append(len(recordings))
+        return real_fit(recordings, *args, **kwargs)
+
+    monkeypatch.setattr(calibration_rates, "fit_rate_calibration", spy)
+    res = run_bench(
+        data_dir,
+        methods=["gn", "offline_vqf"],
+        ece_sets=(),
+        broad_trials=["04"],
+        broad_calibration="leave_one_out",
+    )
+    assert seen == [7]
+    fit = res.extra["broad_loo_calibrated"]["04_undisturbed_slow_rotation_with_breaks_A"]
+    assert len(fit["trained_on"]) == 7 and not any(name.startswith("04") for name in fit["trained_on"])
+    assert fit["clock_offset_s"] == pytest.approx(-0.0023, abs=5e-4)
+    assert max(abs(x - 1.0) for x in fit["gyro_scale_factors"]) < 0.02
+    for method in ("gn", "offline_vqf"):
+        given = res.lookup("broad:04_undisturbed_slow_rotation_with_breaks_A", method)
+        fixed = res.lookup("broad_loo_calibrated:04_undisturbed_slow_rotation_with_breaks_A", method)
+        assert fixed["rms_heading_aligned_deg"] < 0.25 * given["rms_heading_aligned_deg"]
+        assert fixed["tilt_rms_deg"] == pytest.approx(given["tilt_rms_deg"], abs=0.1)
+        assert math.isnan(fixed["rms_segment_aligned_deg"])
+    assert "### broad_loo_calibrated: rms_heading_aligned_deg" in res.to_markdown()
+    one = tmp_path / "broad" / "data_mat"
+    one.mkdir(parents=True)
+    (one / "04.mat").symlink_to(next(root.glob("04_*.mat")))
+    with pytest.raises(OrientrackError, match="expected another BROAD trial"):
+        run_bench(tmp_path, methods=["gn"], broad_seconds=5.0, broad_calibration="leave_one_out")
 
 
 def test_methods_cover_ours_and_every_peer() -> None:

@@ -224,6 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--quick", action="store_true", help="a short subset, for a smoke test")
+    p.add_argument(
+        "--broad-calibration",
+        choices=("none", "leave-one-out"),
+        default="none",
+        help="leave-one-out: also every BROAD trial corrected by a rate calibration fitted on the other trials "
+        "(table broad_loo_calibrated)",
+    )
 
     p = sub.add_parser("pano-bench", help="panorama quality benchmark with a known answer (extra: bench)")
     p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
@@ -470,7 +477,13 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
 def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import bench
 
-    result = bench.run_bench(args.data, args.out, quick=args.quick, progress=bar)
+    result = bench.run_bench(
+        args.data,
+        args.out,
+        quick=args.quick,
+        progress=bar,
+        broad_calibration=args.broad_calibration.replace("-", "_"),
+    )
     bar.close()
     print(result.to_markdown())
     if args.out is not None:

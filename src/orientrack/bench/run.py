@@ -196,14 +196,18 @@ def run_method(
 
 def _score_row(scores: Any, dataset: str) -> dict[str, float]:
     row = {k: float(getattr(scores, k, math.nan)) for k in SCORE_KEYS}
-    if dataset == "broad":
-        row["rms_segment_aligned_deg"] = math.nan  # BROAD has no gyro dropouts: the segment score is ECE only
+    if dataset.startswith("broad"):  # BROAD has no gyro dropouts: the segment score is ECE only
+        row["rms_segment_aligned_deg"] = math.nan
     return row
 
 
 # --------------------------------------------------------------------------------------------------- the run
 
 CLOCK_OFFSETS: tuple[str, ...] = ("learned", "per_recording")
+BROAD_CALIBRATIONS: tuple[str, ...] = ("none", "leave_one_out")
+"""How BROAD's samples reach the methods: as distributed only, or also (dataset ``broad_loo_calibrated``) corrected
+by a rate calibration fitted on the other trials found."""
+BROAD_LOO_DATASET = "broad_loo_calibrated"
 
 
 @dataclass(frozen=True)
@@ -217,6 +221,7 @@ class _Setup:
     ece_peer_timing: str
     broad_peer_timing: str
     variants: dict[str, Any] = field(default_factory=dict)
+    broad_calibration: str = "none"
 
 
 def run_bench(
@@ -235,6 +240,7 @@ def run_bench(
     ece_peer_timing: str = "forward",
     broad_peer_timing: str = "native",
     variants: dict[str, Any] | None = None,
+    broad_calibration: str = "none",
 ) -> BenchResult:
     """Leave-one-out ECE276A and BROAD accuracy of our solvers and the peers, as one table.
 
@@ -260,6 +266,11 @@ def run_bench(
             (default), the packages' own use, which matches that clock best.
         variants: extra named GN configurations {name: SolverOptions}, run after the methods and shown as
             their own columns (e.g. {"gn_fixed_bias": SolverOptions(estimate_bias=False)}).
+        broad_calibration: "none" (BROAD as distributed, the issue's comparison) or "leave_one_out": also every
+            evaluated trial corrected by a rate calibration (backward gyro timing) fitted on the OTHER trials found
+            and their optical truth, and scored with that calibration's clock offset and body rotation, as
+            ``track --calibration`` scores; its rows are the dataset ``broad_loo_calibrated``, and ``extra``
+            holds each fit's scale factors, clock offset and body rotation. Needs at least two trials.
     Returns:
         The :class:`BenchResult`.
     Raises:
@@ -276,6 +287,10 @@ def run_bench(
     if clash:
         raise OrientrackError(f"expected variant names other than {METHODS}, got {clash}")
     chosen = chosen + tuple(variants)
+    if broad_calibration not in BROAD_CALIBRATIONS:
+        raise OrientrackError(
+            f"expected broad_calibration in {BROAD_CALIBRATIONS}, got {broad_calibration!r}"
+        )
     if clock_offset not in CLOCK_OFFSETS:
         raise OrientrackError(f"expected clock_offset in {CLOCK_OFFSETS}, got {clock_offset!r}")
     for timing in (ece_peer_timing, broad_peer_timing):
@@ -294,6 +309,7 @@ def run_bench(
         ece_peer_timing,
         broad_peer_timing,
         variants,
+        broad_calibration,
     )
 
     all_sets = find_ece_sets(data_dir)
@@ -301,7 +317,7 @@ def run_bench(
     if wanted is not None and not wanted <= {n for n, _, _ in all_sets}:
         missing = sorted(wanted - {n for n, _, _ in all_sets})
         raise OrientrackError(f"{data_dir}: expected ECE276A train sets {missing} (imuRawN.p + viconRotN.p)")
-    broad_paths = find_broad_trials(data_dir)
+    broad_paths = all_broad = find_broad_trials(data_dir)
     if broad_trials is not None:
         picked = []
         for name in broad_trials:
@@ -322,7 +338,7 @@ def run_bench(
 
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
-    extra: dict[str, Any] = {"ece276a": {}, "broad": {}}
+    extra: dict[str, Any] = {"ece276a": {}, "broad": {}, BROAD_LOO_DATASET: {}}
     if all_sets and (wanted is None or wanted):
         rows += _bench_ece(all_sets, wanted, setup, progress, notes, extra)
         notes.append(
@@ -333,12 +349,18 @@ def run_bench(
         )
     for k, path in enumerate(broad_paths):
         _tick(progress, "broad", k, len(broad_paths))
-        rows += _bench_broad(path, setup, extra)
+        rows += _bench_broad(path, setup, extra, all_broad)
     _tick(progress, "broad", len(broad_paths), len(broad_paths))
     if broad_paths:
         notes.append(
             f"BROAD: 6-axis, scored on the movement mask; peers fed with gyro_timing={broad_peer_timing!r}"
             + (f"; trials cut to their initial rest + {broad_seconds:g} s" if broad_seconds else "")
+        )
+    if broad_paths and broad_calibration == "leave_one_out":
+        notes.append(
+            f"{BROAD_LOO_DATASET}: each trial's samples corrected by a rate calibration (backward gyro timing) "
+            "fitted on the other trials found and their optical truth, and scored with its clock offset and body "
+            "rotation; every method gets the corrected samples"
         )
     notes.append(
         "rms_deg aligns the heading at the first scored sample, rms_heading_aligned_deg fits one heading "
@@ -436,7 +458,11 @@ def _bench_ece(
     return rows
 
 
-def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[str, Any]]:
+def _bench_broad(
+    path: Path, setup: _Setup, extra: dict[str, Any], all_trials: list[Path]
+) -> list[dict[str, Any]]:
+    """One BROAD trial's rows: as distributed, and with ``setup.broad_calibration == "leave_one_out"`` also
+    corrected by a rate calibration fitted on the other trials of ``all_trials`` (their truth only)."""
     from orientrack import io
     from orientrack.presets import preset_options
 
@@ -449,9 +475,47 @@ def _bench_broad(path: Path, setup: _Setup, extra: dict[str, Any]) -> list[dict[
         options=preset_options(setup.options, "broad"),
         variants={k: preset_options(v, "broad") for k, v in setup.variants.items()},
     )
-    return _score_methods(
+    rows = _score_methods(
         path.stem, "broad", trial.imu, trial.truth, setup, setup.broad_peer_timing, None, dict(mask=movement)
     )
+    if setup.broad_calibration == "leave_one_out":
+        cal = _broad_loo_calibration(path, all_trials)
+        extra[BROAD_LOO_DATASET][path.stem] = {
+            "trained_on": [p.stem for p in all_trials if p != path],
+            "gyro_scale_factors": np.linalg.eigvalsh(cal.gyro_correction).tolist(),
+            "clock_offset_s": cal.clock_offset_s,
+            "body_rotation_deg": cal.to_dict()["body_rotation_deg"],
+        }
+        # A fraction of a sample off the truth's stamps: slerped, as track --calibration looks it up.
+        score = dict(
+            mask=movement, clock_offset_s=cal.clock_offset_s, R_body_truth=cal.R_body_truth, interpolate=True
+        )
+        rows += _score_methods(
+            path.stem,
+            BROAD_LOO_DATASET,
+            cal.apply(trial.imu),
+            trial.truth,
+            setup,
+            setup.broad_peer_timing,
+            None,
+            score,
+        )
+    return rows
+
+
+def _broad_loo_calibration(path: Path, all_trials: list[Path]) -> Any:
+    """The rate calibration of BROAD's sensor fitted on every trial of ``all_trials`` but ``path`` (whole trials,
+    their optical truth, backward gyro timing)."""
+    from orientrack import io
+    from orientrack.calibration_rates import fit_rate_calibration
+
+    others = [p for p in all_trials if p != path]
+    if not others:
+        raise OrientrackError(
+            f"expected another BROAD trial beside {path.name} to fit a leave-one-out calibration on, got none"
+        )
+    trials = [io.load_broad(p) for p in others]
+    return fit_rate_calibration([(t.imu, t.truth) for t in trials], gyro_timing=io.BROAD_GYRO_TIMING)
 
 
 def _score_methods(
