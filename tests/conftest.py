@@ -60,3 +60,17 @@ def smooth_rotations(n: int = 400):  # noqa: ANN201 - (t_s (n,), R_world_body (n
     t = np.arange(n) * 0.01
     rpy = np.stack([0.3 * np.sin(2 * t), 0.2 * np.sin(3 * t + 1), 2.0 * t], axis=-1)
     return t, so3.from_rpy(rpy)
+
+
+@pytest.fixture(scope="session")
+def recording_with_lockup():  # noqa: ANN201 - (SyntheticRecording, ImuSamples, (N,) bool dropout mask)
+    """A 30 s synthetic recording with a 1.5 s gyro lock-up at 12 s (seed 3), calibrated with the datasheet, and
+    its dropout mask: (rec, imu, mask)."""
+    from orientrack import calibration, dropouts, synth
+
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, dropouts=((12.0, 1.5),), seed=3)
+    )
+    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
+    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(rec.raw))
+    return rec, imu, mask

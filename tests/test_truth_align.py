@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import require_data
 
-from orientrack import calibration, dropouts, so3, synth
+from orientrack import calibration, dropouts, so3
 from orientrack.data import GroundTruth
 from orientrack.errors import OrientrackError
 from orientrack.truth_align import align_truth_to_imu, coarse_clock_offset
@@ -14,14 +14,9 @@ from orientrack.truth_align import align_truth_to_imu, coarse_clock_offset
 R_BODY_TRUTH = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
 
 
-@pytest.fixture(scope="module")
-def recording():
-    rec = synth.make_recording(
-        synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, dropouts=((12.0, 1.5),), seed=3)
-    )
-    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
-    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(rec.raw))
-    return rec, imu, mask
+@pytest.fixture
+def recording(recording_with_lockup):
+    return recording_with_lockup  # conftest's: (rec, imu, mask)
 
 
 @pytest.mark.parametrize("offset_s", [0.137, -0.42, 0.0])

@@ -5,19 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orientrack import calibration, dropouts, so3, synth
+from orientrack import so3
 from orientrack.data import GroundTruth
 from orientrack.truth_world import levelled, world_up
 
 
-@pytest.fixture(scope="module")
-def recording():
-    rec = synth.make_recording(
-        synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, dropouts=((12.0, 1.5),), seed=3)
-    )
-    imu = calibration.apply_calibration(rec.raw, calibration.calibrate_datasheet(rec.raw))
-    mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(rec.raw))
-    return rec, imu, mask
+@pytest.fixture
+def recording(recording_with_lockup):
+    return recording_with_lockup  # conftest's: (rec, imu, mask)
 
 
 @pytest.mark.parametrize(
