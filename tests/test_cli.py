@@ -107,6 +107,23 @@ def test_track_without_truth_prints_the_solvers_figures_not_empty_scores(synthet
         assert "rms_deg" not in metrics[solver]
 
 
+def test_track_with_a_truth_on_another_clock_says_to_align_it(synthetic_files, tmp_path, capsys):
+    """A reference CSV stamped 1000 s away shares no time with the IMU: the error names the file, both time spans
+    and --align-truth; with --align-truth the same files track and score (the offset comes back to 1 ms)."""
+    rec, files = synthetic_files
+    truth = tmp_path / "mocap.csv"
+    truth.write_text(
+        io.format_trajectory_csv(rec.truth.t_s + 1000.0, quat.from_matrix(rec.truth.R_world_body))
+    )
+    argv = ["track", str(files["imu"]), "--truth", str(truth), "--solver", "gyro"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(truth) in err and "pass --align-truth" in err
+    assert main([*argv, "--align-truth", "--out", str(tmp_path / "b")]) == 0
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert metrics["clock_offset_s"] == pytest.approx(1000.0, abs=1e-3)
+
+
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
     bad = tmp_path / "imuRawBad.p"
     bad.write_bytes(pickle.dumps(np.zeros((6, 3)), protocol=4))

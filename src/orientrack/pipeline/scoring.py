@@ -70,6 +70,13 @@ def score_truth(
     R_true, valid = evaluate.align_truth(
         imu.t_s, truth, clock_offset_s=clock_offset, interpolate=outputs.truth_interpolated
     )
+    if not valid.any() and not align:
+        t_truth = np.asarray(truth.t_s, dtype=float)
+        raise OrientrackError(
+            f"{truth.source or 'the truth'}: expected ground truth overlapping the IMU times, got none (IMU "
+            f"{imu.t_s[0]:.3f}..{imu.t_s[-1]:.3f} s + offset {clock_offset:.3f} s, truth "
+            f"{np.nanmin(t_truth):.3f}..{np.nanmax(t_truth):.3f} s): for a truth on another clock, pass --align-truth"
+        )
     if R_body_truth is not None:
         R_true = R_true @ np.asarray(R_body_truth).T
     if rec.kind == "calibrated":  # a reference from any system: its world may not be z up (OptiTrack's: y up)
