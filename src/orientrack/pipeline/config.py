@@ -30,7 +30,9 @@ class TrackConfig:
         compare: also run every other solver and report each in metrics.json.
         options: solver knobs (None: the defaults of :class:`orientrack.trajectory.SolverOptions`).
         cost: "full" (weights, robust loss, bias state; the default) or "original" (the original method's cost).
-        calibration_path: a learned calibration JSON (``orientrack calibrate``); None keeps the datasheet.
+        calibration_path: a calibration JSON (``orientrack calibrate``) or a built-in name (``ece276a``): a learned
+            calibration of ADC counts for ECE276A/ESE650 files, a rate calibration for a CSV log or a BROAD trial;
+            None keeps the datasheet (counts) or the samples as logged.
         max_static_s: cap on the initial static interval used for the biases, s.
         handle_dropouts: detect gyro lock-ups and drop their gyro residuals.
         fov_deg: camera field of view (horizontal, vertical), degrees.
