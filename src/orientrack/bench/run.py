@@ -480,11 +480,10 @@ def _bench_broad(
     )
     if setup.broad_calibration == "leave_one_out":
         cal = _broad_loo_calibration(path, all_trials)
+        fitted = cal.to_dict()
         extra[BROAD_LOO_DATASET][path.stem] = {
             "trained_on": [p.stem for p in all_trials if p != path],
-            "gyro_scale_factors": np.linalg.eigvalsh(cal.gyro_correction).tolist(),
-            "clock_offset_s": cal.clock_offset_s,
-            "body_rotation_deg": cal.to_dict()["body_rotation_deg"],
+            **{k: fitted[k] for k in ("gyro_scale_factors", "clock_offset_s", "body_rotation_deg")},
         }
         # A fraction of a sample off the truth's stamps: slerped, as track --calibration looks it up.
         score = dict(

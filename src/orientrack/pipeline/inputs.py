@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io
+from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io, trajectory
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackConfig
@@ -149,8 +149,6 @@ def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -
 
 
 def _options_timing(config: TrackConfig) -> str:
-    from orientrack import trajectory
-
     return (config.options or trajectory.SolverOptions()).gyro_timing
 
 
