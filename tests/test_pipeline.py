@@ -83,3 +83,28 @@ def test_a_broad_trial_refuses_the_forward_timing_from_python_too(tmp_path):
         pipeline.load_recording(trial, None, pipeline.TrackConfig(gyro_timing="forward"))
     rec = pipeline.load_recording(trial, None, pipeline.TrackConfig(gyro_timing="backward"))
     assert rec.kind == "broad" and rec.gyro_timing == "backward" and rec.movement is not None
+
+
+def test_a_calibration_file_is_read_once_and_a_damaged_one_says_what_is_wrong(csv_log, tmp_path, monkeypatch):
+    """Either kind is told from its own content in one read; a rate calibration with a bad field, or bytes that are
+    not JSON, get the reader's message naming the file, not "not a rate calibration"."""
+    from orientrack.io import json_file
+
+    rates = tmp_path / "rates.json"
+    calibration_rates.save_rate_calibration(rates, _identity_rate_calibration("forward"))
+    reads = []
+    real = json_file.open_capped
+    monkeypatch.setattr(json_file, "open_capped", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
+    assert isinstance(pipeline.read_calibration(rates), calibration_rates.RateCalibration)
+    learned = pipeline.read_calibration("ece276a")
+    assert type(learned).__name__ == "LearnedCalibration"
+    pipeline.load_recording(csv_log, None, pipeline.TrackConfig(calibration_path=rates))
+    assert len(reads) == 3  # one per read_calibration, one for load_recording
+    bad = tmp_path / "bad.json"
+    bad.write_text(rates.read_text().replace('"gyro_correction"', '"gyro_corection"'))
+    with pytest.raises(OrientrackError, match=r"bad.json: expected a complete rate calibration"):
+        pipeline.load_recording(csv_log, None, pipeline.TrackConfig(calibration_path=bad))
+    junk = tmp_path / "junk.json"
+    junk.write_bytes(b"\x80 not json")
+    with pytest.raises(OrientrackError, match=r"junk.json: expected a JSON calibration"):
+        pipeline.load_recording(csv_log, None, pipeline.TrackConfig(calibration_path=junk))

@@ -13,7 +13,7 @@ half-written one.
 
 from orientrack.pipeline.calibrating import calibrate, calibration_input, save_calibration
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
-from orientrack.pipeline.inputs import Recording, load_recording, load_truth
+from orientrack.pipeline.inputs import Recording, load_recording, load_truth, read_calibration
 from orientrack.pipeline.scoring import truth_check_report
 from orientrack.pipeline.stitching import build_panorama
 from orientrack.pipeline.synthetic_files import write_synthetic_files
@@ -32,6 +32,7 @@ __all__ = [
     "calibrate",
     "calibration_input",
     "load_recording",
+    "read_calibration",
     "load_truth",
     "prepare_out_dir",
     "report",

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io, trajectory
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
+from orientrack.io.json_file import load_json_as
 from orientrack.pipeline.config import TrackConfig
 
 
@@ -124,14 +125,13 @@ def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -
     raw = io.load_imu(imu_path)
     learned = None
     if config.calibration_path is not None:
-        if calibration_rates.is_rate_calibration(config.calibration_path):
+        read = read_calibration(config.calibration_path)
+        if isinstance(read, calibration_rates.RateCalibration):
             raise OrientrackError(
                 f"{config.calibration_path}: a rate calibration applies to CSV logs in rad/s and g, not to the "
                 f"ADC counts of {imu_path}"
             )
-        learned = calibration_fit.load_calibration(
-            calibration_fit.resolve_calibration_path(config.calibration_path)
-        )
+        learned = read
         cal = calibration_fit.calibration_from_learned(learned, raw, max_static_s=config.max_static_s)
     else:
         cal = calibration.calibrate_datasheet(raw, max_static_s=config.max_static_s)
@@ -148,6 +148,24 @@ def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -
     )
 
 
+def read_calibration(
+    name_or_path: str | Path,
+) -> calibration_fit.LearnedCalibration | calibration_rates.RateCalibration:
+    """Read a calibration JSON of either kind, or a built-in one by name (``ece276a``), in one read: a rate
+    calibration (its ``kind`` is ``calibration_rates.KIND``) or a learned calibration of ADC counts (any other).
+
+    Raises:
+        OrientrackError: naming the file, for one that cannot be read or is not a complete calibration.
+    """
+
+    def parse(value: Any) -> calibration_fit.LearnedCalibration | calibration_rates.RateCalibration:
+        if isinstance(value, dict) and value.get("kind") == calibration_rates.KIND:
+            return calibration_rates.RateCalibration.from_dict(value)
+        return calibration_fit.LearnedCalibration.from_dict(value)
+
+    return load_json_as(calibration_fit.resolve_calibration_path(name_or_path), "calibration", parse)
+
+
 def _options_timing(config: TrackConfig) -> str:
     return (config.options or trajectory.SolverOptions()).gyro_timing
 
@@ -160,12 +178,12 @@ def _rate_calibration(
     A calibration of ADC counts is refused, and so is one fitted with another gyro timing than ``gyro_timing``
     (the one the solvers must use; None: any, the calibration's then holds), naming both files.
     """
-    if not calibration_rates.is_rate_calibration(calibration_path):
+    cal = read_calibration(calibration_path)
+    if not isinstance(cal, calibration_rates.RateCalibration):
         raise OrientrackError(
             f"{imu_path}: expected a rate calibration (orientrack calibrate on CSV logs or BROAD trials) for a log "
-            f"in rad/s and g, got {calibration_path}, which is not one (a learned calibration of ADC counts?)"
+            f"in rad/s and g, got {calibration_path}, a learned calibration of ADC counts"
         )
-    cal = calibration_rates.load_rate_calibration(calibration_path)
     if gyro_timing is not None and cal.gyro_timing != gyro_timing:
         fix = (
             f"fit the calibration on BROAD trials (their timing is {gyro_timing})"
