@@ -42,11 +42,13 @@ from orientrack.io import (
     safe_pickle_loads,
 )
 
+# The same inputs every run (so the suite, and CI, is reproducible); ORIENTRACK_FUZZ=random draws new ones each run.
 FUZZ = settings(
     max_examples=30,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
+    derandomize=os.environ.get("ORIENTRACK_FUZZ") != "random",
 )
 LOADERS = {
     "imu": load_imu,
