@@ -92,8 +92,8 @@ def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, cap
 
 
 def test_track_without_truth_prints_the_solvers_figures_not_empty_scores(synthetic_files, tmp_path, capsys):
-    """No --vicon: the table has each solver's final cost, iterations and seconds, says nothing was scored, and has
-    no column of n/a scores; metrics.json has no score keys."""
+    """No --vicon: the table has each solver's original (ECE276A) cost, its own final cost, iterations and
+    seconds, says nothing was scored, and has no column of n/a scores; metrics.json has no score keys."""
     _, files = synthetic_files
     out = tmp_path / "out"
     assert main(["track", str(files["imu"]), "--out", str(out), "--compare"]) == 0
@@ -102,9 +102,13 @@ def test_track_without_truth_prints_the_solvers_figures_not_empty_scores(synthet
     lines = {line.split()[0]: line.split() for line in printed.splitlines() if line.split()}
     metrics = json.loads((out / "metrics.json").read_text())
     for solver in ("gyro", "pgd", "gn"):
-        assert float(lines[solver][1]) == pytest.approx(metrics[solver]["final_cost"], rel=1e-5)
-        assert int(lines[solver][2]) == metrics[solver]["iterations"]
+        assert float(lines[solver][1]) == pytest.approx(metrics[solver]["final_original_cost"], rel=1e-5)
+        assert int(lines[solver][3]) == metrics[solver]["iterations"]
+        if solver != "gyro":
+            assert float(lines[solver][2]) == pytest.approx(metrics[solver]["final_cost"], rel=1e-5)
         assert "rms_deg" not in metrics[solver]
+    # the comparable column: PGD, descending the original cost from the gyro's result, fits the IMU better
+    assert lines["gyro"][2] == "-" and float(lines["pgd"][1]) < float(lines["gyro"][1])
 
 
 def test_track_with_a_truth_on_another_clock_says_to_align_it(synthetic_files, tmp_path, capsys):

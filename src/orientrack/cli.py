@@ -298,15 +298,24 @@ def _track_config(args: argparse.Namespace) -> Any:
 
 
 def _print_unscored(outputs: Any) -> None:
-    """Without ground truth: each solver's (and peer's) own figures, and why nothing is scored."""
-    print(f"{'solver':<11} {'final_cost':>14} {'iterations':>10} {'seconds':>8}")
+    """Without ground truth: each solver's (and peer's) own figures, and why nothing is scored.
+
+    The solvers minimise different objectives (gyro and PGD the original ECE276A cost, GN the full one), so the
+    first column is the original cost of every result (comparable, lower fits the IMU better) and the second the
+    objective the solver itself minimised.
+    """
+    print(f"{'solver':<11} {'original_cost':>14} {'solver_cost':>14} {'iterations':>10} {'seconds':>8}")
     for name, r in outputs.results.items():
-        print(f"{name:<11} {r.final_cost:14.6g} {r.iterations:>10d} {r.seconds:8.3f}")
+        own = f"{r.final_cost:14.6g}" if name != "gyro" else f"{'-':>14}"  # integrating minimises nothing
+        print(f"{name:<11} {r.final_original_cost:14.6g} {own} {r.iterations:>10d} {r.seconds:8.3f}")
     refined = outputs.metrics.get("refined")
     if refined:  # the count column holds the image pairs used
-        print(f"{'refine':<11} {'':>14} {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
+        print(f"{'refine':<11} {'':>14} {'':>14} {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
     for name, peer in outputs.metrics.get("peers", {}).items():
-        print(f"{name:<11} {'':>14} {'':>10} {peer['seconds']:8.3f}")
+        print(f"{name:<11} {'':>14} {'':>14} {'':>10} {peer['seconds']:8.3f}")
+    print(
+        "original_cost: the ECE276A cost of each result, comparable across solvers; solver_cost: what it minimised"
+    )
     print("no ground truth given (--vicon or --truth): nothing scored")
 
 
