@@ -17,7 +17,9 @@ from orientrack.calibration import (
     calibrate_datasheet,
     calibration_summary,
     detect_static_interval,
+    find_rest,
     format_calibration_summary,
+    static_biases,
 )
 from orientrack.data import RawImu
 from orientrack.errors import OrientrackError
@@ -97,6 +99,102 @@ def test_no_static_interval_warns_and_uses_minimal_window():
         warnings.simplefilter("ignore")
         cal = calibrate_datasheet(raw)
     assert np.all(np.isfinite(cal.gyro_bias_counts))
+
+
+def _moving_then_resting(seed: int = 1) -> tuple[RawImu, np.ndarray, tuple[int, int], tuple[int, int]]:
+    """10 s at 100 Hz: moving from the first sample, a 2.5 s gyro lock-up at the nominal zero (the accelerometer
+    moving on), more motion, then 1.5 s at rest. Returns the recording, the true gyro bias (counts), the lock-up's
+    and the rest's samples."""
+    rng = np.random.default_rng(seed)
+    n = 1000
+    t = 50.0 + np.arange(n) / 100.0
+    bias = np.array([373.6, 375.4, 369.7])
+    k = np.arange(n)
+    gyro = bias + rng.normal(0, 0.6, (n, 3))
+    gyro[:, 0] += 25.0 * np.sin(0.04 * k)
+    gyro[:, 2] += 15.0 * np.cos(0.03 * k) + 8.0
+    acc = np.array([-511.0, -501.0, 606.0]) + rng.normal(0, 0.4, (n, 3))
+    acc[:, 0] += 30.0 * np.sin(0.02 * k)
+    acc[:, 1] += 20.0 * np.cos(0.025 * k)
+    lock, rest = (200, 450), (850, 1000)
+    gyro[lock[0] : lock[1]] = [383.0, 384.0, 382.0]  # locked: flat, while the body keeps moving
+    gyro[rest[0] :] = bias + rng.normal(0, 0.6, (rest[1] - rest[0], 3))
+    acc[rest[0] :] = acc[rest[0]] + rng.normal(0, 0.4, (rest[1] - rest[0], 3))
+    raw = RawImu(t_s=t, acc_counts=np.round(acc), gyro_counts=np.round(gyro), source="synthetic")
+    return raw, bias, lock, rest
+
+
+def test_a_recording_that_starts_in_motion_takes_the_gyro_bias_from_its_later_rest():
+    """No rest at the start: the gyro bias comes from the later rest (not from the moving first samples, and
+    not from a lock-up, whose gyro is flat too), and the warning and summary say so."""
+    raw, bias, lock, rest = _moving_then_resting()
+    with pytest.warns(RuntimeWarning, match=r"gyro bias from the rest at 8\.\d\d-9\.90 s"):
+        s = detect_static_interval(raw)
+    assert s.minimal and s.gyro_rest is not None
+    r0, r1 = s.gyro_rest
+    assert rest[0] <= r0 < r1 <= rest[1] and r1 - r0 >= 100
+    _, gyro_bias = static_biases(raw, s, np.full(3, ACC_G))
+    np.testing.assert_allclose(gyro_bias, bias, atol=0.2)
+    moving = np.asarray(raw.gyro_counts)[: s.n_samples].mean(axis=0)
+    assert np.abs(moving - bias).max() > 5.0  # what the first samples would have given
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = calibrate_datasheet(raw)
+    np.testing.assert_allclose(cal.gyro_bias_counts, gyro_bias)
+    summary = calibration_summary(cal, raw)
+    assert summary["gyro_bias_rest_s"][0] == pytest.approx((r0) / 100.0)
+    assert "gyro bias from rest" in format_calibration_summary(summary)
+    # Without the final rest, nothing else qualifies (the lock-up fails the accelerometer test).
+    cut = RawImu(raw.t_s[: rest[0]], raw.acc_counts[: rest[0]], raw.gyro_counts[: rest[0]], source="cut")
+    assert find_rest(cut) is None
+    with pytest.warns(RuntimeWarning, match="no rest of 1 s found later either"):
+        assert detect_static_interval(cut).gyro_rest is None
+
+
+def test_a_slow_turn_is_not_a_rest():
+    """A steady 3 deg/s turn about a horizontal axis: the gyro is flat, the accelerometer creeps (about 1.2 counts
+    per 0.25 s block); blocks chain only while their levels agree, so no 1 s rest is found."""
+    rng = np.random.default_rng(2)
+    n = 600
+    t = np.arange(n) / 100.0
+    gyro = np.array([376.6, 375.4, 369.7]) + rng.normal(0, 0.6, (n, 3))
+    acc = np.array([-511.0, -501.0, 606.0]) + rng.normal(0, 0.4, (n, 3))
+    acc[:, 1] += 4.9 * t  # gravity turning into body y at 3 deg/s: 93 counts/g * sin(3 deg) per s
+    raw = RawImu(t_s=t, acc_counts=np.round(acc), gyro_counts=np.round(gyro), source="turn")
+    assert find_rest(raw) is None
+    still = RawImu(
+        t_s=t, acc_counts=np.round(acc - acc[:, 1:2] * [0, 1, 0] + [0, -501, 0]), gyro_counts=raw.gyro_counts
+    )
+    assert find_rest(still) is not None  # the same without the creep: one long rest
+
+
+def test_a_real_set_cut_to_start_moving_tracks_as_well_as_the_whole_set(tmp_path):
+    """ECE276A set 3 from its first motion on: the gyro bias comes from its final rest, within 0.6 counts of the
+    initial interval's, and GN's heading-aligned error stays near the whole set's 0.74 deg (with the moving first
+    samples' bias it was 5.45 deg)."""
+    import pickle
+
+    from orientrack import pipeline
+    from orientrack.io import load_imu
+
+    path = require_data(_imu_path(3))
+    full = load_imu(path)
+    k = detect_static_interval(full, max_duration_s=100.0).n_samples + 12
+    with open(path, "rb") as fh:
+        arr = pickle.load(fh)
+    cut = tmp_path / "imuRaw3_cut.p"
+    with open(cut, "wb") as fh:
+        pickle.dump(np.asfortranarray(arr[:, k:]), fh, protocol=4)
+    with pytest.warns(RuntimeWarning, match="gyro bias from the rest"):
+        s = detect_static_interval(load_imu(cut))
+    _, b_cut = static_biases(load_imu(cut), s, np.full(3, ACC_G))
+    _, b_full = static_biases(full, detect_static_interval(full), np.full(3, ACC_G))
+    np.testing.assert_allclose(b_cut, b_full, atol=0.6)
+    vicon = require_data("ece276a/trainset/vicon/viconRot3.p")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = pipeline.track(cut, vicon, config=pipeline.TrackConfig(calibration_path="ece276a"))
+    assert out.metrics["gn"]["rms_heading_aligned_deg"] < 1.2
 
 
 def test_very_short_recording_never_crashes():

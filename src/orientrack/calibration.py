@@ -65,12 +65,16 @@ class StaticInterval:
         capped: True if the interval hit the maximum duration (the body may have rested longer).
         minimal: True if no interval at rest was found and a minimal window was used instead (a warning was
             issued; biases from it are unreliable).
+        gyro_rest: with ``minimal``, the samples [start, end) of the longest rest later in the recording, which
+            the gyro bias is taken from instead (None: no such rest; the minimal window's mean is used). The
+            accelerometer bias stays with the window at the start, where the body is assumed level.
     """
 
     n_samples: int
     duration_s: float
     capped: bool
     minimal: bool = False
+    gyro_rest: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,7 @@ def detect_static_interval(
     reference_s: float = 0.25,
     margin_s: float = 0.1,
     min_duration_s: float = 0.25,
+    min_rest_s: float = 1.0,
 ) -> StaticInterval:
     """The interval at rest at the start of a recording: low gyro and accelerometer variation.
 
@@ -166,7 +171,11 @@ def detect_static_interval(
     first sample where the moving average (over ``smoothing_s``) of either sensor leaves the reference by
     more than its tolerance on any axis. The interval ends ``margin_s`` before that, and at most
     ``max_duration_s`` after the start. If that leaves less than ``min_duration_s`` (the recording starts in
-    motion), a minimal window of ``min_duration_s`` is used and a warning is issued: never an error.
+    motion), a minimal window of ``min_duration_s`` is used and a warning is issued: never an error. The gyro
+    bias then comes from the longest rest of at least ``min_rest_s`` anywhere later (:func:`find_rest`), if
+    there is one: a mean over moving samples is off by their mean rate (ECE276A train sets cut to start at the
+    first motion: GN heading-aligned error up to 39 deg with the moving window, as without the cut with the
+    recordings' final rest).
 
     Static noise on the ECE276A rig is about 0.6 counts (gyro) and 0.4 counts (accelerometer) rms, and one
     gyro count is about 0.97 deg/s, so the default tolerances flag motion above roughly 2 deg/s or 0.03 g.
@@ -179,6 +188,7 @@ def detect_static_interval(
         reference_s: length of the initial window whose median is the rest level, s.
         margin_s: samples this close to the first motion are left out, s.
         min_duration_s: shortest acceptable interval, s (also the fallback window).
+        min_rest_s: shortest later rest the gyro bias may come from, s.
     Returns:
         The static interval (samples [0, n_samples)).
     """
@@ -206,10 +216,26 @@ def detect_static_interval(
     capped = n_static >= n_cap and first_motion - n_margin >= n_cap
     n_min = min(count(min_duration_s), n)
     minimal = n_static < n_min
+    rest = None
     if minimal:
+        rest = find_rest(
+            raw,
+            min_duration_s=min_rest_s,
+            gyro_tolerance_counts=gyro_tolerance_counts,
+            acc_tolerance_counts=acc_tolerance_counts,
+            smoothing_s=smoothing_s,
+            block_s=reference_s,
+            margin_s=margin_s,
+        )
+        where = (
+            f"the gyro bias from the rest at {rel[rest[0]]:.2f}-{rel[rest[1] - 1] + period:.2f} s, the "
+            f"accelerometer bias from the first {n_min} samples"
+            if rest is not None
+            else f"the first {n_min} samples for the biases (no rest of {min_rest_s:g} s found later either)"
+        )
         warnings.warn(
             f"no static interval found at the start of {raw.source or 'the recording'} (motion after "
-            f"{rel[min(first_motion, n - 1)]:.2f} s); using the first {n_min} samples for the biases",
+            f"{rel[min(first_motion, n - 1)]:.2f} s); using {where}",
             RuntimeWarning,
             stacklevel=2,
         )
@@ -219,11 +245,72 @@ def detect_static_interval(
         duration_s=float(rel[n_static - 1] + period),
         capped=bool(capped),
         minimal=bool(minimal),
+        gyro_rest=rest,
     )
 
 
+def find_rest(
+    raw: RawImu,
+    min_duration_s: float = 1.0,
+    *,
+    gyro_tolerance_counts: float = 2.0,
+    acc_tolerance_counts: float = 3.0,
+    smoothing_s: float = 0.1,
+    block_s: float = 0.25,
+    margin_s: float = 0.1,
+) -> tuple[int, int] | None:
+    """The longest stretch anywhere in a recording where the body rests, or None if none lasts ``min_duration_s``.
+
+    The recording is cut into blocks of ``block_s``; a block rests if the moving average (over ``smoothing_s``)
+    of both sensors stays within their tolerances of the block's median on every axis (the test of
+    :func:`detect_static_interval`, about 2 deg/s and 0.03 g on the ECE276A rig). Consecutive resting blocks
+    form one rest while their medians stay within the tolerances of the first one's, so a slow turn does not
+    chain into a rest; ``margin_s`` is trimmed at both ends. A gyro lock-up (:func:`orientrack.dropouts.
+    detect_gyro_dropouts`: a flat gyro while the accelerometer moves) fails the accelerometer test.
+
+    Args:
+        raw: the raw recording.
+        min_duration_s: shortest rest returned, s (after the trim).
+        gyro_tolerance_counts, acc_tolerance_counts: allowed deviation of the smoothed signal, counts.
+        smoothing_s: moving-average window, s.
+        block_s: block length, s.
+        margin_s: trimmed at each end of a rest, s.
+    Returns:
+        (start, end): the rest's samples [start, end), or None.
+    """
+    t, acc, gyro = check_raw_imu(raw)
+    period = float(np.median(np.diff(t)))
+    n_block = max(int(round(block_s / period)), 2)
+    m = t.shape[0] // n_block
+    if m == 0:
+        return None
+    n_smooth = max(int(round(smoothing_s / period)), 1)
+    x = np.hstack([moving_average(gyro, n_smooth), moving_average(acc, n_smooth)])[: m * n_block]
+    blocks = x.reshape(m, n_block, 6)
+    level = np.median(blocks, axis=1)  # (m, 6)
+    tol = np.repeat([gyro_tolerance_counts, acc_tolerance_counts], 3)
+    still = np.all(np.abs(blocks - level[:, None, :]) <= tol, axis=(1, 2))
+    best, i = (0, 0), 0
+    while i < m:
+        if not still[i]:
+            i += 1
+            continue
+        j = i + 1
+        while j < m and still[j] and np.all(np.abs(level[j] - level[i]) <= tol):
+            j += 1
+        if j - i > best[1] - best[0]:
+            best = (i, j)
+        i = j
+    n_margin = int(round(margin_s / period))
+    start, end = best[0] * n_block + n_margin, best[1] * n_block - n_margin
+    if end <= start or (end - start) * period < min_duration_s:
+        return None
+    return int(start), int(end)
+
+
 def static_biases(raw: RawImu, static: StaticInterval, acc_scale_g_per_count: Array) -> tuple[Array, Array]:
-    """Biases from a static interval: gyro = mean; accelerometer = mean - (+1 g along body z) in counts.
+    """Biases from a static interval: gyro = mean (over its ``gyro_rest`` if set); accelerometer = mean - (+1 g
+    along body z) in counts.
 
     Args:
         raw: the raw recording.
@@ -236,7 +323,8 @@ def static_biases(raw: RawImu, static: StaticInterval, acc_scale_g_per_count: Ar
     k = static.n_samples
     scale = np.broadcast_to(np.asarray(acc_scale_g_per_count, dtype=float), (3,))
     acc_bias = acc[:k].mean(axis=0) - _GRAVITY_BODY_AT_REST_G / scale
-    gyro_bias = gyro[:k].mean(axis=0)
+    i0, i1 = static.gyro_rest if static.gyro_rest is not None else (0, k)
+    gyro_bias = gyro[i0:i1].mean(axis=0)
     return acc_bias, gyro_bias
 
 
@@ -321,6 +409,9 @@ def calibration_summary(cal: Calibration, raw: RawImu) -> dict:
         "static_samples": int(k),
         "static_capped": bool(cal.static.capped),
         "static_minimal": bool(cal.static.minimal),
+        "gyro_bias_rest_s": None
+        if cal.static.gyro_rest is None
+        else [float(raw.t_s[i] - raw.t_s[0]) for i in (cal.static.gyro_rest[0], cal.static.gyro_rest[1] - 1)],
         "acc_bias_counts": [float(v) for v in cal.acc_bias_counts],
         "acc_bias_v": [float(v) * volt_per_count for v in cal.acc_bias_counts],
         "gyro_bias_counts": [float(v) for v in cal.gyro_bias_counts],
@@ -350,6 +441,11 @@ def format_calibration_summary(summary: dict) -> str:
             f"{summary['static_duration_s']:.2f} s, {summary['static_samples']} samples"
             + (" (capped)" if summary.get("static_capped") else "")
             + (" (MINIMAL: no rest found)" if summary.get("static_minimal") else ""),
+        ),
+        *(
+            [("gyro bias from rest", "{:.2f}-{:.2f} s".format(*summary["gyro_bias_rest_s"]))]
+            if summary.get("gyro_bias_rest_s")
+            else []
         ),
         ("acc bias (counts)", vec(summary["acc_bias_counts"], ".2f")),
         ("acc bias (V)", vec(summary["acc_bias_v"], ".4f")),
