@@ -750,6 +750,42 @@ def test_detect_rest_finds_standstill_and_ignores_locked_gyro() -> None:
     assert not detect_rest(t, omega, acc, invalid=np.ones(T, bool)).any()
 
 
+def test_detect_rest_finds_the_rests_of_a_gyro_that_carries_a_bias() -> None:
+    """The same standstills with 0.05 rad/s on every gyro axis (a log in rad/s whose bias was never removed):
+    found, as at zero bias (tested against zero, none was); a slow steady turn of another level is not a rest."""
+    rng = np.random.default_rng(20)
+    T = 1000
+    t = np.arange(T) / RATE_HZ
+    omega = rng.normal(0, 0.005, (T, 3))
+    acc = np.tile([0.0, 0.0, 1.0], (T, 1)) + rng.normal(0, 0.003, (T, 3))
+    omega[400:600, 2] = 1.0  # rotating
+    omega[600:700, 2] += 0.1  # a slow steady turn about z: flat rates, still accelerometer, another level
+    rest = detect_rest(t, omega + 0.05, acc)
+    assert rest[:400].all() and rest[700:].all()
+    assert not rest[400:700].any()
+    np.testing.assert_array_equal(detect_rest(t, omega, acc)[:400], rest[:400])
+
+
+def test_a_bias_left_in_a_calibrated_log_is_found_at_its_rests() -> None:
+    """GN on rates carrying 0.03 rad/s per axis, with standstills at the start and the end: the bias state
+    takes it (the zero-mean bias prior alone held it near zero) and the heading stays."""
+    T = 4000
+    t = np.arange(T) / RATE_HZ
+    moving = (t > 5.0) & (t < 35.0)
+    yaw = np.where(moving, 0.8 * (1 - np.cos(2 * np.pi * 0.1 * (t - 5.0))), 0.0)
+    roll = np.where(moving, 0.3 * np.sin(2 * np.pi * 0.07 * (t - 5.0)), 0.0)
+    q_true = quat.from_rotvec(np.stack([roll, np.zeros(T), yaw], -1))
+    omega = np.zeros((T, 3))
+    omega[:-1] = quat.to_rotvec(quat.multiply(quat.conjugate(q_true[:-1]), q_true[1:])) * RATE_HZ
+    rng = np.random.default_rng(23)
+    g_body = quat.rotate(quat.conjugate(q_true), np.array([0.0, 0.0, 1.0]))
+    bias = np.array([0.03, -0.03, 0.03])
+    imu = ImuSamples(t, omega + bias + rng.normal(0, 0.005, (T, 3)), g_body + rng.normal(0, 0.005, (T, 3)))
+    res = solve(imu, "gn")
+    np.testing.assert_allclose(res.bias_rad_s, bias, atol=2e-3)
+    assert _err_deg(res.q_world_body, q_true).max() < 1.0
+
+
 def test_rest_pseudo_measurement_recovers_the_bias_along_gravity() -> None:
     """A level body turning only about z: the z bias is invisible to the accelerometer, so only the
     standstill at the start can reveal it (and with it the heading)."""

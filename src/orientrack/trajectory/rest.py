@@ -17,8 +17,15 @@ def detect_rest(
     max_acc_std_g: float = 0.02,
     invalid: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:
-    """Samples at rest: in a non-overlapping window of ``window_s`` whose gyro rates all stay below
-    ``max_rate_rad_s`` and whose accelerometer standard deviation (each axis) stays below ``max_acc_std_g``.
+    """Samples at rest: in a non-overlapping window of ``window_s`` whose gyro rates all stay within
+    ``max_rate_rad_s`` of the rest level and whose accelerometer standard deviation (each axis) stays below
+    ``max_acc_std_g``.
+
+    The rest level is what a resting gyro reads, its bias: the median, over the windows whose rates stay within
+    ``max_rate_rad_s`` of their own mean and whose accelerometer is still, of those windows' mean rates (zero when
+    there are none). A log in rad/s whose gyro still carries a bias (0.03 rad/s, say) then still has its rests,
+    which tell the solver that bias; tested against zero, every window failed, and the zero-mean bias prior held
+    the bias at zero (ECE276A as a CSV log with 0.03 rad/s added: GN heading-aligned 0.7-2 -> 3-7 deg).
 
     A locked gyro (dropout) reads a constant near zero while the body may move; the accelerometer test and
     ``invalid`` keep such windows out.
@@ -48,9 +55,15 @@ def detect_rest(
     bad = ~(np.all(np.isfinite(w), axis=-1) & np.all(np.isfinite(a), axis=-1))
     if invalid is not None:
         bad |= np.asarray(invalid, dtype=bool)
-    ww = np.abs(np.where(np.isfinite(w), w, np.inf)[: m * n]).reshape(m, n, 3)
+    ww = np.where(np.isfinite(w), w, np.inf)[: m * n].reshape(m, n, 3)
     aa = np.where(np.isfinite(a), a, 0.0)[: m * n].reshape(m, n, 3)
-    ok = (ww.max(axis=(1, 2)) < max_rate_rad_s) & (aa.std(axis=1).max(axis=-1) < max_acc_std_g)
-    ok &= ~bad[: m * n].reshape(m, n).any(axis=1)
+    usable = (aa.std(axis=1).max(axis=-1) < max_acc_std_g) & ~bad[: m * n].reshape(m, n).any(axis=1)
+    level = np.zeros(3)
+    if usable.any():
+        means = ww[usable].mean(axis=1)  # (k, 3)
+        flat = np.abs(ww[usable] - means[:, None, :]).max(axis=(1, 2)) < max_rate_rad_s
+        if flat.any():
+            level = np.median(means[flat], axis=0)
+    ok = usable & (np.abs(ww - level).max(axis=(1, 2)) < max_rate_rad_s)
     rest[: m * n] = np.repeat(ok, n)
     return rest
