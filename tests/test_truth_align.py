@@ -33,6 +33,28 @@ def test_known_clock_offset_and_body_rotation_are_recovered(recording, offset_s)
     assert d["body_rotation_deg"] == pytest.approx(np.degrees(so3.angle(R_BODY_TRUTH)), abs=0.1)
 
 
+def test_a_gyro_bias_is_fitted_beside_the_rotation_not_absorbed_by_it(recording):
+    """Rates carrying 0.1 rad/s per axis (a log in rad/s with its bias left in): Procrustes alone turns the body
+    rotation to absorb it; with estimate_bias, what track --align-truth uses, rotation, offset and bias come back."""
+    from orientrack.data import ImuSamples
+
+    rec, imu, mask = recording
+    bias = np.array([0.1, -0.1, 0.1])
+    biased = ImuSamples(imu.t_s, imu.omega_body_rad_s + bias, imu.acc_body_g, imu.source)
+    truth = GroundTruth(rec.truth.t_s + 0.137, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    plain = align_truth_to_imu(biased, truth, dropout_mask=mask)
+    fitted = align_truth_to_imu(biased, truth, dropout_mask=mask, estimate_bias=True)
+    assert np.degrees(so3.angle(plain.R_body_truth.T @ R_BODY_TRUTH)) > 2.0 and plain.gyro_bias_rad_s is None
+    assert np.degrees(so3.angle(fitted.R_body_truth.T @ R_BODY_TRUTH)) < 0.1
+    assert fitted.clock_offset_s == pytest.approx(0.137, abs=1e-3)
+    np.testing.assert_allclose(fitted.gyro_bias_rad_s, bias, atol=2e-3)
+    assert fitted.to_dict()["gyro_bias_rad_s"] == pytest.approx(list(fitted.gyro_bias_rad_s))
+    # On unbiased rates the fitted bias is nothing and the rotation is the plain fit's.
+    clean = align_truth_to_imu(imu, truth, dropout_mask=mask, estimate_bias=True)
+    assert np.abs(clean.gyro_bias_rad_s).max() < 2e-3
+    assert np.degrees(so3.angle(clean.R_body_truth.T @ R_BODY_TRUTH)) < 0.1
+
+
 def test_dropouts_are_left_out(recording):
     """Through the lock-up the gyro reads nothing: with the dropout mask the windows there are left out and
     the fit's residual stays at the noise; without it the lock-up's windows inflate it."""

@@ -10,7 +10,12 @@ with o the truth clock minus the IMU clock. The increment's length does not depe
 offset is found first from the lengths (a grid over ±search_s around a start, then a bounded refinement), then
 R_body_truth by orthogonal Procrustes (Kabsch) on the increments, and the offset refined once more on the full
 vectors. Windows with a gyro dropout, a missing or glitching reference frame are left out, and the fits are
-Huber-weighted. The start is 0 (clocks already close) or :func:`coarse_clock_offset`, the lag that best
+Huber-weighted. Optionally (``estimate_bias``, what ``track --align-truth`` uses) a constant gyro bias b is fitted
+beside R_body_truth, ∫ω dt ≈ R φ_ref + b (t_b - t_a): a log in rad/s may still carry one, and Procrustes alone turns
+R to absorb it (ECE276A set 9 as a CSV log, 0.1 rad/s added on every axis: a 14.9° body rotation, GN's tilt error
+3.2 -> 15.2°; set 3 0.6 -> 1.25°; with the bias fitted, 3.2° and 0.6° as without the added bias).
+
+The start is 0 (clocks already close) or :func:`coarse_clock_offset`, the lag that best
 correlates the two rotation-rate magnitudes, for clocks with nothing in common (another epoch).
 
 This uses the recording's own reference, so what it gives is an evaluation-time alignment (like the heading
@@ -43,14 +48,16 @@ class TruthAlignment:
         clock_offset_s: truth clock minus IMU clock, s (the truth frame of IMU time t is at t + offset).
         R_body_truth: (3, 3) truth-body -> IMU-body rotation (what :func:`orientrack.evaluate.score_trajectory`
             takes).
-        rate_residual_rad_s: RMS over the windows used of |∫ω - R φ_ref| / window length, rad/s.
+        rate_residual_rad_s: RMS over the windows used of |∫ω - R φ_ref - b L| / window length L, rad/s.
         windows: windows used.
+        gyro_bias_rad_s: (3,) the constant gyro bias b fitted beside the rotation, or None (not fitted: b = 0).
     """
 
     clock_offset_s: float
     R_body_truth: Array
     rate_residual_rad_s: float
     windows: int
+    gyro_bias_rad_s: Array | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready, with the body rotation's angle in degrees."""
@@ -60,6 +67,9 @@ class TruthAlignment:
             "body_rotation_deg": float(np.degrees(so3.angle(self.R_body_truth))),
             "rate_residual_rad_s": self.rate_residual_rad_s,
             "windows": self.windows,
+            "gyro_bias_rad_s": None
+            if self.gyro_bias_rad_s is None
+            else np.asarray(self.gyro_bias_rad_s).tolist(),
         }
 
 
@@ -226,8 +236,10 @@ def _length_cost(w: Windows, offset_s: float) -> float:
     return huber_mean(np.abs(np.linalg.norm(X, axis=1) - np.linalg.norm(Y, axis=1)))
 
 
-def _vector_cost(w: Windows, offset_s: float, R: Array) -> float:
-    X, Y, _ = w.pairs(offset_s)
+def _vector_cost(w: Windows, offset_s: float, R: Array, b: Array | None = None) -> float:
+    X, Y, lengths = w.pairs(offset_s)
+    if b is not None:
+        X = X - lengths[:, None] * b
     return huber_mean(np.linalg.norm(X - Y @ R.T, axis=1))
 
 
@@ -245,6 +257,25 @@ def _procrustes(X: Array, Y: Array, iterations: int = 5) -> Array:
         r = np.linalg.norm(X - Y @ R.T, axis=1)
         w = huber_weights(r, 1.5 * 1.4826 * np.median(r) + 1e-9)
     return R
+
+
+def _procrustes_bias(X: Array, Y: Array, lengths: Array, iterations: int = 10) -> tuple[Array, Array]:
+    """R and b minimising the Huber-weighted Σ |X_i - R Y_i - b L_i|²: Kabsch on X - b L, and b the weighted
+    least-squares rate of what R leaves, in turn (from b = 0, R = I).
+
+    Returns:
+        R (3, 3), b (3,).
+    """
+    w = np.ones(X.shape[0])
+    R, b = np.eye(3), np.zeros(3)
+    L = lengths[:, None]
+    for _ in range(iterations):
+        R = so3.project_to_so3(((X - L * b) * w[:, None]).T @ Y)
+        left = X - Y @ R.T
+        b = (w[:, None] * L * left).sum(axis=0) / max(float(np.sum(w * lengths**2)), 1e-300)
+        r = np.linalg.norm(left - L * b, axis=1)
+        w = huber_weights(r, 1.5 * 1.4826 * np.median(r) + 1e-9)
+    return R, b
 
 
 def _rate_norm_on_grid(t: Array, rate: Array, t0: float, n: int, dt: float) -> Array:
@@ -318,6 +349,7 @@ def align_truth_to_imu(
     search_s: float = 1.0,
     center_s: float = 0.0,
     gyro_timing: str = "forward",
+    estimate_bias: bool = False,
 ) -> TruthAlignment:
     """Fit the reference's clock offset and body rotation to the gyro (see the module docstring).
 
@@ -330,6 +362,7 @@ def align_truth_to_imu(
         search_s: the clock offset is searched in center_s ± search_s, s.
         center_s: the middle of the search (0: the clocks are close; else e.g. :func:`coarse_clock_offset`).
         gyro_timing: "forward" (ω_k over [t_k, t_{k+1}], the solvers' default) or "backward".
+        estimate_bias: also fit a constant gyro bias beside the rotation (for rates that may carry one).
     Returns:
         TruthAlignment.
     Raises:
@@ -356,16 +389,28 @@ def align_truth_to_imu(
         raise OrientrackError(
             f"expected at least 12 usable windows to fit the body rotation, got {X.shape[0]}"
         )
-    R = _procrustes(X, Y)
+    if estimate_bias:
+        R, b = _procrustes_bias(X, Y, w.pairs(offset)[2])
+    else:
+        R, b = _procrustes(X, Y), None
     offset = _refine(
-        lambda o: _vector_cost(w, o, R), offset - step, offset + step, offset, _vector_cost(w, offset, R)
+        lambda o: _vector_cost(w, o, R, b),
+        offset - step,
+        offset + step,
+        offset,
+        _vector_cost(w, offset, R, b),
     )
     X, Y, lengths = w.pairs(offset)
-    R = _procrustes(X, Y)
+    if estimate_bias:
+        R, b = _procrustes_bias(X, Y, lengths)
+        X = X - lengths[:, None] * b
+    else:
+        R = _procrustes(X, Y)
     rate = np.linalg.norm(X - Y @ R.T, axis=1) / lengths
     return TruthAlignment(
         clock_offset_s=float(offset),
         R_body_truth=R,
         rate_residual_rad_s=float(np.sqrt(np.mean(rate**2))),
         windows=int(X.shape[0]),
+        gyro_bias_rad_s=b,
     )

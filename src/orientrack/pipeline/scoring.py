@@ -57,7 +57,13 @@ def score_truth(
         # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
         center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=dropout_mask)
         aligned = truth_align.align_truth_to_imu(
-            imu, truth, dropout_mask=dropout_mask, center_s=center, search_s=0.25, gyro_timing=rec.gyro_timing
+            imu,
+            truth,
+            dropout_mask=dropout_mask,
+            center_s=center,
+            search_s=0.25,
+            gyro_timing=rec.gyro_timing,
+            estimate_bias=True,  # a log in rad/s may carry one; Procrustes alone would turn R to absorb it
         )
         clock_offset, R_body_truth = aligned.clock_offset_s, aligned.R_body_truth
         outputs.truth_interpolated = True
