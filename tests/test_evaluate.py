@@ -124,6 +124,34 @@ def test_score_trajectory_counts_skips_and_rejects_no_overlap():
         score_trajectory(t, q[:, :3], truth)
 
 
+@pytest.mark.parametrize("interpolate", [False, True])
+def test_a_gap_in_the_truth_is_not_bridged(interpolate):
+    """Frames a motion-capture export left out (an occlusion of 1 s): the samples there are skipped, not scored
+    against the frame before the gap held, or a slerp across it; small gaps (jittered stamps) stay bridged."""
+    t, R = smooth_rotations()
+    period = float(np.median(np.diff(t)))
+    keep = np.ones(len(t), bool)
+    keep[100:200] = False
+    truth = GroundTruth(t[keep], R[keep], "mocap with a gap")
+    q = quat.from_matrix(R)
+    sc = score_trajectory(t, q, truth, interpolate=interpolate)
+    if interpolate:
+        assert sc.rms_deg < 1e-5 and sc.tilt_rms_deg < 1e-5
+    else:  # the frame before the gap is still held for up to the limit (50 ms of a 2 rad/s turn)
+        assert sc.rms_deg < 0.6
+    limit = max(0.05, 5 * period)
+    in_gap = (t > t[99] + limit) & (t < t[200]) if not interpolate else (t > t[99]) & (t < t[200])
+    assert abs(sc.skipped_samples - int(in_gap.sum())) <= 1 and sc.skipped_nan_truth == 0
+    _, valid = align_truth(t, truth, interpolate=interpolate, max_gap_s=2.0)  # told to bridge it
+    assert valid[120:180].all()
+    bridged = score_trajectory(t, q, truth, interpolate=interpolate, max_truth_gap_s=2.0)
+    assert bridged.skipped_samples == 0 and bridged.rms_deg > 10 * max(sc.rms_deg, 0.1)
+    jitter = t[keep] + np.where(np.arange(keep.sum()) % 7 == 3, 2.5 * period, 0.0)  # late stamps, no gap
+    order = np.argsort(jitter)
+    _, v = align_truth(t, GroundTruth(jitter[order], R[keep][order]), interpolate=interpolate)
+    assert v[:90].all()
+
+
 def test_r_body_truth_applied_as_documented():
     t, R_imu = smooth_rotations()
     R_body_truth = so3.exp(np.array([0.02, -0.03, 0.05]))

@@ -38,20 +38,24 @@ def align_truth(
     clock_offset_s: float = 0.0,
     *,
     interpolate: bool = False,
+    max_gap_s: float | None = None,
 ) -> tuple[Array, NDArray[np.bool_]]:
     """Ground-truth orientations at the IMU sample times.
 
     The truth frame for IMU time t is the latest one at or before t + clock_offset_s (binary search, clamped),
     or with ``interpolate`` the slerp between that frame and the next. A sample is invalid where the frame(s)
-    used contain NaN, or t + clock_offset_s lies outside [truth.t_s[0], truth.t_s[-1]]; invalid samples get
-    the identity so downstream math never sees NaN. No overlap at all gives an all-False mask (the caller
-    turns it into an error).
+    used contain NaN, where t + clock_offset_s lies outside [truth.t_s[0], truth.t_s[-1]], or in a gap of the
+    truth's stamps (frames a motion-capture export left out, an occlusion): where the frame used is more than
+    ``max_gap_s`` old, or with ``interpolate`` where the two frames are more than ``max_gap_s`` apart (neither the
+    held frame nor the slerp across a gap is the truth there). Invalid samples get the identity so downstream
+    math never sees NaN. No overlap at all gives an all-False mask (the caller turns it into an error).
 
     Args:
         t_s_imu: (N,) IMU times, s (IMU clock).
         truth: ground truth, (M,) times on the truth clock and (M, 3, 3) R_world_truth (NaN frames allowed).
         clock_offset_s: truth clock minus IMU clock, s.
         interpolate: slerp between neighbouring truth frames instead of taking the previous one.
+        max_gap_s: the longest spacing of truth frames bridged, s (None: :func:`truth_gap_limit_s`).
     Returns:
         (R_world_truth (N, 3, 3), valid (N,) bool).
     """
@@ -80,12 +84,15 @@ def align_truth(
     )
     in_span = np.isfinite(tq) & (tq >= first) & (tq <= last)
     idx = np.clip(np.searchsorted(t_ok, tq, side="right") - 1, 0, t_gt.shape[0] - 1)
+    gap = truth_gap_limit_s(t_gt) if max_gap_s is None else float(max_gap_s)
     if not interpolate:
-        valid = in_span & ok_frame[idx]
+        with np.errstate(invalid="ignore"):
+            valid = in_span & ok_frame[idx] & (tq - t_gt[idx] <= gap)
         out[valid] = R_gt[idx[valid]]
         return out, valid
     nxt = np.minimum(idx + 1, t_gt.shape[0] - 1)
     valid = in_span & ok_frame[idx] & ok_frame[nxt]
+    valid &= np.where(valid, t_gt[nxt] - t_gt[idx], np.inf) <= gap
     if np.any(valid):
         i0, i1 = idx[valid], nxt[valid]
         span = t_gt[i1] - t_gt[i0]
@@ -94,6 +101,22 @@ def align_truth(
         q1 = quat.from_matrix(R_gt[i1])
         out[valid] = quat.to_matrix(quat.slerp(q0, q1, np.clip(tau, 0.0, 1.0)))
     return out, valid
+
+
+def truth_gap_limit_s(t_s: ArrayLike) -> float:
+    """The longest spacing of truth frames :func:`align_truth` bridges by default: 5 nominal frame periods (the
+    median spacing), at least 50 ms (ECE276A VICON at 100 Hz has frames up to 32 ms apart, late stamps; BROAD at
+    286 Hz none over 3.5 ms, so neither has a gap by this rule).
+
+    Args:
+        t_s: (M,) truth stamps, s (non-finite ones ignored).
+    Returns:
+        The limit, s.
+    """
+    t = np.asarray(t_s, dtype=float)
+    d = np.diff(t[np.isfinite(t)])
+    d = d[d > 0]
+    return max(0.05, 5.0 * float(np.median(d))) if d.size else 0.05
 
 
 def rotation_angle_error(R_est: ArrayLike, R_true: ArrayLike) -> Array:
@@ -212,7 +235,7 @@ class Scores:
         rms_raw_deg: RMS angle error without any alignment.
         valid_samples: samples scored.
         skipped_samples: samples in the mask that could not be scored (NaN truth frames, IMU time outside the
-            truth's span, non-finite estimates).
+            truth's span or in a gap of its stamps, non-finite estimates).
         skipped_nan_truth: of those, samples whose truth frame is NaN.
         skipped_glitch_truth: of those, samples whose truth frame is a motion-capture glitch
             (:func:`orientrack.truth_check.detect_truth_glitches`).
@@ -349,6 +372,7 @@ def truth_at_samples(
     mask: ArrayLike | None = None,
     interpolate: bool = False,
     reject_truth_glitches: bool = True,
+    max_truth_gap_s: float | None = None,
 ) -> TruthAtSamples:
     """The truth orientation of the IMU body at the IMU times: what :func:`score_trajectory` compares against.
 
@@ -365,6 +389,7 @@ def truth_at_samples(
         interpolate: slerp the truth between frames instead of the closest-in-the-past rule.
         reject_truth_glitches: skip (and count) truth frames flagged by
             :func:`orientrack.truth_check.detect_truth_glitches`.
+        max_truth_gap_s: truth frames further apart are a gap, not bridged (None: :func:`truth_gap_limit_s`).
     Returns:
         TruthAtSamples.
     """
@@ -384,7 +409,9 @@ def truth_at_samples(
             )
             n_glitch = int((hit & m).sum())
             truth = truth_without_glitches(truth, glitch)
-    R_world_truth, valid = align_truth(t, truth, clock_offset_s, interpolate=interpolate)
+    R_world_truth, valid = align_truth(
+        t, truth, clock_offset_s, interpolate=interpolate, max_gap_s=max_truth_gap_s
+    )
     if not np.any(valid):
         raise OrientrackError(
             f"expected ground truth overlapping the IMU times, got none: IMU {t[0]:.3f}..{t[-1]:.3f} s + offset "
@@ -403,6 +430,8 @@ def truth_at_samples(
         t,
         GroundTruth(truth.t_s, np.nan_to_num(np.asarray(truth.R_world_body, float)), truth.source),
         clock_offset_s,
+        interpolate=interpolate,
+        max_gap_s=max_truth_gap_s,
     )
     nan_truth = m & valid_ignoring_nan & ~valid  # glitch frames included; subtracted here
     return TruthAtSamples(
@@ -461,6 +490,7 @@ def score_trajectory(
     dropouts: list[tuple[int, int]] | None = None,
     interpolate: bool = False,
     reject_truth_glitches: bool = True,
+    max_truth_gap_s: float | None = None,
 ) -> Scores:
     """Score an estimated trajectory against ground truth: :func:`truth_at_samples`, then
     :func:`score_at_samples` (to score several estimates of one recording, call those two, the first once).
@@ -480,6 +510,7 @@ def score_trajectory(
         interpolate: slerp the truth between frames instead of the closest-in-the-past rule.
         reject_truth_glitches: skip (and count) truth frames flagged by
             :func:`orientrack.truth_check.detect_truth_glitches`.
+        max_truth_gap_s: truth frames further apart are a gap, not bridged (None: :func:`truth_gap_limit_s`).
     Returns:
         Scores.
     """
@@ -495,6 +526,7 @@ def score_trajectory(
         mask=mask,
         interpolate=interpolate,
         reject_truth_glitches=reject_truth_glitches,
+        max_truth_gap_s=max_truth_gap_s,
     )
     return score_at_samples(q, at_samples, dropouts=dropouts)
 
