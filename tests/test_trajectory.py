@@ -736,34 +736,24 @@ def test_real_ece276a_set1_gn_beats_pgd_and_tracks_tilt(require_data) -> None:
     assert tilt_full < 0.5 * tilt_gyro
 
 
-def test_detect_rest_finds_standstill_and_ignores_locked_gyro() -> None:
+@pytest.mark.parametrize("bias", [0.0, 0.05])
+def test_detect_rest_finds_standstill_and_ignores_locked_gyro_and_slow_turns(bias) -> None:
+    """Standstills are found whether or not the gyro carries a bias (0.05 rad/s on every axis: a log in rad/s
+    whose bias was never removed; tested against zero, none was); a lock-up (flat gyro, moving accelerometer) is
+    not a rest, and neither is a slow steady turn, whose flat rates sit at another level than the rests'."""
     rng = np.random.default_rng(20)
-    T = 1000
+    T = 1200
     t = np.arange(T) / RATE_HZ
-    omega = rng.normal(0, 0.005, (T, 3))
+    omega = rng.normal(0, 0.005, (T, 3)) + bias
     acc = np.tile([0.0, 0.0, 1.0], (T, 1)) + rng.normal(0, 0.003, (T, 3))
     omega[400:600, 2] = 1.0  # rotating
-    acc[700:900] += 0.2 * np.sin(np.arange(200) / 5.0)[:, None]  # moving with a locked (zero) gyro
+    acc[700:900] += 0.2 * np.sin(np.arange(200) / 5.0)[:, None]  # moving with a locked gyro
+    omega[700:900] = 0.0
+    omega[1000:1100, 2] += 0.1  # a slow steady turn about z: flat rates, still accelerometer
     rest = detect_rest(t, omega, acc)
-    assert rest[:400].all() and rest[600:700].all() and rest[900:].all()
-    assert not rest[400:600].any() and not rest[700:900].any()
+    assert rest[:400].all() and rest[600:700].all() and rest[900:1000].all() and rest[1100:].all()
+    assert not rest[400:600].any() and not rest[700:900].any() and not rest[1000:1100].any()
     assert not detect_rest(t, omega, acc, invalid=np.ones(T, bool)).any()
-
-
-def test_detect_rest_finds_the_rests_of_a_gyro_that_carries_a_bias() -> None:
-    """The same standstills with 0.05 rad/s on every gyro axis (a log in rad/s whose bias was never removed):
-    found, as at zero bias (tested against zero, none was); a slow steady turn of another level is not a rest."""
-    rng = np.random.default_rng(20)
-    T = 1000
-    t = np.arange(T) / RATE_HZ
-    omega = rng.normal(0, 0.005, (T, 3))
-    acc = np.tile([0.0, 0.0, 1.0], (T, 1)) + rng.normal(0, 0.003, (T, 3))
-    omega[400:600, 2] = 1.0  # rotating
-    omega[600:700, 2] += 0.1  # a slow steady turn about z: flat rates, still accelerometer, another level
-    rest = detect_rest(t, omega + 0.05, acc)
-    assert rest[:400].all() and rest[700:].all()
-    assert not rest[400:700].any()
-    np.testing.assert_array_equal(detect_rest(t, omega, acc)[:400], rest[:400])
 
 
 def test_a_bias_left_in_a_calibrated_log_is_found_at_its_rests() -> None:
