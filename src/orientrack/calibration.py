@@ -172,10 +172,10 @@ def detect_static_interval(
     more than its tolerance on any axis. The interval ends ``margin_s`` before that, and at most
     ``max_duration_s`` after the start. If that leaves less than ``min_duration_s`` (the recording starts in
     motion), a minimal window of ``min_duration_s`` is used and a warning is issued: never an error. The gyro
-    bias then comes from the longest rest of at least ``min_rest_s`` anywhere later (:func:`find_rest`), if
-    there is one: a mean over moving samples is off by their mean rate (ECE276A train sets cut to start at the
-    first motion: GN heading-aligned error up to 39 deg with the moving window, as without the cut with the
-    recordings' final rest).
+    bias then comes from the longest rest of at least ``min_rest_s`` in the recording (:func:`find_rest`), if
+    there is one: a mean over moving samples is off by their mean rate (the ECE276A train sets cut at their first
+    motion, ``benchmarks/start_in_motion.py``: GN's median heading-aligned error 5.45 deg with the first samples'
+    bias, up to 39 deg; 1.16 deg with their final rest's; 1.06 deg for the whole sets).
 
     Static noise on the ECE276A rig is about 0.6 counts (gyro) and 0.4 counts (accelerometer) rms, and one
     gyro count is about 0.97 deg/s, so the default tolerances flag motion above roughly 2 deg/s or 0.03 g.
