@@ -384,13 +384,13 @@ def align_truth_to_imu(
         )
     k = int(np.nanargmin(costs))
     offset = _refine(lambda o: _length_cost(w, o), grid[k] - step, grid[k] + step, float(grid[k]), costs[k])
-    X, Y, _ = w.pairs(offset)
+    X, Y, lengths = w.pairs(offset)
     if X.shape[0] < 12:
         raise OrientrackError(
             f"expected at least 12 usable windows to fit the body rotation, got {X.shape[0]}"
         )
     if estimate_bias:
-        R, b = _procrustes_bias(X, Y, w.pairs(offset)[2])
+        R, b = _procrustes_bias(X, Y, lengths)
     else:
         R, b = _procrustes(X, Y), None
     offset = _refine(
