@@ -8,7 +8,13 @@ from conftest import require_data
 
 from orientrack.calibration import detect_static_interval
 from orientrack.data import ImuSamples, RawImu
-from orientrack.dropouts import detect_gyro_dropouts, detect_stuck_gyro, dropout_mask, gyro_resolution
+from orientrack.dropouts import (
+    detect_gyro_dropouts,
+    detect_stuck_gyro,
+    detect_time_gaps,
+    dropout_mask,
+    gyro_resolution,
+)
 from orientrack.errors import OrientrackError
 
 LOCK = np.array([383.0, 384.0, 382.0])
@@ -153,3 +159,46 @@ def test_stuck_gyro_in_a_float_log():
     assert detect_stuck_gyro(ImuSamples(t, omega, acc), min_duration_s=1.5) == []
     with pytest.raises(OrientrackError, match="expected t_s"):
         detect_stuck_gyro(ImuSamples(t, omega[:, :2], acc))
+
+
+def test_time_gaps_in_the_stamps():
+    """Stamps jittering by up to 40 % of a step have no gap; 30 samples left out make one, given as the two
+    samples around it; a gap before the last sample too."""
+    rng = np.random.default_rng(5)
+    t = np.cumsum(0.01 * (1 + rng.uniform(-0.4, 0.4, 1000)))
+    assert detect_time_gaps(t) == []
+    cut = np.delete(t, np.arange(400, 430))
+    assert detect_time_gaps(cut) == [(399, 401)]
+    end = np.append(t, t[-1] + 0.5)
+    assert detect_time_gaps(end) == [(999, 1001)]
+    assert detect_time_gaps(t[:2]) == []
+
+
+def test_a_log_with_samples_left_out_is_tracked_across_the_gap(tmp_path):
+    """ECE276A set 3 with 1 s of samples dropped while it turns: the gap is reported and treated as a dropout, so
+    GN's segment-aligned and tilt errors stay at the whole log's (integrating the sample before the gap over the
+    whole second gave a 70 deg heading error)."""
+    import pickle
+    import warnings
+
+    from orientrack import pipeline
+
+    path = require_data("ece276a/trainset/imu/imuRaw3.p")
+    with open(path, "rb") as fh:
+        arr = pickle.load(fh)
+    t = arr[0]
+    keep = ~((t > t[0] + 15.0) & (t < t[0] + 16.0))
+    cut = tmp_path / "imuRaw3_gap.p"
+    with open(cut, "wb") as fh:
+        pickle.dump(np.asfortranarray(arr[:, keep]), fh, protocol=4)
+    vicon = require_data("ece276a/trainset/vicon/viconRot3.p")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = pipeline.track(cut, vicon, config=pipeline.TrackConfig(calibration_path="ece276a"))
+    ((a, b),) = out.metrics["imu_time_gaps"]
+    assert a == pytest.approx(15.0, abs=0.02) and b == pytest.approx(16.0, abs=0.02)
+    assert out.metrics["gyro_dropouts"] == [] and any(
+        "gap(s) in the IMU's time stamps" in n for n in out.notes
+    )
+    gn = out.metrics["gn"]
+    assert gn["rms_segment_aligned_deg"] < 1.0 and gn["tilt_rms_deg"] < 0.8

@@ -10,7 +10,7 @@ changing. Samples inside a dropout carry no rate information; the solvers drop t
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from orientrack.calibration import check_imu_samples, check_raw_imu
@@ -88,7 +88,7 @@ def detect_gyro_dropouts(
     n_sat = max(int(np.ceil(min_saturation_s / period)), 1)
     found.extend((s, e) for s, e in _runs(sat) if e - s >= n_sat)
 
-    return _merged(found)
+    return merge_intervals(found)
 
 
 def detect_stuck_gyro(
@@ -122,7 +122,30 @@ def detect_stuck_gyro(
         return []
     # Two steps, and a millionth for rounding (steps of one ADC count differ in the last digits once scaled).
     band = 2.0 * (1 + 1e-6) * gyro_resolution(gyro) if band_rad_s is None else np.full(3, float(band_rad_s))
-    return _merged(_locks(t, gyro, acc, min_duration_s, band, acc_motion_std_g))
+    return merge_intervals(_locks(t, gyro, acc, min_duration_s, band, acc_motion_std_g))
+
+
+def detect_time_gaps(t_s: ArrayLike, factor: float = 3.0) -> list[tuple[int, int]]:
+    """Gaps in a log's time stamps (samples a logger dropped): steps longer than ``factor`` times the median step.
+
+    Across a gap the gyro says nothing: integrating the sample before it over the whole gap turns the estimate by
+    that rate times the gap (ECE276A set 3 with 1 s of samples left out while it turns: GN heading-aligned error
+    0.74 -> 70 deg). Each gap is returned as the two samples around it, [i, i + 2), a range the solvers treat as a
+    gyro dropout (the step across the gap with either gyro timing; one ordinary step beside it is lost). The
+    ECE276A logs' steps stay within 1.4 times their median, BROAD's within 1.0.
+
+    Args:
+        t_s: (N,) increasing sample times, s.
+        factor: a step longer than this times the median step is a gap.
+    Returns:
+        Sorted, disjoint [start, end) index ranges.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if t.ndim != 1 or t.shape[0] < 3:
+        return []
+    d = np.diff(t)
+    gaps = np.flatnonzero(d > factor * float(np.median(d)))
+    return merge_intervals([(int(i), int(min(i + 2, t.shape[0]))) for i in gaps])
 
 
 def gyro_resolution(omega: Array) -> Array:
@@ -152,8 +175,8 @@ def _locks(
     return [(s, e) for s, e in _runs(flat) if np.max(np.std(acc[s:e], axis=0)) > acc_motion_std]
 
 
-def _merged(found: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """Sorted [start, end) ranges with the overlapping ones merged."""
+def merge_intervals(found: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Sorted [start, end) ranges with the overlapping (or touching) ones merged."""
     merged: list[tuple[int, int]] = []
     for s, e in sorted(found):
         if merged and s <= merged[-1][1]:

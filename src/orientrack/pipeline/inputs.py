@@ -25,6 +25,8 @@ class Recording:
         imu: calibrated samples (gyro rad/s, accelerometer g).
         truth: the ground truth, or None.
         dropout_intervals: gyro lock-ups, [start, end) sample ranges.
+        time_gaps: gaps in the IMU's time stamps (:func:`orientrack.dropouts.detect_time_gaps`), [start, end)
+            sample ranges: no gyro information across them either.
         calibration_summary: what ``calibration.json`` reports.
         kind: the input's key of :data:`orientrack.presets.SOLVER_PRESETS` ("datasheet", "learned", "calibrated"
             or "broad").
@@ -45,6 +47,12 @@ class Recording:
     rate_calibration: calibration_rates.RateCalibration | None = None
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
+    time_gaps: list[tuple[int, int]] = field(default_factory=list)
+
+    @property
+    def gyro_invalid(self) -> list[tuple[int, int]]:
+        """The ranges the solvers and the segment-aligned score treat as dropouts: lock-ups and time gaps."""
+        return dropouts.merge_intervals(self.dropout_intervals + self.time_gaps)
 
 
 def load_truth(path: Path) -> GroundTruth:
@@ -64,10 +72,14 @@ def load_recording(imu_path: Path, vicon_path: Path | None, config: TrackConfig)
     """
     imu_path = Path(imu_path)
     if io.is_broad_file(imu_path):
-        return _load_broad(imu_path, vicon_path, config)
-    if io.is_csv_file(imu_path):
-        return _load_csv(imu_path, vicon_path, config)
-    return _load_counts(imu_path, vicon_path, config)
+        rec = _load_broad(imu_path, vicon_path, config)
+    elif io.is_csv_file(imu_path):
+        rec = _load_csv(imu_path, vicon_path, config)
+    else:
+        rec = _load_counts(imu_path, vicon_path, config)
+    if config.handle_dropouts:
+        rec.time_gaps = dropouts.detect_time_gaps(rec.imu.t_s)
+    return rec
 
 
 def _load_broad(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:

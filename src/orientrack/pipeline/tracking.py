@@ -104,7 +104,7 @@ def track(
     rec = load_recording(Path(imu_path), vicon_path, config)
     if config.align_truth and rec.truth is None:
         raise OrientrackError("expected --truth (or --vicon) with --align-truth: there is no truth to align")
-    imu, intervals = rec.imu, rec.dropout_intervals
+    imu, intervals = rec.imu, rec.gyro_invalid
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
     options = solver_options(config, rec.kind, rec.gyro_timing)
     results = _solve_all(imu, config, options, mask, progress)
@@ -120,13 +120,20 @@ def track(
             if config.calibration_path
             else ("none: the input is in rad/s and g" if rec.kind in ("broad", "calibrated") else "datasheet")
         ),
-        "gyro_dropouts": _dropouts_seconds(t_rel, intervals),
+        "gyro_dropouts": _dropouts_seconds(t_rel, rec.dropout_intervals),
+        "imu_time_gaps": _dropouts_seconds(t_rel, rec.time_gaps),
     }
     notes = list(rec.notes)
-    if intervals:
+    if rec.dropout_intervals:
         notes.append(
-            f"{len(intervals)} gyro dropout(s): heading change inside them is unobservable from the IMU; "
-            "tilt is carried by the accelerometer, heading is held by a smoothness prior"
+            f"{len(rec.dropout_intervals)} gyro dropout(s): heading change inside them is unobservable from the "
+            "IMU; tilt is carried by the accelerometer, heading is held by a smoothness prior"
+        )
+    if rec.time_gaps:
+        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in metrics["imu_time_gaps"])
+        notes.append(
+            f"{len(rec.time_gaps)} gap(s) in the IMU's time stamps ({spans}): no gyro information across them, "
+            "handled as gyro dropouts"
         )
     outputs = TrackOutputs(
         source=str(imu_path),

@@ -103,7 +103,7 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
     put_text("metrics.json", _json(outputs.metrics))
 
     t_rel = t - t[0]
-    drop_s = [tuple(x) for x in outputs.metrics["gyro_dropouts"]]
+    drop_s = [tuple(x) for x in outputs.metrics["gyro_dropouts"] + outputs.metrics.get("imu_time_gaps", [])]
     estimates = {name: r.q_world_body for name, r in outputs.results.items()}
     if outputs.refined is not None:
         estimates["refined"] = outputs.refined
