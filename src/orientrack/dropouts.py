@@ -4,7 +4,8 @@ On the ECE276A rig the gyros sometimes lock at their nominal zero-rate level (ra
 [383, 384, 382], the 1.23 V level, about 9 counts away from the real zero-rate level) for 1.3-2.9 s while the
 body keeps turning (dataset README, "known glitch"). A locked output is flatter than the gyro's own noise
 (static noise is about 0.6 counts rms, a peak-to-peak of 3 counts over a second), and the accelerometer keeps
-changing. Samples inside a dropout carry no rate information; the solvers drop their gyro residuals.
+changing. Samples inside a dropout carry no rate information; the solvers drop their gyro residuals. A gap in a
+log's time stamps (samples a logger dropped) carries none either, and is handled the same way.
 """
 
 from __future__ import annotations
@@ -146,6 +147,12 @@ def detect_time_gaps(t_s: ArrayLike, factor: float = 3.0) -> list[tuple[int, int
     d = np.diff(t)
     gaps = np.flatnonzero(d > factor * float(np.median(d)))
     return merge_intervals([(int(i), int(min(i + 2, t.shape[0]))) for i in gaps])
+
+
+def with_time_gaps(intervals: list[tuple[int, int]], t_s: ArrayLike) -> list[tuple[int, int]]:
+    """``intervals`` (lock-ups) and the log's :func:`detect_time_gaps`, merged: every range without gyro
+    information."""
+    return merge_intervals(list(intervals) + detect_time_gaps(t_s))
 
 
 def gyro_resolution(omega: Array) -> Array:

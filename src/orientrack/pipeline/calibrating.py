@@ -81,9 +81,7 @@ def calibrate(
     for imu_path, vicon_path in zip(imu_paths, truth_paths, strict=True):
         raw = io.load_imu(imu_path)
         recordings.append((raw, io.load_vicon(vicon_path)))
-        drops.append(
-            dropouts.merge_intervals(dropouts.detect_gyro_dropouts(raw) + dropouts.detect_time_gaps(raw.t_s))
-        )
+        drops.append(dropouts.with_time_gaps(dropouts.detect_gyro_dropouts(raw), raw.t_s))
     return calibration_fit.fit_calibration(recordings, dropouts=drops)
 
 
@@ -95,12 +93,8 @@ def _csv_logs(
     for imu_path, truth_path in zip(imu_paths, truth_paths, strict=True):
         imu = io.load_imu_csv(imu_path)
         recordings.append((imu, load_truth(truth_path)))
-        gaps = dropouts.detect_time_gaps(imu.t_s)
-        masks.append(
-            dropouts.dropout_mask(
-                len(imu.t_s), dropouts.merge_intervals(dropouts.detect_stuck_gyro(imu) + gaps)
-            )
-        )
+        invalid = dropouts.with_time_gaps(dropouts.detect_stuck_gyro(imu), imu.t_s)
+        masks.append(dropouts.dropout_mask(len(imu.t_s), invalid))
     return calibration_rates.fit_rate_calibration(recordings, masks, gyro_timing=gyro_timing or "forward")
 
 
