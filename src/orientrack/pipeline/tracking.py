@@ -130,10 +130,9 @@ def track(
             "IMU; tilt is carried by the accelerometer, heading is held by a smoothness prior"
         )
     if rec.time_gaps:
-        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in metrics["imu_time_gaps"])
         notes.append(
-            f"{len(rec.time_gaps)} gap(s) in the IMU's time stamps ({spans}): no gyro information across them, "
-            "handled as gyro dropouts"
+            f"{len(rec.time_gaps)} gap(s) in the IMU's time stamps: no gyro information across them, handled as "
+            "gyro dropouts"
         )
     outputs = TrackOutputs(
         source=str(imu_path),
