@@ -19,6 +19,7 @@ from orientrack.calibration import (
     detect_static_interval,
     find_rest,
     format_calibration_summary,
+    rest_tilt_deg,
     static_biases,
 )
 from orientrack.data import RawImu
@@ -195,6 +196,27 @@ def test_a_real_set_cut_to_start_moving_tracks_as_well_as_the_whole_set(tmp_path
         warnings.simplefilter("ignore")
         out = pipeline.track(cut, vicon, config=pipeline.TrackConfig(calibration_path="ece276a"))
     assert out.metrics["gn"]["rms_heading_aligned_deg"] < 1.2
+
+
+def test_a_tilted_rest_is_flagged_for_the_datasheet_calibration():
+    """The datasheet biases take the rest as level; a board resting 25 deg tilted (its accelerometer at the 0 g level
+    of the datasheet) is told so; a level one (and the rig, 5-7 deg by this measure) is not."""
+    rng = np.random.default_rng(3)
+    n = 600
+    t = np.arange(n) / 100.0
+    zero_g = DatasheetParams().acc_zero_g_counts
+    for roll_deg, warns in ((25.0, True), (0.0, False)):
+        r = np.radians(roll_deg)
+        g_body = np.array([0.0, np.sin(r), np.cos(r)])  # gravity's reading along the body axes, g
+        acc = zero_g + 104.0 * g_body * [-1.0, -1.0, 1.0] + rng.normal(0, 0.4, (n, 3))  # x, y sign-flipped
+        gyro = np.array([374.0, 375.0, 370.0]) + rng.normal(0, 0.6, (n, 3))
+        raw = RawImu(t_s=t, acc_counts=np.round(acc), gyro_counts=np.round(gyro), source=f"roll{roll_deg:g}")
+        static = detect_static_interval(raw)
+        assert rest_tilt_deg(raw, static) == pytest.approx(roll_deg, abs=1.0)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            calibrate_datasheet(raw)
+        assert any("points 25 deg away from body z" in str(w.message) for w in caught) == warns
 
 
 def test_very_short_recording_never_crashes():

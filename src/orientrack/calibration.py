@@ -50,6 +50,12 @@ class DatasheetParams:
         return self.vref_v / self.adc_max / self.acc_sensitivity_v_per_g
 
     @property
+    def acc_zero_g_counts(self) -> Array:
+        """(3,) the accelerometer's 0 g output in the RawImu layout: half the supply, adc_max / 2 (the ADXL335 is
+        ratiometric), x and y sign-flipped as the ECE276A files store them."""
+        return np.array([-1.0, -1.0, 1.0]) * self.adc_max / 2.0
+
+    @property
     def gyro_scale_rad_s_per_count(self) -> float:
         """Vref / adc_max / sensitivity converted to rad/s per count."""
         return float(np.deg2rad(self.vref_v / self.adc_max / self.gyro_sensitivity_v_per_dps))
@@ -346,6 +352,15 @@ def calibrate_datasheet(
     static = detect_static_interval(raw, max_duration_s=max_static_s)
     acc_scale = np.full(3, params.acc_scale_g_per_count)
     acc_bias, gyro_bias = static_biases(raw, static, acc_scale)
+    tilt = rest_tilt_deg(raw, static, params)
+    if not static.minimal and tilt > LEVEL_REST_DEG:
+        warnings.warn(
+            f"{raw.source or 'the recording'}: at rest the accelerometer points {tilt:.0f} deg away from body z "
+            "(taken from its datasheet 0 g level); the datasheet biases take the rest as level, so a tilted start "
+            "shows as a constant tilt error: a learned calibration (orientrack calibrate) fits the 0 g level instead",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return Calibration(
         acc_bias_counts=acc_bias,
         gyro_bias_counts=gyro_bias,
@@ -360,6 +375,28 @@ def calibrate_datasheet(
             "gyro_sensitivity_v_per_dps": params.gyro_sensitivity_v_per_dps,
         },
     )
+
+
+LEVEL_REST_DEG = 15.0
+"""A rest whose gravity direction, from the datasheet 0 g level, is further than this from body z is not level
+(the ECE276A rig rests within 7 deg by that measure: its y axis's 0 g level is 10 counts, 0.1 g, off the nominal
+one)."""
+
+
+def rest_tilt_deg(raw: RawImu, static: StaticInterval, params: DatasheetParams = DatasheetParams()) -> float:  # noqa: B008
+    """The angle between body z and gravity at the static interval, from the accelerometer's datasheet 0 g level.
+
+    Args:
+        raw: the raw recording.
+        static: its static interval.
+        params: sensor constants (the 0 g level).
+    Returns:
+        Degrees (0: level).
+    """
+    _, acc, _ = check_raw_imu(raw)
+    g = acc[: static.n_samples].mean(axis=0) - params.acc_zero_g_counts
+    norm = float(np.linalg.norm(g))
+    return float(np.degrees(np.arccos(np.clip(g[2] / norm, -1.0, 1.0)))) if norm > 0 else 180.0
 
 
 def apply_calibration(raw: RawImu, cal: Calibration) -> ImuSamples:
