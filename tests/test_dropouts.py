@@ -9,11 +9,13 @@ from conftest import require_data
 from orientrack.calibration import detect_static_interval
 from orientrack.data import ImuSamples, RawImu
 from orientrack.dropouts import (
+    bridge_time_gaps,
     detect_gyro_dropouts,
     detect_stuck_gyro,
     detect_time_gaps,
     dropout_mask,
     gyro_resolution,
+    split_time_gaps,
 )
 from orientrack.errors import OrientrackError
 
@@ -174,10 +176,27 @@ def test_time_gaps_in_the_stamps():
     assert detect_time_gaps(t[:2]) == []
 
 
-def test_a_log_with_samples_left_out_is_tracked_across_the_gap(tmp_path):
-    """ECE276A set 3 with 1 s of samples dropped while it turns: the gap is reported and treated as a dropout, so
-    GN's segment-aligned and tilt errors stay at the whole log's (integrating the sample before the gap over the
-    whole second gave a 70 deg heading error)."""
+def test_short_gaps_are_bridged_by_the_rates_around_them():
+    """A 0.2 s gap is bridged, a 1 s gap is not; the bridged step's rate is the mean of the two samples around it,
+    in the sample the solvers integrate across it (ω_i forward, ω_{i+1} backward); nothing else changes."""
+    t = np.arange(1000) * 0.01
+    t = np.delete(t, np.r_[301:320, 601:700])  # 0.2 s after 3.0 s, 1 s after 6.0 s
+    gaps = detect_time_gaps(t)
+    assert gaps == [(300, 302), (581, 583)]
+    bridged, long = split_time_gaps(t, gaps)
+    assert bridged == [(300, 302)] and long == [(581, 583)]
+    omega = np.arange(len(t) * 3, dtype=float).reshape(-1, 3)
+    imu = ImuSamples(t, omega, np.tile([0.0, 0.0, 1.0], (len(t), 1)))
+    for timing, k in (("forward", 300), ("backward", 301)):
+        out = bridge_time_gaps(imu, bridged, timing).omega_body_rad_s
+        np.testing.assert_array_equal(out[k], 0.5 * (omega[300] + omega[301]))
+        others = np.ones(len(t), bool)
+        others[k] = False
+        np.testing.assert_array_equal(out[others], omega[others])
+    assert bridge_time_gaps(imu, [], "forward") is imu
+
+
+def _ece_set3_with_a_gap(tmp_path, seconds):
     import pickle
     import warnings
 
@@ -187,18 +206,37 @@ def test_a_log_with_samples_left_out_is_tracked_across_the_gap(tmp_path):
     with open(path, "rb") as fh:
         arr = pickle.load(fh)
     t = arr[0]
-    keep = ~((t > t[0] + 15.0) & (t < t[0] + 16.0))
+    keep = ~((t > t[0] + 15.0) & (t < t[0] + 15.0 + seconds))
     cut = tmp_path / "imuRaw3_gap.p"
     with open(cut, "wb") as fh:
         pickle.dump(np.asfortranarray(arr[:, keep]), fh, protocol=4)
     vicon = require_data("ece276a/trainset/vicon/viconRot3.p")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out = pipeline.track(cut, vicon, config=pipeline.TrackConfig(calibration_path="ece276a"))
+        return pipeline.track(cut, vicon, config=pipeline.TrackConfig(calibration_path="ece276a"))
+
+
+def test_a_log_with_a_second_left_out_is_tracked_across_the_gap_as_across_a_dropout(tmp_path):
+    """ECE276A set 3 with 1 s of samples dropped while it turns: the gap is reported and treated as a dropout, so
+    GN's segment-aligned and tilt errors stay at the whole log's (integrating the sample before the gap over the
+    whole second gave a 70 deg heading error)."""
+    out = _ece_set3_with_a_gap(tmp_path, 1.0)
     ((a, b),) = out.metrics["imu_time_gaps"]
     assert a == pytest.approx(15.0, abs=0.02) and b == pytest.approx(16.0, abs=0.02)
-    assert out.metrics["gyro_dropouts"] == [] and any(
-        "gap(s) in the IMU's time stamps" in n for n in out.notes
-    )
+    assert out.metrics["gyro_dropouts"] == [] and out.metrics["imu_time_gaps_bridged"] == []
+    assert any("handled as gyro dropouts" in n for n in out.notes)
     gn = out.metrics["gn"]
     assert gn["rms_segment_aligned_deg"] < 1.0 and gn["tilt_rms_deg"] < 0.8
+
+
+def test_a_log_with_a_short_gap_is_bridged(tmp_path):
+    """0.3 s left out: bridged by the mean rate around it, GN's heading-aligned error stays under 3.5 deg (7.3
+    integrating the sample before the gap, 6.1 holding the heading across it as a dropout)."""
+    out = _ece_set3_with_a_gap(tmp_path, 0.3)
+    ((a, b),) = out.metrics["imu_time_gaps_bridged"]
+    assert a == pytest.approx(15.0, abs=0.02) and b == pytest.approx(15.3, abs=0.02)
+    assert out.metrics["imu_time_gaps"] == [] and any(
+        "mean of the samples on either side" in n for n in out.notes
+    )
+    gn = out.metrics["gn"]
+    assert gn["rms_heading_aligned_deg"] < 3.5 and gn["tilt_rms_deg"] < 0.8

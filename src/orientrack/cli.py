@@ -357,10 +357,12 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     if m["gyro_dropouts"]:
         spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
         print(f"gyro dropouts: {spans}")
-    if m.get("imu_time_gaps"):
-        print(
-            "gaps in the IMU's time stamps: " + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["imu_time_gaps"])
-        )
+    for key, what in (("imu_time_gaps", "as dropouts"), ("imu_time_gaps_bridged", "bridged")):
+        if m.get(key):
+            print(
+                f"gaps in the IMU's time stamps, {what}: "
+                + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m[key])
+            )
     if outputs.truth is None:
         _print_unscored(outputs)
     else:

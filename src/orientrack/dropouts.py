@@ -149,6 +149,52 @@ def detect_time_gaps(t_s: ArrayLike, factor: float = 3.0) -> list[tuple[int, int
     return merge_intervals([(int(i), int(min(i + 2, t.shape[0]))) for i in gaps])
 
 
+MAX_BRIDGED_GAP_S = 0.5
+"""Gaps up to this long are bridged by the mean of the rates on either side (:func:`bridge_time_gaps`); longer ones
+are dropouts. ECE276A sets 3, 6 and 7 with samples left out at 15 s, GN heading-aligned error, rates bridged /
+held as a dropout: 0.1 s gaps 0.73 / 4.66, 1.01 / 1.51, 0.98 / 2.85 deg; 0.3 s 2.96 / 6.11, 2.44 / 1.75,
+1.70 / 7.38; 1 s 35.9 / 25.1, 21.6 / 2.4, 16.9 / 13.5 (over a second the rate changes too much to guess)."""
+
+
+def split_time_gaps(
+    t_s: ArrayLike, gaps: list[tuple[int, int]], max_bridged_s: float = MAX_BRIDGED_GAP_S
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """The gaps of :func:`detect_time_gaps` split into those short enough to bridge and the rest.
+
+    Args:
+        t_s: (N,) sample times, s.
+        gaps: [i, i + 2) ranges around each gap.
+        max_bridged_s: longest gap bridged, s.
+    Returns:
+        (bridged, dropouts): two lists of ranges.
+    """
+    t = np.asarray(t_s, dtype=float)
+    short = [(a, b) for a, b in gaps if t[a + 1] - t[a] <= max_bridged_s]
+    return short, [g for g in gaps if g not in short]
+
+
+def bridge_time_gaps(imu: ImuSamples, gaps: list[tuple[int, int]], gyro_timing: str) -> ImuSamples:
+    """The samples with the rate across each gap set to the mean of the two samples around it.
+
+    The solvers integrate one sample's rate over the step across a gap: ω_i with "forward" timing, ω_{i+1} with
+    "backward". That sample gets (ω_i + ω_{i+1}) / 2, the trapezoid over the gap; every other sample is kept.
+
+    Args:
+        imu: the samples.
+        gaps: [i, i + 2) ranges around each gap to bridge.
+        gyro_timing: the solvers' gyro timing, "forward" or "backward".
+    Returns:
+        ImuSamples (the same times and accelerometer).
+    """
+    if not gaps:
+        return imu
+    _, omega, _ = check_imu_samples(imu)
+    omega = omega.copy()
+    for a, _ in gaps:
+        omega[a + (1 if gyro_timing == "backward" else 0)] = 0.5 * (omega[a] + omega[a + 1])
+    return ImuSamples(imu.t_s, omega, imu.acc_body_g, imu.source)
+
+
 def with_time_gaps(intervals: list[tuple[int, int]], t_s: ArrayLike) -> list[tuple[int, int]]:
     """``intervals`` (lock-ups) and the log's :func:`detect_time_gaps`, merged: every range without gyro
     information."""

@@ -25,8 +25,10 @@ class Recording:
         imu: calibrated samples (gyro rad/s, accelerometer g).
         truth: the ground truth, or None.
         dropout_intervals: gyro lock-ups, [start, end) sample ranges.
-        time_gaps: gaps in the IMU's time stamps (:func:`orientrack.dropouts.detect_time_gaps`), [start, end)
-            sample ranges: no gyro information across them either.
+        time_gaps: gaps in the IMU's time stamps (:func:`orientrack.dropouts.detect_time_gaps`) too long to
+            bridge, [start, end) sample ranges: no gyro information across them either.
+        bridged_gaps: the shorter gaps, whose rate ``imu`` holds as the mean of the samples around each
+            (:func:`orientrack.dropouts.bridge_time_gaps`).
         calibration_summary: what ``calibration.json`` reports.
         kind: the input's key of :data:`orientrack.presets.SOLVER_PRESETS` ("datasheet", "learned", "calibrated"
             or "broad").
@@ -48,6 +50,7 @@ class Recording:
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)
     time_gaps: list[tuple[int, int]] = field(default_factory=list)
+    bridged_gaps: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def gyro_invalid(self) -> list[tuple[int, int]]:
@@ -78,7 +81,9 @@ def load_recording(imu_path: Path, vicon_path: Path | None, config: TrackConfig)
     else:
         rec = _load_counts(imu_path, vicon_path, config)
     if config.handle_dropouts:
-        rec.time_gaps = dropouts.detect_time_gaps(rec.imu.t_s)
+        gaps = dropouts.detect_time_gaps(rec.imu.t_s)
+        rec.bridged_gaps, rec.time_gaps = dropouts.split_time_gaps(rec.imu.t_s, gaps)
+        rec.imu = dropouts.bridge_time_gaps(rec.imu, rec.bridged_gaps, rec.gyro_timing)
     return rec
 
 

@@ -122,6 +122,7 @@ def track(
         ),
         "gyro_dropouts": _dropouts_seconds(t_rel, rec.dropout_intervals),
         "imu_time_gaps": _dropouts_seconds(t_rel, rec.time_gaps),
+        "imu_time_gaps_bridged": _dropouts_seconds(t_rel, rec.bridged_gaps),
     }
     notes = list(rec.notes)
     if rec.dropout_intervals:
@@ -131,8 +132,13 @@ def track(
         )
     if rec.time_gaps:
         notes.append(
-            f"{len(rec.time_gaps)} gap(s) in the IMU's time stamps: no gyro information across them, handled as "
-            "gyro dropouts"
+            f"{len(rec.time_gaps)} gap(s) over {dropouts.MAX_BRIDGED_GAP_S:g} s in the IMU's time stamps: no gyro "
+            "information across them, handled as gyro dropouts"
+        )
+    if rec.bridged_gaps:
+        notes.append(
+            f"{len(rec.bridged_gaps)} gap(s) of up to {dropouts.MAX_BRIDGED_GAP_S:g} s in the IMU's time stamps: "
+            "the rate across each is the mean of the samples on either side"
         )
     outputs = TrackOutputs(
         source=str(imu_path),
