@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import require_data
 
-from orientrack import calibration, calibration_rates, io, pipeline, synth, trajectory
+from orientrack import calibration, calibration_rates, io, pipeline, quat, synth, trajectory
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
 
@@ -108,3 +108,24 @@ def test_a_calibration_file_is_read_once_and_a_damaged_one_says_what_is_wrong(cs
     junk.write_bytes(b"\x80 not json")
     with pytest.raises(OrientrackError, match=r"junk.json: expected a JSON calibration"):
         pipeline.load_recording(csv_log, None, pipeline.TrackConfig(calibration_path=junk))
+
+
+def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
+    """Frames taken before the trajectory starts have no orientation (the lookup would clamp them onto its first
+    sample): they are left out and counted, and the panorama is that of the frames inside; a camera on another clock
+    entirely is refused, naming --time-offset-s."""
+    from orientrack.data import CameraFrames, Trajectory
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=8.0, cam_rate_hz=4.0, cam_size=(64, 48), seed=6))
+    frames = rec.camera
+    t_imu, q = rec.truth.t_s, quat.from_matrix(rec.truth.R_world_body)
+    late = t_imu >= frames.t_s[10]  # the trajectory starts at the 11th frame
+    traj = Trajectory(t_imu[late], q[late], "truth")
+    config = pipeline.TrackConfig(pixels_per_rad=60.0)
+    got = pipeline.build_panorama(frames, traj, config, extent="full")
+    assert got.meta["frames_outside_trajectory"] == 10 and got.n_frames == len(frames.t_s) - 10
+    inside = CameraFrames(frames.t_s[10:], frames.images[10:], frames.source)
+    want = pipeline.build_panorama(inside, traj, config, extent="full")
+    np.testing.assert_array_equal(got.image, want.image)
+    with pytest.raises(OrientrackError, match="--time-offset-s"):
+        pipeline.build_panorama(frames, traj, config, time_offset_s=1e4)

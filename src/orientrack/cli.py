@@ -430,8 +430,11 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     io.atomic_save_png(args.out, result.image)
     hp, wp = result.image.shape[:2]
+    outside = result.meta.get("frames_outside_trajectory", 0)
+    left_out = f" ({outside} outside the trajectory's time span left out)" if outside else ""
     print(
-        f"panorama {wp}x{hp} from {len(frames.t_s)} frames, coverage {100 * result.coverage.mean():.1f}%: {args.out}"
+        f"panorama {wp}x{hp} from {len(frames.t_s) - outside} frames{left_out}, coverage "
+        f"{100 * result.coverage.mean():.1f}%: {args.out}"
     )
     return 0
 

@@ -5,8 +5,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from orientrack import quat
 from orientrack.data import Trajectory
+from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import Progress, TrackConfig
 
 
@@ -45,28 +49,40 @@ def build_panorama(
         refine_frames: refine the frame rotations by matching the frames (``track --refine`` corrects the
             trajectory instead, before it gets here).
     Returns:
-        orientrack.panorama.PanoramaResult.
+        orientrack.panorama.PanoramaResult; ``meta["frames_outside_trajectory"]`` counts the frames left out because
+        they were taken before the trajectory starts or after it ends (no orientation is known for them).
+    Raises:
+        OrientrackError: no frame lies within the trajectory's time span (another clock: ``time_offset_s``).
     """
     from orientrack import panorama
 
     cam = camera_for_frames(frames, config)
+    inside = frames_within(frames.t_s, traj.t_s, time_offset_s)
+    t_cam = np.asarray(frames.t_s, dtype=float)
+    if not inside.any():
+        raise OrientrackError(
+            f"expected camera frames within the trajectory's time span {traj.t_s[0]:.3f}..{traj.t_s[-1]:.3f} s, got "
+            f"frames at {t_cam[0] + time_offset_s:.3f}..{t_cam[-1] + time_offset_s:.3f} s (camera times plus the "
+            f"offset {time_offset_s:g} s): a camera on another clock needs --time-offset-s"
+        )
     q_frames = panorama.frame_orientations(
-        frames.t_s, traj.t_s, traj.q_world_body, rule=time_rule, offset_s=time_offset_s
+        t_cam[inside], traj.t_s, traj.q_world_body, rule=time_rule, offset_s=time_offset_s
     )
+    images = frames.images if inside.all() else frames.images[inside]
     if refine_frames:
         from orientrack import refine
         from orientrack.conventions import R_BODY_CAM
 
         q_body_cam = quat.from_matrix(R_BODY_CAM)
-        res = refine.refine_rotations(frames.images, quat.multiply(q_frames, q_body_cam), cam.K)
+        res = refine.refine_rotations(images, quat.multiply(q_frames, q_body_cam), cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
 
     def cb(done: int, total: int) -> None:
         if progress is not None:
             progress("panorama", done, total)
 
-    return panorama.stitch(
-        frames.images,
+    result = panorama.stitch(
+        images,
         q_frames,
         cam,
         projection=config.projection,
@@ -78,3 +94,21 @@ def build_panorama(
         gain_compensation=gain_compensation,
         progress=cb,
     )
+    result.meta["frames_outside_trajectory"] = int(np.sum(~inside))
+    return result
+
+
+def frames_within(cam_t_s: Any, traj_t_s: Any, offset_s: float = 0.0) -> NDArray[np.bool_]:
+    """Which camera frames fall within a trajectory's time span (plus one of its sample periods at the end).
+
+    Args:
+        cam_t_s: (K,) camera times, s (camera clock).
+        traj_t_s: (N,) trajectory times, s (IMU clock).
+        offset_s: added to the camera times to put them on the IMU clock, s.
+    Returns:
+        (K,) bool.
+    """
+    t = np.asarray(cam_t_s, dtype=float) + float(offset_s)
+    tr = np.asarray(traj_t_s, dtype=float)
+    period = float(np.median(np.diff(tr))) if tr.size > 1 else 0.0
+    return (t >= tr[0]) & (t <= tr[-1] + period)

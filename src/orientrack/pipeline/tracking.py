@@ -173,8 +173,15 @@ def track(
             q_traj = _refine(outputs, frames, q_traj, config, progress)
         traj = Trajectory(imu.t_s, q_traj, config.solver)
         outputs.panorama = build_panorama(frames, traj, config, progress)
+        outside = outputs.panorama.meta["frames_outside_trajectory"]
+        if outside:
+            notes.append(
+                f"{outside} of {len(frames.t_s)} camera frames lie outside the IMU's time span: left out of the "
+                "panorama (no orientation is known for them)"
+            )
         metrics["panorama"] = {
             "frames": int(len(frames.t_s)),
+            "frames_outside_trajectory": int(outside),
             "size": list(outputs.panorama.image.shape[1::-1]),
             "coverage": float(np.mean(outputs.panorama.coverage)),
             "projection": config.projection,
