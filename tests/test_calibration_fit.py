@@ -12,6 +12,7 @@ from orientrack.calibration_fit import (
     LearnedCalibration,
     calibration_from_learned,
     fit_calibration,
+    frame_numbers,
     gyro_rate_residual,
     load_calibration,
     regularize_times,
@@ -146,6 +147,25 @@ def test_regularize_times_removes_jitter():
     reg = regularize_times(t + jitter)
     assert np.diff(reg) == pytest.approx(np.full(1999, 0.01), abs=1e-6)
     assert np.abs(reg - (t + np.median(jitter))).max() < 1e-3
+
+
+def test_regularize_times_keeps_the_times_of_a_reference_that_dropped_frames():
+    """Frames left out (not written as NaN): their numbers count them, so every stamp after the gap stays on its
+    grid instead of moving by the frames missing before it; jitter of a few periods is not a gap."""
+    rng = np.random.default_rng(4)
+    grid = 100.0 + np.arange(3000) * 0.01
+    jitter = np.where(rng.random(3000) < 0.05, rng.uniform(0, 0.025, 3000), rng.normal(0, 0.002, 3000))
+    keep = np.ones(3000, bool)
+    keep[1200:1228] = False  # 0.28 s
+    keep[2000:2101] = False  # 1.01 s
+    t = np.sort((grid + jitter)[keep])
+    np.testing.assert_array_equal(frame_numbers(grid), np.arange(3000.0))
+    np.testing.assert_array_equal(frame_numbers(np.sort(grid + jitter)), np.arange(3000.0))
+    np.testing.assert_array_equal(frame_numbers(t), np.flatnonzero(keep).astype(float))
+    assert np.abs(regularize_times(t) - grid[keep]).max() < 0.005
+    with_nan = t.copy()
+    with_nan[500] = np.nan
+    assert frame_numbers(with_nan)[500] == 500.0
 
 
 def test_real_gyro_scales_near_reference():

@@ -129,3 +129,28 @@ def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
     np.testing.assert_array_equal(got.image, want.image)
     with pytest.raises(OrientrackError, match="--time-offset-s"):
         pipeline.build_panorama(frames, traj, config, time_offset_s=1e4)
+
+
+def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tmp_path):
+    """ECE276A set 6's VICON has 129 NaN frames; written as a CSV without them (as exports do), the learned
+    calibration's regularised stamps still count the missing frames, so the scores are those of the VICON file
+    (numbered by position, every frame after the first gap moved by 0.28 s: GN tilt 0.83 -> 23 deg)."""
+    import warnings
+
+    imu = require_data("ece276a/trainset/imu/imuRaw6.p")
+    vicon = io.load_vicon(require_data("ece276a/trainset/vicon/viconRot6.p"))
+    ok = np.isfinite(vicon.R_world_body).all(axis=(1, 2))
+    csv = tmp_path / "vicon6.csv"
+    csv.write_text(io.format_trajectory_csv(vicon.t_s[ok], quat.from_matrix(vicon.R_world_body[ok])))
+    config = pipeline.TrackConfig(calibration_path="ece276a")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from_csv = pipeline.track(imu, csv, config=config).metrics["gn"]
+        from_p = pipeline.track(
+            imu, require_data("ece276a/trainset/vicon/viconRot6.p"), config=config
+        ).metrics["gn"]
+    assert (
+        from_csv["tilt_rms_deg"] == pytest.approx(from_p["tilt_rms_deg"], abs=0.02)
+        and from_p["tilt_rms_deg"] < 1
+    )
+    assert from_csv["rms_heading_aligned_deg"] == pytest.approx(from_p["rms_heading_aligned_deg"], abs=0.05)

@@ -45,6 +45,7 @@ from orientrack.calibration import (
 from orientrack.data import GroundTruth, RawImu
 from orientrack.dropouts import detect_gyro_dropouts, dropout_mask
 from orientrack.errors import OrientrackError
+from orientrack.evaluate import truth_gap_limit_s
 from orientrack.io.json_file import load_json_as, save_json
 from orientrack.truth_align import (
     Windows,
@@ -260,7 +261,10 @@ def regularize_times(t_s: ArrayLike) -> Array:
 
     The ECE276A VICON stamps of sets 1-6 jitter by 3-5 ms rms (up to 25 ms late) around a steady 100 Hz grid;
     the frames themselves are regular. The line is fitted by least squares with iterative rejection of
-    stamps more than 3 MADs away, and anchored at the median residual.
+    stamps more than 3 MADs away, and anchored at the median residual. It runs through the frames' numbers, which
+    count the frames a gap in the stamps left out (:func:`frame_numbers`): a reference that drops the frames it
+    lost instead of writing NaN ones keeps its times (numbered by position, every frame after the first gap was
+    moved by the frames missing before it: ECE276A set 6 written so, GN's tilt error 0.83 -> 23 deg).
 
     Args:
         t_s: (M,) non-decreasing stamps, s (NaN stamps are ignored in the fit and replaced).
@@ -268,7 +272,7 @@ def regularize_times(t_s: ArrayLike) -> Array:
         (M,) regular stamps, s.
     """
     t = np.asarray(t_s, dtype=float)
-    k = np.arange(t.shape[0], dtype=float)
+    k = frame_numbers(t)
     ok = np.isfinite(t)
     if ok.sum() < 2:
         return t.copy()
@@ -284,6 +288,40 @@ def regularize_times(t_s: ArrayLike) -> Array:
         p = np.polyfit(k[w], t[w], 1)
     res = t - np.polyval(p, k)
     return np.polyval(p, k) + np.median(res[ok])
+
+
+def frame_numbers(t_s: ArrayLike) -> Array:
+    """Each frame's number on a constant-rate grid: its position, plus the frames missing at every gap in the stamps.
+
+    Consecutive stamps further apart than :func:`orientrack.evaluate.truth_gap_limit_s` (5 frame periods, at least
+    50 ms; jitter stays below) are a gap of round(spacing / period) frames, the period being the median spacing;
+    NaN stamps keep their place between their neighbours. Without a gap the numbers are 0, 1, 2, ...
+
+    Args:
+        t_s: (M,) non-decreasing stamps, s (NaN allowed).
+    Returns:
+        (M,) frame numbers (floats).
+    """
+    t = np.asarray(t_s, dtype=float)
+    k = np.arange(t.shape[0], dtype=float)
+    idx = np.flatnonzero(np.isfinite(t))
+    if idx.size < 3:
+        return k
+    d = np.diff(t[idx])
+    positive = d[d > 0]
+    if positive.size == 0:
+        return k
+    period = float(np.median(positive))
+    steps = np.diff(idx).astype(float)
+    gap = d > truth_gap_limit_s(t)
+    if not gap.any():
+        return k
+    steps[gap] = np.maximum(steps[gap], np.round(d[gap] / period))
+    numbers = idx[0] + np.concatenate([[0.0], np.cumsum(steps)])
+    k[idx] = numbers
+    nan = np.flatnonzero(~np.isfinite(t))
+    k[nan] = np.interp(nan, idx, numbers)
+    return k
 
 
 @dataclass(frozen=True)
