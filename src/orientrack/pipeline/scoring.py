@@ -153,6 +153,11 @@ def _level_world(up: truth_world.WorldUp | None, metrics: dict[str, Any], notes:
     return None
 
 
+MISMATCH_MEDIAN_DEG = 5.0
+"""A truth whose median disagreement with the gyro exceeds this does not describe this IMU's motion (matching
+references: ECE276A 0.2-0.6 deg with the learned calibration, BROAD trial 06 0.33 deg)."""
+
+
 def truth_check_report(
     imu: ImuSamples,
     truth: GroundTruth,
@@ -180,21 +185,25 @@ def truth_check_report(
     Returns:
         (report, note).
     """
-    R_true, valid = evaluate.align_truth(
-        imu.t_s, truth_check.truth_without_glitches(truth), clock_offset_s, interpolate=interpolate
-    )
-    if R_body_truth is not None:
-        R_true = R_true @ np.asarray(R_body_truth).T
     window_s = 0.5
-    check = truth_check.truth_gyro_disagreement(
-        imu.t_s,
-        imu.omega_body_rad_s,
-        R_true,
-        valid,
-        window_s=window_s,
-        invalid=dropout_mask,
-        gyro_timing=gyro_timing,
-    )
+
+    def disagreement(reference: GroundTruth) -> truth_check.TruthGyroCheck:
+        R_true, valid = evaluate.align_truth(
+            imu.t_s, truth_check.truth_without_glitches(reference), clock_offset_s, interpolate=interpolate
+        )
+        if R_body_truth is not None:
+            R_true = R_true @ np.asarray(R_body_truth).T
+        return truth_check.truth_gyro_disagreement(
+            imu.t_s,
+            imu.omega_body_rad_s,
+            R_true,
+            valid,
+            window_s=window_s,
+            invalid=dropout_mask,
+            gyro_timing=gyro_timing,
+        )
+
+    check = disagreement(truth)
     angle, a, b = check.disagreement_rad, check.start, check.end
     flagged = np.flatnonzero(truth_check.flag_truth_windows(check))
     t_rel = imu.t_s - imu.t_s[0]
@@ -212,10 +221,33 @@ def truth_check_report(
             f"the ground truth turns where the gyro does not in {len(windows)} half-second window(s) ({spans}; "
             "truth_check): no IMU-only estimate can follow it there, and the scores count that against every method"
         )
+    median_deg = float(np.degrees(np.median(angle[ok]))) if ok.any() else None
+    inverted_deg = None
+    if median_deg is not None and median_deg > MISMATCH_MEDIAN_DEG:
+        # Nothing matches: say what may be wrong instead of listing every window. A reference that stores
+        # q_body_world agrees once inverted.
+        inv = disagreement(GroundTruth(truth.t_s, np.swapaxes(truth.R_world_body, -1, -2), truth.source))
+        inv_ok = np.isfinite(inv.disagreement_rad)
+        inverted_deg = float(np.degrees(np.median(inv.disagreement_rad[inv_ok]))) if inv_ok.any() else None
+        head = (
+            f"the ground truth and the gyro disagree by a median {median_deg:.1f} deg per half second (a reference "
+            "of this IMU's body agrees to about a degree): "
+        )
+        if inverted_deg is not None and inverted_deg < min(0.5 * median_deg, MISMATCH_MEDIAN_DEG):
+            note = head + (
+                f"inverted it would agree to {inverted_deg:.1f} deg; does the reference store q_body_world instead "
+                "of q_world_body?"
+            )
+        else:
+            note = head + (
+                "is it another recording, another body, or on another clock (--align-truth fits the clock offset "
+                "and the body rotation)?"
+            )
     report = {
         "window_s": window_s,
         "windows": int(ok.sum()),
-        "median_disagreement_deg": float(np.degrees(np.median(angle[ok]))) if ok.any() else None,
+        "median_disagreement_deg": median_deg,
+        "inverted_median_disagreement_deg": inverted_deg,
         "rule": (
             f"flagged: disagreement > {np.degrees(truth_check.TRUTH_CHECK_MIN_RAD):.1f} deg + "
             f"{truth_check.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn + its turn over one sample at each end"
