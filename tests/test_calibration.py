@@ -300,3 +300,19 @@ def test_real_biases_plausible_and_summary(i):
     text = format_calibration_summary(summary)
     assert "static window" in text and f"{summary['static_samples']} samples" in text
     assert "300.0" in text  # datasheet acc sensitivity in mV/g
+
+
+def test_every_real_log_rests_level_by_the_datasheet_0g_level(data_dir):
+    """The tilted-rest warning's measure on the real logs: 4-8 deg (the y axis's 0 g level is 0.1 g off nominal),
+    well under the 15 deg that warns; none warns."""
+    from orientrack.calibration import LEVEL_REST_DEG
+    from orientrack.io import load_imu
+
+    paths = sorted((data_dir / "ece276a").glob("*/imu/imuRaw*"))  # train, test and the ESE650 originals
+    assert len(paths) == 24
+    for path in paths:
+        raw = load_imu(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            calibrate_datasheet(raw)
+        assert 4.0 < rest_tilt_deg(raw, detect_static_interval(raw)) < 8.0 < LEVEL_REST_DEG, path
