@@ -205,3 +205,27 @@ def test_truth_csv_columns_by_name_in_any_order(tmp_path):
     truth = load_truth_csv(path)
     np.testing.assert_allclose(truth.t_s, [0, 0.5])
     np.testing.assert_allclose(truth.R_world_body[1], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)  # 180° about z
+
+
+@pytest.mark.parametrize(
+    ("factor", "hint"), [(1.0, None), (1e3, "in ms"), (1e6, "in µs or ns"), (1 / 3600, "hours")]
+)
+def test_times_in_another_unit_than_seconds_are_flagged(tmp_path, factor, hint):
+    """A 100 Hz log whose times are in ms, µs or hours but named t_s would integrate every rate over the wrong
+    interval without a word: the loaders warn, naming the rate found and the likely unit; seconds give no warning."""
+    t = np.arange(500) * 0.01
+    imu = ImuSamples(t * factor, np.zeros((500, 3)), np.tile([0.0, 0.0, 1.0], (500, 1)))
+    imu_csv, truth_csv = tmp_path / "imu.csv", tmp_path / "truth.csv"
+    imu_csv.write_text(format_imu_csv(imu))
+    truth_csv.write_text(format_trajectory_csv(t * factor, np.tile([1.0, 0.0, 0.0, 0.0], (500, 1))))
+    for load in (load_imu_csv, load_truth_csv):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            load(imu_csv if load is load_imu_csv else truth_csv)
+        messages = [
+            str(w.message) for w in caught if issubclass(w.category, DataWarning) and "Hz" in str(w.message)
+        ]
+        if hint is None:
+            assert messages == []
+        else:
+            assert len(messages) == 1 and hint in messages[0] and "expected times in s" in messages[0]

@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from numpy.typing import NDArray
 
 from orientrack import quat
 from orientrack.calibration import check_imu_samples
@@ -91,6 +92,27 @@ def _warn_ignored(header: list[str], used: list[int], name: str) -> None:
         warn(f"{name}: ignored column(s) {', '.join(extra)}")
 
 
+def _warn_implausible_rate(t_s: NDArray, name: str, what: str, plausible_hz: tuple[float, float]) -> None:
+    """A DataWarning when the median sample rate lies outside ``plausible_hz``: times in ms or µs read as s (a
+    1000x slower log integrates every rate a thousand times too long, silently)."""
+    d = np.diff(t_s)
+    d = d[d > 0]
+    if d.size == 0:
+        return
+    rate = 1.0 / float(np.median(d))
+    low, high = plausible_hz
+    if rate < low:
+        hint = "in ms (t_s 1000x too large)?" if rate * 1e3 >= low else "in µs or ns?"
+    elif rate > high:
+        hint = "in minutes or hours?"
+    else:
+        return
+    warn(
+        f"{name}: the {what} samples come at {rate:.3g} Hz (median spacing {1 / rate:.3g} s); expected times in s "
+        f"({low:g}-{high:g} Hz) — are they {hint}"
+    )
+
+
 def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> ImuSamples:
     """Load a calibrated IMU log from CSV (the format in the module docstring).
 
@@ -120,6 +142,7 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
         raise OrientrackError(f"{name}: expected at least 2 IMU samples, got {len(table)}")
     keep = repair_time_order(table[:, 0], name, "IMU times")
     table = table[keep]
+    _warn_implausible_rate(table[:, 0] * time_factor, name, "IMU", (2.0, 1e5))
     return ImuSamples(
         t_s=np.ascontiguousarray(table[:, 0] * time_factor),
         omega_body_rad_s=np.ascontiguousarray(table[:, 1:4] * gyro_factor),
@@ -166,6 +189,7 @@ def load_truth_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -
     partial = ~finite & ~np.isnan(q).all(axis=1)  # some entries finite: damaged, not simply missing
     R[partial] = np.inf  # validate_rotations warns about these and sets them missing
     t_s, R = validate_rotations(t_s, R, name, "reference")
+    _warn_implausible_rate(t_s, name, "reference", (1.0, 1e5))
     return GroundTruth(t_s=np.ascontiguousarray(t_s), R_world_body=np.ascontiguousarray(R), source=name)
 
 
