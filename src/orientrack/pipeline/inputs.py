@@ -3,6 +3,7 @@ solvers' gyro timing, for each kind of input (ECE276A/ESE650 ADC counts, a BROAD
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io, trajectory
+from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io, trajectory, units_check
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.io.json_file import load_json_as
@@ -121,6 +122,9 @@ def _load_broad(imu_path: Path, vicon_path: Path | None, config: TrackConfig) ->
 
 def _load_csv(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
     imu = io.load_imu_csv(imu_path)
+    for message in (units_check.acc_unit_warning(imu), units_check.gyro_unit_warning(imu)):
+        if message is not None:  # a column in another unit than its name says runs, and gives nonsense
+            warnings.warn(f"{imu_path}: {message}", io.DataWarning, stacklevel=2)
     # Lock-ups are found in the rates as logged (the test needs the sensor's own output steps).
     intervals = dropouts.detect_stuck_gyro(imu) if config.handle_dropouts else []
     summary: dict[str, Any] = {

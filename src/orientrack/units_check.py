@@ -1,0 +1,108 @@
+"""Whether a calibrated log's units are what its columns say, from the log alone.
+
+A CSV log names its units in its header (``gx_rad_s``, ``ax_g``, ...); a column in another unit than its name says
+runs without complaint and gives nonsense (ECE276A-like synthetic log, GN heading-aligned RMS 0.65 deg; its
+specific force in m/s² under ``ax_g``: 122 deg; its rates in deg/s under ``gx_rad_s``: 111 deg). Two checks that
+need no reference:
+
+* the accelerometer: gravity dominates the specific force on average, so its median magnitude is near 1 g
+  (9.81 of it means m/s² read as g);
+* the gyro: over short windows its integral must turn the accelerometer's gravity direction as the accelerometer
+  sees it turn. Rates 57.3 times too large (deg/s read as rad/s) or too small miss that by far more than the right
+  unit does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orientrack import quat
+from orientrack.calibration import check_imu_samples
+from orientrack.conventions import G_M_S2
+from orientrack.data import ImuSamples
+from orientrack.trajectory.integrate import integrate_gyro
+
+Array = NDArray[np.float64]
+
+DEG = 180.0 / np.pi
+GYRO_SCALES = {"as given": 1.0, "deg/s read as rad/s": 1.0 / DEG, "rad/s read as deg/s": DEG}
+
+
+def acc_unit_warning(imu: ImuSamples) -> str | None:
+    """A message when the accelerometer's median magnitude is not near 1 g (None when it is).
+
+    Args:
+        imu: the log (acc_body_g in what should be g).
+    Returns:
+        The message, or None.
+    """
+    _, _, acc = check_imu_samples(imu)
+    m = float(np.median(np.linalg.norm(acc, axis=1)))
+    if 0.5 <= m <= 2.0:
+        return None
+    if abs(m / G_M_S2 - 1.0) < 0.2:
+        hint = "m/s² read as g"
+    elif abs(m * G_M_S2 - 1.0) < 0.2:
+        hint = "g read as m/s²"
+    else:
+        hint = "another unit"
+    return f"the specific force's median magnitude is {m:.3g} g, where gravity alone gives 1 g: {hint}?"
+
+
+def gyro_scale_errors_deg(imu: ImuSamples, window_s: float = 0.2) -> dict[str, float]:
+    """For each candidate unit of :data:`GYRO_SCALES`, how far the gyro's turn over short windows misses the
+    accelerometer's: the median angle between the gravity direction measured at a window's end and the one its
+    start predicts through the integrated rates (degrees), over the windows whose ends read within 10 % of the
+    median specific force (mostly gravity there).
+
+    Args:
+        imu: the log.
+        window_s: window length, s.
+    Returns:
+        {candidate: median miss, deg}; empty when the log is too short or never turns.
+    """
+    t, omega, acc = check_imu_samples(imu)
+    n = len(t)
+    if n < 4:
+        return {}
+    step = max(int(round(window_s / float(np.median(np.diff(t))))), 1)
+    a0 = np.arange(0, n - step, step)
+    if a0.size < 10:
+        return {}
+    norm = np.linalg.norm(acc, axis=1)
+    g = acc / np.maximum(norm, 1e-12)[:, None]
+    # Where the specific force is near its usual magnitude it is mostly gravity (translations and taps are not).
+    ok = np.isfinite(g).all(axis=1) & (np.abs(norm / max(float(np.median(norm)), 1e-12) - 1.0) < 0.1)
+    w = np.where(np.isfinite(omega), omega, 0.0)
+    out: dict[str, float] = {}
+    for name, s in GYRO_SCALES.items():
+        q = integrate_gyro(t, s * w)
+        rel = quat.multiply(quat.conjugate(q[a0]), q[a0 + step])  # body at the end, in the body at the start
+        predicted = quat.rotate(quat.conjugate(rel), g[a0])  # the start's gravity seen from the end's body
+        use = ok[a0] & ok[a0 + step]
+        cos = np.clip(np.sum(predicted[use] * g[a0 + step][use], axis=1), -1.0, 1.0)
+        out[name] = float(np.degrees(np.median(np.arccos(cos)))) if use.any() else float("nan")
+    return out
+
+
+def gyro_unit_warning(imu: ImuSamples) -> str | None:
+    """A message when the rates turn the gravity direction far better in another unit (None otherwise).
+
+    Args:
+        imu: the log (omega_body_rad_s in what should be rad/s).
+    Returns:
+        The message, or None.
+    """
+    errors = gyro_scale_errors_deg(imu)
+    given = errors.get("as given", float("nan"))
+    others = {k: v for k, v in errors.items() if k != "as given" and np.isfinite(v)}
+    if not others or not np.isfinite(given):
+        return None
+    best = min(others, key=lambda k: others[k])
+    if given > 3.0 and others[best] < 0.3 * given:
+        return (
+            f"the rates turn the accelerometer's gravity direction with a median miss of {given:.1f} deg per "
+            f"{0.2:g} s, {others[best]:.1f} deg if they were {best.split(' read as ')[0]}: {best}?"
+        )
+    return None
