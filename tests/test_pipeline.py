@@ -157,32 +157,33 @@ def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tm
 
 
 def test_a_reference_that_does_not_follow_the_imu_is_named_with_the_likely_cause(tmp_path):
-    """Set 3's VICON written as q_body_world (inverted): the truth check says so, and that inverted it agrees to
-    under a degree; another set's VICON: the note asks about the recording, the body and the clock; set 3's own
-    VICON: no such note."""
+    """Set 3's VICON written as q_body_world (inverted), or with its quaternions in x, y, z, w order under
+    w, x, y, z names: the truth check names the mix-up and that undone it agrees to under a degree; another set's
+    VICON: the note asks about the recording, the body and the clock; set 3's own VICON: no such note."""
     import warnings
 
     imu = require_data("ece276a/trainset/imu/imuRaw3.p")
     config = pipeline.TrackConfig(calibration_path="ece276a")
     cases = {}
-    for label, n, invert in (("own", 3, False), ("inverted", 3, True), ("other", 8, False)):
+    for label, n in (("own", 3), ("inverted", 3), ("xyzw", 3), ("other", 8)):
         vicon = io.load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{n}.p"))
         ok = np.isfinite(vicon.R_world_body).all(axis=(1, 2))
         q = quat.from_matrix(vicon.R_world_body[ok])
-        csv = tmp_path / f"{label}.csv"
+        q = {"inverted": quat.conjugate(q), "xyzw": q[:, [1, 2, 3, 0]]}.get(label, q)
         t = (
             vicon.t_s[ok] if n == 3 else vicon.t_s[ok] - vicon.t_s[0] + io.load_imu(imu).t_s[0]
         )  # set 3's times
-        csv.write_text(io.format_trajectory_csv(t, quat.conjugate(q) if invert else q))
+        csv = tmp_path / f"{label}.csv"
+        csv.write_text(io.format_trajectory_csv(t, q))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             out = pipeline.track(imu, csv, config=config)
         cases[label] = (out.metrics["truth_check"], " ".join(out.notes))
-    own, inverted, other = cases["own"], cases["inverted"], cases["other"]
-    assert own[0]["median_disagreement_deg"] < 1.0 and own[0]["inverted_median_disagreement_deg"] is None
+    own, inverted, xyzw, other = (cases[k] for k in ("own", "inverted", "xyzw", "other"))
+    assert own[0]["median_disagreement_deg"] < 1.0 and own[0]["fixes_median_disagreement_deg"] is None
     assert "disagree by a median" not in own[1]
-    assert (
-        inverted[0]["median_disagreement_deg"] > 10 and inverted[0]["inverted_median_disagreement_deg"] < 1.0
-    )
-    assert "q_body_world instead of q_world_body" in inverted[1]
+    for case, fix in ((inverted, "stores q_body_world instead of q_world_body"),
+                      (xyzw, "stores x, y, z, w under w, x, y, z column names")):  # fmt: skip
+        assert case[0]["median_disagreement_deg"] > 10 and case[0]["fixes_median_disagreement_deg"][fix] < 1.0
+        assert f"if the reference {fix}" in case[1]
     assert other[0]["median_disagreement_deg"] > 5 and "another recording, another body" in other[1]

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import calibration_fit, evaluate, truth_align, truth_check, truth_world
+from orientrack import calibration_fit, evaluate, quat, truth_align, truth_check, truth_world
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackOutputs
@@ -153,6 +153,23 @@ def _level_world(up: truth_world.WorldUp | None, metrics: dict[str, Any], notes:
     return None
 
 
+def _convention_fixes(R_world_body: Array) -> dict[str, Array]:
+    """The truth's rotations read under the usual mix-ups of a reference's convention, each undone (NaN frames
+    stay NaN): inverted (q_body_world stored), and the quaternion's scalar read from the wrong end."""
+    R = np.asarray(R_world_body, dtype=float)
+    ok = np.isfinite(R).all(axis=(1, 2))
+    q = quat.from_matrix(R[ok])
+    reordered = np.full_like(R, np.nan)
+    reordered[ok] = quat.to_matrix(q[:, [3, 0, 1, 2]])  # read as w, x, y, z; stored x, y, z, w
+    stored_wxyz = np.full_like(R, np.nan)
+    stored_wxyz[ok] = quat.to_matrix(q[:, [1, 2, 3, 0]])  # read as x, y, z, w; stored w, x, y, z
+    return {
+        "stores q_body_world instead of q_world_body": np.swapaxes(R, -1, -2),
+        "stores x, y, z, w under w, x, y, z column names": reordered,
+        "stores w, x, y, z under x, y, z, w column names": stored_wxyz,
+    }
+
+
 MISMATCH_MEDIAN_DEG = 5.0
 """A truth whose median disagreement with the gyro exceeds this does not describe this IMU's motion (matching
 references: ECE276A 0.2-0.6 deg with the learned calibration, BROAD trial 06 0.33 deg)."""
@@ -222,22 +239,21 @@ def truth_check_report(
             "truth_check): no IMU-only estimate can follow it there, and the scores count that against every method"
         )
     median_deg = float(np.degrees(np.median(angle[ok]))) if ok.any() else None
-    inverted_deg = None
+    fixes_deg: dict[str, float] = {}
     if median_deg is not None and median_deg > MISMATCH_MEDIAN_DEG:
-        # Nothing matches: say what may be wrong instead of listing every window. A reference that stores
-        # q_body_world agrees once inverted.
-        inv = disagreement(GroundTruth(truth.t_s, np.swapaxes(truth.R_world_body, -1, -2), truth.source))
-        inv_ok = np.isfinite(inv.disagreement_rad)
-        inverted_deg = float(np.degrees(np.median(inv.disagreement_rad[inv_ok]))) if inv_ok.any() else None
+        # Nothing matches: say what may be wrong instead of listing every window, trying the usual mix-ups.
+        for fix, R_fixed in _convention_fixes(truth.R_world_body).items():
+            check_fixed = disagreement(GroundTruth(truth.t_s, R_fixed, truth.source))
+            fixed_ok = np.isfinite(check_fixed.disagreement_rad)
+            if fixed_ok.any():
+                fixes_deg[fix] = float(np.degrees(np.median(check_fixed.disagreement_rad[fixed_ok])))
         head = (
             f"the ground truth and the gyro disagree by a median {median_deg:.1f} deg per half second (a reference "
             "of this IMU's body agrees to about a degree): "
         )
-        if inverted_deg is not None and inverted_deg < min(0.5 * median_deg, MISMATCH_MEDIAN_DEG):
-            note = head + (
-                f"inverted it would agree to {inverted_deg:.1f} deg; does the reference store q_body_world instead "
-                "of q_world_body?"
-            )
+        best = min(fixes_deg, key=lambda k: fixes_deg[k]) if fixes_deg else None
+        if best is not None and fixes_deg[best] < min(0.5 * median_deg, MISMATCH_MEDIAN_DEG):
+            note = head + f"it would agree to {fixes_deg[best]:.1f} deg if the reference {best}: does it?"
         else:
             note = head + (
                 "is it another recording, another body, or on another clock (--align-truth fits the clock offset "
@@ -247,7 +263,7 @@ def truth_check_report(
         "window_s": window_s,
         "windows": int(ok.sum()),
         "median_disagreement_deg": median_deg,
-        "inverted_median_disagreement_deg": inverted_deg,
+        "fixes_median_disagreement_deg": fixes_deg or None,
         "rule": (
             f"flagged: disagreement > {np.degrees(truth_check.TRUTH_CHECK_MIN_RAD):.1f} deg + "
             f"{truth_check.TRUTH_CHECK_TURN_ALLOWANCE} x the gyro's turn + its turn over one sample at each end"
