@@ -229,3 +229,25 @@ def test_times_in_another_unit_than_seconds_are_flagged(tmp_path, factor, hint):
             assert messages == []
         else:
             assert len(messages) == 1 and hint in messages[0] and "expected times in s" in messages[0]
+
+
+@pytest.mark.parametrize("sep", [";", "\t", "  "])
+def test_semicolon_tab_and_blank_separated_logs_load_as_the_comma_ones(tmp_path, sep):
+    """European spreadsheet and logger exports separate with semicolons or tabs, some tools with blanks: the
+    header's separator is the file's, and the samples come out the same as from the comma-separated file."""
+    t = 100.0 + np.arange(50) * 0.01
+    rng = np.random.default_rng(9)
+    imu = ImuSamples(
+        t, rng.normal(0, 0.1, (50, 3)), np.tile([0.0, 0.0, 1.0], (50, 1)) + rng.normal(0, 0.01, (50, 3))
+    )
+    text = format_imu_csv(imu)
+    comma, other = tmp_path / "comma.csv", tmp_path / "other.csv"
+    comma.write_text(text)
+    other.write_text(text.replace(",", sep))
+    a, b = load_imu_csv(comma), load_imu_csv(other)
+    for x, y in ((a.t_s, b.t_s), (a.omega_body_rad_s, b.omega_body_rad_s), (a.acc_body_g, b.acc_body_g)):
+        np.testing.assert_array_equal(x, y)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (50, 1))
+    truth = tmp_path / "truth.csv"
+    truth.write_text(format_trajectory_csv(t, q).replace(",", sep))
+    np.testing.assert_array_equal(load_truth_csv(truth).t_s, t)

@@ -21,6 +21,9 @@ def read_csv_table(
 ) -> tuple[list[str], np.ndarray]:
     """The header and the numbers of a comma-separated file with one header row.
 
+    The separator is the header's: a comma, else a semicolon or a tab (European spreadsheet and logger exports),
+    else runs of blanks. Numbers take a decimal point in every case.
+
     Args:
         path: the file.
         what: what the file should hold, for messages ("IMU CSV").
@@ -35,10 +38,17 @@ def read_csv_table(
     with open_capped(path, max_bytes) as (fh, _):
         text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
         try:
-            header = [h.strip() for h in next(csv.reader(text))]
+            line = text.readline()
+            if not line:
+                raise StopIteration
+            sep = _separator(line)
+            fields = next(
+                csv.reader([line], delimiter=sep or ",")
+            )  # the csv module's checks, for any separator
+            header = [h.strip() for h in (fields if sep else line.split())]
             with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
                 warnings.simplefilter("ignore", UserWarning)
-                data = np.loadtxt(text, delimiter=",", ndmin=2, dtype=np.float64)
+                data = np.loadtxt(text, delimiter=sep, ndmin=2, dtype=np.float64)
         except StopIteration:
             raise OrientrackError(f"{name}: expected a {what} with a header row, got none") from None
         except (UnicodeDecodeError, csv.Error) as exc:
@@ -62,6 +72,14 @@ def read_csv_table(
             f"{name}: expected {len(header)} numbers per row (one per header column), got {data.shape[1]}"
         )
     return header, data.reshape(-1, len(header))
+
+
+def _separator(header_line: str) -> str | None:
+    """The header's separator: ",", ";" or a tab, in that order of preference; None for blanks."""
+    for sep in (",", ";", "\t"):
+        if sep in header_line:
+            return sep
+    return None
 
 
 def format_csv(header: str, row_format: str, data: NDArray[np.float64]) -> str:
