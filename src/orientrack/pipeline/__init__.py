@@ -2,7 +2,8 @@
 
 The stages, in the order a run takes them: :mod:`~orientrack.pipeline.inputs` (a recording loaded, calibrated,
 its gyro dropouts found), :mod:`~orientrack.pipeline.tracking` (the solvers, the peers, :func:`track`),
-:mod:`~orientrack.pipeline.scoring` (the truth on the IMU samples, the scores, the truth check),
+:mod:`~orientrack.pipeline.scoring` (the truth on the IMU samples, the scores), :mod:`~orientrack.pipeline.checking`
+(the truth against the gyro),
 :mod:`~orientrack.pipeline.stitching` (the panorama) and :mod:`~orientrack.pipeline.writing` (the output files);
 :mod:`~orientrack.pipeline.table2` runs the original report's table, :mod:`~orientrack.pipeline.synthetic_files`
 saves a synthetic recording in the ECE276A formats, :mod:`~orientrack.pipeline.calibrating` fits a calibration
@@ -12,9 +13,9 @@ half-written one.
 """
 
 from orientrack.pipeline.calibrating import calibrate, calibration_input, save_calibration
+from orientrack.pipeline.checking import truth_check_report
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import Recording, load_recording, load_truth, read_calibration
-from orientrack.pipeline.scoring import truth_check_report
 from orientrack.pipeline.stitching import build_panorama
 from orientrack.pipeline.synthetic_files import write_synthetic_files
 from orientrack.pipeline.table2 import report
