@@ -170,6 +170,32 @@ def test_panorama_from_trajectory_csv(synthetic_files, tmp_path, capsys):
     img = np.asarray(Image.open(png))
     assert img.shape == (200, 400, 3)
     assert img.std() > 10
+    # The synthetic rig's camera is the default mount: naming it gives the same panorama, another one a different
+    # one, and axes that are no camera mount are refused before any work.
+    argv = [
+        "panorama",
+        str(files["cam"]),
+        "--trajectory",
+        str(csv_path),
+        "--extent",
+        "full",
+        "--size",
+        "400",
+        "200",
+    ]
+    for axes, name in (("+x,-y", "same"), ("-z,-y", "other")):
+        assert main([*argv, f"--camera-axes={axes}", "--out", str(tmp_path / f"{name}.png")]) == 0
+    same = np.asarray(Image.open(tmp_path / "same.png"))
+    other = np.asarray(Image.open(tmp_path / "other.png"))
+    default = tmp_path / "default.png"
+    assert main([*argv, "--out", str(default)]) == 0
+    np.testing.assert_array_equal(same, np.asarray(Image.open(default)))
+    assert np.abs(other.astype(int) - same.astype(int)).mean() > 5
+    capsys.readouterr()
+    assert main([*argv, "--camera-axes", "+x,+x", "--out", str(tmp_path / "bad.png")]) == 2
+    assert "perpendicular" in capsys.readouterr().err
+    assert main([*argv, "--camera-axes", "+x", "--out", str(tmp_path / "bad.png")]) == 2
+    assert "FORWARD,RIGHT" in capsys.readouterr().err
 
 
 def test_demo_runs_everything(tmp_path, capsys):

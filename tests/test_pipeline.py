@@ -187,3 +187,33 @@ def test_a_reference_that_does_not_follow_the_imu_is_named_with_the_likely_cause
         assert case[0]["median_disagreement_deg"] > 10 and case[0]["fixes_median_disagreement_deg"][fix] < 1.0
         assert f"if the reference {fix}" in case[1]
     assert other[0]["median_disagreement_deg"] > 5 and "another recording, another body" in other[1]
+
+
+def test_a_camera_mounted_otherwise_stitches_with_its_axes():
+    """Frames rendered from a scene by a camera looking along body +y (image right along body +x): stitched with
+    --camera-axes +y +x they match the scene; with the default mount (the ECE276A rig's, +x -y) they land a
+    quarter turn away. The default mount is conventions.R_BODY_CAM; parallel or unknown axes are refused."""
+    from orientrack import panorama
+    from orientrack.conventions import R_BODY_CAM
+    from orientrack.data import CameraFrames, Trajectory
+
+    np.testing.assert_array_equal(panorama.camera_mount("+x", "-y"), R_BODY_CAM)
+    with pytest.raises(OrientrackError, match="perpendicular"):
+        panorama.camera_mount("+x", "-x")
+    with pytest.raises(OrientrackError, match="body axis"):
+        panorama.camera_mount("+w", "y")
+    scene = synth.procedural_scene(512, 256, seed=2)
+    t = np.arange(40) * 0.1
+    q = quat.from_rotvec(np.stack([np.zeros(40), np.zeros(40), np.linspace(0.0, 2.0 * np.pi, 40)], -1))
+    cam = panorama.camera_from_fov(64, 48, np.radians(60.0), np.radians(45.0))
+    mount = panorama.camera_mount("+y", "+x")
+    frames = CameraFrames(
+        t, panorama.render_frames_from_equirect(scene, q, cam, R_body_cam=mount), "synthetic"
+    )
+    traj = Trajectory(t, q, "truth")
+    scores = {}
+    for axes in (("+y", "+x"), ("+x", "-y")):
+        config = pipeline.TrackConfig(camera_axes=axes, projection="equirect", fov_deg=(60.0, 45.0))
+        result = pipeline.build_panorama(frames, traj, config, extent="full", size=(512, 256))
+        scores[axes] = panorama.psnr(result.image, scene, result.coverage)
+    assert scores[("+y", "+x")] > 20.0 and scores[("+y", "+x")] > scores[("+x", "-y")] + 5.0

@@ -62,8 +62,25 @@ def _fov(values: Sequence[float]) -> tuple[float, float]:
     return fx, fy
 
 
+def _camera_axes(value: str) -> tuple[str, str]:
+    from orientrack.panorama import camera_mount
+
+    parts = [v.strip() for v in str(value).split(",")]
+    if len(parts) != 2:
+        raise OrientrackError(f"expected --camera-axes FORWARD,RIGHT (e.g. +x,-y), got {value!r}")
+    camera_mount(parts[0], parts[1])  # refuses unknown or parallel axes before any work
+    return parts[0], parts[1]
+
+
 def _add_panorama_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fov-deg", nargs=2, type=float, default=(60.0, 45.0), metavar=("W", "H"))
+    p.add_argument(
+        "--camera-axes",
+        default="+x,-y",
+        metavar="FORWARD,RIGHT",
+        help="body axes the camera looks along and its image's right points along, e.g. --camera-axes=-z,+x "
+        "(with '=' when it starts with '-'; default +x,-y: the ECE276A rig)",
+    )
     p.add_argument("--pixels-per-rad", type=float, default=300.0)
     p.add_argument("--projection", choices=("cylindrical", "equirect"), default="cylindrical")
     p.add_argument("--method", choices=("splat", "warp"), default="warp")
@@ -287,6 +304,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         max_static_s=args.max_static_s,
         handle_dropouts=not args.no_dropouts,
         fov_deg=_fov(args.fov_deg),
+        camera_axes=_camera_axes(args.camera_axes),
         pixels_per_rad=args.pixels_per_rad,
         projection=args.projection,
         method=args.method,
@@ -396,6 +414,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     for flag, value in (("--calibration", args.calibration), ("--gyro-timing", args.gyro_timing)):
         if args.trajectory is not None and value is not None:
             raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
+    camera_axes = _camera_axes(args.camera_axes)
     frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
     if args.trajectory is not None:
         traj = io.load_trajectory_csv(args.trajectory)
@@ -409,6 +428,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     config = pipeline.TrackConfig(
         fov_deg=_fov(args.fov_deg),
+        camera_axes=camera_axes,
         pixels_per_rad=args.pixels_per_rad,
         projection=args.projection,
         method=args.method,

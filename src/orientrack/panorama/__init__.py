@@ -18,6 +18,7 @@ from orientrack.panorama.camera import (
     cam_rotations,
     camera_from_focal,
     camera_from_fov,
+    camera_mount,
     pixel_bearings,
     project,
 )
@@ -47,6 +48,7 @@ __all__ = [
     "auto_grid",
     "bearings_from_pixels",
     "cam_rotations",
+    "camera_mount",
     "camera_from_focal",
     "camera_from_fov",
     "dirs_from_equirect",

@@ -165,6 +165,39 @@ def project(camera: Camera, d_cam: ArrayLike) -> tuple[Array, Array, NDArray[np.
     return u, v, inside
 
 
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def camera_mount(forward: str, right: str) -> Array:
+    """The camera-to-body rotation R_body_cam of a camera whose optical axis points along body axis ``forward`` and
+    whose image's right (optical x) along body axis ``right``; its image's down (optical y) is forward × right.
+
+    ``camera_mount("+x", "-y")`` is :data:`orientrack.conventions.R_BODY_CAM` (the ECE276A rig: looking along body
+    x, image right toward body -y, down toward body -z).
+
+    Args:
+        forward, right: "+x", "-x", "+y", "-y", "+z" or "-z" (a bare axis name means +), perpendicular.
+    Returns:
+        (3, 3) R_body_cam.
+    Raises:
+        OrientrackError: an unknown or a parallel pair of axes.
+    """
+
+    def axis(name: str) -> Array:
+        text = name.strip().lower()
+        sign, letter = (-1.0, text[1:]) if text.startswith("-") else (1.0, text.lstrip("+"))
+        if letter not in _AXES:
+            raise OrientrackError(f"expected a body axis +x, -x, +y, -y, +z or -z, got {name!r}")
+        v = np.zeros(3)
+        v[_AXES[letter]] = sign
+        return v
+
+    f, r = axis(forward), axis(right)
+    if abs(float(f @ r)) > 0.5:
+        raise OrientrackError(f"expected perpendicular camera axes, got forward {forward} and right {right}")
+    return np.column_stack([r, np.cross(f, r), f])
+
+
 def cam_rotations(q_world_body: ArrayLike, R_body_cam: ArrayLike | None = None) -> Array:  # noqa: N803
     """Camera orientations R_world_cam = R_world_body @ R_body_cam.
 

@@ -36,6 +36,8 @@ class TrackConfig:
         max_static_s: cap on the initial static interval used for the biases, s.
         handle_dropouts: detect gyro lock-ups and drop their gyro residuals.
         fov_deg: camera field of view (horizontal, vertical), degrees.
+        camera_axes: the body axes the camera's optical axis and its image's right point along
+            (:func:`orientrack.panorama.camera_mount`; default the ECE276A rig's, "+x" and "-y").
         pixels_per_rad: panorama resolution.
         projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
@@ -58,6 +60,7 @@ class TrackConfig:
     max_static_s: float = 5.0
     handle_dropouts: bool = True
     fov_deg: tuple[float, float] = (60.0, 45.0)
+    camera_axes: tuple[str, str] = ("+x", "-y")
     pixels_per_rad: float = 300.0
     projection: str = "cylindrical"
     method: str = "warp"

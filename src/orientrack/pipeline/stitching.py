@@ -69,11 +69,11 @@ def build_panorama(
         t_cam[inside], traj.t_s, traj.q_world_body, rule=time_rule, offset_s=time_offset_s
     )
     images = frames.images if inside.all() else frames.images[inside]
+    R_body_cam = panorama.camera_mount(*config.camera_axes)
     if refine_frames:
         from orientrack import refine
-        from orientrack.conventions import R_BODY_CAM
 
-        q_body_cam = quat.from_matrix(R_BODY_CAM)
+        q_body_cam = quat.from_matrix(R_body_cam)
         res = refine.refine_rotations(images, quat.multiply(q_frames, q_body_cam), cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
 
@@ -85,6 +85,7 @@ def build_panorama(
         images,
         q_frames,
         cam,
+        R_body_cam=R_body_cam,
         projection=config.projection,
         method=config.method,
         blend=config.blend,

@@ -242,12 +242,15 @@ def _refine(
     from orientrack import refine
 
     imu = outputs.imu
+    from orientrack import panorama, quat
+
     q_refined, res = refine.refine_trajectory(
         imu.t_s,
         q_world_body,
         frames.t_s,
         frames.images,
         camera_for_frames(frames, config).K,
+        q_body_cam=quat.from_matrix(panorama.camera_mount(*config.camera_axes)),
         progress=_stage_progress(progress),
     )
     outputs.refined = q_refined
