@@ -471,3 +471,32 @@ def test_trajectory_csv_round_trip_and_bad_files(tmp_path):
         OrientrackError, match=r"expected t_s \(N,\) and q_world_body \(N, 4\), got \(50,\) and \(50, 3\)"
     ):
         format_trajectory_csv(t, q[:, :3])
+
+
+def test_camera_video_file(tmp_path):
+    """A video (what a rotating camera rig usually records): its frames in order, RGB, at the video's own frame rate
+    (or rate_hz), downscaled on request; a file OpenCV cannot open, or one with no frames, is refused by name."""
+    import cv2  # the test extra has OpenCV
+    path = tmp_path / "rig.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 48))
+    assert writer.isOpened()
+    for k in range(12):
+        bgr = np.zeros((48, 64, 3), np.uint8)
+        bgr[..., 2] = 20 * k  # red grows frame by frame (OpenCV writes BGR)
+        writer.write(bgr)
+    writer.release()
+    frames = load_camera(path, t0_s=5.0)
+    assert frames.images.shape == (12, 48, 64, 3) and frames.images.dtype == np.uint8
+    np.testing.assert_allclose(frames.t_s, 5.0 + np.arange(12) / 25.0)
+    red = frames.images[..., 0].mean(axis=(1, 2))
+    assert np.all(np.diff(red) > 10) and frames.images[..., 2].mean() < 5  # RGB, in order
+    assert load_camera(path, rate_hz=10.0).t_s[1] == pytest.approx(0.1)
+    assert load_camera(path, downscale=2).images.shape == (12, 24, 32, 3)
+    with pytest.raises(OrientrackError, match="cap"):
+        load_camera(path, max_array_bytes=5 * 48 * 64 * 3)
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video at all")
+    with pytest.raises(OrientrackError, match="junk.mp4"):
+        load_camera(junk)
+    with pytest.raises(OrientrackError, match="no such video"):
+        load_camera(tmp_path / "missing.mov")

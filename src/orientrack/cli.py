@@ -89,7 +89,10 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         "--refine", action="store_true", help="refine frame rotations from the images (extra: refine)"
     )
     p.add_argument(
-        "--cam-rate-hz", type=float, default=None, help="frame rate when the camera is a folder of images"
+        "--cam-rate-hz",
+        type=float,
+        default=None,
+        help="frame rate when the camera is a folder of images (a video's own rate by default)",
     )
 
 

@@ -16,6 +16,7 @@ from orientrack.io._files import PathLike, describe, load_container, repair_time
 from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm")
 """File name endings :func:`load_camera` picks up from a directory."""
 
 _CAM_EXPECTED = "expected camera dict with 'cam' (H, W, 3, K) uint8 and 'ts' (1, K)"
@@ -161,6 +162,55 @@ def _load_image_files(
     return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
 
 
+def _load_video(
+    path: Path, rate_hz: float | None, t0_s: float, downscale: int, max_array_bytes: int
+) -> CameraFrames:
+    """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
+    ``rate_hz`` is given."""
+    name = str(path)
+    if not isinstance(downscale, int) or downscale < 1:
+        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+    try:
+        import cv2
+    except ImportError:
+        raise OrientrackError(
+            f"{name}: reading a video needs OpenCV: pip install 'orientrack[refine]'"
+        ) from None
+    if not path.is_file():
+        raise OrientrackError(f"{name}: no such video file")
+    from PIL import Image
+
+    cap = cv2.VideoCapture(name)
+    if not cap.isOpened():
+        raise OrientrackError(f"{name}: expected a video OpenCV can decode, got one it cannot open")
+    try:
+        fps = float(rate_hz) if rate_hz is not None else float(cap.get(cv2.CAP_PROP_FPS))
+        if not (np.isfinite(fps) and fps > 0):
+            raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
+        frames: list[np.ndarray] = []
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            rgb = np.ascontiguousarray(bgr[..., ::-1])
+            if downscale > 1:
+                rgb = np.asarray(Image.fromarray(rgb).reduce(downscale), dtype=np.uint8)
+            if frames and rgb.shape != frames[0].shape:
+                raise OrientrackError(f"{name}: expected frames of one size, frame {len(frames)} changes it")
+            if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
+                raise OrientrackError(
+                    f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; a smaller "
+                    "video, or downscale, fits)"
+                )
+            frames.append(rgb)
+    finally:
+        cap.release()
+    if not frames:
+        raise OrientrackError(f"{name}: expected video frames, decoded none")
+    t_s = t0_s + np.arange(len(frames)) / fps
+    return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
+
+
 def load_camera(
     source: PathLike | Sequence[PathLike],
     *,
@@ -179,12 +229,14 @@ def load_camera(
       * a directory of image files (sorted by name, numbers in natural order) or a list of image files; their
         times are ``t0_s + k / rate_hz`` (``rate_hz`` required). Gray images are replicated to RGB with a
         DataWarning; every image must have the same size. ``downscale`` > 1 shrinks them by that integer factor.
+      * a video file (``.mp4``, ``.mov``, ``.avi``, ``.mkv``, ...; OpenCV, the ``refine`` extra): its frames at
+        ``t0_s + k / fps``, the video's own frame rate unless ``rate_hz`` is given; ``downscale`` as for images.
 
     Args:
         source: the file, directory or list of image files.
-        rate_hz: frame rate for image files, Hz.
+        rate_hz: frame rate for image files (a video's own rate unless given), Hz.
         t0_s: time of the first image file, s.
-        downscale: integer shrink factor for image files.
+        downscale: integer shrink factor for image files and videos.
         max_bytes: refuse larger ``.p`` / ``.mat`` files.
         max_array_bytes: refuse stacks larger than this.
     Returns:
@@ -206,6 +258,8 @@ def load_camera(
         return _load_image_files(files, name, rate_hz, t0_s, downscale, max_array_bytes)
     if Path(name).suffix.lower() in IMAGE_SUFFIXES:
         return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, max_array_bytes)
+    if Path(name).suffix.lower() in VIDEO_SUFFIXES:
+        return _load_video(Path(name), rate_hz, t0_s, downscale, max_array_bytes)
     obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
     if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):
         raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got {describe(obj)}")
