@@ -899,3 +899,29 @@ def test_track_levels_a_reference_with_another_up_axis(tmp_path, capsys):
     )
     assert "a z-down (NED) world, or an accelerometer that reports gravity" in out
     assert metrics["zdown"]["gn"]["tilt_rms_deg"] > 170.0
+
+
+def test_track_puts_a_camera_on_another_clock_with_time_offset(synthetic_files, tmp_path, capsys):
+    """A camera whose times start at 0 (a video's, a logger's) shares no time with the IMU: track refuses it, naming
+    --time-offset-s, and with the offset (IMU clock minus camera clock) stitches every frame."""
+    import pickle
+
+    rec, files = synthetic_files
+    frames = io.load_camera(files["cam"])
+    offset = float(frames.t_s[0])
+    cam = tmp_path / "cam_from_zero.p"
+    with open(cam, "wb") as fh:
+        pickle.dump(
+            {"cam": np.moveaxis(frames.images, 0, -1), "ts": (frames.t_s - offset)[None]}, fh, protocol=4
+        )
+    argv = ["track", str(files["imu"]), "--cam", str(cam)]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 2
+    assert "--time-offset-s" in capsys.readouterr().err
+    assert main([*argv, "--time-offset-s", repr(offset), "--out", str(tmp_path / "b")]) == 0, (
+        capsys.readouterr().err
+    )
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert (
+        metrics["panorama"]["frames"] == len(frames.t_s)
+        and metrics["panorama"]["frames_outside_trajectory"] == 0
+    )

@@ -477,6 +477,7 @@ def test_camera_video_file(tmp_path):
     """A video (what a rotating camera rig usually records): its frames in order, RGB, at the video's own frame rate
     (or rate_hz), downscaled on request; a file OpenCV cannot open, or one with no frames, is refused by name."""
     import cv2  # the test extra has OpenCV
+
     path = tmp_path / "rig.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 48))
     assert writer.isOpened()

@@ -73,6 +73,18 @@ def _camera_axes(value: str) -> tuple[str, str]:
 
 
 def _add_panorama_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--time-rule",
+        choices=("past", "slerp"),
+        default="past",
+        help="a frame's orientation: the closest IMU sample in the past (the original rule), or the slerp around it",
+    )
+    p.add_argument(
+        "--time-offset-s",
+        type=float,
+        default=0.0,
+        help="added to the camera's times to put them on the IMU's clock (IMU clock minus camera clock), s",
+    )
     p.add_argument("--fov-deg", nargs=2, type=float, default=(60.0, 45.0), metavar=("W", "H"))
     p.add_argument(
         "--camera-axes",
@@ -179,8 +191,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true")
     p.add_argument("--extent", choices=("auto", "full"), default="auto")
     p.add_argument("--size", nargs=2, type=int, default=None, metavar=("W", "H"))
-    p.add_argument("--time-rule", choices=("past", "slerp"), default="past")
-    p.add_argument("--time-offset-s", type=float, default=0.0, help="camera clock minus IMU clock, s")
     p.add_argument("--gain-compensation", action="store_true")
     p.add_argument("--solver", choices=("gyro", "pgd", "gn"), default="gn")
     p.add_argument(
@@ -315,6 +325,8 @@ def _track_config(args: argparse.Namespace) -> Any:
         refine=args.refine,
         cam_rate_hz=args.cam_rate_hz,
         gyro_timing=args.gyro_timing,
+        time_rule=args.time_rule,
+        time_offset_s=args.time_offset_s,
     )
 
 

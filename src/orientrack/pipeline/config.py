@@ -38,6 +38,9 @@ class TrackConfig:
         fov_deg: camera field of view (horizontal, vertical), degrees.
         camera_axes: the body axes the camera's optical axis and its image's right point along
             (:func:`orientrack.panorama.camera_mount`; default the ECE276A rig's, "+x" and "-y").
+        time_rule, time_offset_s: a frame's orientation lookup ("past": the closest IMU sample in the past, or
+            "slerp") and what is added to the camera's times to put them on the IMU's clock (IMU clock minus camera
+            clock), s (:func:`orientrack.panorama.frame_orientations`).
         pixels_per_rad: panorama resolution.
         projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
@@ -61,6 +64,8 @@ class TrackConfig:
     handle_dropouts: bool = True
     fov_deg: tuple[float, float] = (60.0, 45.0)
     camera_axes: tuple[str, str] = ("+x", "-y")
+    time_rule: str = "past"
+    time_offset_s: float = 0.0
     pixels_per_rad: float = 300.0
     projection: str = "cylindrical"
     method: str = "warp"

@@ -43,8 +43,8 @@ def build_panorama(
         config: projection, method, blend, resolution and field of view.
         progress: optional progress callback.
         extent, size: panorama extent ("auto" from the data, "full" sphere/cylinder) and size (W, H) in pixels.
-        time_rule, time_offset_s: frame orientation lookup ("past": closest in the past, "slerp"), and the
-            camera clock minus the IMU clock, s.
+        time_rule, time_offset_s: frame orientation lookup ("past": closest in the past, "slerp"), and what is
+            added to the camera's times to put them on the IMU's clock (IMU clock minus camera clock), s.
         gain_compensation: equalise per-frame exposure before blending.
         refine_frames: refine the frame rotations by matching the frames (``track --refine`` corrects the
             trajectory instead, before it gets here).
