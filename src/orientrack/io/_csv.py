@@ -42,9 +42,8 @@ def read_csv_table(
             if not line:
                 raise StopIteration
             sep = _separator(line)
-            fields = next(
-                csv.reader([line], delimiter=sep or ",")
-            )  # the csv module's checks, for any separator
+            # The csv module's checks (a quoted field past its limit) for any separator.
+            fields = next(csv.reader([line], delimiter=sep or ","))
             header = [h.strip() for h in (fields if sep else line.split())]
             with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
                 warnings.simplefilter("ignore", UserWarning)

@@ -18,29 +18,29 @@ def detect_rest(
     invalid: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:
     """Samples at rest: in a non-overlapping window of ``window_s`` whose gyro rates all stay within
-        ``max_rate_rad_s`` of the rest level and whose accelerometer standard deviation (each axis) stays below
-        ``max_acc_std_g``.
+    ``max_rate_rad_s`` of the rest level and whose accelerometer standard deviation (each axis) stays below
+    ``max_acc_std_g``.
 
-        The rest level is what a resting gyro reads, its bias: the median, over the windows whose rates stay within
-        ``max_rate_rad_s`` of their own mean and whose accelerometer is still, of those windows' mean rates (zero when
-        there are none). A log in rad/s whose gyro still carries a bias (0.03 rad/s, say) then still has its rests,
-        which tell the solver that bias; tested against zero, every window failed, and the zero-mean bias prior held
-        the bias at zero (ECE276A sets 3, 6, 7 as CSV logs with 0.03 rad/s added: GN heading-aligned 0.7-2 -> 3-7 deg;
+    The rest level is what a resting gyro reads, its bias: the median, over the windows whose rates stay within
+    ``max_rate_rad_s`` of their own mean and whose accelerometer is still, of those windows' mean rates (zero when
+    there are none). A log in rad/s whose gyro still carries a bias (0.03 rad/s, say) then still has its rests,
+    which tell the solver that bias; tested against zero, every window failed, and the zero-mean bias prior held
+    the bias at zero (ECE276A sets 3, 6, 7 as CSV logs with 0.03 rad/s added: GN heading-aligned 0.7-2 -> 3-7 deg;
     ``benchmarks/csv_gyro_bias.py`` prints the figures now).
 
-        A locked gyro (dropout) reads a constant near zero while the body may move; the accelerometer test and
-        ``invalid`` keep such windows out.
+    A locked gyro (dropout) reads a constant near zero while the body may move; the accelerometer test and
+    ``invalid`` keep such windows out.
 
-        Args:
-            t_s: (T,) sample times in s.
-            omega_body_rad_s: (T, 3) body rates in rad/s.
-            acc_body_g: (T, 3) specific force in g.
-            window_s: window length in s.
-            max_rate_rad_s: largest |ω| component allowed in a rest window.
-            max_acc_std_g: largest per-axis accelerometer standard deviation allowed.
-            invalid: (T,) bool, samples that must not count as rest (gyro dropouts, non-finite readings).
-        Returns:
-            (T,) bool.
+    Args:
+        t_s: (T,) sample times in s.
+        omega_body_rad_s: (T, 3) body rates in rad/s.
+        acc_body_g: (T, 3) specific force in g.
+        window_s: window length in s.
+        max_rate_rad_s: largest |ω| component allowed in a rest window (about the rest level).
+        max_acc_std_g: largest per-axis accelerometer standard deviation allowed.
+        invalid: (T,) bool, samples that must not count as rest (gyro dropouts, non-finite readings).
+    Returns:
+        (T,) bool.
     """
     t = np.asarray(t_s, dtype=float)
     w = np.asarray(omega_body_rad_s, dtype=float)
