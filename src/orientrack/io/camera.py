@@ -16,8 +16,10 @@ from orientrack.io._files import PathLike, describe, load_container, repair_time
 from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
-VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm")
 """File name endings :func:`load_camera` picks up from a directory."""
+
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm")
+"""File name endings :func:`load_camera` decodes as a video (OpenCV)."""
 
 _CAM_EXPECTED = "expected camera dict with 'cam' (H, W, 3, K) uint8 and 'ts' (1, K)"
 
@@ -117,6 +119,12 @@ def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
         raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
 
 
+def _check_downscale(downscale: Any, name: object) -> None:
+    """Refuse a downscale factor that is not an int >= 1, naming the source."""
+    if not isinstance(downscale, int) or downscale < 1:
+        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+
+
 def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
     """Load one image file (PNG, JPEG, ...) as RGB.
 
@@ -128,8 +136,7 @@ def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
     Raises:
         OrientrackError: naming the file, if it is missing or not a readable image.
     """
-    if not isinstance(downscale, int) or downscale < 1:
-        raise OrientrackError(f"{path}: expected downscale as an int >= 1, got {downscale!r}")
+    _check_downscale(downscale, path)
     return _read_image(Path(path), downscale)[0]
 
 
@@ -140,8 +147,7 @@ def _load_image_files(
         raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
     if not files:
         raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
-    if not isinstance(downscale, int) or downscale < 1:
-        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+    _check_downscale(downscale, name)
     frames: list[np.ndarray] = []
     gray: list[str] = []
     for f in files:
@@ -168,8 +174,7 @@ def _load_video(
     """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
     ``rate_hz`` is given."""
     name = str(path)
-    if not isinstance(downscale, int) or downscale < 1:
-        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+    _check_downscale(downscale, name)
     try:
         import cv2
     except ImportError:
