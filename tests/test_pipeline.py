@@ -1,6 +1,8 @@
 """The pipeline's stages through their Python interface: the input's gyro timing, decided in one place
 (:func:`orientrack.pipeline.load_recording`) for the command line and for Python callers alike."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import require_data
@@ -128,7 +130,7 @@ def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
     want = pipeline.build_panorama(inside, traj, config, extent="full")
     np.testing.assert_array_equal(got.image, want.image)
     with pytest.raises(OrientrackError, match="--time-offset-s"):
-        pipeline.build_panorama(frames, traj, config, time_offset_s=1e4)
+        pipeline.build_panorama(frames, traj, replace(config, time_offset_s=1e4))
 
 
 def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tmp_path):

@@ -448,6 +448,8 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         projection=args.projection,
         method=args.method,
         blend=args.blend,
+        time_rule=args.time_rule,
+        time_offset_s=args.time_offset_s,
     )
     result = pipeline.build_panorama(
         frames,
@@ -456,8 +458,6 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         bar,
         extent=args.extent,
         size=tuple(args.size) if args.size else None,
-        time_rule=args.time_rule,
-        time_offset_s=args.time_offset_s,
         gain_compensation=args.gain_compensation,
         refine_frames=args.refine,
     )

@@ -30,8 +30,6 @@ def build_panorama(
     *,
     extent: str = "auto",
     size: tuple[int, int] | None = None,
-    time_rule: str = "past",
-    time_offset_s: float = 0.0,
     gain_compensation: bool = False,
     refine_frames: bool = False,
 ) -> Any:
@@ -40,11 +38,10 @@ def build_panorama(
     Args:
         frames: CameraFrames.
         traj: the IMU trajectory (q_world_body at IMU times).
-        config: projection, method, blend, resolution and field of view.
+        config: projection, method, blend, resolution, field of view, camera mount and the frames' time lookup
+            (``time_rule``, ``time_offset_s``).
         progress: optional progress callback.
         extent, size: panorama extent ("auto" from the data, "full" sphere/cylinder) and size (W, H) in pixels.
-        time_rule, time_offset_s: frame orientation lookup ("past": closest in the past, "slerp"), and what is
-            added to the camera's times to put them on the IMU's clock (IMU clock minus camera clock), s.
         gain_compensation: equalise per-frame exposure before blending.
         refine_frames: refine the frame rotations by matching the frames (``track --refine`` corrects the
             trajectory instead, before it gets here).
@@ -57,6 +54,7 @@ def build_panorama(
     from orientrack import panorama
 
     cam = camera_for_frames(frames, config)
+    time_offset_s = config.time_offset_s
     inside = frames_within(frames.t_s, traj.t_s, time_offset_s)
     t_cam = np.asarray(frames.t_s, dtype=float)
     if not inside.any():
@@ -66,7 +64,7 @@ def build_panorama(
             f"offset {time_offset_s:g} s): a camera on another clock needs --time-offset-s"
         )
     q_frames = panorama.frame_orientations(
-        t_cam[inside], traj.t_s, traj.q_world_body, rule=time_rule, offset_s=time_offset_s
+        t_cam[inside], traj.t_s, traj.q_world_body, rule=config.time_rule, offset_s=time_offset_s
     )
     images = frames.images if inside.all() else frames.images[inside]
     R_body_cam = panorama.camera_mount(*config.camera_axes)

@@ -172,9 +172,7 @@ def track(
         if config.refine:
             q_traj = _refine(outputs, frames, q_traj, config, progress)
         traj = Trajectory(imu.t_s, q_traj, config.solver)
-        outputs.panorama = build_panorama(
-            frames, traj, config, progress, time_rule=config.time_rule, time_offset_s=config.time_offset_s
-        )
+        outputs.panorama = build_panorama(frames, traj, config, progress)
         outside = outputs.panorama.meta["frames_outside_trajectory"]
         if outside:
             notes.append(
