@@ -288,6 +288,23 @@ def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     refined = io.load_trajectory_csv(out / "trajectory_refined.csv")
     err = np.degrees(quat.angle_between(refined.q_world_body, rec.q_world_body_true))
     assert np.sqrt(np.mean(err**2)) < 2.0
+    # The same camera on a clock of its own (times from 0) and --time-offset-s: the frames meet the same IMU
+    # orientations, so the refinement is the same.
+    import pickle
+
+    frames = io.load_camera(files["cam"])
+    offset = float(frames.t_s[0])
+    cam = tmp_path / "cam_from_zero.p"
+    with open(cam, "wb") as fh:
+        pickle.dump(
+            {"cam": np.moveaxis(frames.images, 0, -1), "ts": (frames.t_s - offset)[None]}, fh, protocol=4
+        )
+    shifted = tmp_path / "shifted"
+    argv = ["track", str(files["imu"]), "--vicon", str(files["vicon"]), "--cam", str(cam), "--refine"]
+    argv += ["--pixels-per-rad", "100", "--time-offset-s", repr(offset), "--out", str(shifted)]
+    assert main(argv) == 0, capsys.readouterr().err
+    again = io.load_trajectory_csv(shifted / "trajectory_refined.csv")
+    assert np.degrees(quat.angle_between(again.q_world_body, refined.q_world_body)).max() < 1e-6
 
 
 def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):

@@ -239,15 +239,13 @@ def _refine(
     progress: Progress | None,
 ) -> Array:
     """Correct the IMU trajectory by the camera frames (rotation-only bundle adjustment with an IMU prior)."""
-    from orientrack import refine
+    from orientrack import panorama, quat, refine
 
     imu = outputs.imu
-    from orientrack import panorama, quat
-
     q_refined, res = refine.refine_trajectory(
         imu.t_s,
         q_world_body,
-        frames.t_s,
+        np.asarray(frames.t_s, dtype=float) + config.time_offset_s,  # the frames on the IMU clock
         frames.images,
         camera_for_frames(frames, config).K,
         q_body_cam=quat.from_matrix(panorama.camera_mount(*config.camera_axes)),
