@@ -43,3 +43,15 @@ R_BODY_CAM = np.array(
     ]
 )
 """Default camera-to-body rotation: optical z -> body x, optical x -> body -y, optical y -> body -z."""
+
+SIGNED_AXES = {
+    "+x": np.array([1.0, 0.0, 0.0]),
+    "-x": np.array([-1.0, 0.0, 0.0]),
+    "+y": np.array([0.0, 1.0, 0.0]),
+    "-y": np.array([0.0, -1.0, 0.0]),
+    "+z": np.array([0.0, 0.0, 1.0]),
+    "-z": np.array([0.0, 0.0, -1.0]),
+}
+"""The six signed axes by name, as the command line and the reports spell them ("+x", "-y", ...); read-only."""
+for _axis in SIGNED_AXES.values():
+    _axis.setflags(write=False)

@@ -15,12 +15,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from orientrack import so3
 from orientrack.calibration import check_imu_samples
+from orientrack.conventions import SIGNED_AXES
 from orientrack.data import GroundTruth, ImuSamples
 
 Array = NDArray[np.float64]
 
 
-_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
+_NAMES = tuple(SIGNED_AXES)
+_AXES = np.array([SIGNED_AXES[name] for name in _NAMES])
 
 
 @dataclass(frozen=True)
@@ -111,9 +113,8 @@ def world_up_from_samples(R_world_imu: Array, acc_body_g: Array) -> WorldUp | No
     v = np.einsum("nij,nj->i", R_world_imu, acc_body_g)
     up = v / max(float(np.linalg.norm(v)), 1e-12)
     k = int(np.argmax(_AXES @ up))
-    names = ("+x", "-x", "+y", "-y", "+z", "-z")
     off = float(np.degrees(np.arccos(np.clip(_AXES[k] @ up, -1.0, 1.0))))
-    return WorldUp(up, names[k], off, _to_z(_AXES[k]), int(len(acc_body_g)))
+    return WorldUp(up, _NAMES[k], off, _to_z(_AXES[k]), int(len(acc_body_g)))
 
 
 def _to_z(axis: Array) -> Array:

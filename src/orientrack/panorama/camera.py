@@ -165,9 +165,6 @@ def project(camera: Camera, d_cam: ArrayLike) -> tuple[Array, Array, NDArray[np.
     return u, v, inside
 
 
-_AXES = {"x": 0, "y": 1, "z": 2}
-
-
 def camera_mount(forward: str, right: str) -> Array:
     """The camera-to-body rotation R_body_cam of a camera whose optical axis points along body axis ``forward`` and
     whose image's right (optical x) along body axis ``right``; its image's down (optical y) is forward × right.
@@ -183,14 +180,14 @@ def camera_mount(forward: str, right: str) -> Array:
         OrientrackError: an unknown or a parallel pair of axes.
     """
 
+    from orientrack.conventions import SIGNED_AXES
+
     def axis(name: str) -> Array:
         text = name.strip().lower()
-        sign, letter = (-1.0, text[1:]) if text.startswith("-") else (1.0, text.lstrip("+"))
-        if letter not in _AXES:
+        key = text if text[:1] in "+-" else "+" + text  # a bare axis name means +
+        if key not in SIGNED_AXES:
             raise OrientrackError(f"expected a body axis +x, -x, +y, -y, +z or -z, got {name!r}")
-        v = np.zeros(3)
-        v[_AXES[letter]] = sign
-        return v
+        return SIGNED_AXES[key]
 
     f, r = axis(forward), axis(right)
     if abs(float(f @ r)) > 0.5:
