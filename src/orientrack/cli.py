@@ -387,15 +387,13 @@ def _print_track_summary(outputs: Any, written: Sequence[Path]) -> None:
     else:
         print(f"calibration: {summary.get('stage', 'none')}")
     m = outputs.metrics
-    if m["gyro_dropouts"]:
-        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m["gyro_dropouts"])
-        print(f"gyro dropouts: {spans}")
-    for key, what in (("imu_time_gaps", "as dropouts"), ("imu_time_gaps_bridged", "bridged")):
+    for key, label in (
+        ("gyro_dropouts", "gyro dropouts"),
+        ("imu_time_gaps", "gaps in the IMU's time stamps, as dropouts"),
+        ("imu_time_gaps_bridged", "gaps in the IMU's time stamps, bridged"),
+    ):
         if m.get(key):
-            print(
-                f"gaps in the IMU's time stamps, {what}: "
-                + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m[key])
-            )
+            print(f"{label}: " + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in m[key]))
     if outputs.truth is None:
         _print_unscored(outputs)
     else:
