@@ -6,7 +6,10 @@ estimated (a) against the VICON trajectory's rates (``refine.clock.trajectory_ra
 on: the true offset is the first frame's VICON time; and (b) by ``track IMU --cam FRAMES --calibration ece276a
 --time-offset-s auto`` against the calibrated gyro, on the IMU's clock: the true offset is the first frame's VICON
 time minus the set's VICON-minus-IMU clock offset of the shipped calibration (fitted on all nine sets). Printed per
-set: the pairs measured, the correlation and the error of each estimate, in ms.
+set: the pairs used (and, after a slash, those left out as wild), the correlation and the error of each estimate,
+in ms. A last column checks that calibration offset the same way, without frames: the VICON's own rates
+(``trajectory_rates``, 50 ms apart, its marker-swap glitches in) against the calibrated gyro's
+(``refine.clock.offset_from_rates``), as the difference from the calibration's, in ms.
 
     python benchmarks/camera_clock.py [--data ../shared/data]
 """
@@ -24,7 +27,7 @@ import numpy as np
 from orientrack import io, pipeline
 from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect
 from orientrack.panorama.bench import _load_photo, _resize, _truth
-from orientrack.refine.clock import estimate_time_offset
+from orientrack.refine.clock import estimate_time_offset, offset_from_rates, trajectory_rates
 
 SETS = (1, 2, 8, 9)
 
@@ -39,7 +42,9 @@ def main() -> None:
     cam = camera_from_fov(320, 240)
     learned = pipeline.read_calibration("ece276a")
     head = f"{'set':>3} {'frames':>6} {'vs VICON: pairs':>15} {'corr':>6} {'err ms':>7}"
-    print(f"{head}   {'vs gyro: corr':>13} {'err ms':>7}")
+    print(
+        f"{head}   {'vs gyro: pairs':>14} {'corr':>6} {'err ms':>7}   {'VICON vs gyro: corr':>19} {'ms':>6}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for n in SETS:
             t_v, q_v = _truth(args.data, n)
@@ -58,11 +63,32 @@ def main() -> None:
             gyro = out.metrics["camera_time_offset"]
             true_imu = t_cam[0] - float(learned.clock_offsets_s[n - 1])
             err_gyro = 1e3 * (gyro["time_offset_s"] - true_imu)
+            check = _vicon_against_gyro(imu, t_v, q_v)
+            err_check = 1e3 * (check.offset_s + float(learned.clock_offsets_s[n - 1]))
+            pairs = f"{est.pairs}/{est.pairs_left_out}"
+            pairs_gyro = f"{gyro['pairs']}/{gyro['pairs_left_out']}"
             print(
-                f"{n:>3} {len(t_cam):>6} {est.pairs:>15} {est.correlation:6.3f} {err_vicon:7.2f}   "
-                f"{gyro['correlation']:13.3f} {err_gyro:7.2f}",
+                f"{n:>3} {len(t_cam):>6} {pairs:>15} {est.correlation:6.3f} {err_vicon:7.2f}   "
+                f"{pairs_gyro:>14} {gyro['correlation']:6.3f} {err_gyro:7.2f}   {check.correlation:19.3f} "
+                f"{err_check:6.2f}",
                 flush=True,
             )
+
+
+def _vicon_against_gyro(imu_path: Path, t_v: np.ndarray, q_v: np.ndarray):  # noqa: ANN202
+    """The offset putting the VICON's times on the IMU's clock from the two rate magnitudes (no frames)."""
+    rec = pipeline.load_recording(imu_path, None, pipeline.TrackConfig(calibration_path="ece276a"))
+    t = rec.imu.t_s
+    omega = rec.imu.omega_body_rad_s.copy()
+    for a, b in rec.gyro_invalid:
+        omega[a:b] = np.nan
+    half = 0.5 * np.diff(t)  # each rate at the middle of the interval it describes (forward timing)
+    t_mid = (
+        t + np.append(half, half[-1:]) if rec.gyro_timing == "forward" else t - np.insert(half, 0, half[:1])
+    )
+    t_r, rate = trajectory_rates(t_v, q_v, 0.05)
+    ok = np.isfinite(rate)
+    return offset_from_rates(t_r[ok][::2], rate[ok][::2], 0.05, t_mid, omega_rad_s=omega)
 
 
 if __name__ == "__main__":

@@ -326,6 +326,28 @@ def test_per_frame_intrinsics_mosaic_follows_the_panorama_convention(rendered_sw
 # ---------------------------------------------------------------- the camera's clock
 
 
+def test_wild_pairs_do_not_move_the_camera_clock(monkeypatch):
+    """Four pairs 5 rad/s off (frames that jump, as along set 2's VICON glitches), one of them next to the end of
+    the reference's span: plain Pearson correlation puts the clock tens of ms off (offsets that push that pair out
+    of the span look best); left out as wild, the offset is exact."""
+    from orientrack import synth
+    from orientrack.refine import clock
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=16.0, seed=3))
+    q, t = quat.from_matrix(rec.truth.R_world_body), rec.truth.t_s
+    t_r, rate = clock.trajectory_rates(t, q, 0.05)
+    ok = np.isfinite(rate)
+    t_r, rate = t_r[ok][::4], rate[ok][::4]
+    offset = 12.3456
+    rate[[49, 120, 180, len(rate) - 2]] += 5.0
+    est = clock.offset_from_rates(t_r - offset, rate, 0.05, t, q_world_body=q)
+    assert est.offset_s == pytest.approx(offset, abs=5e-4) and est.correlation > 0.99
+    assert 4 <= est.pairs_left_out <= 6 and est.pairs == len(rate) - est.pairs_left_out
+    monkeypatch.setattr(clock, "WILD_SIGMAS", np.inf)
+    plain = clock.offset_from_rates(t_r - offset, rate, 0.05, t, q_world_body=q)
+    assert abs(plain.offset_s - offset) > 0.02 and plain.pairs_left_out == 0
+
+
 def test_the_camera_clock_is_found_from_the_frames_rotation_against_the_trajectorys(tmp_path, capsys):
     """Frames stamped from 0 (a video's clock): their rotation rate against the trajectory's gives the offset
     within 3 ms (frames every 100 ms); panorama --time-offset-s auto stitches as with the offset given; frames in

@@ -549,10 +549,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     left_out = f" ({outside} outside the trajectory's time span left out)" if outside else ""
     clock = result.meta.get("time_offset_estimate")
     if clock is not None:
-        print(
-            f"camera clock: {clock['time_offset_s']:+.4f} s added to the frames' times (estimated, correlation "
-            f"{clock['correlation']:.3f} over {clock['pairs']} frame pairs)"
-        )
+        print(pipeline.describe_clock(clock, "trajectory"))
     print(
         f"panorama {wp}x{hp} from {len(frames.t_s) - outside} frames{left_out}, coverage "
         f"{100 * result.coverage.mean():.1f}%: {args.out}"

@@ -79,5 +79,20 @@ def resolve_time_offset(
 
     images, cam = pinhole_frames(frames, config)
     est = estimate_time_offset(images, frames.t_s, cam.K, ref_t_s, **reference)
-    info = {"time_offset_s": est.offset_s, "correlation": est.correlation, "pairs": est.pairs}
+    info = {
+        "time_offset_s": est.offset_s,
+        "correlation": est.correlation,
+        "pairs": est.pairs,
+        "pairs_left_out": est.pairs_left_out,
+    }
     return replace(config, time_offset_s=est.offset_s, time_offset_auto=False), info
+
+
+def describe_clock(clock: dict[str, Any], reference: str) -> str:
+    """One line on an estimated camera clock (:func:`resolve_time_offset`'s figures) against ``reference``."""
+    wild = clock.get("pairs_left_out", 0)
+    left = f", {wild} wild pairs left out" if wild else ""
+    return (
+        f"camera clock: {clock['time_offset_s']:+.4f} s added to the frames' times (estimated from their rotation "
+        f"against the {reference}'s, correlation {clock['correlation']:.3f} over {clock['pairs']} pairs{left})"
+    )

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from orientrack import dropouts, io, trajectory
 from orientrack.data import ImuSamples, Trajectory
 from orientrack.errors import OrientrackError
-from orientrack.pipeline.camera import body_cam_rotation, pinhole_frames, resolve_time_offset
+from orientrack.pipeline.camera import body_cam_rotation, describe_clock, pinhole_frames, resolve_time_offset
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
@@ -183,10 +183,7 @@ def track(
         config, clock = resolve_time_offset(frames, config, t_rate, omega_rad_s=omega)
         if clock is not None:
             metrics["camera_time_offset"] = clock
-            notes.append(
-                f"camera clock: {clock['time_offset_s']:+.4f} s added to the frames' times (estimated from their "
-                f"rotation against the IMU's, correlation {clock['correlation']:.3f} over {clock['pairs']} pairs)"
-            )
+            notes.append(describe_clock(clock, "IMU"))
         if config.refine:
             q_traj = _refine(outputs, frames, q_traj, config, progress)
         traj = Trajectory(imu.t_s, q_traj, config.solver)

@@ -32,12 +32,14 @@ class ClockOffset:
     Attributes:
         offset_s: added to the camera's times to put them on the IMU's clock, s.
         correlation: Pearson correlation of the two rate magnitudes at that offset.
-        pairs: frame pairs whose rotation was measured.
+        pairs: frame pairs whose rotation was measured and used.
+        pairs_left_out: measured pairs left out as wild (:func:`_wild_pairs`).
     """
 
     offset_s: float
     correlation: float
     pairs: int
+    pairs_left_out: int = 0
 
 
 def camera_rates(
@@ -122,6 +124,45 @@ def _correlation(t_cam: Array, c: Array, t_traj: Array, g: Array, offsets: Array
     return out
 
 
+WILD_SIGMAS = 6.0
+"""A pair whose rate is this many robust standard deviations off the reference's, or its neighbours', is left out
+(a wild pair)."""
+WILD_FLOOR_RAD_S = 0.05
+"""The least standard deviation of those tests, rad/s: a smooth log's rates scatter less, and its few sharp turns
+(the magnitude's kink where the rate passes zero) would look wild; a jump or a false match is off by 1 rad/s or
+more."""
+
+
+def _spikes(c: Array) -> NDArray[np.bool_]:
+    """Rates far from their neighbours': beyond :data:`WILD_SIGMAS` times the robust scale (as in
+    :func:`_wild_pairs`) of each rate's difference from the median of the (up to) two rates on either side."""
+    n = len(c)
+    wild = np.zeros(n, bool)
+    if n < 10:
+        return wild
+    pad = np.concatenate([np.full(2, np.nan), c, np.full(2, np.nan)])
+    near = np.stack([pad[k : k + n] for k in (0, 1, 3, 4)])
+    res = c - np.nanmedian(near, axis=0)
+    dev = np.abs(res - np.median(res))
+    return dev > WILD_SIGMAS * max(1.4826 * float(np.median(dev)), WILD_FLOOR_RAD_S)
+
+
+def _wild_pairs(t_cam: Array, c: Array, t_traj: Array, g: Array, offset_s: float) -> NDArray[np.bool_]:
+    """Pairs whose rate c is far from the reference's g at t_cam + offset_s: beyond :data:`WILD_SIGMAS` times the
+    residuals' scale (1.4826 times their median absolute deviation, at least :data:`WILD_FLOOR_RAD_S`). Both are rates in rad/s,
+    so the residual is their difference; pairs the reference does not cover are kept."""
+    b = np.interp(t_cam + offset_s, t_traj, g)
+    inside = (t_cam + offset_s >= t_traj[0]) & (t_cam + offset_s <= t_traj[-1]) & np.isfinite(b)
+    wild = np.zeros(len(c), bool)
+    if inside.sum() < 10:
+        return wild
+    res = c[inside] - b[inside]
+    dev = np.abs(res - np.median(res))
+    scale = max(1.4826 * float(np.median(dev)), WILD_FLOOR_RAD_S)
+    wild[inside] = dev > WILD_SIGMAS * scale
+    return wild
+
+
 def estimate_time_offset(
     images: NDArray[np.uint8],
     cam_t_s: ArrayLike,
@@ -156,9 +197,37 @@ def estimate_time_offset(
             f"expected camera frames whose features match, to measure their rotation; {int(ok.sum())} of "
             f"{len(c)} pairs did: give --time-offset-s"
         )
-    t_mid, c = t_mid[ok], c[ok]
-    t_cam = np.asarray(cam_t_s, dtype=float)
-    frame_dt = float(np.median(np.diff(t_cam)))
+    frame_dt = float(np.median(np.diff(np.asarray(cam_t_s, dtype=float))))
+    return offset_from_rates(
+        t_mid[ok], c[ok], frame_dt, ref_t_s, omega_rad_s=omega_rad_s, q_world_body=q_world_body
+    )
+
+
+def offset_from_rates(
+    t_mid_s: ArrayLike,
+    rate_rad_s: ArrayLike,
+    window_s: float,
+    ref_t_s: ArrayLike,
+    *,
+    omega_rad_s: ArrayLike | None = None,
+    q_world_body: ArrayLike | None = None,
+) -> ClockOffset:
+    """:func:`estimate_time_offset` from measured rate magnitudes: the offset that puts times ``t_mid_s`` on the
+    reference's clock, where the rates correlate best with the reference's over the same window (wild pairs left
+    out, :func:`_wild_pairs`).
+
+    Args:
+        t_mid_s: (M,) the middle times of the intervals whose mean rate magnitude was measured, s.
+        rate_rad_s: (M,) those magnitudes (finite).
+        window_s: the intervals' length, s (a frame interval).
+        ref_t_s, omega_rad_s, q_world_body: the reference, as for :func:`estimate_time_offset`.
+    Returns:
+        ClockOffset.
+    Raises:
+        OrientrackError: no offset where the rates correlate (peak below :data:`MIN_CORRELATION`).
+    """
+    t_mid, c = np.asarray(t_mid_s, dtype=float), np.asarray(rate_rad_s, dtype=float)
+    frame_dt = float(window_s)
     if (omega_rad_s is None) == (q_world_body is None):
         raise OrientrackError("expected the reference as gyro rates or as a trajectory, one of the two")
     if q_world_body is not None:
@@ -174,6 +243,17 @@ def estimate_time_offset(
             "expected camera frames that overlap the trajectory in time, got none at any offset"
         )
     best = coarse[int(np.nanargmax(r))]
+    # A few wild pairs (a frame that jumps, a false match) outweigh hundreds in a Pearson correlation: leave out
+    # the pairs far off their neighbours' rate or the reference's at the coarse peak, and search again without
+    # them. (Their neighbours' too: a spike next to the end of the reference's span makes the offsets that push
+    # it out of the span look best, and there the reference cannot tell it.)
+    wild = _spikes(c) | _wild_pairs(t_mid, c, t_traj, g, best)
+    left_out = 0
+    if wild.any() and (~wild).sum() >= 10:
+        t_mid, c, left_out = t_mid[~wild], c[~wild], int(wild.sum())
+        r = _correlation(t_mid, c, t_traj, g, coarse)
+        if np.isfinite(r).any():
+            best = coarse[int(np.nanargmax(r))]
     step = float(np.median(np.diff(t_traj))) / 2
     fine = np.arange(best - frame_dt / 2, best + frame_dt / 2 + step, step)
     rf = _correlation(t_mid, c, t_traj, g, fine)
@@ -189,4 +269,4 @@ def estimate_time_offset(
             f"expected the frames' rotation rate to follow the IMU's at some offset, got a best correlation of "
             f"{peak:.2f} (at {offset:+.3f} s): give --time-offset-s"
         )
-    return ClockOffset(offset, peak, int(ok.sum()))
+    return ClockOffset(offset, peak, len(c), left_out)
