@@ -30,6 +30,7 @@ from orientrack.io import (
     load_trajectory_csv,
     load_vicon,
     safe_pickle_load,
+    save_camera_pickle,
 )
 
 TRAIN_SETS = range(1, 10)
@@ -303,6 +304,28 @@ def test_camera_directory_natural_order_and_rate(tmp_path):
         load_camera(tmp_path)
 
 
+def test_camera_every_nth_frame_and_downscale_from_files_and_stacks(tmp_path):
+    """every keeps frames 0, n, 2n, ... with their own times, downscale shrinks each (box filter), the same for a
+    folder of images and for a camera pickle; a step or factor that is not an integer >= 1 is refused."""
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (7, 8, 12, 3), dtype=np.uint8)
+    for k, img in enumerate(frames):
+        Image.fromarray(img).save(tmp_path / f"f{k}.png")
+    t = 2.0 + 0.1 * np.arange(7)
+    save_camera_pickle(tmp_path / "cam.p", frames, t)
+    boxed = frames.reshape(7, 4, 2, 6, 2, 3).astype(float).mean(axis=(2, 4))
+    for cam in (
+        load_camera(tmp_path, rate_hz=10.0, t0_s=2.0, every=3, downscale=2),
+        load_camera(tmp_path / "cam.p", every=3, downscale=2),
+    ):
+        assert cam.images.shape == (3, 4, 6, 3) and cam.images.dtype == np.uint8
+        np.testing.assert_allclose(cam.t_s, t[[0, 3, 6]])
+        np.testing.assert_allclose(cam.images, boxed[[0, 3, 6]], atol=0.51)
+    for bad in ({"every": 0}, {"every": 1.5}, {"downscale": 0}):
+        with pytest.raises(OrientrackError, match="int >= 1"):
+            load_camera(tmp_path / "cam.p", **bad)
+
+
 def test_camera_directory_gray_png_warns(tmp_path):
     Image.fromarray(np.full((4, 5), 7, np.uint8)).save(tmp_path / "a.png")
     with pytest.warns(DataWarning, match="gray-scale"):
@@ -493,8 +516,15 @@ def test_camera_video_file(tmp_path):
     assert np.all(np.diff(red) > 10) and frames.images[..., 2].mean() < 5  # RGB, in order
     assert load_camera(path, rate_hz=10.0).t_s[1] == pytest.approx(0.1)
     assert load_camera(path, downscale=2).images.shape == (12, 24, 32, 3)
-    with pytest.raises(OrientrackError, match="cap"):
+    every = load_camera(path, t0_s=5.0, every=5, downscale=2)  # frames 0, 5, 10 at their own times
+    assert every.images.shape == (3, 24, 32, 3)
+    np.testing.assert_allclose(every.t_s, 5.0 + np.array([0, 5, 10]) / 25.0)
+    np.testing.assert_allclose(every.images[..., 0].mean(axis=(1, 2)), red[[0, 5, 10]], atol=2.0)
+    with pytest.raises(OrientrackError, match="cap.*--cam-every"):
         load_camera(path, max_array_bytes=5 * 48 * 64 * 3)
+    assert (
+        len(load_camera(path, every=3, max_array_bytes=5 * 48 * 64 * 3).t_s) == 4
+    )  # 12 frames: fits one in 3
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"not a video at all")
     with pytest.raises(OrientrackError, match="junk.mp4"):

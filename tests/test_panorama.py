@@ -681,6 +681,51 @@ def test_pinhole_for_a_lens_sees_only_what_the_lens_saw(k1):
         lens.pinhole_for(cam, [-1e4])
 
 
+def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(tmp_path, capsys):
+    """--cam-downscale 2 --cam-every 2 with the full-size frames' --intrinsics (off centre): the intrinsics are
+    scaled with the frames, and the panorama matches the scene within 1 dB of the full-size frames' (at a panorama
+    coarser than either); the same small frames taken with the intrinsics as they are (unscaled) do not."""
+    from PIL import Image
+
+    from orientrack import synth
+    from orientrack.cli import main
+    from orientrack.io import format_trajectory_csv, save_camera_pickle
+    from orientrack.panorama import Camera, render_frames_from_equirect
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=12.0, cam_rate_hz=8.0, seed=2))
+    cam = Camera(320, 240, 260.0, 262.0, 171.3, 112.8)
+    q_truth = quat.from_matrix(rec.truth.R_world_body)
+    images = render_frames_from_equirect(
+        rec.scene, frame_orientations(rec.camera.t_s, rec.truth.t_s, q_truth, "slerp"), cam
+    )
+    traj = tmp_path / "traj.csv"
+    traj.write_text(format_trajectory_csv(rec.truth.t_s, q_truth))
+    save_camera_pickle(tmp_path / "full.p", images, rec.camera.t_s)
+    small = np.asarray(images.reshape(-1, 120, 2, 160, 2, 3).mean(axis=(2, 4)).round(), np.uint8)
+    save_camera_pickle(tmp_path / "small.p", small[::2], rec.camera.t_s[::2])
+    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
+    argv = ["--trajectory", str(traj), "--projection", "equirect", "--extent", "full", "--size", "400", "200"]
+    argv += ["--intrinsics", *(repr(x) for x in (cam.fx, cam.fy, cam.cx, cam.cy))]
+    scores = {}
+    for name, cam_file, extra in (
+        ("full", "full.p", []),
+        ("read small", "full.p", ["--cam-downscale", "2", "--cam-every", "2"]),
+        ("small, unscaled", "small.p", []),
+    ):
+        png = tmp_path / f"{name}.png"
+        assert main(["panorama", str(tmp_path / cam_file), *argv, *extra, "--out", str(png)]) == 0
+        img = np.asarray(Image.open(png))
+        scores[name] = psnr(img, ref, img.any(axis=-1))
+    assert "from 48 frames" in capsys.readouterr().out  # 96 frames, every second one
+    with capsys.disabled():
+        print(" ".join(f"{name}: {db:.2f} dB" for name, db in scores.items()))
+    assert scores["read small"] > scores["full"] - 1.0
+    assert scores["read small"] > scores["small, unscaled"] + 3.0
+    bad = ["--cam-every", "0", "--out", str(tmp_path / "x.png")]
+    assert main(["panorama", str(tmp_path / "full.p"), *argv, *bad]) == 2
+    assert "--cam-every as an integer >= 1" in capsys.readouterr().err
+
+
 def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path, capsys):
     """Frames rendered through a lens with barrel distortion (k1 -0.3) out of the synthetic scene, along its true
     trajectory: with --intrinsics and --distortion the panorama matches the scene as the pinhole frames' does, and

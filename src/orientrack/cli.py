@@ -108,6 +108,10 @@ def _camera_model(args: argparse.Namespace) -> dict[str, Any]:
             else tuple(distortion_coefficients(args.distortion, model).tolist())
         )
         fields["distortion_model"] = model
+    for flag, n in (("--cam-downscale", args.cam_downscale), ("--cam-every", args.cam_every)):
+        if n < 1:
+            raise OrientrackError(f"expected {flag} as an integer >= 1, got {n}")
+    fields.update(cam_rate_hz=args.cam_rate_hz, cam_downscale=args.cam_downscale, cam_every=args.cam_every)
     fields["camera_axes"] = _camera_axes("+x,-y" if axes is None else axes)
     fields["time_offset_auto"] = offset == "auto"
     fields["time_offset_s"] = 0.0 if offset in (None, "auto") else float(offset)
@@ -191,6 +195,22 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="frame rate when the camera is a folder of images (a video's own rate by default)",
+    )
+    p.add_argument(
+        "--cam-downscale",
+        type=int,
+        default=1,
+        metavar="N",
+        help="shrink the camera's frames by this integer factor as they are read (box filter; --intrinsics are "
+        "the full-size frames', scaled with them)",
+    )
+    p.add_argument(
+        "--cam-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="keep every N-th camera frame (a video's neighbouring frames overlap almost wholly), each at its own "
+        "time",
     )
 
 
@@ -408,7 +428,6 @@ def _track_config(args: argparse.Namespace) -> Any:
         method=args.method,
         blend=args.blend,
         refine=args.refine,
-        cam_rate_hz=args.cam_rate_hz,
         gyro_timing=args.gyro_timing,
         time_rule=args.time_rule,
     )
@@ -511,26 +530,25 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     for flag, value in (("--calibration", args.calibration), ("--gyro-timing", args.gyro_timing)):
         if args.trajectory is not None and value is not None:
             raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
-    camera = _camera_model(args)  # checked before any work
-    frames = io.load_camera(args.cam, rate_hz=args.cam_rate_hz)
-    if args.trajectory is not None:
-        traj = io.load_trajectory_csv(args.trajectory)
-    else:
-        from orientrack.data import Trajectory
-
-        config = pipeline.TrackConfig(
-            solver=args.solver, calibration_path=args.calibration, gyro_timing=args.gyro_timing
-        )
-        out = pipeline.track(args.imu, config=config, progress=bar)
-        traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     config = pipeline.TrackConfig(
-        **camera,
+        **_camera_model(args),  # checked before any work
         pixels_per_rad=args.pixels_per_rad,
         projection=args.projection,
         method=args.method,
         blend=args.blend,
         time_rule=args.time_rule,
     )
+    frames = pipeline.load_frames(args.cam, config)
+    if args.trajectory is not None:
+        traj = io.load_trajectory_csv(args.trajectory)
+    else:
+        from orientrack.data import Trajectory
+
+        imu_config = pipeline.TrackConfig(
+            solver=args.solver, calibration_path=args.calibration, gyro_timing=args.gyro_timing
+        )
+        out = pipeline.track(args.imu, config=imu_config, progress=bar)
+        traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
     result = pipeline.build_panorama(
         frames,
         traj,

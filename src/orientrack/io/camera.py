@@ -142,8 +142,26 @@ def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
 
 def _check_downscale(downscale: Any, name: object) -> None:
     """Refuse a downscale factor that is not an int >= 1, naming the source."""
-    if not isinstance(downscale, int) or downscale < 1:
+    if not isinstance(downscale, int) or isinstance(downscale, bool) or downscale < 1:
         raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+
+
+def _check_every(every: Any, name: object) -> None:
+    """Refuse a frame step that is not an int >= 1, naming the source."""
+    if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+        raise OrientrackError(f"{name}: expected every (keep every n-th frame) as an int >= 1, got {every!r}")
+
+
+_SMALLER = "keep fewer frames (every, --cam-every) or smaller ones (downscale, --cam-downscale)"
+
+
+def _reduce(rgb: np.ndarray, downscale: int) -> np.ndarray:
+    """One (H, W, 3) uint8 frame shrunk by an integer factor (box filter; PIL's reduce), or as it is."""
+    if downscale == 1:
+        return rgb
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(rgb).reduce(downscale), dtype=np.uint8)
 
 
 def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
@@ -162,16 +180,23 @@ def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
 
 
 def _load_image_files(
-    files: Sequence[Path], name: str, rate_hz: float | None, t0_s: float, downscale: int, max_array_bytes: int
+    files: Sequence[Path],
+    name: str,
+    rate_hz: float | None,
+    t0_s: float,
+    downscale: int,
+    every: int,
+    max_array_bytes: int,
 ) -> CameraFrames:
     if rate_hz is None or not np.isfinite(rate_hz) or rate_hz <= 0:
         raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
     if not files:
         raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
     _check_downscale(downscale, name)
+    _check_every(every, name)
     frames: list[np.ndarray] = []
     gray: list[str] = []
-    for f in files:
+    for f in files[::every]:
         rgb, is_gray = _read_image(f, downscale)
         if is_gray:
             gray.append(f.name)
@@ -181,21 +206,24 @@ def _load_image_files(
                 f"{files[0].name}, got {rgb.shape[1]} x {rgb.shape[0]}"
             )
         if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
-            raise OrientrackError(f"{name}: images exceed the {max_array_bytes}-byte cap (max_array_bytes)")
+            raise OrientrackError(
+                f"{name}: images exceed the {max_array_bytes}-byte cap (max_array_bytes; {_SMALLER})"
+            )
         frames.append(rgb)
     if gray:
         warn(f"{name}: {len(gray)} gray-scale image(s) replicated to RGB (first {gray[0]})")
-    t_s = t0_s + np.arange(len(frames)) / float(rate_hz)
+    t_s = t0_s + every * np.arange(len(frames)) / float(rate_hz)
     return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
 
 
 def _load_video(
-    path: Path, rate_hz: float | None, t0_s: float, downscale: int, max_array_bytes: int
+    path: Path, rate_hz: float | None, t0_s: float, downscale: int, every: int, max_array_bytes: int
 ) -> CameraFrames:
     """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
-    ``rate_hz`` is given."""
+    ``rate_hz`` is given; every ``every``-th frame kept (the others decoded and dropped)."""
     name = str(path)
     _check_downscale(downscale, name)
+    _check_every(every, name)
     try:
         import cv2
     except ImportError:
@@ -204,8 +232,6 @@ def _load_video(
         ) from None
     if not path.is_file():
         raise OrientrackError(f"{name}: no such video file")
-    from PIL import Image
-
     cap = cv2.VideoCapture(name)
     if not cap.isOpened():
         raise OrientrackError(f"{name}: expected a video OpenCV can decode, got one it cannot open")
@@ -214,26 +240,29 @@ def _load_video(
         if not (np.isfinite(fps) and fps > 0):
             raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
         frames: list[np.ndarray] = []
+        decoded = 0
         while True:
-            ok, bgr = cap.read()
+            ok = cap.grab() if decoded % every else None  # a frame left out is not converted
+            if ok is None:
+                ok, bgr = cap.read()
+            decoded += 1
             if not ok:
                 break
-            rgb = np.ascontiguousarray(bgr[..., ::-1])
-            if downscale > 1:
-                rgb = np.asarray(Image.fromarray(rgb).reduce(downscale), dtype=np.uint8)
+            if (decoded - 1) % every:
+                continue
+            rgb = _reduce(np.ascontiguousarray(bgr[..., ::-1]), downscale)
             if frames and rgb.shape != frames[0].shape:
-                raise OrientrackError(f"{name}: expected frames of one size, frame {len(frames)} changes it")
+                raise OrientrackError(f"{name}: expected frames of one size, frame {decoded - 1} changes it")
             if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
                 raise OrientrackError(
-                    f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; a smaller "
-                    "video, or downscale, fits)"
+                    f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; {_SMALLER})"
                 )
             frames.append(rgb)
     finally:
         cap.release()
     if not frames:
         raise OrientrackError(f"{name}: expected video frames, decoded none")
-    t_s = t0_s + np.arange(len(frames)) / fps
+    t_s = t0_s + every * np.arange(len(frames)) / fps
     return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
 
 
@@ -243,6 +272,7 @@ def load_camera(
     rate_hz: float | None = None,
     t0_s: float = 0.0,
     downscale: int = 1,
+    every: int = 1,
     max_bytes: int = DEFAULT_MAX_FILE_BYTES,
     max_array_bytes: int = DEFAULT_MAX_ARRAY_BYTES,
 ) -> CameraFrames:
@@ -258,11 +288,14 @@ def load_camera(
       * a video file (``.mp4``, ``.mov``, ``.avi``, ``.mkv``, ...; OpenCV, the ``refine`` extra): its frames at
         ``t0_s + k / fps``, the video's own frame rate unless ``rate_hz`` is given; ``downscale`` as for images.
 
+    Image files and videos are read a frame at a time: ``every`` and ``downscale`` bound the memory they take.
+
     Args:
         source: the file, directory or list of image files.
         rate_hz: frame rate for image files (a video's own rate unless given), Hz.
         t0_s: time of the first image file, s.
-        downscale: integer shrink factor for image files and videos.
+        downscale: integer shrink factor (box filter) of every frame.
+        every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
         max_bytes: refuse larger ``.p`` / ``.mat`` files.
         max_array_bytes: refuse stacks larger than this.
     Returns:
@@ -273,7 +306,7 @@ def load_camera(
     if not isinstance(source, str | os.PathLike):
         files = [Path(p) for p in source]
         return _load_image_files(
-            files, f"{len(files)} image files", rate_hz, t0_s, downscale, max_array_bytes
+            files, f"{len(files)} image files", rate_hz, t0_s, downscale, every, max_array_bytes
         )
     name = str(source)
     if os.path.isdir(source):
@@ -281,11 +314,13 @@ def load_camera(
             (p for p in Path(source).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
             key=_natural_key,
         )
-        return _load_image_files(files, name, rate_hz, t0_s, downscale, max_array_bytes)
+        return _load_image_files(files, name, rate_hz, t0_s, downscale, every, max_array_bytes)
     if Path(name).suffix.lower() in IMAGE_SUFFIXES:
-        return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, max_array_bytes)
+        return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, every, max_array_bytes)
     if Path(name).suffix.lower() in VIDEO_SUFFIXES:
-        return _load_video(Path(name), rate_hz, t0_s, downscale, max_array_bytes)
+        return _load_video(Path(name), rate_hz, t0_s, downscale, every, max_array_bytes)
+    _check_downscale(downscale, name)
+    _check_every(every, name)
     obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
     if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):
         raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got {describe(obj)}")
@@ -296,4 +331,9 @@ def load_camera(
     if t_s.size < 1:
         raise OrientrackError(f"{name}: expected at least 1 camera frame, got 0 timestamps")
     images = _to_uint8(_stack_to_khw3(cam, t_s.size, name), name)
-    return _check_images(images, t_s, name)
+    frames = _check_images(images, t_s, name)
+    if every == 1 and downscale == 1:
+        return frames
+    kept = frames.images[::every]
+    small = np.stack([_reduce(img, downscale) for img in kept]) if downscale > 1 else kept
+    return CameraFrames(t_s=frames.t_s[::every].copy(), images=np.ascontiguousarray(small), source=name)

@@ -14,7 +14,7 @@ half-written one.
 """
 
 from orientrack.pipeline.calibrating import calibrate, calibration_input, save_calibration
-from orientrack.pipeline.camera import describe_clock
+from orientrack.pipeline.camera import describe_clock, load_frames
 from orientrack.pipeline.checking import truth_check_report
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import Recording, load_recording, load_truth, read_calibration
@@ -35,6 +35,7 @@ __all__ = [
     "calibrate",
     "calibration_input",
     "describe_clock",
+    "load_frames",
     "load_recording",
     "read_calibration",
     "load_truth",

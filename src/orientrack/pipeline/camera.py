@@ -14,6 +14,13 @@ from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackConfig
 
 
+def load_frames(cam_path: Any, config: TrackConfig) -> Any:
+    """The run's camera frames (:func:`orientrack.io.load_camera` with its rate, downscale and frame step)."""
+    return io.load_camera(
+        cam_path, rate_hz=config.cam_rate_hz, downscale=config.cam_downscale, every=config.cam_every
+    )
+
+
 def camera_for_frames(frames: Any, config: TrackConfig) -> Any:
     """The camera of a frame stack (its image size) with the run's intrinsics, or its field of view."""
     from orientrack import panorama
@@ -23,7 +30,13 @@ def camera_for_frames(frames: Any, config: TrackConfig) -> Any:
         return panorama.camera_from_fov(
             w, h, math.radians(config.fov_deg[0]), math.radians(config.fov_deg[1])
         )
-    fx, fy, cx, cy = io.scale_intrinsics(config.intrinsics, config.intrinsics_size, w, h)
+    size = config.intrinsics_size
+    intrinsics = config.intrinsics
+    if size is None and config.cam_downscale > 1:  # given for the frames as recorded: shrunk with them
+        n = float(config.cam_downscale)
+        fx, fy, cx, cy = (float(x) for x in intrinsics)
+        intrinsics = (fx / n, fy / n, (cx + 0.5) / n - 0.5, (cy + 0.5) / n - 0.5)
+    fx, fy, cx, cy = io.scale_intrinsics(intrinsics, size, w, h)
     if not (fx > 0 and fy > 0 and math.isfinite(cx) and math.isfinite(cy)):
         raise OrientrackError(
             f"expected intrinsics fx fy cx cy with positive focal lengths, got {config.intrinsics}"

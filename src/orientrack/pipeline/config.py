@@ -60,6 +60,9 @@ class TrackConfig:
         align_truth: fit the truth's clock offset and body rotation on this recording
             (:func:`orientrack.truth_align.align_truth_to_imu`) and score with them.
         cam_rate_hz: frame rate when the camera input is a folder of image files.
+        cam_downscale: integer shrink factor of the camera's frames as they are read (box filter; ``intrinsics``
+            without ``intrinsics_size`` are taken as the full-size frames' and scaled with them).
+        cam_every: keep every n-th camera frame as they are read (1: all).
         gyro_timing: the solvers' gyro timing ("forward" or "backward", see
             :class:`orientrack.trajectory.SolverOptions`); None: the input's own (a BROAD trial's, the one a rate
             calibration was fitted with), else ``options.gyro_timing``. A BROAD trial, or a rate calibration, with
@@ -91,6 +94,8 @@ class TrackConfig:
     peers: tuple[str, ...] = ()
     align_truth: bool = False
     cam_rate_hz: float | None = None
+    cam_downscale: int = 1
+    cam_every: int = 1
     gyro_timing: str | None = None
 
 

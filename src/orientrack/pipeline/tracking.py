@@ -13,10 +13,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack import dropouts, io, trajectory
+from orientrack import dropouts, trajectory
 from orientrack.data import ImuSamples, Trajectory
 from orientrack.errors import OrientrackError
-from orientrack.pipeline.camera import body_cam_rotation, describe_clock, pinhole_frames, resolve_time_offset
+from orientrack.pipeline.camera import (
+    body_cam_rotation,
+    describe_clock,
+    load_frames,
+    pinhole_frames,
+    resolve_time_offset,
+)
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
@@ -177,7 +183,7 @@ def track(
     if rec.truth is not None:
         score_truth(outputs, rec, align=config.align_truth, dropout_mask=mask)
     if cam_path is not None:
-        frames = io.load_camera(Path(cam_path), rate_hz=config.cam_rate_hz)
+        frames = load_frames(Path(cam_path), config)
         q_traj = results[config.solver].q_world_body
         t_rate, omega = _gyro_rates(imu, mask, options.gyro_timing)
         config, clock = resolve_time_offset(frames, config, t_rate, omega_rad_s=omega)

@@ -149,8 +149,8 @@ def _spikes(c: Array) -> NDArray[np.bool_]:
 
 def _wild_pairs(t_cam: Array, c: Array, t_traj: Array, g: Array, offset_s: float) -> NDArray[np.bool_]:
     """Pairs whose rate c is far from the reference's g at t_cam + offset_s: beyond :data:`WILD_SIGMAS` times the
-    residuals' scale (1.4826 times their median absolute deviation, at least :data:`WILD_FLOOR_RAD_S`). Both are rates in rad/s,
-    so the residual is their difference; pairs the reference does not cover are kept."""
+    residuals' scale (1.4826 times their median absolute deviation, at least :data:`WILD_FLOOR_RAD_S`). Both are
+    rates in rad/s, so the residual is their difference; pairs the reference does not cover are kept."""
     b = np.interp(t_cam + offset_s, t_traj, g)
     inside = (t_cam + offset_s >= t_traj[0]) & (t_cam + offset_s <= t_traj[-1]) & np.isfinite(b)
     wild = np.zeros(len(c), bool)
