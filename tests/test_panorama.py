@@ -681,6 +681,38 @@ def test_pinhole_for_a_lens_sees_only_what_the_lens_saw(k1):
         lens.pinhole_for(cam, [-1e4])
 
 
+def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(capsys):
+    """Frames at 260 px/rad (off-centre principal point) into a 400 x 200 equirect (64 px/rad): bilinear samples
+    read one frame pixel in four and alias; shrunk by 4 first (and the camera with them) the panorama matches the
+    scene far better. Where the panorama is as fine as the frames nothing changes, bit for bit."""
+    from PIL import Image
+
+    from orientrack import synth
+    from orientrack.panorama import Camera, render_frames_from_equirect
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=12.0, cam_rate_hz=8.0, seed=2))
+    cam = Camera(320, 240, 260.0, 262.0, 171.3, 112.8)
+    q = frame_orientations(rec.camera.t_s, rec.truth.t_s, quat.from_matrix(rec.truth.R_world_body), "slerp")
+    images = render_frames_from_equirect(rec.scene, q, cam)
+    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
+    kw = {"projection": "equirect", "extent": "full", "method": "warp", "blend": "feather"}
+    scores = {}
+    for backend in ("opencv", "numpy"):
+        for on in (False, True):
+            res = stitch(images, q, cam, size=(400, 200), backend=backend, prefilter=on, **kw)
+            assert res.meta["prefilter"] == (4 if on else 1)
+            scores[backend, on] = psnr(res.image, ref, res.image.any(axis=-1))
+    with capsys.disabled():
+        print(" ".join(f"{b} prefilter {on}: {db:.2f} dB" for (b, on), db in scores.items()))
+    assert scores["opencv", True] > scores["opencv", False] + 8.0
+    assert scores["numpy", True] > scores["numpy", False] + 8.0
+    fine = stitch(images, q, cam, size=(1600, 800), **kw)  # 255 px/rad: not twice as fine
+    assert fine.meta["prefilter"] == 1
+    np.testing.assert_array_equal(
+        fine.image, stitch(images, q, cam, size=(1600, 800), prefilter=False, **kw).image
+    )
+
+
 def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(tmp_path, capsys):
     """--cam-downscale 2 --cam-every 2 with the full-size frames' --intrinsics (off centre): the intrinsics are
     scaled with the frames, and the panorama matches the scene within 1 dB of the full-size frames' (at a panorama
