@@ -17,6 +17,7 @@ from PIL import Image
 from orientrack.errors import OrientrackError
 from orientrack.io import (
     DataWarning,
+    atomic_save_image,
     atomic_save_png,
     atomic_write_bytes,
     atomic_write_text,
@@ -360,6 +361,20 @@ def test_atomic_writers_round_trip(tmp_path):
     np.testing.assert_array_equal(np.asarray(Image.open(png)), img)
     gray = img[..., 0]
     np.testing.assert_array_equal(np.asarray(Image.open(atomic_save_png(tmp_path / "g.png", gray))), gray)
+    cols, rows = np.meshgrid(np.arange(64), np.arange(48))
+    smooth = np.dstack([3 * cols, 4 * rows, np.full_like(cols, 90)]).astype(np.uint8)
+    for suffix, fmt, exact in ((".PNG", "PNG", True), (".jpg", "JPEG", False), (".tiff", "TIFF", True)):
+        path = atomic_save_image(tmp_path / f"pano{suffix}", smooth)  # written as its name says
+        with Image.open(path) as im:
+            assert im.format == fmt
+            err = np.abs(np.asarray(im).astype(int) - smooth).mean()
+        assert err == 0 if exact else 0 < err < 2
+    with Image.open(atomic_save_image(tmp_path / "a.webp", img)) as im:
+        assert im.format == "WEBP" and np.array_equal(np.asarray(im), img)  # lossless
+    with pytest.raises(OrientrackError, match=r"ending \.png, \.jpg.*got '\.bmp'"):
+        atomic_save_image(tmp_path / "x.bmp", img)
+    with pytest.raises(OrientrackError, match="no alpha"):
+        atomic_save_image(tmp_path / "x.jpg", np.zeros((4, 4, 4), np.uint8))
     assert _leftovers(tmp_path) == [] and _leftovers(tmp_path / "sub") == []
     mode = os.stat(t).st_mode & 0o777
     assert mode & 0o044 == 0o044 or mode == 0o666 & ~_current_umask()  # readable like any new file

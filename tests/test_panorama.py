@@ -756,6 +756,11 @@ def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(
     bad = ["--cam-every", "0", "--out", str(tmp_path / "x.png")]
     assert main(["panorama", str(tmp_path / "full.p"), *argv, *bad]) == 2
     assert "--cam-every as an integer >= 1" in capsys.readouterr().err
+    # The panorama is written as its name says (JPEG here), and a name no format matches is refused first.
+    assert main(["panorama", str(tmp_path / "full.p"), *argv, "--out", str(tmp_path / "pano.jpg")]) == 0
+    assert Image.open(tmp_path / "pano.jpg").format == "JPEG"
+    assert main(["panorama", str(tmp_path / "missing.p"), *argv, "--out", str(tmp_path / "pano.bmp")]) == 2
+    assert "ending .png, .jpg" in capsys.readouterr().err
 
 
 def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path, capsys):

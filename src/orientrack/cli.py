@@ -293,7 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--imu", type=Path)
     src.add_argument("--trajectory", type=Path, help="CSV with header t_s,qw,qx,qy,qz (q_world_body)")
-    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument(
+        "--out", type=Path, required=True, help="the panorama image to write: .png, .jpg, .tif or .webp"
+    )
     p.add_argument("--force", action="store_true")
     p.add_argument("--extent", choices=("auto", "full"), default="auto")
     p.add_argument("--size", nargs=2, type=int, default=None, metavar=("W", "H"))
@@ -527,6 +529,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
 
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    io.image_format(args.out)  # a name the image can be written as, before any work
     for flag, value in (("--calibration", args.calibration), ("--gyro-timing", args.gyro_timing)):
         if args.trajectory is not None and value is not None:
             raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
@@ -561,7 +564,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     )
     bar.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    io.atomic_save_png(args.out, result.image)
+    io.atomic_save_image(args.out, result.image)
     hp, wp = result.image.shape[:2]
     outside = result.meta.get("frames_outside_trajectory", 0)
     left_out = f" ({outside} outside the trajectory's time span left out)" if outside else ""

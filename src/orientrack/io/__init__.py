@@ -7,7 +7,15 @@ what came; data that load but deserve attention (repaired timestamps, ADC satura
 """
 
 from orientrack.io._files import DataWarning, load_container
-from orientrack.io.atomic import atomic_save_png, atomic_write_bytes, atomic_write_text, atomic_write_with
+from orientrack.io.atomic import (
+    IMAGE_FORMATS,
+    atomic_save_image,
+    atomic_save_png,
+    atomic_write_bytes,
+    atomic_write_text,
+    atomic_write_with,
+    image_format,
+)
 from orientrack.io.broad import BROAD_GYRO_TIMING, is_broad_file, load_broad
 from orientrack.io.camera import load_camera, load_image, save_camera_pickle
 from orientrack.io.camera_calibration import CameraCalibration, load_camera_calibration, scale_intrinsics
@@ -28,7 +36,10 @@ __all__ = [
     "DEFAULT_MAX_FILE_BYTES",
     "DataWarning",
     "UnsafePickleError",
+    "IMAGE_FORMATS",
+    "atomic_save_image",
     "atomic_save_png",
+    "image_format",
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_with",

@@ -13,7 +13,7 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -98,8 +98,72 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Pat
     return atomic_write_bytes(path, text.encode(encoding))
 
 
+IMAGE_FORMATS = {
+    ".png": "PNG",
+    ".jpg": "JPEG",
+    ".jpeg": "JPEG",
+    ".tif": "TIFF",
+    ".tiff": "TIFF",
+    ".webp": "WEBP",
+}
+"""Image file suffixes :func:`atomic_save_image` writes, and their formats."""
+
+
+def image_format(path: PathLike) -> str:
+    """The format an image file's suffix names (:data:`IMAGE_FORMATS`).
+
+    Raises:
+        OrientrackError: another suffix, naming the ones written.
+    """
+    fmt = IMAGE_FORMATS.get(Path(path).suffix.lower())
+    if fmt is None:
+        raise OrientrackError(
+            f"{path}: expected an image file name ending {', '.join(IMAGE_FORMATS)}, got {Path(path).suffix!r}"
+        )
+    return fmt
+
+
+def _image_array(path: PathLike, image: np.ndarray) -> np.ndarray:
+    """The image as a C-contiguous uint8 (H, W, 3), (H, W, 4) or (H, W) array, or an error naming the file."""
+    a = np.asarray(image)
+    if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or 0 in a.shape:
+        raise OrientrackError(
+            f"{path}: expected a uint8 image of shape (H, W, 3), (H, W, 4) or (H, W), got {a.dtype} {a.shape}"
+        )
+    return np.ascontiguousarray(a)
+
+
+def atomic_save_image(path: PathLike, image: np.ndarray) -> Path:
+    """Atomically save an image in the format its suffix names (PNG; JPEG at quality 95; TIFF; lossless WebP).
+
+    Args:
+        path: destination file.
+        image: (H, W, 3) RGB, (H, W, 4) RGBA (not for JPEG) or (H, W) gray, uint8, row 0 at the top.
+    Returns:
+        The destination path.
+    Raises:
+        OrientrackError: an unknown suffix, the array is not such an image, or the file cannot be written.
+    """
+    from PIL import Image
+
+    fmt = image_format(path)
+    a = _image_array(path, image)
+    if fmt == "JPEG" and a.ndim == 3 and a.shape[2] == 4:
+        raise OrientrackError(
+            f"{path}: JPEG holds no alpha channel: save an RGBA image as .png, .tif or .webp"
+        )
+    options: dict[str, Any] = {}
+    if fmt == "JPEG":
+        options["quality"] = 95
+    elif fmt == "WEBP":
+        options["lossless"] = True
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, format=fmt, **options)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 def atomic_save_png(path: PathLike, image: np.ndarray) -> Path:
-    """Atomically save an image as PNG.
+    """Atomically save an image as PNG, whatever its name.
 
     Args:
         path: destination file.
@@ -111,11 +175,7 @@ def atomic_save_png(path: PathLike, image: np.ndarray) -> Path:
     """
     from PIL import Image
 
-    a = np.asarray(image)
-    if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or 0 in a.shape:
-        raise OrientrackError(
-            f"{path}: expected a uint8 image of shape (H, W, 3), (H, W, 4) or (H, W), got {a.dtype} {a.shape}"
-        )
+    a = _image_array(path, image)
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(a)).save(buf, format="PNG")
+    Image.fromarray(a).save(buf, format="PNG")
     return atomic_write_bytes(path, buf.getvalue())
