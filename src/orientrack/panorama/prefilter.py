@@ -4,9 +4,12 @@ size first does not.
 
 The panorama's finest density is at its horizon (the equirect's columns crowd toward the poles, a cylinder's rows
 away from the horizon), ``max(cols_per_rad, rows_per_unit)`` pixels per radian; a pinhole frame's coarsest is at its
-centre, ``min(fx, fy)``. When the frame is at least twice as fine there, every frame is averaged over boxes of
-``n = floor(ratio)`` pixels and stitched with the camera scaled to match: it is still at least as fine as the
-panorama everywhere.
+centre, ``min(fx, fy)``. Every frame is averaged over n x n boxes, n the ratio of the two rounded (up from .6), and
+stitched with the camera scaled to match. The rounding is measured (``python benchmarks/prefilter.py``): 320x240
+frames of the synthetic scene at 260 px/rad into equirects 1.5-3.5 times coarser, PSNR against the scene per box
+size n = 1 / 2 / 3:
+ratio 1.5: 41.1 / 36.3 / 30.4 dB; 1.7: 38.3 / 38.5 / 31.4; 1.9: 36.5 / 40.6 / 32.5; 2.5: 32.4 / 41.9 / 36.2;
+2.9: 30.8 / 38.7 / 39.3; 3.5: 28.8 / 34.3 / 40.8 (n = 4: 36.1).
 """
 
 from __future__ import annotations
@@ -27,11 +30,11 @@ def prefilter_factor(camera: Camera, grid: PanoGrid) -> int:
         camera: the frames' pinhole camera.
         grid: the panorama grid.
     Returns:
-        ``floor(min(fx, fy) / max(cols_per_rad, rows_per_unit))`` when that is at least 2 (and leaves the frame
-        at least 2 x 2 pixels), else 1.
+        ``floor(ratio + 0.4)`` for ``ratio = min(fx, fy) / max(cols_per_rad, rows_per_unit)`` (1 below 1.6), at
+        most what leaves the frame 2 x 2 pixels.
     """
     ratio = min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit)
-    n = int(math.floor(ratio)) if ratio >= 2.0 else 1
+    n = int(math.floor(ratio + 0.4))
     return max(1, min(n, camera.width // 2, camera.height // 2))
 
 

@@ -164,7 +164,7 @@ def stitch(
         grid: optional explicit panorama grid (overrides projection, extent, size and pixels_per_rad).
         map_step: warp with OpenCV: exact frame coordinates every map_step panorama pixels, bilinear in
             between (error ~1e-3 px); 1 computes every pixel exactly.
-        prefilter: warp frames at least twice as fine as the panorama box-filtered down first
+        prefilter: warp frames 1.6 times as fine as the panorama or more box-filtered down first
             (:mod:`orientrack.panorama.prefilter`; ``meta["prefilter"]`` is the box size, 1 for none). The splat
             is left as it is: its average and feather blends sum every frame pixel into its panorama pixel, a
             box filter already (frames shrunk first score 0.2 dB lower there).
