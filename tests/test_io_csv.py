@@ -61,6 +61,42 @@ def test_imu_csv_repeated_time_drops_the_later_row(tmp_path):
     np.testing.assert_array_equal(back.omega_body_rad_s[:, 0], [0, 1, 3])
 
 
+@pytest.mark.parametrize("missing", ["", "nan"])
+def test_a_log_with_one_sensor_per_row_is_read_as_the_gyro_with_the_specific_force_interpolated(
+    tmp_path, missing
+):
+    """A logger that writes each sensor's events as they come: gyro rows at 200 Hz and accelerometer rows at 100 Hz
+    on their own clock (2.5 ms later), the other sensor's cells empty (or nan). The gyro's samples are read as they
+    are, the specific force interpolated to their times (smooth motion: within 1e-3 g); gyro rows outside the
+    accelerometer's span (the first and the last) are dropped. A row with part of a sensor's triple missing is refused as before."""
+    t_g = np.arange(0.0, 2.0, 0.005)
+    t_a = np.arange(0.0025, 2.0, 0.01)
+
+    def acc(t: np.ndarray) -> np.ndarray:
+        return np.stack([0.1 * np.sin(t), 0.2 * np.cos(2 * t), 1.0 + 0.05 * np.sin(3 * t)], axis=1)
+
+    gyro = np.stack([np.sin(5 * t_g), np.cos(3 * t_g), 0.1 * t_g], axis=1)
+    blank = ",".join([missing] * 3)
+    rows = [
+        (t, f"{t!r},{','.join(map(repr, g))},{blank}")
+        for t, g in zip(t_g.tolist(), gyro.tolist(), strict=True)
+    ]
+    rows += [
+        (t, f"{t!r},{blank},{','.join(map(repr, a))}")
+        for t, a in zip(t_a.tolist(), acc(t_a).tolist(), strict=True)
+    ]
+    path = tmp_path / "async.csv"
+    path.write_text(HEADER + "\n" + "\n".join(r for _, r in sorted(rows)) + "\n")
+    with pytest.warns(DataWarning, match="one sensor each .400 gyro, 200 accelerometer.*2 gyro rows outside"):
+        imu = load_imu_csv(path)
+    np.testing.assert_array_equal(imu.t_s, t_g[1:-1])
+    np.testing.assert_array_equal(imu.omega_body_rad_s, gyro[1:-1])
+    np.testing.assert_allclose(imu.acc_body_g, acc(t_g[1:-1]), atol=1e-3)
+    path.write_text(f"{HEADER}\n0,1,2,3,{missing},{missing},{missing}\n0.1,1,{missing},3,4,5,6\n")
+    with pytest.raises(OrientrackError, match="nan or inf"):
+        load_imu_csv(path)
+
+
 @pytest.mark.parametrize(
     "text,message",
     [

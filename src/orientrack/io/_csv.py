@@ -6,6 +6,7 @@ import csv
 import io
 import warnings
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,7 +37,8 @@ def read_csv_table(
         select: given the header, the columns to read (the others may hold text, as a ROS export's frame ids);
             None: every column must be numbers.
     Returns:
-        (column names, stripped), (N, K) float64 rows (``nan`` cells stay NaN; NaN in the columns not selected).
+        (column names, stripped), (N, K) float64 rows (``nan`` and empty cells NaN; NaN in the columns not
+        selected).
     Raises:
         OrientrackError: a missing, empty, unreadable or too large file (as every loader: open_capped), no
             header, a cell that is not a number, ragged rows.
@@ -53,9 +55,16 @@ def read_csv_table(
             fields = next(csv.reader([line], delimiter=sep or ","))
             header = [h.strip() for h in (fields if sep else line.split())]
             usecols = None if select is None else sorted(set(select(header)))
-            with warnings.catch_warnings():  # a header without rows: NumPy warns, the caller's check says it
-                warnings.simplefilter("ignore", UserWarning)
-                data = np.loadtxt(text, delimiter=sep, ndmin=2, dtype=np.float64, usecols=usecols)
+            start = text.tell()
+            try:
+                data = _loadtxt(text, sep, usecols)
+            except ValueError as exc:
+                # An empty cell (a logger's row for one sensor leaves the other's blank) is a missing value: read
+                # again, line by line, with such cells written nan (only then: it is slower).
+                if not sep or "string ''" not in str(exc):
+                    raise
+                text.seek(start)
+                data = _loadtxt((_blank_as_nan(row, sep) for row in text), sep, usecols)
         except OrientrackError:  # the caller's select(header), naming what the header lacks
             raise
         except StopIteration:
@@ -85,6 +94,21 @@ def read_csv_table(
             f"{name}: expected {len(header)} numbers per row (one per header column), got {data.shape[1]}"
         )
     return header, data.reshape(-1, len(header))
+
+
+def _loadtxt(rows: Any, sep: str | None, usecols: list[int] | None) -> np.ndarray:
+    """np.loadtxt of the data rows (float64, 2-D), quiet about a header without rows (the caller's check says it)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return np.loadtxt(rows, delimiter=sep, ndmin=2, dtype=np.float64, usecols=usecols)
+
+
+def _blank_as_nan(line: str, sep: str) -> str:
+    """A data line with its empty cells written ``nan`` (as it is when it has none)."""
+    body = line.rstrip("\r\n")
+    if not body or (sep * 2 not in body and not body.startswith(sep) and not body.endswith(sep)):
+        return line
+    return sep.join(c if c.strip() else "nan" for c in body.split(sep)) + "\n"
 
 
 def _separator(header_line: str) -> str | None:

@@ -15,7 +15,10 @@ in any order:
   :data:`orientrack.conventions.G_M_S2`), ``a_RS_S_x [m s^-2], ...`` (EuRoC), ``field.linear_acceleration.x, ...``
   (ROS, m/s^2) or ``accelerometer_m_s2[0], ...`` (PX4).
 
-Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that names them. Times in ns are
+A logger that writes each sensor's samples as they come, one row per sample with the other sensor's cells empty
+(or ``nan``), is read as the gyro's samples with the specific force interpolated linearly to their times (a
+DataWarning gives the counts). Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that
+names them. Times in ns are
 read as float64: within 0.3 µs at today's epoch. The estimate is the orientation of the frame the rates and
 specific forces are given in; orientrack's body axes (x forward, y left, z up, :mod:`orientrack.conventions`)
 matter only for a camera mounted on the body (panoramas) and for the names roll, pitch and yaw in the plots.
@@ -193,6 +196,45 @@ def _warn_implausible_rate(t_s: NDArray, name: str, what: str, plausible_hz: tup
     )
 
 
+def _interleaved_rows(table: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]] | None:
+    """The gyro rows and the accelerometer rows of a log whose rows hold one sensor each (the other's cells empty or
+    nan: a logger writing each sensor's events as they come), or None for any other table (every row both, or a
+    row with a time missing, a triple partly missing or neither sensor: refused as it is)."""
+    finite = np.isfinite(table)
+    g_all, a_all = finite[:, 1:4].all(axis=1), finite[:, 4:7].all(axis=1)
+    g_none, a_none = ~finite[:, 1:4].any(axis=1), ~finite[:, 4:7].any(axis=1)
+    whole = finite[:, 0] & (g_all | g_none) & (a_all | a_none) & (g_all | a_all)
+    if not whole.all() or bool(np.all(g_all & a_all)):
+        return None
+    return np.asarray(g_all, bool), np.asarray(a_all, bool)
+
+
+def _merge_interleaved(
+    table: NDArray[np.float64], gyro: NDArray[np.bool_], acc: NDArray[np.bool_], name: str
+) -> NDArray[np.float64]:
+    """One row per gyro sample, its specific force interpolated (linearly, per axis) from the accelerometer's
+    samples around it; gyro samples outside the accelerometer's time span are dropped. Warns with the counts."""
+    g, a = table[gyro], table[acc]
+    g = g[repair_time_order(g[:, 0], name, "gyro times")]
+    a = a[repair_time_order(a[:, 0], name, "accelerometer times")]
+    if len(a) < 2:
+        raise OrientrackError(f"{name}: expected at least 2 accelerometer rows, got {len(a)}")
+    inside = (g[:, 0] >= a[0, 0]) & (g[:, 0] <= a[-1, 0])
+    g = g[inside]
+    for axis in range(4, 7):
+        g[:, axis] = np.interp(g[:, 0], a[:, 0], a[:, axis])
+    warn(
+        f"{name}: rows hold one sensor each ({int(gyro.sum())} gyro, {int(acc.sum())} accelerometer): the specific "
+        f"force is interpolated to the gyro's {len(g)} times"
+        + (
+            f" ({int((~inside).sum())} gyro rows outside the accelerometer's span dropped)"
+            if (~inside).any()
+            else ""
+        )
+    )
+    return g
+
+
 def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> ImuSamples:
     """Load a calibrated IMU log from CSV (the format in the module docstring).
 
@@ -218,6 +260,9 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
     used = [*time_col, *gyro_cols, *acc_cols]
     _warn_ignored(header, used, name)
     table = data[:, used]
+    interleaved = _interleaved_rows(table)
+    if interleaved is not None:
+        table = _merge_interleaved(table, *interleaved, name)
     bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
     if bad.size:
         raise OrientrackError(
@@ -225,8 +270,8 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
         )
     if len(table) < 2:
         raise OrientrackError(f"{name}: expected at least 2 IMU samples, got {len(table)}")
-    keep = repair_time_order(table[:, 0], name, "IMU times")
-    table = table[keep]
+    if interleaved is None:
+        table = table[repair_time_order(table[:, 0], name, "IMU times")]
     time_factor = _time_factor(table[:, 0], time_factor, name)
     _warn_implausible_rate(table[:, 0] * time_factor, name, "IMU", (2.0, 1e5))
     return ImuSamples(
