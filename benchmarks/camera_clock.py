@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orientrack import io, pipeline
+from orientrack import dropouts, io, pipeline
 from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect
 from orientrack.panorama.bench import _load_photo, _resize, _truth
+from orientrack.pipeline.tracking import _gyro_rates
 from orientrack.refine.clock import estimate_time_offset, offset_from_rates, trajectory_rates
 
 SETS = (1, 2, 8, 9)
@@ -78,14 +79,8 @@ def main() -> None:
 def _vicon_against_gyro(imu_path: Path, t_v: np.ndarray, q_v: np.ndarray):  # noqa: ANN202
     """The offset putting the VICON's times on the IMU's clock from the two rate magnitudes (no frames)."""
     rec = pipeline.load_recording(imu_path, None, pipeline.TrackConfig(calibration_path="ece276a"))
-    t = rec.imu.t_s
-    omega = rec.imu.omega_body_rad_s.copy()
-    for a, b in rec.gyro_invalid:
-        omega[a:b] = np.nan
-    half = 0.5 * np.diff(t)  # each rate at the middle of the interval it describes (forward timing)
-    t_mid = (
-        t + np.append(half, half[-1:]) if rec.gyro_timing == "forward" else t - np.insert(half, 0, half[:1])
-    )
+    mask = dropouts.dropout_mask(len(rec.imu.t_s), rec.gyro_invalid)
+    t_mid, omega = _gyro_rates(rec.imu, mask, rec.gyro_timing)  # as track --time-offset-s auto takes them
     t_r, rate = trajectory_rates(t_v, q_v, 0.05)
     ok = np.isfinite(rate)
     return offset_from_rates(t_r[ok][::2], rate[ok][::2], 0.05, t_mid, omega_rad_s=omega)
