@@ -68,7 +68,8 @@ def test_a_log_with_one_sensor_per_row_is_read_as_the_gyro_with_the_specific_for
     """A logger that writes each sensor's events as they come: gyro rows at 200 Hz and accelerometer rows at 100 Hz
     on their own clock (2.5 ms later), the other sensor's cells empty (or nan). The gyro's samples are read as they
     are, the specific force interpolated to their times (smooth motion: within 1e-3 g); gyro rows outside the
-    accelerometer's span (the first and the last) are dropped. A row with part of a sensor's triple missing is refused as before."""
+    accelerometer's span (the first and the last) are dropped. A row with part of a sensor's triple missing is
+    refused as before."""
     t_g = np.arange(0.0, 2.0, 0.005)
     t_a = np.arange(0.0025, 2.0, 0.01)
 

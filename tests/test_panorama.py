@@ -683,8 +683,9 @@ def test_pinhole_for_a_lens_sees_only_what_the_lens_saw(k1):
 
 def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(capsys):
     """Frames at 260 px/rad (off-centre principal point) into a 400 x 200 equirect (64 px/rad): bilinear samples
-    read one frame pixel in four and alias; shrunk by 4 first (and the camera with them) the panorama matches the
-    scene far better. Where the panorama is as fine as the frames nothing changes, bit for bit."""
+    read one frame pixel in four and alias; shrunk by 3 first (and the camera with them) the panorama matches the
+    scene (Lanczos-downsampled) far better. Where the panorama is as fine as the frames nothing changes, bit for
+    bit."""
     from PIL import Image
 
     from orientrack import synth
@@ -694,18 +695,18 @@ def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(ca
     cam = Camera(320, 240, 260.0, 262.0, 171.3, 112.8)
     q = frame_orientations(rec.camera.t_s, rec.truth.t_s, quat.from_matrix(rec.truth.R_world_body), "slerp")
     images = render_frames_from_equirect(rec.scene, q, cam)
-    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
+    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.Resampling.LANCZOS))
     kw = {"projection": "equirect", "extent": "full", "method": "warp", "blend": "feather"}
     scores = {}
     for backend in ("opencv", "numpy"):
         for on in (False, True):
             res = stitch(images, q, cam, size=(400, 200), backend=backend, prefilter=on, **kw)
-            assert res.meta["prefilter"] == (4 if on else 1)
+            assert res.meta["prefilter"] == (3 if on else 1)
             scores[backend, on] = psnr(res.image, ref, res.image.any(axis=-1))
     with capsys.disabled():
         print(" ".join(f"{b} prefilter {on}: {db:.2f} dB" for (b, on), db in scores.items()))
-    assert scores["opencv", True] > scores["opencv", False] + 8.0
-    assert scores["numpy", True] > scores["numpy", False] + 8.0
+    assert scores["opencv", True] > scores["opencv", False] + 5.0
+    assert scores["numpy", True] > scores["numpy", False] + 5.0
     fine = stitch(images, q, cam, size=(1600, 800), **kw)  # 255 px/rad: not twice as fine
     assert fine.meta["prefilter"] == 1
     np.testing.assert_array_equal(
@@ -715,8 +716,9 @@ def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(ca
 
 def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(tmp_path, capsys):
     """--cam-downscale 2 --cam-every 2 with the full-size frames' --intrinsics (off centre): the intrinsics are
-    scaled with the frames, and the panorama matches the scene within 1 dB of the full-size frames' (at a panorama
-    coarser than either); the same small frames taken with the intrinsics as they are (unscaled) do not."""
+    scaled with the frames, and the panorama (800 x 400, 127 px/rad: about the small frames' density, half the
+    full-size ones') matches the scene at least nearly as well as the full-size frames'; the same small frames taken
+    with the intrinsics as they are (unscaled) do not."""
     from PIL import Image
 
     from orientrack import synth
@@ -735,8 +737,8 @@ def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(
     save_camera_pickle(tmp_path / "full.p", images, rec.camera.t_s)
     small = np.asarray(images.reshape(-1, 120, 2, 160, 2, 3).mean(axis=(2, 4)).round(), np.uint8)
     save_camera_pickle(tmp_path / "small.p", small[::2], rec.camera.t_s[::2])
-    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
-    argv = ["--trajectory", str(traj), "--projection", "equirect", "--extent", "full", "--size", "400", "200"]
+    ref = np.asarray(Image.fromarray(rec.scene).resize((800, 400), Image.BILINEAR))
+    argv = ["--trajectory", str(traj), "--projection", "equirect", "--extent", "full", "--size", "800", "400"]
     argv += ["--intrinsics", *(repr(x) for x in (cam.fx, cam.fy, cam.cx, cam.cy))]
     scores = {}
     for name, cam_file, extra in (
@@ -787,7 +789,7 @@ def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path,
     }
     traj = tmp_path / "traj.csv"
     traj.write_text(format_trajectory_csv(rec.truth.t_s, q_truth))
-    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
+    ref = np.asarray(Image.fromarray(rec.scene).resize((800, 400), Image.BILINEAR))
     intrinsics = [repr(x) for x in (cam.fx, cam.fy, cam.cx, cam.cy)]
     scores = {}
     for name, extra in (
@@ -809,7 +811,7 @@ def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path,
             "--extent",
             "full",
         ]
-        argv += ["--size", "400", "200", "--intrinsics", *intrinsics, *extra, "--out", str(png)]
+        argv += ["--size", "800", "400", "--intrinsics", *intrinsics, *extra, "--out", str(png)]
         assert main(argv) == 0, capsys.readouterr().err
         img = np.asarray(Image.open(png))
         scores[name] = psnr(img, ref, img.any(axis=-1))
@@ -827,7 +829,7 @@ def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path,
         f"distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [{dist[0]!r}, {dist[1]!r}, 0, 0, 0]\n"
     )
     argv = ["panorama", str(tmp_path / "lens.p"), "--trajectory", str(traj), "--projection", "equirect"]
-    argv += ["--extent", "full", "--size", "400", "200", "--camera-calibration", str(info)]
+    argv += ["--extent", "full", "--size", "800", "400", "--camera-calibration", str(info)]
     assert main([*argv, "--out", str(tmp_path / "info.png")]) == 0, capsys.readouterr().err
     same = np.asarray(Image.open(tmp_path / "info.png")).astype(int)
     assert np.abs(same - np.asarray(Image.open(tmp_path / "lens.png")).astype(int)).max() <= 1
@@ -850,7 +852,7 @@ def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path,
         f"  resolution: [160, 120]\n  T_cam_imu:\n{rows}\n  timeshift_cam_imu: {shift!r}\n"
     )
     argv = ["panorama", str(path), "--trajectory", str(traj), "--projection", "equirect", "--extent", "full"]
-    argv += ["--size", "400", "200", "--camera-calibration", str(chain)]
+    argv += ["--size", "800", "400", "--camera-calibration", str(chain)]
     assert main([*argv, "--out", str(tmp_path / "chain.png")]) == 0, capsys.readouterr().err
     chained = np.asarray(Image.open(tmp_path / "chain.png")).astype(int)
     assert np.abs(chained - np.asarray(Image.open(tmp_path / "lens.png")).astype(int)).max() <= 1

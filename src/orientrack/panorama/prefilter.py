@@ -4,12 +4,12 @@ size first does not.
 
 The panorama's finest density is at its horizon (the equirect's columns crowd toward the poles, a cylinder's rows
 away from the horizon), ``max(cols_per_rad, rows_per_unit)`` pixels per radian; a pinhole frame's coarsest is at its
-centre, ``min(fx, fy)``. Every frame is averaged over n x n boxes, n the ratio of the two rounded (up from .6), and
-stitched with the camera scaled to match. The rounding is measured (``python benchmarks/prefilter.py``): 320x240
-frames of the synthetic scene at 260 px/rad into equirects 1.5-3.5 times coarser, PSNR against the scene per box
-size n = 1 / 2 / 3:
-ratio 1.5: 41.1 / 36.3 / 30.4 dB; 1.7: 38.3 / 38.5 / 31.4; 1.9: 36.5 / 40.6 / 32.5; 2.5: 32.4 / 41.9 / 36.2;
-2.9: 30.8 / 38.7 / 39.3; 3.5: 28.8 / 34.3 / 40.8 (n = 4: 36.1).
+centre, ``min(fx, fy)``. Every frame is averaged over n x n boxes, n the box size nearest the ratio of the two over
+1.4 (none below 2.1, boxes of 2 from 2.1, of 3 from 3.5, of 4 from 4.9), and stitched with the camera scaled to
+match. A box leaves the frame coarser than its ratio says and the bilinear sample blurs it further, so a box pays
+off only well past each whole ratio: ``python benchmarks/prefilter.py`` measures box sizes 1-4 at ratios 1.3-5
+against Lanczos-downsampled references of a real photo and of the synthetic scene, whose crossovers lie at
+1.9-2.2, 3.3-3.7 and 4.8; the rule loses at most 1.9 dB to the best box there (the photo at ratio 2.0).
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ def prefilter_factor(camera: Camera, grid: PanoGrid) -> int:
         camera: the frames' pinhole camera.
         grid: the panorama grid.
     Returns:
-        ``floor(ratio + 0.4)`` for ``ratio = min(fx, fy) / max(cols_per_rad, rows_per_unit)`` (1 below 1.6), at
+        ``round(ratio / 1.4)`` for ``ratio = min(fx, fy) / max(cols_per_rad, rows_per_unit)`` (1 below 2.1), at
         most what leaves the frame 2 x 2 pixels.
     """
     ratio = min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit)
-    n = int(math.floor(ratio + 0.4))
+    n = int(math.floor(ratio / 1.4 + 0.5))
     return max(1, min(n, camera.width // 2, camera.height // 2))
 
 
