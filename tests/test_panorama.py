@@ -681,11 +681,11 @@ def test_pinhole_for_a_lens_sees_only_what_the_lens_saw(k1):
         lens.pinhole_for(cam, [-1e4])
 
 
-def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(capsys):
+def test_frames_finer_than_the_panorama_are_low_pass_filtered_before_the_warp(capsys):
     """Frames at 260 px/rad (off-centre principal point) into a 400 x 200 equirect (64 px/rad): bilinear samples
-    read one frame pixel in four and alias; shrunk by 3 first (and the camera with them) the panorama matches the
-    scene (Lanczos-downsampled) far better. Where the panorama is as fine as the frames nothing changes, bit for
-    bit."""
+    read one frame pixel in four and alias; blurred first (σ 0.5 (r - 1.3) = 1.39 px) the panorama matches the
+    scene (Lanczos-downsampled) far better, with either warp. Where the frames are under 1.8 times as fine nothing
+    changes, bit for bit."""
     from PIL import Image
 
     from orientrack import synth
@@ -701,16 +701,17 @@ def test_frames_much_finer_than_the_panorama_are_box_filtered_before_the_warp(ca
     for backend in ("opencv", "numpy"):
         for on in (False, True):
             res = stitch(images, q, cam, size=(400, 200), backend=backend, prefilter=on, **kw)
-            assert res.meta["prefilter"] == (3 if on else 1)
+            assert res.meta["prefilter_sigma_px"] == pytest.approx(1.392 if on else 0.0, abs=1e-3)
             scores[backend, on] = psnr(res.image, ref, res.image.any(axis=-1))
     with capsys.disabled():
         print(" ".join(f"{b} prefilter {on}: {db:.2f} dB" for (b, on), db in scores.items()))
     assert scores["opencv", True] > scores["opencv", False] + 5.0
     assert scores["numpy", True] > scores["numpy", False] + 5.0
-    fine = stitch(images, q, cam, size=(1600, 800), **kw)  # 255 px/rad: not twice as fine
-    assert fine.meta["prefilter"] == 1
+    assert abs(scores["opencv", True] - scores["numpy", True]) < 0.5
+    fine = stitch(images, q, cam, size=(1000, 500), **kw)  # r = 1.63: under 1.8, no blur
+    assert fine.meta["prefilter_sigma_px"] == 0.0
     np.testing.assert_array_equal(
-        fine.image, stitch(images, q, cam, size=(1600, 800), prefilter=False, **kw).image
+        fine.image, stitch(images, q, cam, size=(1000, 500), prefilter=False, **kw).image
     )
 
 

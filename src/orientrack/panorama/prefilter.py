@@ -1,20 +1,17 @@
-"""Frames much finer than the panorama, shrunk before the backward warp: bilinear sampling of a frame at a fraction
-of its own resolution reads one pixel in several and aliases (moiré, crawling edges); a box filter of the right
-size first does not.
+"""Frames finer than the panorama, low-pass filtered before the backward warp: bilinear sampling of a frame at a
+fraction of its own resolution reads one pixel in several and aliases (moiré, crawling edges).
 
 The panorama's finest density is at its horizon (the equirect's columns crowd toward the poles, a cylinder's rows
 away from the horizon), ``max(cols_per_rad, rows_per_unit)`` pixels per radian; a pinhole frame's coarsest is at its
-centre, ``min(fx, fy)``. Every frame is averaged over n x n boxes, n the box size nearest the ratio of the two over
-1.4 (none below 2.1, boxes of 2 from 2.1, of 3 from 3.5, of 4 from 4.9), and stitched with the camera scaled to
-match. A box leaves the frame coarser than its ratio says and the bilinear sample blurs it further, so a box pays
-off only well past each whole ratio: ``python benchmarks/prefilter.py`` measures box sizes 1-4 at ratios 1.3-5
-against Lanczos-downsampled references of a real photo and of the synthetic scene, whose crossovers lie at
-1.9-2.2, 3.3-3.7 and 4.8; the rule loses at most 1.9 dB to the best box there (the photo at ratio 2.0).
+centre, ``min(fx, fy)``. With r their ratio, each frame is blurred by a Gaussian of ``0.5 (r - 1.3)`` frame pixels
+(none below a quarter pixel, r < 1.8) and warped as it is. A camera's frames are band-limited at their own pixel
+pitch, and bilinear sampling blurs them a little, so up to r = 1.8 a blur costs more than the aliasing it removes.
+``python benchmarks/prefilter.py`` scores the factor (0.35, 0.5, 0.7), no filter, and shrinking by whole boxes at
+r = 1.7-5, on frames rendered from a real photo and from the synthetic scene band-limited to the frames' density,
+against Lanczos-downsampled references (``benchmarks/results/prefilter.txt``).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,41 +19,45 @@ from numpy.typing import NDArray
 from orientrack.panorama.camera import Camera
 from orientrack.panorama.projection import PanoGrid
 
+SIGMA_FACTOR = 0.5
+"""The Gaussian's σ in frame pixels per unit of ``r - SIGMA_START`` (r: the frames' density over the panorama's)."""
 
-def prefilter_factor(camera: Camera, grid: PanoGrid) -> int:
-    """The box size (>= 1) frames of ``camera`` are shrunk by before stitching into ``grid`` (1: as they are).
+SIGMA_START = 1.3
+"""The ratio the σ grows from."""
+
+MIN_SIGMA_PX = 0.25
+"""Below this σ (r under 1.8) frames are warped as they are."""
+
+
+def prefilter_sigma(camera: Camera, grid: PanoGrid) -> float:
+    """The Gaussian σ (frame pixels) frames of ``camera`` are blurred by before the warp into ``grid``; 0: none.
 
     Args:
         camera: the frames' pinhole camera.
         grid: the panorama grid.
     Returns:
-        ``round(ratio / 1.4)`` for ``ratio = min(fx, fy) / max(cols_per_rad, rows_per_unit)`` (1 below 2.1), at
-        most what leaves the frame 2 x 2 pixels.
+        ``SIGMA_FACTOR * (r - SIGMA_START)`` for ``r = min(fx, fy) / max(cols_per_rad, rows_per_unit)``, or 0 when
+        that is below :data:`MIN_SIGMA_PX`.
     """
     ratio = min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit)
-    n = int(math.floor(ratio / 1.4 + 0.5))
-    return max(1, min(n, camera.width // 2, camera.height // 2))
+    sigma = SIGMA_FACTOR * (ratio - SIGMA_START)
+    return sigma if sigma >= MIN_SIGMA_PX else 0.0
 
 
-def shrunk_camera(camera: Camera, n: int) -> Camera:
-    """The camera of frames averaged over n x n boxes (the last ``width % n`` columns and ``height % n`` rows
-    dropped): focal lengths over n, the principal point moved with the pixel centres (pixel i's centre is at i)."""
-    if n == 1:
-        return camera
-    return Camera(
-        camera.width // n,
-        camera.height // n,
-        camera.fx / n,
-        camera.fy / n,
-        (camera.cx + 0.5) / n - 0.5,
-        (camera.cy + 0.5) / n - 0.5,
-    )
+def blur_frame(frame: NDArray[np.uint8], sigma_px: float, cv2=None) -> NDArray[np.uint8]:  # noqa: ANN001
+    """One (H, W, 3) uint8 frame blurred by a Gaussian of ``sigma_px`` (mirrored at the border), or as it is for 0.
 
-
-def shrink_frame(frame: NDArray[np.uint8], n: int) -> NDArray[np.uint8]:
-    """One (H, W, 3) uint8 frame averaged over n x n boxes, rounded: (H // n, W // n, 3) uint8."""
-    if n == 1:
+    Args:
+        frame: (H, W, 3) uint8.
+        sigma_px: the Gaussian's σ in pixels.
+        cv2: the cv2 module (faster) or None (SciPy).
+    Returns:
+        (H, W, 3) uint8.
+    """
+    if sigma_px <= 0.0:
         return frame
-    h, w = frame.shape[0] // n, frame.shape[1] // n
-    boxes = frame[: h * n, : w * n].reshape(h, n, w, n, 3)
-    return np.rint(boxes.mean(axis=(1, 3), dtype=np.float32)).astype(np.uint8)
+    if cv2 is not None:
+        return cv2.GaussianBlur(frame, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT_101)
+    from scipy.ndimage import gaussian_filter
+
+    return gaussian_filter(frame, sigma=(sigma_px, sigma_px, 0.0), mode="mirror", truncate=4.0)

@@ -26,7 +26,7 @@ from orientrack.panorama.camera import (
     pixel_bearings,
 )
 from orientrack.panorama.gain import estimate_gains
-from orientrack.panorama.prefilter import prefilter_factor, shrink_frame, shrunk_camera
+from orientrack.panorama.prefilter import blur_frame, prefilter_sigma
 from orientrack.panorama.projection import PROJECTIONS, PanoGrid, auto_grid, full_grid
 from orientrack.panorama.splat import splat_indices
 from orientrack.panorama.warp import WarpContext, load_cv2, parts_ok
@@ -164,10 +164,10 @@ def stitch(
         grid: optional explicit panorama grid (overrides projection, extent, size and pixels_per_rad).
         map_step: warp with OpenCV: exact frame coordinates every map_step panorama pixels, bilinear in
             between (error ~1e-3 px); 1 computes every pixel exactly.
-        prefilter: warp frames 1.6 times as fine as the panorama or more box-filtered down first
-            (:mod:`orientrack.panorama.prefilter`; ``meta["prefilter"]`` is the box size, 1 for none). The splat
-            is left as it is: its average and feather blends sum every frame pixel into its panorama pixel, a
-            box filter already (frames shrunk first score 0.2 dB lower there).
+        prefilter: warp frames finer than the panorama low-pass filtered first (a Gaussian,
+            :mod:`orientrack.panorama.prefilter`; ``meta["prefilter_sigma_px"]`` its σ, 0 for none). The splat is
+            left as it is: its average and feather blends sum every frame pixel into its panorama pixel, a box
+            filter already.
     Returns:
         PanoramaResult.
     """
@@ -184,8 +184,7 @@ def stitch(
     if grid is None:
         grid = pano_grid_for(R_world_cam, camera, projection, extent, size, pixels_per_rad)
     cv2 = load_cv2(backend) if method == "warp" else None
-    shrink = prefilter_factor(camera, grid) if prefilter and method == "warp" else 1
-    frame_cam = shrunk_camera(camera, shrink)  # the camera of the frames as stitched
+    sigma = prefilter_sigma(camera, grid) if prefilter and method == "warp" else 0.0
 
     gains = None
     if gain_compensation:
@@ -199,15 +198,15 @@ def stitch(
     seams = SeamStats(grid.height, grid.width) if seam_stats else None
     feather = blend == "feather"
     w_cam = (
-        feather_weights(frame_cam.width, frame_cam.height)
+        feather_weights(camera.width, camera.height)
         if feather
-        else np.ones((frame_cam.height, frame_cam.width), np.float32)
+        else np.ones((camera.height, camera.width), np.float32)
     )
     if method == "splat":
-        b = np.ascontiguousarray(pixel_bearings(frame_cam, np.float32).reshape(-1, 3).T)
+        b = np.ascontiguousarray(pixel_bearings(camera, np.float32).reshape(-1, 3).T)
         w_flat = w_cam.reshape(-1)
     else:
-        ctx = WarpContext(grid, frame_cam, cv2, feather, map_step=map_step)
+        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step)
         sinks = [acc] if seams is None else [acc, seams]
         plans = ctx.plan_frames(R_world_cam, ctx.planner.extents(R_world_cam), parts_ok(sinks))
 
@@ -215,7 +214,7 @@ def stitch(
     for k, img in enumerate(_iter_frames(frames)):
         if k >= k_total:
             raise OrientrackError(f"expected {k_total} frames to match the orientations, got more")
-        a = shrink_frame(_check_frame(img, camera, k), shrink)
+        a = blur_frame(_check_frame(img, camera, k), sigma, cv2)
         R = R_world_cam[k]
         if method == "splat":
             lin, valid = splat_indices(grid, R, b)
@@ -251,7 +250,7 @@ def stitch(
             "blend": blend,
             "projection": grid.projection,
             "backend": "opencv" if cv2 is not None else "numpy",
-            "prefilter": shrink,
+            "prefilter_sigma_px": sigma,
         },
     )
 
