@@ -649,6 +649,27 @@ def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, cap
     # A learned calibration maps ADC counts: with a CSV log it is refused, not ignored.
     status = main(["track", str(imu_csv), "--calibration", "ece276a", "--out", str(tmp_path / "o2")])
     assert status == 2 and "expected a rate calibration" in capsys.readouterr().err
+    # The same log as a gyro file and an accelerometer file (every other accelerometer sample, 2 ms late: its own
+    # clock's samples), with --acc-csv: the same estimate to within the interpolation.
+    gyro_csv, acc_csv = tmp_path / "gyro.csv", tmp_path / "acc.csv"
+    gyro_csv.write_text("t_s,gx_rad_s,gy_rad_s,gz_rad_s\n" + "\n".join(
+        ",".join(map(repr, row)) for row in np.column_stack([imu.t_s, imu.omega_body_rad_s]).tolist()
+    ))  # fmt: skip
+    t_a = imu.t_s[::2] + 0.002
+    acc = np.column_stack([np.interp(t_a, imu.t_s, imu.acc_body_g[:, k]) for k in range(3)])
+    acc_csv.write_text("t_s,ax_g,ay_g,az_g\n" + "\n".join(
+        ",".join(map(repr, row)) for row in np.column_stack([t_a, acc]).tolist()
+    ))  # fmt: skip
+    two = tmp_path / "two"
+    argv = ["track", str(gyro_csv), "--acc-csv", str(acc_csv), "--truth", str(truth_csv), "--out", str(two)]
+    assert main(argv) == 0, capsys.readouterr().err
+    both = json.loads((two / "metrics.json").read_text())["gn"]
+    assert both["tilt_rms_deg"] == pytest.approx(gn["tilt_rms_deg"], abs=0.05)
+    assert both["rms_segment_aligned_deg"] == pytest.approx(gn["rms_segment_aligned_deg"], abs=0.05)
+    status = main(
+        ["track", str(synthetic_files[1]["imu"]), "--acc-csv", str(acc_csv), "--out", str(tmp_path / "o3")]
+    )
+    assert status == 2 and "expected a CSV log's gyro file with --acc-csv" in capsys.readouterr().err
 
 
 def test_track_csv_estimate_does_not_depend_on_the_body_axes(tmp_path, capsys):

@@ -88,7 +88,9 @@ def test_a_log_with_one_sensor_per_row_is_read_as_the_gyro_with_the_specific_for
     ]
     path = tmp_path / "async.csv"
     path.write_text(HEADER + "\n" + "\n".join(r for _, r in sorted(rows)) + "\n")
-    with pytest.warns(DataWarning, match="one sensor each .400 gyro, 200 accelerometer.*2 gyro rows outside"):
+    with pytest.warns(
+        DataWarning, match=r"one sensor each \(400 gyro, 200 accelerometer samples\).*2 gyro samples outside"
+    ):
         imu = load_imu_csv(path)
     np.testing.assert_array_equal(imu.t_s, t_g[1:-1])
     np.testing.assert_array_equal(imu.omega_body_rad_s, gyro[1:-1])
@@ -96,6 +98,24 @@ def test_a_log_with_one_sensor_per_row_is_read_as_the_gyro_with_the_specific_for
     path.write_text(f"{HEADER}\n0,1,2,3,{missing},{missing},{missing}\n0.1,1,{missing},3,4,5,6\n")
     with pytest.raises(OrientrackError, match="nan or inf"):
         load_imu_csv(path)
+    # The same samples as two files, one per sensor (EuRoC-style names in the accelerometer's): the same log.
+    gyro_file, acc_file = tmp_path / "gyro.csv", tmp_path / "acc.csv"
+    gyro_file.write_text(
+        "t_s,gx_rad_s,gy_rad_s,gz_rad_s\n"
+        + "\n".join(",".join(map(repr, [t, *g])) for t, g in zip(t_g.tolist(), gyro.tolist(), strict=True))
+    )
+    acc_rows = (
+        ",".join(map(repr, [1e9 * t, *(G_M_S2 * np.array(a)).tolist()]))
+        for t, a in zip(t_a.tolist(), acc(t_a).tolist(), strict=True)
+    )
+    acc_file.write_text(
+        "#timestamp [ns],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n" + "\n".join(acc_rows)
+    )
+    with pytest.warns(DataWarning, match="two files .400 gyro, 200 accelerometer samples"):
+        two = load_imu_csv(gyro_file, acc_path=acc_file)
+    np.testing.assert_array_equal(two.omega_body_rad_s, imu.omega_body_rad_s)
+    np.testing.assert_allclose(two.t_s, imu.t_s, atol=1e-6)
+    np.testing.assert_allclose(two.acc_body_g, imu.acc_body_g, atol=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -233,10 +233,18 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
         help="learned calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
     p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
-    _add_gyro_timing(p)
+    _add_imu_log_options(p)
 
 
-def _add_gyro_timing(p: argparse.ArgumentParser) -> None:
+def _add_imu_log_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--acc-csv",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a CSV log whose accelerometer is in its own file (time and specific-force columns, on the gyro's "
+        "clock): its samples are interpolated to the IMU CSV's gyro times",
+    )
     p.add_argument(
         "--gyro-timing",
         choices=("forward", "backward"),
@@ -307,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="with --imu: a calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
-    _add_gyro_timing(p)
+    _add_imu_log_options(p)
     _add_panorama_options(p)
 
     p = sub.add_parser("demo", help="generate a synthetic recording and run the whole pipeline on it")
@@ -431,6 +439,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         blend=args.blend,
         refine=args.refine,
         gyro_timing=args.gyro_timing,
+        acc_csv=args.acc_csv,
         time_rule=args.time_rule,
     )
 
@@ -530,7 +539,11 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
     io.image_format(args.out)  # a name the image can be written as, before any work
-    for flag, value in (("--calibration", args.calibration), ("--gyro-timing", args.gyro_timing)):
+    for flag, value in (
+        ("--calibration", args.calibration),
+        ("--gyro-timing", args.gyro_timing),
+        ("--acc-csv", args.acc_csv),
+    ):
         if args.trajectory is not None and value is not None:
             raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
     config = pipeline.TrackConfig(
@@ -548,7 +561,10 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         from orientrack.data import Trajectory
 
         imu_config = pipeline.TrackConfig(
-            solver=args.solver, calibration_path=args.calibration, gyro_timing=args.gyro_timing
+            solver=args.solver,
+            calibration_path=args.calibration,
+            gyro_timing=args.gyro_timing,
+            acc_csv=args.acc_csv,
         )
         out = pipeline.track(args.imu, config=imu_config, progress=bar)
         traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)

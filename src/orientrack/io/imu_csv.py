@@ -17,7 +17,8 @@ in any order:
 
 A logger that writes each sensor's samples as they come, one row per sample with the other sensor's cells empty
 (or ``nan``), is read as the gyro's samples with the specific force interpolated linearly to their times (a
-DataWarning gives the counts). Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that
+DataWarning gives the counts); so are a gyro file and an accelerometer file (``acc_path``), each with its time
+column and its triple. Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that
 names them. Times in ns are
 read as float64: within 0.3 µs at today's epoch. The estimate is the orientation of the frame the rates and
 specific forces are given in; orientrack's body axes (x forward, y left, z up, :mod:`orientrack.conventions`)
@@ -212,34 +213,92 @@ def _interleaved_rows(table: NDArray[np.float64]) -> tuple[NDArray[np.bool_], ND
 def _merge_interleaved(
     table: NDArray[np.float64], gyro: NDArray[np.bool_], acc: NDArray[np.bool_], name: str
 ) -> NDArray[np.float64]:
-    """One row per gyro sample, its specific force interpolated (linearly, per axis) from the accelerometer's
-    samples around it; gyro samples outside the accelerometer's time span are dropped. Warns with the counts."""
+    """The rows of an interleaved log (:func:`_interleaved_rows`) as one row per gyro sample
+    (:func:`_acc_at_gyro_times`)."""
     g, a = table[gyro], table[acc]
     g = g[repair_time_order(g[:, 0], name, "gyro times")]
     a = a[repair_time_order(a[:, 0], name, "accelerometer times")]
+    return _acc_at_gyro_times(g, a, name, "rows hold one sensor each")
+
+
+def _acc_at_gyro_times(
+    g: NDArray[np.float64], a: NDArray[np.float64], name: str, why: str
+) -> NDArray[np.float64]:
+    """One row per gyro sample, its specific force interpolated (linearly, per axis) from the accelerometer's
+    samples around it; gyro samples outside the accelerometer's time span are dropped. Warns with the counts.
+
+    Args:
+        g, a: (N, 7) and (M, 7) rows (time, rates, specific force) of the gyro's and the accelerometer's samples,
+            each in time order; g's specific force and a's rates are not read.
+        name: the source, for messages.
+        why: what made the streams separate, for the warning.
+    """
     if len(a) < 2:
-        raise OrientrackError(f"{name}: expected at least 2 accelerometer rows, got {len(a)}")
+        raise OrientrackError(f"{name}: expected at least 2 accelerometer samples, got {len(a)}")
     inside = (g[:, 0] >= a[0, 0]) & (g[:, 0] <= a[-1, 0])
-    g = g[inside]
+    out = g[inside].copy()
     for axis in range(4, 7):
-        g[:, axis] = np.interp(g[:, 0], a[:, 0], a[:, axis])
+        out[:, axis] = np.interp(out[:, 0], a[:, 0], a[:, axis])
+    dropped = int((~inside).sum())
+    left = f" ({dropped} gyro samples outside the accelerometer's span dropped)" if dropped else ""
     warn(
-        f"{name}: rows hold one sensor each ({int(gyro.sum())} gyro, {int(acc.sum())} accelerometer): the specific "
-        f"force is interpolated to the gyro's {len(g)} times"
-        + (
-            f" ({int((~inside).sum())} gyro rows outside the accelerometer's span dropped)"
-            if (~inside).any()
-            else ""
-        )
+        f"{name}: {why} ({len(g)} gyro, {len(a)} accelerometer samples): the specific force is interpolated to the "
+        f"gyro's {len(out)} times{left}"
     )
-    return g
+    return out
 
 
-def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> ImuSamples:
+def _sensor_file(
+    path: PathLike, what: str, quantity: str, columns: tuple, max_bytes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One sensor's CSV (time and one triple, as in the module docstring), in s and the triple's unit: (times (N,),
+    values (N, 3)), in time order."""
+    name = str(path)
+    header, data, found = _read_columns(
+        path, what, max_bytes, lambda h: _time_column(h, name), lambda h: _columns(h, name, quantity, columns)
+    )
+    (time_col, time_factor), (cols, factor) = found
+    _warn_ignored(header, [*time_col, *cols], name)
+    table = data[:, [*time_col, *cols]]
+    bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
+    if bad.size:
+        raise OrientrackError(
+            f"{name}: expected finite values, got {bad.size} row(s) with nan or inf (first: data row {bad[0] + 1})"
+        )
+    if len(table) < 2:
+        raise OrientrackError(f"{name}: expected at least 2 samples, got {len(table)}")
+    table = table[repair_time_order(table[:, 0], name, "times")]
+    return table[:, 0] * _time_factor(table[:, 0], time_factor, name), table[:, 1:] * factor
+
+
+def _load_two_files(gyro_path: PathLike, acc_path: PathLike, max_bytes: int) -> ImuSamples:
+    """:func:`load_imu_csv` of a gyro file and an accelerometer file on one clock."""
+    t_g, omega = _sensor_file(gyro_path, "gyro CSV", "angular rate", GYRO_COLUMNS, max_bytes)
+    t_a, acc = _sensor_file(acc_path, "accelerometer CSV", "specific force", ACC_COLUMNS, max_bytes)
+    g = np.column_stack([t_g, omega, np.full((len(t_g), 3), np.nan)])
+    a = np.column_stack([t_a, np.full((len(t_a), 3), np.nan), acc])
+    name = f"{gyro_path} + {acc_path}"
+    table = _acc_at_gyro_times(g, a, name, "gyro and accelerometer in two files")
+    if len(table) < 2:
+        raise OrientrackError(f"{name}: expected at least 2 gyro samples within the accelerometer's span")
+    _warn_implausible_rate(table[:, 0], name, "IMU", (2.0, 1e5))
+    return ImuSamples(
+        t_s=np.ascontiguousarray(table[:, 0]),
+        omega_body_rad_s=np.ascontiguousarray(table[:, 1:4]),
+        acc_body_g=np.ascontiguousarray(table[:, 4:7]),
+        source=name,
+    )
+
+
+def load_imu_csv(
+    path: PathLike, *, acc_path: PathLike | None = None, max_bytes: int = DEFAULT_MAX_FILE_BYTES
+) -> ImuSamples:
     """Load a calibrated IMU log from CSV (the format in the module docstring).
 
     Args:
-        path: the file.
+        path: the file (with ``acc_path``: the gyro's, time and rate columns).
+        acc_path: the accelerometer's file (time and specific-force columns, on the gyro's clock), for a logger
+            that writes each sensor to its own file; its samples are interpolated to the gyro's times.
         max_bytes: refuse larger files.
     Returns:
         ImuSamples with ``t_s`` (N,) s, ``omega_body_rad_s`` (N, 3) and ``acc_body_g`` (N, 3).
@@ -247,6 +306,8 @@ def load_imu_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> 
         OrientrackError: a missing or ambiguous column, a non-finite value (naming its row), fewer than 2
             samples, or a time earlier than the one before it.
     """
+    if acc_path is not None:
+        return _load_two_files(path, acc_path, max_bytes)
     name = str(path)
     header, data, found = _read_columns(
         path,

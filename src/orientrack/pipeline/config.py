@@ -63,6 +63,8 @@ class TrackConfig:
         cam_downscale: integer shrink factor of the camera's frames as they are read (box filter; ``intrinsics``
             without ``intrinsics_size`` are taken as the full-size frames' and scaled with them).
         cam_every: keep every n-th camera frame as they are read (1: all).
+        acc_csv: the accelerometer's own CSV file, for a CSV log whose gyro file is the IMU path
+            (:func:`orientrack.io.load_imu_csv`'s ``acc_path``).
         gyro_timing: the solvers' gyro timing ("forward" or "backward", see
             :class:`orientrack.trajectory.SolverOptions`); None: the input's own (a BROAD trial's, the one a rate
             calibration was fitted with), else ``options.gyro_timing``. A BROAD trial, or a rate calibration, with
@@ -97,6 +99,7 @@ class TrackConfig:
     cam_downscale: int = 1
     cam_every: int = 1
     gyro_timing: str | None = None
+    acc_csv: Path | None = None
 
 
 @dataclass

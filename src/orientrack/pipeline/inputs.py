@@ -78,6 +78,10 @@ def load_recording(imu_path: Path, vicon_path: Path | None, config: TrackConfig)
         Recording.
     """
     imu_path = Path(imu_path)
+    if config.acc_csv is not None and not io.is_csv_file(imu_path):
+        raise OrientrackError(
+            f"expected a CSV log's gyro file with --acc-csv (its accelerometer's), got {imu_path}"
+        )
     if io.is_broad_file(imu_path):
         rec = _load_broad(imu_path, vicon_path, config)
     elif io.is_csv_file(imu_path):
@@ -124,7 +128,7 @@ def _load_broad(imu_path: Path, vicon_path: Path | None, config: TrackConfig) ->
 
 
 def _load_csv(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
-    imu = io.load_imu_csv(imu_path)
+    imu = io.load_imu_csv(imu_path, acc_path=config.acc_csv)
     for message in (units_check.acc_unit_warning(imu), units_check.gyro_unit_warning(imu)):
         if message is not None:  # a column in another unit than its name says runs, and gives nonsense
             warnings.warn(f"{imu_path}: {message}", io.DataWarning, stacklevel=2)
