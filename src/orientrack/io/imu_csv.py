@@ -19,10 +19,10 @@ A logger that writes each sensor's samples as they come, one row per sample with
 (or ``nan``), is read as the gyro's samples with the specific force interpolated linearly to their times (a
 DataWarning gives the counts); so are a gyro file and an accelerometer file (``acc_path``), each with its time
 column and its triple. Other columns (a magnetometer, a temperature) are ignored, with a DataWarning that
-names them. Times in ns are
-read as float64: within 0.3 µs at today's epoch. The estimate is the orientation of the frame the rates and
-specific forces are given in; orientrack's body axes (x forward, y left, z up, :mod:`orientrack.conventions`)
-matter only for a camera mounted on the body (panoramas) and for the names roll, pitch and yaw in the plots.
+names them. Times in ns are read as float64: within 0.3 µs at today's epoch. The estimate is the orientation of
+the frame the rates and specific forces are given in; orientrack's body axes (x forward, y left, z up,
+:mod:`orientrack.conventions`) matter only for a camera mounted on the body (panoramas) and for the names roll,
+pitch and yaw in the plots.
 
 Reference file (motion capture): time as above (EuRoC's ground truth writes ``#timestamp``, in ns), and the
 orientation of that same frame as ``qw, qx, qy, qz`` (the trajectory CSV ``t_s,qw,qx,qy,qz``) or
@@ -248,6 +248,18 @@ def _acc_at_gyro_times(
     return out
 
 
+def _finite_rows(table: NDArray[np.float64], name: str, values: str, samples: str) -> NDArray[np.float64]:
+    """The table, refused unless every cell is finite (naming the first bad row) and it has 2 rows or more."""
+    bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
+    if bad.size:
+        raise OrientrackError(
+            f"{name}: expected finite {values}, got {bad.size} row(s) with nan or inf (first: data row {bad[0] + 1})"
+        )
+    if len(table) < 2:
+        raise OrientrackError(f"{name}: expected at least 2 {samples}, got {len(table)}")
+    return table
+
+
 def _sensor_file(
     path: PathLike, what: str, quantity: str, columns: tuple, max_bytes: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -259,14 +271,7 @@ def _sensor_file(
     )
     (time_col, time_factor), (cols, factor) = found
     _warn_ignored(header, [*time_col, *cols], name)
-    table = data[:, [*time_col, *cols]]
-    bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
-    if bad.size:
-        raise OrientrackError(
-            f"{name}: expected finite values, got {bad.size} row(s) with nan or inf (first: data row {bad[0] + 1})"
-        )
-    if len(table) < 2:
-        raise OrientrackError(f"{name}: expected at least 2 samples, got {len(table)}")
+    table = _finite_rows(data[:, [*time_col, *cols]], name, "values", "samples")
     table = table[repair_time_order(table[:, 0], name, "times")]
     return table[:, 0] * _time_factor(table[:, 0], time_factor, name), table[:, 1:] * factor
 
@@ -324,13 +329,7 @@ def load_imu_csv(
     interleaved = _interleaved_rows(table)
     if interleaved is not None:
         table = _merge_interleaved(table, *interleaved, name)
-    bad = np.flatnonzero(~np.isfinite(table).all(axis=1))
-    if bad.size:
-        raise OrientrackError(
-            f"{name}: expected finite IMU values, got {bad.size} row(s) with nan or inf (first: data row {bad[0] + 1})"
-        )
-    if len(table) < 2:
-        raise OrientrackError(f"{name}: expected at least 2 IMU samples, got {len(table)}")
+    table = _finite_rows(table, name, "IMU values", "IMU samples")
     if interleaved is None:
         table = table[repair_time_order(table[:, 0], name, "IMU times")]
     time_factor = _time_factor(table[:, 0], time_factor, name)
