@@ -749,9 +749,11 @@ def test_frames_read_downscaled_and_thinned_keep_the_full_size_intrinsics_right(
     ):
         png = tmp_path / f"{name}.png"
         assert main(["panorama", str(tmp_path / cam_file), *argv, *extra, "--out", str(png)]) == 0
+        out = capsys.readouterr().out
+        assert ("blurred by a Gaussian of 0.37 px" in out) == (name != "read small")  # r = 2.03 at fx 260
+        assert ("from 48 frames" in out) == (name != "full")  # 96 frames, every second one
         img = np.asarray(Image.open(png))
         scores[name] = psnr(img, ref, img.any(axis=-1))
-    assert "from 48 frames" in capsys.readouterr().out  # 96 frames, every second one
     with capsys.disabled():
         print(" ".join(f"{name}: {db:.2f} dB" for name, db in scores.items()))
     assert scores["read small"] > scores["full"] - 1.0

@@ -587,6 +587,9 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     clock = result.meta.get("time_offset_estimate")
     if clock is not None:
         print(pipeline.describe_clock(clock, "trajectory"))
+    sigma = result.meta.get("prefilter_sigma_px", 0.0)
+    if sigma:
+        print(f"frames finer than the panorama: blurred by a Gaussian of {sigma:.2f} px against aliasing")
     print(
         f"panorama {wp}x{hp} from {len(frames.t_s) - outside} frames{left_out}, coverage "
         f"{100 * result.coverage.mean():.1f}%: {args.out}"

@@ -209,6 +209,7 @@ def track(
             "method": config.method,
             "blend": config.blend,
             "refined": bool(config.refine),
+            "prefilter_sigma_px": float(outputs.panorama.meta.get("prefilter_sigma_px", 0.0)),
         }
     metrics["notes"] = notes
     return outputs
