@@ -348,6 +348,36 @@ def test_wild_pairs_do_not_move_the_camera_clock(monkeypatch):
     assert abs(plain.offset_s - offset) > 0.02 and plain.pairs_left_out == 0
 
 
+def test_the_clock_of_a_lens_camera_resamples_only_the_frames_it_measures():
+    """--time-offset-s auto with a distorted lens: only the measured pairs' frames are resampled to the pinhole (not
+    a copy of the whole stack), and the offset is the one the whole resampled stack gives, exactly."""
+    from orientrack import synth
+    from orientrack.data import CameraFrames
+    from orientrack.panorama import frame_orientations, undistort_frames
+    from orientrack.pipeline import TrackConfig
+    from orientrack.pipeline.camera import camera_for_frames, resolve_time_offset
+    from orientrack.refine.clock import estimate_time_offset, pair_starts
+
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=24.0, cam_rate_hz=30.0, cam_size=(96, 72), seed=3)
+    )
+    cam = camera_from_focal(96, 72, 83.0)
+    q_truth = quat.from_matrix(rec.truth.R_world_body)
+    dist = (-0.3, 0.08)
+    q_frames = frame_orientations(rec.camera.t_s, rec.truth.t_s, q_truth, "slerp")
+    images = render_frames_from_equirect(rec.scene, q_frames, cam, distortion=dist)
+    offset = float(rec.camera.t_s[0]) - 0.5
+    frames = CameraFrames(rec.camera.t_s - offset, images, "lens")
+    config = TrackConfig(intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy), distortion=dist, time_offset_auto=True)
+    resolved, info = resolve_time_offset(frames, config, rec.truth.t_s, q_world_body=q_truth)
+    starts = pair_starts(len(images))
+    assert len(np.union1d(starts, starts + 1)) < 0.9 * len(images)  # 720 frames, 300 pairs
+    pinhole, pin_cam = undistort_frames(images, camera_for_frames(frames, config), dist)
+    whole = estimate_time_offset(pinhole, frames.t_s, pin_cam.K, rec.truth.t_s, q_world_body=q_truth)
+    assert resolved.time_offset_s == whole.offset_s and info["pairs"] == whole.pairs
+    assert resolved.time_offset_s == pytest.approx(offset, abs=0.005) and not resolved.time_offset_auto
+
+
 def test_the_camera_clock_is_found_from_the_frames_rotation_against_the_trajectorys(tmp_path, capsys):
     """Frames stamped from 0 (a video's clock): their rotation rate against the trajectory's gives the offset
     within 3 ms (frames every 100 ms); panorama --time-offset-s auto stitches as with the offset given; frames in

@@ -88,10 +88,14 @@ def resolve_time_offset(
         return config, None
     from dataclasses import replace
 
-    from orientrack.refine.clock import estimate_time_offset
+    from orientrack.refine.clock import estimate_time_offset, pair_starts
 
-    images, cam = pinhole_frames(frames, config)
-    est = estimate_time_offset(images, frames.t_s, cam.K, ref_t_s, **reference)
+    # Only the frames of the measured pairs are resampled to the pinhole (a full copy of a long video's stack
+    # would double its memory here).
+    starts = pair_starts(len(frames.t_s))
+    used = np.union1d(starts, starts + 1)
+    images, cam = pinhole_frames(frames, config, frames.images[used])
+    est = estimate_time_offset(_Frames(used, images), frames.t_s, cam.K, ref_t_s, **reference)
     info = {
         "time_offset_s": est.offset_s,
         "correlation": est.correlation,
@@ -99,6 +103,17 @@ def resolve_time_offset(
         "pairs_left_out": est.pairs_left_out,
     }
     return replace(config, time_offset_s=est.offset_s, time_offset_auto=False), info
+
+
+class _Frames:
+    """Frames ``indices`` of a stack, as ``frames[k]`` of the whole stack (only those can be read)."""
+
+    def __init__(self, indices: NDArray[np.int64], images: NDArray[np.uint8]) -> None:
+        self._at = {int(k): i for i, k in enumerate(indices.tolist())}
+        self._images = images
+
+    def __getitem__(self, k: int) -> NDArray[np.uint8]:
+        return self._images[self._at[int(k)]]
 
 
 def describe_clock(clock: dict[str, Any], reference: str) -> str:

@@ -11,6 +11,7 @@ for a camera that ran longer than the IMU), then a fine one, then a parabola thr
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,6 +21,13 @@ from orientrack.errors import OrientrackError
 from orientrack.refine.features import detect, match_pair
 
 Array = NDArray[np.float64]
+
+
+class FrameLookup(Protocol):
+    """Frames read one at a time, ``frames[k]`` an (H, W, 3) uint8 image (a stack, or a few of its frames)."""
+
+    def __getitem__(self, k: int) -> NDArray[np.uint8]: ...
+
 
 MIN_CORRELATION = 0.6
 """Below this peak correlation the estimate is refused: the frames' motion does not single out one offset."""
@@ -42,13 +50,20 @@ class ClockOffset:
     pairs_left_out: int = 0
 
 
+def pair_starts(n_frames: int, max_pairs: int = 300) -> NDArray[np.int64]:
+    """The first frames of the consecutive pairs :func:`camera_rates` measures: at most ``max_pairs``, evenly spread
+    over ``n_frames`` (>= 2) frames."""
+    return np.unique(np.linspace(0, n_frames - 2, min(max_pairs, n_frames - 1)).round().astype(np.int64))
+
+
 def camera_rates(
-    images: NDArray[np.uint8], t_s: ArrayLike, K_matrix: ArrayLike, max_pairs: int = 300
+    images: NDArray[np.uint8] | FrameLookup, t_s: ArrayLike, K_matrix: ArrayLike, max_pairs: int = 300
 ) -> tuple[Array, Array]:
     """Rotation rate magnitudes seen by consecutive frame pairs (at most ``max_pairs``, evenly spread).
 
     Args:
-        images: (K, H, W, 3) uint8 pinhole frames.
+        images: (K, H, W, 3) uint8 pinhole frames (or anything whose ``images[k]`` is frame k: only the frames of
+            :func:`pair_starts`' pairs are read).
         t_s: (K,) their times, s (any clock).
         K_matrix: (3, 3) intrinsics.
         max_pairs: pairs measured.
@@ -60,7 +75,7 @@ def camera_rates(
     n = len(t)
     if n < 2:
         raise OrientrackError(f"expected at least 2 camera frames to measure their rotation, got {n}")
-    starts = np.unique(np.linspace(0, n - 2, min(max_pairs, n - 1)).round().astype(int))
+    starts = pair_starts(n, max_pairs)
     rates = np.full(len(starts), np.nan)
     rng = np.random.default_rng(0)
     for m, k in enumerate(starts.tolist()):
@@ -164,7 +179,7 @@ def _wild_pairs(t_cam: Array, c: Array, t_traj: Array, g: Array, offset_s: float
 
 
 def estimate_time_offset(
-    images: NDArray[np.uint8],
+    images: NDArray[np.uint8] | FrameLookup,
     cam_t_s: ArrayLike,
     K_matrix: ArrayLike,
     ref_t_s: ArrayLike,
@@ -176,7 +191,8 @@ def estimate_time_offset(
     """The offset that puts the camera's times on the IMU's clock (see the module docstring).
 
     Args:
-        images: (K, H, W, 3) uint8 pinhole frames.
+        images: (K, H, W, 3) uint8 pinhole frames (or a :class:`FrameLookup` of them: only the measured pairs' frames
+            are read).
         cam_t_s: (K,) frame times on the camera's clock, s.
         K_matrix: (3, 3) intrinsics.
         ref_t_s: (N,) the reference's times on the IMU's clock, s.
