@@ -90,12 +90,14 @@ def resolve_time_offset(
 
     from orientrack.refine.clock import estimate_time_offset, pair_starts
 
-    # Only the frames of the measured pairs are resampled to the pinhole (a full copy of a long video's stack
-    # would double its memory here).
-    starts = pair_starts(len(frames.t_s))
-    used = np.union1d(starts, starts + 1)
-    images, cam = pinhole_frames(frames, config, frames.images[used])
-    est = estimate_time_offset(_Frames(used, images), frames.t_s, cam.K, ref_t_s, **reference)
+    if config.distortion is None:
+        source, cam = pinhole_frames(frames, config)  # the stack itself
+    else:  # only the measured pairs' frames resampled to the pinhole: a copy of a long video's stack would double
+        starts = pair_starts(len(frames.t_s))  # its memory here
+        used = np.union1d(starts, starts + 1)
+        images, cam = pinhole_frames(frames, config, frames.images[used])
+        source = _Frames(used, images)
+    est = estimate_time_offset(source, frames.t_s, cam.K, ref_t_s, **reference)
     info = {
         "time_offset_s": est.offset_s,
         "correlation": est.correlation,
