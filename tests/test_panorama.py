@@ -708,6 +708,12 @@ def test_frames_finer_than_the_panorama_are_low_pass_filtered_before_the_warp(ca
     assert scores["opencv", True] > scores["opencv", False] + 5.0
     assert scores["numpy", True] > scores["numpy", False] + 5.0
     assert abs(scores["opencv", True] - scores["numpy", True]) < 0.5
+    import cv2
+
+    from orientrack.panorama.prefilter import blur_frame
+
+    diff = blur_frame(images[3], 1.39, cv2).astype(int) - blur_frame(images[3], 1.39, None)
+    assert np.abs(diff).max() <= 1 and abs(diff.mean()) < 0.05  # OpenCV's and SciPy's blur, both rounded
     fine = stitch(images, q, cam, size=(1000, 500), **kw)  # r = 1.63: under 1.8, no blur
     assert fine.meta["prefilter_sigma_px"] == 0.0
     np.testing.assert_array_equal(

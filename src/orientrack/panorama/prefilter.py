@@ -60,4 +60,7 @@ def blur_frame(frame: NDArray[np.uint8], sigma_px: float, cv2=None) -> NDArray[n
         return cv2.GaussianBlur(frame, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT_101)
     from scipy.ndimage import gaussian_filter
 
-    return gaussian_filter(frame, sigma=(sigma_px, sigma_px, 0.0), mode="mirror", truncate=4.0)
+    blurred = gaussian_filter(
+        frame.astype(np.float32), sigma=(sigma_px, sigma_px, 0.0), mode="mirror", truncate=4.0
+    )
+    return np.rint(blurred).astype(np.uint8)  # rounded, as OpenCV's (SciPy's own uint8 output truncates)
