@@ -315,8 +315,11 @@ def test_per_frame_intrinsics_mosaic_follows_the_panorama_convention(rendered_sw
         ours, cover = stitch_equirect(frames[k : k + 1], quat.to_matrix(q_world_cam[k : k + 1]), K, 512)
         ref = stitch(
             frames[k : k + 1], q_body[k : k + 1], camera, projection="equirect", method="warp", blend="average",
-            extent="full", size=(512, 256), backend="numpy", prefilter=False,  # the same samples, not shrunk
+            extent="full", size=(512, 256), backend="numpy",  # both blur the frame alike (the prefilter)
         )  # fmt: skip
+        assert (
+            ref.meta["prefilter_sigma_px"] > 0
+        )  # the frames are finer than the mosaic: the blur is checked too
         both = cover & ref.coverage
         assert both.sum() > 0.8 * min(cover.sum(), ref.coverage.sum()) > 1000
         diff = np.abs(ours[both].astype(int) - ref.image[both].astype(int))

@@ -39,8 +39,13 @@ def prefilter_sigma(camera: Camera, grid: PanoGrid) -> float:
         ``SIGMA_FACTOR * (r - SIGMA_START)`` for ``r = min(fx, fy) / max(cols_per_rad, rows_per_unit)``, or 0 when
         that is below :data:`MIN_SIGMA_PX`.
     """
-    ratio = min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit)
-    sigma = SIGMA_FACTOR * (ratio - SIGMA_START)
+    return sigma_for_ratio(min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit))
+
+
+def sigma_for_ratio(ratio: float) -> float:
+    """The Gaussian σ (frame pixels) for frames ``ratio`` times as fine as the panorama: ``SIGMA_FACTOR * (ratio -
+    SIGMA_START)``, or 0 below :data:`MIN_SIGMA_PX`."""
+    sigma = SIGMA_FACTOR * (float(ratio) - SIGMA_START)
     return sigma if sigma >= MIN_SIGMA_PX else 0.0
 
 

@@ -10,6 +10,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from orientrack.panorama.prefilter import blur_frame, sigma_for_ratio
+from orientrack.panorama.projection import TWO_PI
+from orientrack.panorama.warp import load_cv2
+
 Array = NDArray[np.float64]
 
 
@@ -49,7 +53,8 @@ def stitch_equirect(
     K_matrix: ArrayLike,
     width_px: int,
 ) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-    """Feather-blend frames into an equirectangular mosaic.
+    """Feather-blend frames into an equirectangular mosaic (frames finer than it blurred first, as
+    :func:`orientrack.panorama.stitch` does: :mod:`orientrack.panorama.prefilter`).
 
     Args:
         images: K frames (H_k, W_k, 3) uint8.
@@ -66,8 +71,11 @@ def stitch_equirect(
     d = equirect_directions(width_px, H)
     acc = np.zeros((H, width_px, 3))
     wsum = np.zeros((H, width_px))
+    cv2 = load_cv2("auto")
     for k in range(len(R)):
-        img = np.asarray(images[k], dtype=np.float32)
+        # Frames finer than the mosaic are low-pass filtered first, as panorama.stitch does (its prefilter).
+        sigma = sigma_for_ratio(min(Km[k, 0, 0], Km[k, 1, 1]) * TWO_PI / width_px)
+        img = blur_frame(np.asarray(images[k]), sigma, cv2).astype(np.float32)
         h, w = img.shape[:2]
         b = d @ R[k]  # R_cam_world d, row-vector form
         front = b[..., 2] > 1e-6
