@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 from collections.abc import Sequence
@@ -140,16 +141,16 @@ def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
         raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
 
 
-def _check_downscale(downscale: Any, name: object) -> None:
-    """Refuse a downscale factor that is not an int >= 1, naming the source."""
-    if not isinstance(downscale, int) or isinstance(downscale, bool) or downscale < 1:
-        raise OrientrackError(f"{name}: expected downscale as an int >= 1, got {downscale!r}")
+def _check_whole(value: Any, name: object, what: str) -> None:
+    """Refuse a downscale factor or frame step that is not an int >= 1, naming the source and what it is."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise OrientrackError(f"{name}: expected {what} as an int >= 1, got {value!r}")
 
 
-def _check_every(every: Any, name: object) -> None:
-    """Refuse a frame step that is not an int >= 1, naming the source."""
-    if not isinstance(every, int) or isinstance(every, bool) or every < 1:
-        raise OrientrackError(f"{name}: expected every (keep every n-th frame) as an int >= 1, got {every!r}")
+def _check_read_options(downscale: Any, every: Any, name: object) -> None:
+    """Refuse a ``downscale`` or ``every`` that is not an int >= 1."""
+    _check_whole(downscale, name, "downscale")
+    _check_whole(every, name, "every (keep every n-th frame)")
 
 
 _SMALLER = "keep fewer frames (every, --cam-every) or smaller ones (downscale, --cam-downscale)"
@@ -175,7 +176,7 @@ def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
     Raises:
         OrientrackError: naming the file, if it is missing or not a readable image.
     """
-    _check_downscale(downscale, path)
+    _check_whole(downscale, path, "downscale")
     return _read_image(Path(path), downscale)[0]
 
 
@@ -192,8 +193,7 @@ def _load_image_files(
         raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
     if not files:
         raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
-    _check_downscale(downscale, name)
-    _check_every(every, name)
+    _check_read_options(downscale, every, name)
     frames: list[np.ndarray] = []
     gray: list[str] = []
     for f in files[::every]:
@@ -222,8 +222,7 @@ def _load_video(
     """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
     ``rate_hz`` is given; every ``every``-th frame kept (the others decoded and dropped)."""
     name = str(path)
-    _check_downscale(downscale, name)
-    _check_every(every, name)
+    _check_read_options(downscale, every, name)
     try:
         import cv2
     except ImportError:
@@ -240,19 +239,17 @@ def _load_video(
         if not (np.isfinite(fps) and fps > 0):
             raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
         frames: list[np.ndarray] = []
-        decoded = 0
-        while True:
-            ok = cap.grab() if decoded % every else None  # a frame left out is not converted
-            if ok is None:
-                ok, bgr = cap.read()
-            decoded += 1
+        for k in itertools.count():
+            if k % every:  # a frame left out is decoded, not converted
+                if not cap.grab():
+                    break
+                continue
+            ok, bgr = cap.read()
             if not ok:
                 break
-            if (decoded - 1) % every:
-                continue
             rgb = _reduce(np.ascontiguousarray(bgr[..., ::-1]), downscale)
             if frames and rgb.shape != frames[0].shape:
-                raise OrientrackError(f"{name}: expected frames of one size, frame {decoded - 1} changes it")
+                raise OrientrackError(f"{name}: expected frames of one size, frame {k} changes it")
             if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
                 raise OrientrackError(
                     f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; {_SMALLER})"
@@ -319,8 +316,7 @@ def load_camera(
         return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, every, max_array_bytes)
     if Path(name).suffix.lower() in VIDEO_SUFFIXES:
         return _load_video(Path(name), rate_hz, t0_s, downscale, every, max_array_bytes)
-    _check_downscale(downscale, name)
-    _check_every(every, name)
+    _check_read_options(downscale, every, name)
     obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
     if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):
         raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got {describe(obj)}")
