@@ -148,33 +148,32 @@ WILD_FLOOR_RAD_S = 0.05
 more."""
 
 
-def _spikes(c: Array) -> NDArray[np.bool_]:
-    """Rates far from their neighbours': beyond :data:`WILD_SIGMAS` times the robust scale (as in
-    :func:`_wild_pairs`) of each rate's difference from the median of the (up to) two rates on either side."""
-    n = len(c)
-    wild = np.zeros(n, bool)
-    if n < 10:
-        return wild
-    pad = np.concatenate([np.full(2, np.nan), c, np.full(2, np.nan)])
-    near = np.stack([pad[k : k + n] for k in (0, 1, 3, 4)])
-    res = c - np.nanmedian(near, axis=0)
+def _wild(res: Array) -> NDArray[np.bool_]:
+    """Residuals (rad/s) beyond :data:`WILD_SIGMAS` times their robust scale: 1.4826 times their median absolute
+    deviation, at least :data:`WILD_FLOOR_RAD_S`."""
     dev = np.abs(res - np.median(res))
     return dev > WILD_SIGMAS * max(1.4826 * float(np.median(dev)), WILD_FLOOR_RAD_S)
 
 
+def _spikes(c: Array) -> NDArray[np.bool_]:
+    """Rates far from their neighbours' (:func:`_wild` of each rate's difference from the median of the (up to)
+    two rates on either side)."""
+    n = len(c)
+    if n < 10:
+        return np.zeros(n, bool)
+    pad = np.concatenate([np.full(2, np.nan), c, np.full(2, np.nan)])
+    near = np.stack([pad[k : k + n] for k in (0, 1, 3, 4)])
+    return _wild(c - np.nanmedian(near, axis=0))
+
+
 def _wild_pairs(t_cam: Array, c: Array, t_traj: Array, g: Array, offset_s: float) -> NDArray[np.bool_]:
-    """Pairs whose rate c is far from the reference's g at t_cam + offset_s: beyond :data:`WILD_SIGMAS` times the
-    residuals' scale (1.4826 times their median absolute deviation, at least :data:`WILD_FLOOR_RAD_S`). Both are
-    rates in rad/s, so the residual is their difference; pairs the reference does not cover are kept."""
+    """Pairs whose rate c is far from the reference's g at t_cam + offset_s (:func:`_wild` of their difference:
+    both are rates in rad/s); pairs the reference does not cover are kept."""
     b = np.interp(t_cam + offset_s, t_traj, g)
     inside = (t_cam + offset_s >= t_traj[0]) & (t_cam + offset_s <= t_traj[-1]) & np.isfinite(b)
     wild = np.zeros(len(c), bool)
-    if inside.sum() < 10:
-        return wild
-    res = c[inside] - b[inside]
-    dev = np.abs(res - np.median(res))
-    scale = max(1.4826 * float(np.median(dev)), WILD_FLOOR_RAD_S)
-    wild[inside] = dev > WILD_SIGMAS * scale
+    if inside.sum() >= 10:
+        wild[inside] = _wild(c[inside] - b[inside])
     return wild
 
 
