@@ -58,10 +58,11 @@ def read_csv_table(
             start = text.tell()
             try:
                 data = _loadtxt(text, sep, usecols)
-            except ValueError as exc:
+            except ValueError:
                 # An empty cell (a logger's row for one sensor leaves the other's blank) is a missing value: read
-                # again, line by line, with such cells written nan (only then: it is slower).
-                if not sep or "string ''" not in str(exc):
+                # again, line by line, with such cells written nan (only then: it is slower). Any other bad cell
+                # fails the same way again, and that error is the one reported.
+                if not sep:
                     raise
                 text.seek(start)
                 data = _loadtxt((_blank_as_nan(row, sep) for row in text), sep, usecols)
