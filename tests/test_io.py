@@ -546,3 +546,112 @@ def test_camera_video_file(tmp_path):
         load_camera(junk)
     with pytest.raises(OrientrackError, match="no such video"):
         load_camera(tmp_path / "missing.mov")
+
+
+def _write_video(path: Path, n: int = 12, size: tuple[int, int] = (64, 48)) -> None:
+    import cv2  # the test extra has OpenCV
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, size)
+    assert writer.isOpened()
+    for k in range(n):
+        bgr = np.zeros((size[1], size[0], 3), np.uint8)
+        bgr[..., 2] = 20 * k  # red grows frame by frame
+        bgr[k % size[1], :, 1] = 255  # a green line moving down
+        writer.write(bgr)
+    writer.release()
+
+
+def test_camera_video_and_image_files_stream_the_frames_they_load(tmp_path):
+    """stream=True: the same frames and times as loading them, read while iterated (again on every pass); a mask,
+    a slice or increasing indices select frames, frame k is read alone, np.asarray reads them all within the byte
+    cap, a stream over it loads and iterates; every / downscale as when loading; indices out of order are
+    refused."""
+    from orientrack.io import FrameStream
+
+    path = tmp_path / "rig.avi"
+    _write_video(path)
+    one_frame = 48 * 64 * 3
+    for kw in ({}, {"every": 5, "downscale": 2}):
+        eager = load_camera(path, t0_s=5.0, **kw)
+        lazy = load_camera(path, t0_s=5.0, stream=True, max_array_bytes=5 * one_frame, **kw)
+        assert isinstance(lazy.images, FrameStream) and isinstance(eager.images, np.ndarray)
+        assert lazy.images.shape == eager.images.shape and len(lazy.images) == len(eager.t_s)
+        np.testing.assert_array_equal(lazy.t_s, eager.t_s)
+        np.testing.assert_array_equal(np.stack(list(lazy.images)), eager.images)
+        np.testing.assert_array_equal(np.stack(list(lazy.images)), eager.images)  # a second pass
+    assert len(lazy.images) == 3  # frames 0, 5, 10 of 12, each 24 x 32: fits the cap
+    np.testing.assert_array_equal(np.asarray(lazy.images), eager.images)
+    whole = load_camera(path, stream=True, max_array_bytes=5 * one_frame)
+    full = load_camera(path).images
+    mask = np.arange(12) % 3 == 1
+    np.testing.assert_array_equal(np.asarray(whole.images[mask]), full[mask])
+    np.testing.assert_array_equal(np.asarray(whole.images[[0, 4, 11]]), full[[0, 4, 11]])
+    np.testing.assert_array_equal(np.asarray(whole.images[8:]), full[8:])
+    np.testing.assert_array_equal(whole.images[7], full[7])
+    np.testing.assert_array_equal(whole.images[-1], full[-1])
+    np.testing.assert_array_equal(np.asarray(whole.images.mapped(lambda f: 255 - f)[:2]), 255 - full[:2])
+    with pytest.raises(
+        OrientrackError, match=r"12 frames of 64 x 48 .* exceed the 46080-byte cap.*--cam-every"
+    ):
+        np.asarray(whole.images)
+    with pytest.raises(OrientrackError, match="increasing frame indices"):
+        whole.images[[3, 1]]
+    with pytest.raises(IndexError):
+        whole.images[12]
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k, img in enumerate(full):
+        Image.fromarray(img).save(folder / f"f{k}.png")
+    files = load_camera(folder, rate_hz=25.0, stream=True, every=2, downscale=2)
+    assert isinstance(files.images, FrameStream) and files.images.shape == (6, 24, 32, 3)
+    np.testing.assert_array_equal(
+        np.asarray(files.images), load_camera(folder, rate_hz=25.0, every=2, downscale=2).images
+    )
+
+
+def test_camera_image_files_streamed_are_checked_when_loaded(tmp_path):
+    """A stream of image files reads every header when loaded: a file of another size, or one that is no image, is
+    refused then (as when loading the pixels), and gray images are warned of; a source that gives other frames
+    when read again is refused by name."""
+    from orientrack.io import FrameStream
+
+    frames = _frames(3, 6, 8)
+    for k, img in enumerate(frames):
+        Image.fromarray(img).save(tmp_path / f"f{k}.png")
+    Image.fromarray(np.zeros((6, 9, 3), np.uint8)).save(tmp_path / "f3.png")
+    for stream in (False, True):
+        with pytest.raises(
+            OrientrackError, match=r"f3\.png: expected every image to be 8 x 6 like f0\.png, got 9 x 6"
+        ):
+            load_camera(tmp_path, rate_hz=1.0, stream=stream)
+    (tmp_path / "f3.png").write_bytes(b"not a png")
+    with pytest.raises(OrientrackError, match=r"f3\.png: expected an image file, got unreadable data"):
+        load_camera(tmp_path, rate_hz=1.0, stream=True)
+    Image.fromarray(frames[0, ..., 0]).save(tmp_path / "f3.png")
+    with pytest.warns(DataWarning, match="1 gray-scale image"):
+        cam = load_camera(tmp_path, rate_hz=1.0, stream=True)
+    np.testing.assert_array_equal(cam.images[3], np.repeat(frames[0, ..., :1], 3, axis=2))
+
+    class Shrinking:  # a source whose frames change between passes
+        name = "changing.mp4"
+
+        def __init__(self) -> None:
+            self.frames = [np.zeros((6, 8, 3), np.uint8)] * 3
+
+        def read(self, indices):
+            for k in indices.tolist():
+                if k < len(self.frames):
+                    yield self.frames[k]
+
+    src = Shrinking()
+    stream = FrameStream(src, np.arange(3), (6, 8), 10**6)
+    assert len(list(stream)) == 3
+    src.frames = src.frames[:2]
+    with pytest.raises(OrientrackError, match=r"changing\.mp4: expected 3 frames, read 2"):
+        list(stream)
+    src.frames = [np.zeros((6, 8, 3), np.uint8), np.zeros((7, 8, 3), np.uint8)]
+    with pytest.raises(
+        OrientrackError, match=r"changing\.mp4: expected every frame to be 8 x 6, frame 1 is 8 x 7"
+    ):
+        list(stream)

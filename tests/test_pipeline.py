@@ -133,6 +133,56 @@ def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
         pipeline.build_panorama(frames, traj, replace(config, time_offset_s=1e4))
 
 
+def test_a_video_longer_than_the_memory_cap_is_stitched_from_its_stream(tmp_path):
+    """A video through a lens (k1 -0.3) stamped from 0, with --time-offset-s auto: streamed (capped at 8 frames
+    in memory, a tenth of it) it gives the panorama and the clock of its frames loaded, bit for bit, with gain
+    compensation too (the stream read again); frames outside the trajectory left out as before. Only what needs
+    every frame at once (the refinement) reads the stream whole, and is refused the cap by name."""
+    import cv2
+
+    from orientrack.data import Trajectory
+    from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect
+
+    rec = synth.make_recording(synth.SynthConfig(duration_s=12.0, cam_rate_hz=8.0, cam_size=(96, 72), seed=3))
+    cam = camera_from_fov(96, 72)
+    q_truth = quat.from_matrix(rec.truth.R_world_body)
+    dist = (-0.3, 0.08)
+    images = render_frames_from_equirect(
+        rec.scene, frame_orientations(rec.camera.t_s, rec.truth.t_s, q_truth, "slerp"), cam, distortion=dist
+    )
+    path = tmp_path / "rig.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 8.0, (96, 72))
+    for img in images:
+        writer.write(np.ascontiguousarray(img[..., ::-1]))
+    writer.release()
+    offset = float(rec.camera.t_s[0])  # the video stamps its first frame 0
+    late = rec.truth.t_s >= rec.truth.t_s[0] + 1.0
+    traj = Trajectory(rec.truth.t_s[late] - offset, q_truth[late], "truth")  # on the video clock, 1 s late
+    config = pipeline.TrackConfig(
+        intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy),
+        distortion=dist,
+        time_offset_auto=True,
+        projection="equirect",
+        time_rule="slerp",
+    )
+    eager = io.load_camera(path)
+    lazy = io.load_camera(path, stream=True, max_array_bytes=8 * images[0].nbytes)
+    assert isinstance(lazy.images, io.FrameStream) and len(lazy.images) == len(images) > 80
+    for gains in (False, True):
+        want = pipeline.build_panorama(
+            eager, traj, config, extent="full", size=(300, 150), gain_compensation=gains
+        )
+        got = pipeline.build_panorama(
+            lazy, traj, config, extent="full", size=(300, 150), gain_compensation=gains
+        )
+        np.testing.assert_array_equal(got.image, want.image)
+        assert got.meta["time_offset_s"] == want.meta["time_offset_s"] == pytest.approx(0.0, abs=0.02)
+        assert got.meta["frames_outside_trajectory"] == want.meta["frames_outside_trajectory"] > 0
+    assert got.coverage.mean() > 0.3
+    with pytest.raises(OrientrackError, match="cap of frames held in memory"):
+        pipeline.build_panorama(lazy, traj, replace(config, time_offset_auto=False), refine_frames=True)
+
+
 def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tmp_path):
     """ECE276A set 6's VICON has 129 NaN frames; written as a CSV without them (as exports do), the learned
     calibration's regularised stamps still count the missing frames, so the scores are those of the VICON file

@@ -7,9 +7,13 @@ documents. Time stamps are seconds on the recording's own clock (unix seconds fo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from orientrack.io.frame_stream import FrameStream
 
 Array = NDArray[np.float64]
 
@@ -70,12 +74,13 @@ class CameraFrames:
 
     Attributes:
         t_s: (K,) non-decreasing frame times in s.
-        images: (K, H, W, 3) uint8 RGB images, row 0 at the top.
+        images: (K, H, W, 3) uint8 RGB images, row 0 at the top; or a FrameStream of them (a video or image files
+            read while iterated: :func:`orientrack.io.load_camera` with ``stream``).
         source: where the data came from.
     """
 
     t_s: Array
-    images: NDArray[np.uint8]
+    images: NDArray[np.uint8] | FrameStream
     source: str = ""
 
 

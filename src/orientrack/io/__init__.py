@@ -20,6 +20,7 @@ from orientrack.io.broad import BROAD_GYRO_TIMING, is_broad_file, load_broad
 from orientrack.io.camera import load_camera, load_image, save_camera_pickle
 from orientrack.io.camera_calibration import CameraCalibration, load_camera_calibration, scale_intrinsics
 from orientrack.io.ece276a import ADC_MAX_COUNTS, load_imu, load_vicon
+from orientrack.io.frame_stream import FrameStream
 from orientrack.io.imu_csv import format_imu_csv, is_csv_file, load_imu_csv, load_truth_csv
 from orientrack.io.safe_pickle import (
     DEFAULT_MAX_ARRAY_BYTES,
@@ -45,6 +46,7 @@ __all__ = [
     "atomic_write_with",
     "BROAD_GYRO_TIMING",
     "CameraCalibration",
+    "FrameStream",
     "format_imu_csv",
     "format_trajectory_csv",
     "is_csv_file",

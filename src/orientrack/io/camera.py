@@ -1,20 +1,24 @@
-"""Camera frame loaders: ECE276A ``camN.p`` / ``.mat`` stacks, or a directory / list of image files."""
+"""Camera frame loaders: ECE276A ``camN.p`` / ``.mat`` stacks, a directory / list of image files, or a video; the
+last two also as a :class:`~orientrack.io.frame_stream.FrameStream`, read while it is iterated."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from orientrack.data import CameraFrames
 from orientrack.errors import OrientrackError
 from orientrack.io._files import PathLike, describe, load_container, repair_time_order, time_vector, warn
 from orientrack.io.atomic import atomic_write_bytes
+from orientrack.io.frame_stream import SMALLER, FrameStream
 from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
@@ -124,21 +128,38 @@ def _natural_key(path: Path) -> list[Any]:
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
 
-def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
-    """(H, W, 3) uint8 RGB pixels of one image file, and whether it was gray-scale."""
+@contextlib.contextmanager
+def _opened_image(f: Path) -> Iterator[Any]:
+    """The PIL image of a file (its header read), with a missing or unreadable file refused by name."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(f) as im:
-            gray = im.mode in ("1", "L", "LA", "I", "I;16", "F")
-            small = im.reduce(downscale) if downscale > 1 else im
-            return np.asarray(small.convert("RGB"), dtype=np.uint8), gray
+            yield im
     except FileNotFoundError:
         raise OrientrackError(f"{f}: no such image file") from None
     except IsADirectoryError:
         raise OrientrackError(f"{f}: expected an image file, got a directory") from None
     except (UnidentifiedImageError, Image.DecompressionBombError, OSError, ValueError, SyntaxError) as exc:
         raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
+
+
+def _is_gray(im: Any) -> bool:
+    return im.mode in ("1", "L", "LA", "I", "I;16", "F")
+
+
+def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
+    """(H, W, 3) uint8 RGB pixels of one image file, and whether it was gray-scale."""
+    with _opened_image(f) as im:
+        small = im.reduce(downscale) if downscale > 1 else im
+        return np.asarray(small.convert("RGB"), dtype=np.uint8), _is_gray(im)
+
+
+def _probe_image(f: Path, downscale: int) -> tuple[tuple[int, int], bool]:
+    """((H, W) after the shrink, gray-scale) of an image file, from its header (no pixels decoded)."""
+    with _opened_image(f) as im:
+        w, h = im.size
+        return (-(-h // downscale), -(-w // downscale)), _is_gray(im)  # PIL's reduce rounds up
 
 
 def _check_whole(value: Any, name: object, what: str) -> None:
@@ -151,9 +172,6 @@ def _check_read_options(downscale: Any, every: Any, name: object) -> None:
     """Refuse a ``downscale`` or ``every`` that is not an int >= 1."""
     _check_whole(downscale, name, "downscale")
     _check_whole(every, name, "every (keep every n-th frame)")
-
-
-_SMALLER = "keep fewer frames (every, --cam-every) or smaller ones (downscale, --cam-downscale)"
 
 
 def _reduce(rgb: np.ndarray, downscale: int) -> np.ndarray:
@@ -180,6 +198,17 @@ def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
     return _read_image(Path(path), downscale)[0]
 
 
+class _ImageFiles:
+    """A :class:`~orientrack.io.frame_stream.FrameReader` of image files, one frame per file, shrunk on reading."""
+
+    def __init__(self, files: Sequence[Path], name: str, downscale: int) -> None:
+        self.files, self.name, self.downscale = list(files), name, downscale
+
+    def read(self, indices: NDArray[np.int64]) -> Iterator[np.ndarray]:
+        for k in indices.tolist():
+            yield _read_image(self.files[k], self.downscale)[0]
+
+
 def _load_image_files(
     files: Sequence[Path],
     name: str,
@@ -188,75 +217,157 @@ def _load_image_files(
     downscale: int,
     every: int,
     max_array_bytes: int,
+    stream: bool,
 ) -> CameraFrames:
     if rate_hz is None or not np.isfinite(rate_hz) or rate_hz <= 0:
         raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
     if not files:
         raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
     _check_read_options(downscale, every, name)
+    kept = files[::every]
+    t_s = t0_s + every * np.arange(len(kept)) / float(rate_hz)
+    if stream:  # every header read now (sizes, gray), the pixels while the stream is read
+        probes = [_probe_image(f, downscale) for f in kept]
+        _check_sizes(kept, [shape for shape, _ in probes])
+        _warn_gray(name, [f.name for f, (_, gray) in zip(kept, probes, strict=True) if gray])
+        reader = _ImageFiles(kept, name, downscale)
+        images: Any = FrameStream(reader, np.arange(len(kept)), probes[0][0], max_array_bytes)
+        return CameraFrames(t_s=t_s, images=images, source=name)
     frames: list[np.ndarray] = []
     gray: list[str] = []
-    for f in files[::every]:
+    for f in kept:
         rgb, is_gray = _read_image(f, downscale)
         if is_gray:
             gray.append(f.name)
-        if frames and rgb.shape != frames[0].shape:
-            raise OrientrackError(
-                f"{f}: expected every image to be {frames[0].shape[1]} x {frames[0].shape[0]} like "
-                f"{files[0].name}, got {rgb.shape[1]} x {rgb.shape[0]}"
-            )
+        if frames:
+            _check_sizes([kept[0], f], [frames[0].shape[:2], rgb.shape[:2]])
         if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
             raise OrientrackError(
-                f"{name}: images exceed the {max_array_bytes}-byte cap (max_array_bytes; {_SMALLER})"
+                f"{name}: images exceed the {max_array_bytes}-byte cap (max_array_bytes; {SMALLER})"
             )
         frames.append(rgb)
-    if gray:
-        warn(f"{name}: {len(gray)} gray-scale image(s) replicated to RGB (first {gray[0]})")
-    t_s = t0_s + every * np.arange(len(frames)) / float(rate_hz)
+    _warn_gray(name, gray)
     return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
 
 
+def _check_sizes(files: Sequence[Path], shapes: Sequence[tuple[int, ...]]) -> None:
+    """Refuse image files of sizes (H, W) other than the first one's, naming the first that differs."""
+    for f, shape in zip(files, shapes, strict=True):
+        if shape != shapes[0]:
+            raise OrientrackError(
+                f"{f}: expected every image to be {shapes[0][1]} x {shapes[0][0]} like {files[0].name}, got "
+                f"{shape[1]} x {shape[0]}"
+            )
+
+
+def _warn_gray(name: str, gray: list[str]) -> None:
+    if gray:
+        warn(f"{name}: {len(gray)} gray-scale image(s) replicated to RGB (first {gray[0]})")
+
+
+class _Video:
+    """A :class:`~orientrack.io.frame_stream.FrameReader` of a video file (OpenCV): its every ``every``-th frame,
+    RGB, shrunk by ``downscale``; each read decodes the video from its start."""
+
+    def __init__(self, path: Path, downscale: int, every: int) -> None:
+        self.path, self.name, self.downscale, self.every = path, str(path), downscale, every
+        try:
+            import cv2
+        except ImportError:
+            raise OrientrackError(
+                f"{self.name}: reading a video needs OpenCV: pip install 'orientrack[refine]'"
+            ) from None
+        self.cv2 = cv2
+        if not path.is_file():
+            raise OrientrackError(f"{self.name}: no such video file")
+        self._open().release()
+
+    def _open(self) -> Any:
+        cap = self.cv2.VideoCapture(self.name)
+        if not cap.isOpened():
+            raise OrientrackError(f"{self.name}: expected a video OpenCV can decode, got one it cannot open")
+        return cap
+
+    def fps(self) -> float:
+        """The frame rate the video states (0 or NaN when it states none)."""
+        cap = self._open()
+        try:
+            return float(cap.get(self.cv2.CAP_PROP_FPS))
+        finally:
+            cap.release()
+
+    def read(self, indices: NDArray[np.int64] | None = None) -> Iterator[np.ndarray]:
+        """The kept frames at increasing ``indices`` (None: all), decoded in order; the others are grabbed (decoded,
+        not converted)."""
+        wanted = None if indices is None else iter(indices.tolist())
+        want = None if wanted is None else next(wanted, None)
+        if wanted is not None and want is None:
+            return
+        cap = self._open()
+        try:
+            for k in itertools.count():
+                kept, rest = divmod(k, self.every)
+                if rest or (want is not None and kept != want):
+                    if not cap.grab():
+                        return
+                    continue
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                yield _reduce(np.ascontiguousarray(bgr[..., ::-1]), self.downscale)
+                if wanted is not None:
+                    want = next(wanted, None)
+                    if want is None:
+                        return
+        finally:
+            cap.release()
+
+    def count(self) -> int:
+        """How many frames are kept: the video's frames counted by grabbing each (a container's stated count can be
+        wrong)."""
+        cap = self._open()
+        try:
+            n = 0
+            while cap.grab():
+                n += 1
+        finally:
+            cap.release()
+        return -(-n // self.every)
+
+
 def _load_video(
-    path: Path, rate_hz: float | None, t0_s: float, downscale: int, every: int, max_array_bytes: int
+    path: Path,
+    rate_hz: float | None,
+    t0_s: float,
+    downscale: int,
+    every: int,
+    max_array_bytes: int,
+    stream: bool,
 ) -> CameraFrames:
     """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
     ``rate_hz`` is given; every ``every``-th frame kept (the others decoded and dropped)."""
     name = str(path)
     _check_read_options(downscale, every, name)
-    try:
-        import cv2
-    except ImportError:
-        raise OrientrackError(
-            f"{name}: reading a video needs OpenCV: pip install 'orientrack[refine]'"
-        ) from None
-    if not path.is_file():
-        raise OrientrackError(f"{name}: no such video file")
-    cap = cv2.VideoCapture(name)
-    if not cap.isOpened():
-        raise OrientrackError(f"{name}: expected a video OpenCV can decode, got one it cannot open")
-    try:
-        fps = float(rate_hz) if rate_hz is not None else float(cap.get(cv2.CAP_PROP_FPS))
-        if not (np.isfinite(fps) and fps > 0):
-            raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
-        frames: list[np.ndarray] = []
-        for k in itertools.count():
-            if k % every:  # a frame left out is decoded, not converted
-                if not cap.grab():
-                    break
-                continue
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            rgb = _reduce(np.ascontiguousarray(bgr[..., ::-1]), downscale)
-            if frames and rgb.shape != frames[0].shape:
-                raise OrientrackError(f"{name}: expected frames of one size, frame {k} changes it")
-            if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
-                raise OrientrackError(
-                    f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; {_SMALLER})"
-                )
-            frames.append(rgb)
-    finally:
-        cap.release()
+    video = _Video(path, downscale, every)
+    fps = float(rate_hz) if rate_hz is not None else video.fps()
+    if not (np.isfinite(fps) and fps > 0):
+        raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
+    if stream:
+        first = next(video.read(np.zeros(1, np.int64)), None)
+        n = video.count() if first is not None else 0
+        if first is None or n == 0:
+            raise OrientrackError(f"{name}: expected video frames, decoded none")
+        images: Any = FrameStream(video, np.arange(n), first.shape[:2], max_array_bytes)
+        return CameraFrames(t_s=t0_s + every * np.arange(n) / fps, images=images, source=name)
+    frames: list[np.ndarray] = []
+    for k, rgb in enumerate(video.read()):
+        if frames and rgb.shape != frames[0].shape:
+            raise OrientrackError(f"{name}: expected frames of one size, frame {k * every} changes it")
+        if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
+            raise OrientrackError(
+                f"{name}: the decoded frames exceed the {max_array_bytes}-byte cap (max_array_bytes; {SMALLER})"
+            )
+        frames.append(rgb)
     if not frames:
         raise OrientrackError(f"{name}: expected video frames, decoded none")
     t_s = t0_s + every * np.arange(len(frames)) / fps
@@ -272,6 +383,7 @@ def load_camera(
     every: int = 1,
     max_bytes: int = DEFAULT_MAX_FILE_BYTES,
     max_array_bytes: int = DEFAULT_MAX_ARRAY_BYTES,
+    stream: bool = False,
 ) -> CameraFrames:
     """Load camera frames.
 
@@ -286,6 +398,10 @@ def load_camera(
         ``t0_s + k / fps``, the video's own frame rate unless ``rate_hz`` is given; ``downscale`` as for images.
 
     Image files and videos are read a frame at a time: ``every`` and ``downscale`` bound the memory they take.
+    With ``stream``, their frames are not read here at all (a video is decoded once to count its frames, image
+    files' headers are read): ``images`` is a :class:`~orientrack.io.frame_stream.FrameStream`, decoding them
+    each time it is iterated, one frame in memory at a time, so the panorama of a video longer than memory holds
+    can be stitched; ``np.asarray(images)`` reads them all (within ``max_array_bytes``).
 
     Args:
         source: the file, directory or list of image files.
@@ -295,15 +411,17 @@ def load_camera(
         every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
         max_bytes: refuse larger ``.p`` / ``.mat`` files.
         max_array_bytes: refuse stacks larger than this.
+        stream: read a video's or image files' frames while ``images`` is iterated (``.p`` / ``.mat`` stacks are in
+            memory anyway: an array).
     Returns:
-        CameraFrames with ``images`` (K, H, W, 3) uint8 and ``t_s`` (K,) s.
+        CameraFrames with ``images`` (K, H, W, 3) uint8 (or a FrameStream of that shape) and ``t_s`` (K,) s.
     Raises:
         OrientrackError: naming the file and saying what was expected and what came.
     """
     if not isinstance(source, str | os.PathLike):
         files = [Path(p) for p in source]
         return _load_image_files(
-            files, f"{len(files)} image files", rate_hz, t0_s, downscale, every, max_array_bytes
+            files, f"{len(files)} image files", rate_hz, t0_s, downscale, every, max_array_bytes, stream
         )
     name = str(source)
     if os.path.isdir(source):
@@ -311,11 +429,11 @@ def load_camera(
             (p for p in Path(source).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
             key=_natural_key,
         )
-        return _load_image_files(files, name, rate_hz, t0_s, downscale, every, max_array_bytes)
+        return _load_image_files(files, name, rate_hz, t0_s, downscale, every, max_array_bytes, stream)
     if Path(name).suffix.lower() in IMAGE_SUFFIXES:
-        return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, every, max_array_bytes)
+        return _load_image_files([Path(name)], name, rate_hz, t0_s, downscale, every, max_array_bytes, stream)
     if Path(name).suffix.lower() in VIDEO_SUFFIXES:
-        return _load_video(Path(name), rate_hz, t0_s, downscale, every, max_array_bytes)
+        return _load_video(Path(name), rate_hz, t0_s, downscale, every, max_array_bytes, stream)
     _check_read_options(downscale, every, name)
     obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
     if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):

@@ -24,7 +24,7 @@ from orientrack.panorama.camera import (
     project,
 )
 from orientrack.panorama.gain import estimate_gains
-from orientrack.panorama.lens import distortion_coefficients, pinhole_for, undistort_frames
+from orientrack.panorama.lens import distortion_coefficients, frame_undistorter, pinhole_for, undistort_frames
 from orientrack.panorama.projection import (
     PROJECTIONS,
     PanoGrid,
@@ -75,4 +75,5 @@ __all__ = [
     "sample_equirect",
     "stitch",
     "undistort_frames",
+    "frame_undistorter",
 ]

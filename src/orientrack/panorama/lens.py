@@ -19,7 +19,7 @@ pixel the lens saw, so no frame brings a black border into the blend.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -236,19 +236,38 @@ def undistort_frames(
             f"expected frames as uint8 (K, {camera.height}, {camera.width}, 3) to match the camera, got "
             f"{imgs.dtype} {imgs.shape}"
         )
+    undistort, pinhole = frame_undistorter(camera, dist, model)
+    out = np.empty_like(imgs)
+    for k, img in enumerate(imgs):
+        out[k] = undistort(img)
+    return out, pinhole
+
+
+def frame_undistorter(
+    camera: Camera, dist: ArrayLike, model: str = "radtan"
+) -> tuple[Callable[[NDArray[np.uint8]], NDArray[np.uint8]], Camera]:
+    """What :func:`undistort_frames` does to each frame, as a function of one frame (its maps computed once).
+
+    Args:
+        camera: the calibrated camera.
+        dist: distortion coefficients (OpenCV's order).
+        model: "radtan" or "fisheye".
+    Returns:
+        (function of an (H, W, 3) uint8 frame of ``camera`` returning its pinhole frame, the pinhole camera).
+    """
     d = distortion_coefficients(dist, model)
     pinhole = pinhole_for(camera, d, model=model)
     v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
     src = _source_pixels(camera, d, pinhole, np.stack([u, v], axis=-1), model)
     map_u, map_v = src[..., 0].astype(np.float32), src[..., 1].astype(np.float32)
-    out = np.empty_like(imgs)
     cv2 = load_cv2("auto")
-    for k, img in enumerate(imgs):
+
+    def undistort(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
         if cv2 is not None:
-            cv2.remap(img, map_u, map_v, cv2.INTER_LINEAR, dst=out[k], borderMode=cv2.BORDER_REPLICATE)
-        else:
-            out[k] = _bilinear(img, map_u, map_v)
-    return out, pinhole
+            return cv2.remap(img, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return _bilinear(img, map_u, map_v)
+
+    return undistort, pinhole
 
 
 def _bilinear(img: NDArray[np.uint8], u: NDArray[np.float32], v: NDArray[np.float32]) -> NDArray[np.uint8]:

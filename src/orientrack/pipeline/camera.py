@@ -15,9 +15,14 @@ from orientrack.pipeline.config import TrackConfig
 
 
 def load_frames(cam_path: Any, config: TrackConfig) -> Any:
-    """The run's camera frames (:func:`orientrack.io.load_camera` with its rate, downscale and frame step)."""
+    """The run's camera frames (:func:`orientrack.io.load_camera` with its rate, downscale and frame step); a video's
+    or image files' as a stream, read while the panorama is stitched (:class:`orientrack.io.FrameStream`)."""
     return io.load_camera(
-        cam_path, rate_hz=config.cam_rate_hz, downscale=config.cam_downscale, every=config.cam_every
+        cam_path,
+        rate_hz=config.cam_rate_hz,
+        downscale=config.cam_downscale,
+        every=config.cam_every,
+        stream=True,
     )
 
 
@@ -59,10 +64,10 @@ def pinhole_frames(frames: Any, config: TrackConfig, images: Any = None) -> tupl
     Args:
         frames: CameraFrames.
         config: the run's camera (``intrinsics`` or ``fov_deg``, ``distortion``).
-        images: (K, H, W, 3) uint8, a selection of the frames' images (default all).
+        images: (K, H, W, 3) uint8 or a FrameStream, a selection of the frames' images (default all).
     Returns:
         (images, camera): as given for a pinhole camera; resampled to :func:`orientrack.panorama.pinhole_for`'s
-        camera for a distorted lens.
+        camera for a distorted lens (a stream: each frame as it is read).
     """
     from orientrack import panorama
 
@@ -70,6 +75,9 @@ def pinhole_frames(frames: Any, config: TrackConfig, images: Any = None) -> tupl
     imgs = frames.images if images is None else images
     if config.distortion is None:
         return imgs, cam
+    if isinstance(imgs, io.FrameStream):
+        undistort, pinhole = panorama.frame_undistorter(cam, config.distortion, config.distortion_model)
+        return imgs.mapped(undistort), pinhole
     return panorama.undistort_frames(np.asarray(imgs), cam, config.distortion, config.distortion_model)
 
 
@@ -90,10 +98,10 @@ def resolve_time_offset(
 
     from orientrack.refine.clock import estimate_time_offset, pair_starts
 
-    if config.distortion is None:
+    if config.distortion is None and isinstance(frames.images, np.ndarray):
         source, cam = pinhole_frames(frames, config)  # the stack itself
-    else:  # only the measured pairs' frames resampled to the pinhole: a copy of a long video's stack would double
-        starts = pair_starts(len(frames.t_s))  # its memory here
+    else:  # only the measured pairs' frames read (a stream) and resampled to the pinhole (a lens): a copy of a long
+        starts = pair_starts(len(frames.t_s))  # video's stack would double its memory here
         used = np.union1d(starts, starts + 1)
         images, cam = pinhole_frames(frames, config, frames.images[used])
         source = _Frames(used, images)
@@ -108,14 +116,24 @@ def resolve_time_offset(
 
 
 class _Frames:
-    """Frames ``indices`` of a stack, as ``frames[k]`` of the whole stack (only those can be read)."""
+    """Frames ``indices`` of a stack, as ``frames[k]`` of the whole stack, read in increasing k (the clock's order):
+    ``images`` (an array or a stream of those frames) is iterated as far as the frame asked for, the last two kept
+    (a pair's first frame is the previous pair's second when pairs touch)."""
 
-    def __init__(self, indices: NDArray[np.int64], images: NDArray[np.uint8]) -> None:
-        self._at = {int(k): i for i, k in enumerate(indices.tolist())}
-        self._images = images
+    def __init__(self, indices: NDArray[np.int64], images: Any) -> None:
+        self._next = zip(indices.tolist(), images, strict=True)
+        self._kept: dict[int, NDArray[np.uint8]] = {}
 
     def __getitem__(self, k: int) -> NDArray[np.uint8]:
-        return self._images[self._at[int(k)]]
+        k = int(k)
+        while k not in self._kept:
+            j, img = next(self._next, (-1, None))
+            if img is None or j > k:
+                raise OrientrackError(f"frame {k} is not among the frames to read, or was read already")
+            last = max(self._kept, default=None)
+            self._kept = {} if last is None else {last: self._kept[last]}
+            self._kept[j] = img
+        return self._kept[k]
 
 
 def describe_clock(clock: dict[str, Any], reference: str) -> str:

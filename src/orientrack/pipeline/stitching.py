@@ -58,7 +58,7 @@ def build_panorama(
         from orientrack import refine
 
         q_body_cam = quat.from_matrix(R_body_cam)
-        res = refine.refine_rotations(images, quat.multiply(q_frames, q_body_cam), cam.K)
+        res = refine.refine_rotations(np.asarray(images), quat.multiply(q_frames, q_body_cam), cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
 
     def cb(done: int, total: int) -> None:
