@@ -625,6 +625,21 @@ def _calibrated_csv_files(rec, folder):
     return imu, imu_csv, truth_csv
 
 
+def _split_csv(imu, folder, stem):
+    """A log as a logger writing each sensor to its own file does: the gyro's file, and the accelerometer's at half
+    the rate and 2 ms late (its own clock's samples, interpolated)."""
+    gyro_csv, acc_csv = folder / f"gyro{stem}.csv", folder / f"acc{stem}.csv"
+    gyro_csv.write_text("t_s,gx_rad_s,gy_rad_s,gz_rad_s\n" + "\n".join(
+        ",".join(map(repr, row)) for row in np.column_stack([imu.t_s, imu.omega_body_rad_s]).tolist()
+    ))  # fmt: skip
+    t_a = imu.t_s[::2] + 0.002
+    acc = np.column_stack([np.interp(t_a, imu.t_s, imu.acc_body_g[:, k]) for k in range(3)])
+    acc_csv.write_text("t_s,ax_g,ay_g,az_g\n" + "\n".join(
+        ",".join(map(repr, row)) for row in np.column_stack([t_a, acc]).tolist()
+    ))  # fmt: skip
+    return gyro_csv, acc_csv
+
+
 def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, capsys):
     """A log in physical units from any IMU, and its motion capture, as CSV: the lock-up is found in the
     calibrated rates, the truth is slerped at the IMU times, and GN recovers tilt and the segment-aligned
@@ -651,15 +666,7 @@ def test_track_calibrated_csv_against_a_truth_csv(synthetic_files, tmp_path, cap
     assert status == 2 and "expected a rate calibration" in capsys.readouterr().err
     # The same log as a gyro file and an accelerometer file (every other accelerometer sample, 2 ms late: its own
     # clock's samples), with --acc-csv: the same estimate to within the interpolation.
-    gyro_csv, acc_csv = tmp_path / "gyro.csv", tmp_path / "acc.csv"
-    gyro_csv.write_text("t_s,gx_rad_s,gy_rad_s,gz_rad_s\n" + "\n".join(
-        ",".join(map(repr, row)) for row in np.column_stack([imu.t_s, imu.omega_body_rad_s]).tolist()
-    ))  # fmt: skip
-    t_a = imu.t_s[::2] + 0.002
-    acc = np.column_stack([np.interp(t_a, imu.t_s, imu.acc_body_g[:, k]) for k in range(3)])
-    acc_csv.write_text("t_s,ax_g,ay_g,az_g\n" + "\n".join(
-        ",".join(map(repr, row)) for row in np.column_stack([t_a, acc]).tolist()
-    ))  # fmt: skip
+    gyro_csv, acc_csv = _split_csv(imu, tmp_path, "")
     two = tmp_path / "two"
     argv = ["track", str(gyro_csv), "--acc-csv", str(acc_csv), "--truth", str(truth_csv), "--out", str(two)]
     assert main(argv) == 0, capsys.readouterr().err
@@ -786,6 +793,19 @@ def test_calibrate_csv_logs_then_track_a_held_out_log(tmp_path, capsys):
     assert "gyro scale factors" in capsys.readouterr().out
     fitted = json.loads(cal.read_text())
     np.testing.assert_allclose(sorted(fitted["gyro_scale_factors"]), sorted(1 / np.diag(E)), atol=2e-3)
+    # The same two logs as gyro and accelerometer files (--acc-csv, one per --imu): the same fit, to within the
+    # accelerometer's interpolation; a count of --acc-csv other than the --imu's, or with ADC-count files, refused.
+    split = ["calibrate", "--out", str(tmp_path / "split.json")]
+    for k, (imu_csv, truth_csv) in enumerate(paths[:2]):
+        gyro_csv, acc_csv = _split_csv(io.load_imu_csv(imu_csv), tmp_path, str(k))
+        split += ["--imu", str(gyro_csv), "--acc-csv", str(acc_csv), "--truth", str(truth_csv)]
+    assert main(split) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    from_split = json.loads((tmp_path / "split.json").read_text())
+    np.testing.assert_allclose(from_split["gyro_scale_factors"], fitted["gyro_scale_factors"], atol=2e-4)
+    assert from_split["clock_offset_s"] == pytest.approx(fitted["clock_offset_s"], abs=1e-3)
+    assert main([*split[:-4], *split[-2:], "--force"]) == 2  # the second log's --acc-csv left out
+    assert "expected one --acc-csv per --imu" in capsys.readouterr().err
     imu_csv, truth_csv = paths[2]
     scores = {}
     for label, extra in (("plain", ["--align-truth"]), ("calibrated", ["--calibration", str(cal)])):
@@ -804,6 +824,17 @@ def test_calibrate_csv_logs_then_track_a_held_out_log(tmp_path, capsys):
     files = pipeline.write_synthetic_files(raw_rec, tmp_path / "raw")
     assert main(["track", str(files["imu"]), "--calibration", str(cal), "--out", str(tmp_path / "x1")]) == 2
     assert "a rate calibration applies to CSV logs" in capsys.readouterr().err
+    counts = [
+        "calibrate",
+        "--imu",
+        str(files["imu"]),
+        "--vicon",
+        str(files["vicon"]),
+        "--acc-csv",
+        str(acc_csv),
+    ]
+    assert main([*counts, "--out", str(tmp_path / "c3.json")]) == 2
+    assert "expected --acc-csv with CSV logs only" in capsys.readouterr().err
     mixed = [
         "calibrate",
         "--out",

@@ -354,6 +354,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the motion capture of each --imu: an ECE276A VICON file, or a reference CSV (none for BROAD trials, "
         "which carry their own)",
     )
+    p.add_argument(
+        "--acc-csv",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="CSV logs whose accelerometer is in its own file: one per --imu (the gyro's file), in order",
+    )
     p.add_argument("--out", type=Path, required=True, help="calibration JSON to write")
     p.add_argument("--force", action="store_true")
     p.add_argument(
@@ -641,10 +649,11 @@ def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
 def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import pipeline
 
-    pipeline.calibration_input(args.imu, args.vicon, args.gyro_timing)  # the arguments first, then the output
+    # the arguments first, then the output
+    pipeline.calibration_input(args.imu, args.vicon, args.gyro_timing, args.acc_csv)
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
-    cal = pipeline.calibrate(args.imu, args.vicon, args.gyro_timing)
+    cal = pipeline.calibrate(args.imu, args.vicon, args.gyro_timing, args.acc_csv)
     print(pipeline.save_calibration(args.out, cal))
     print(f"wrote {args.out}")
     return 0

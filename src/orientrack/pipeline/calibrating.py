@@ -19,11 +19,15 @@ CALIBRATION_INPUTS = ("counts", "csv", "broad")
 
 
 def calibration_input(
-    imu_paths: Sequence[Path], truth_paths: Sequence[Path], gyro_timing: str | None = None
+    imu_paths: Sequence[Path],
+    truth_paths: Sequence[Path],
+    gyro_timing: str | None = None,
+    acc_paths: Sequence[Path] = (),
 ) -> str:
     """Which kind of recordings a calibration is asked of (a key of :data:`CALIBRATION_INPUTS`), or an
     OrientrackError saying what does not fit: a mix of kinds, a reference too many or too few, a gyro timing where
-    none may be chosen. Cheap (file names and headers): a front end checks its arguments with it before the fit."""
+    none may be chosen, accelerometer files other than one per CSV log. Cheap (file names and headers): a front end
+    checks its arguments with it before the fit."""
     broad = [io.is_broad_file(p) for p in imu_paths]
     if any(broad) and (not all(broad) or truth_paths):
         raise OrientrackError(
@@ -46,7 +50,17 @@ def calibration_input(
             raise OrientrackError(
                 "expected every --imu a CSV log (rad/s, g) or none: a calibration is of one kind"
             )
+        if acc_paths and len(acc_paths) != len(imu_paths):
+            raise OrientrackError(
+                f"expected one --acc-csv per --imu (each log's accelerometer file, in order) or none, got "
+                f"{len(imu_paths)} --imu and {len(acc_paths)} --acc-csv"
+            )
         return "csv"
+    if acc_paths:
+        raise OrientrackError(
+            "expected --acc-csv with CSV logs only (the accelerometer file of a logger that writes each sensor to "
+            "its own): the --imu here are not CSV logs"
+        )
     if gyro_timing is not None:
         raise OrientrackError(
             "expected --gyro-timing with CSV logs only: the ADC-count calibration pairs each gyro sample with the "
@@ -56,7 +70,10 @@ def calibration_input(
 
 
 def calibrate(
-    imu_paths: Sequence[Path], truth_paths: Sequence[Path], gyro_timing: str | None = None
+    imu_paths: Sequence[Path],
+    truth_paths: Sequence[Path],
+    gyro_timing: str | None = None,
+    acc_paths: Sequence[Path] = (),
 ) -> calibration_fit.LearnedCalibration | calibration_rates.RateCalibration:
     """Fit a calibration jointly over recordings of one kind (:func:`calibration_input` says which, or why not).
 
@@ -65,17 +82,18 @@ def calibrate(
         truth_paths: one reference per IMU file (VICON for counts, a reference CSV for CSV logs); none for BROAD.
         gyro_timing: the gyro timing to fit with (CSV logs: default "forward"; BROAD: only its own, backward);
             refused for ADC counts, whose calibration pairs each sample with the interval that starts at it.
+        acc_paths: CSV logs only: each IMU file's accelerometer file (the IMU files then the gyro's), or none.
     Returns:
         LearnedCalibration (ADC counts) or RateCalibration.
     """
-    kind = calibration_input(imu_paths, truth_paths, gyro_timing)
+    kind = calibration_input(imu_paths, truth_paths, gyro_timing, acc_paths)
     if kind == "broad":
         trials = [io.load_broad(p) for p in imu_paths]
         return calibration_rates.fit_rate_calibration(
             [(t.imu, t.truth) for t in trials], gyro_timing=io.BROAD_GYRO_TIMING
         )
     if kind == "csv":
-        return _csv_logs(imu_paths, truth_paths, gyro_timing)
+        return _csv_logs(imu_paths, truth_paths, gyro_timing, acc_paths)
     recordings = []
     drops: list[list[tuple[int, int]] | None] = []
     for imu_path, vicon_path in zip(imu_paths, truth_paths, strict=True):
@@ -86,12 +104,13 @@ def calibrate(
 
 
 def _csv_logs(
-    imu_paths: Sequence[Path], truth_paths: Sequence[Path], gyro_timing: str | None
+    imu_paths: Sequence[Path], truth_paths: Sequence[Path], gyro_timing: str | None, acc_paths: Sequence[Path]
 ) -> calibration_rates.RateCalibration:
-    """A rate calibration of logs already in rad/s and g."""
+    """A rate calibration of logs already in rad/s and g (each in one file, or with its accelerometer's file)."""
     recordings, masks = [], []
-    for imu_path, truth_path in zip(imu_paths, truth_paths, strict=True):
-        imu = io.load_imu_csv(imu_path)
+    accs: Sequence[Path | None] = acc_paths or [None] * len(imu_paths)
+    for imu_path, truth_path, acc_path in zip(imu_paths, truth_paths, accs, strict=True):
+        imu = io.load_imu_csv(imu_path, acc_path=acc_path)
         recordings.append((imu, load_truth(truth_path)))
         invalid = dropouts.with_time_gaps(dropouts.detect_stuck_gyro(imu), imu.t_s)
         masks.append(dropouts.dropout_mask(len(imu.t_s), invalid))
