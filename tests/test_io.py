@@ -655,3 +655,50 @@ def test_camera_image_files_streamed_are_checked_when_loaded(tmp_path):
         OrientrackError, match=r"changing\.mp4: expected every frame to be 8 x 6, frame 1 is 8 x 7"
     ):
         list(stream)
+
+
+def _write_vfr_video(path: Path, t_s: np.ndarray, codec: str) -> None:
+    """A video whose frames are at times t_s (a variable frame rate, as phones record), written with PyAV; frame k
+    is uniform red 8 k."""
+    import fractions
+
+    import av
+
+    tb = fractions.Fraction(1, 1000)
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream(codec)
+        stream.width, stream.height = 64, 48
+        stream.pix_fmt = "yuvj420p" if codec == "mjpeg" else "yuv420p"
+        stream.codec_context.time_base = stream.time_base = tb
+        for k, t in enumerate(t_s):
+            img = np.zeros((48, 64, 3), np.uint8)
+            img[..., 0] = 8 * k
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24").reformat(format=stream.pix_fmt)
+            frame.pts, frame.time_base = int(round(1000 * t)), tb
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode())
+
+
+@pytest.mark.parametrize(
+    "name, codec", [("phone.mp4", "libx264"), ("rig.mkv", "mjpeg"), ("rig.avi", "mjpeg")]
+)
+def test_camera_video_frames_take_their_own_times(tmp_path, name, codec):
+    """A variable-frame-rate video (frames 20-80 ms apart) gives each frame its presentation time, from t0_s at the
+    first, loaded or streamed, every n-th frame its own. k / the stated rate (the rule before) puts frames 62 ms
+    (MP4: the mean rate), 0.29 s (MKV: 24 Hz) and 1.47 s (AVI: 1000 Hz, its stamps' unit) off; rate_hz given takes
+    the stamps' place."""
+    import cv2
+
+    t = np.round(np.cumsum(np.r_[0.0, np.random.default_rng(0).uniform(0.02, 0.08, 29)]), 3)
+    path = tmp_path / name
+    _write_vfr_video(path, t, codec)
+    for stream in (False, True):
+        cam = load_camera(path, t0_s=2.0, stream=stream)
+        np.testing.assert_allclose(cam.t_s, 2.0 + t, atol=1e-6)
+        red = np.asarray(cam.images)[..., 0].mean(axis=(1, 2))
+        np.testing.assert_allclose(red, 8 * np.arange(30), atol=3)  # the frames in order, each once
+        every = load_camera(path, stream=stream, every=4)
+        np.testing.assert_allclose(every.t_s, t[::4], atol=1e-6)
+    np.testing.assert_allclose(load_camera(path, rate_hz=10.0).t_s, np.arange(30) / 10.0)
+    stated = cv2.VideoCapture(str(path)).get(cv2.CAP_PROP_FPS)
+    assert np.abs(np.arange(30) / stated - t).max() > 0.05

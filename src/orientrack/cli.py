@@ -194,7 +194,7 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         "--cam-rate-hz",
         type=float,
         default=None,
-        help="frame rate when the camera is a folder of images (a video's own rate by default)",
+        help="frame rate when the camera is a folder of images; for a video, in place of its frames' own times",
     )
     p.add_argument(
         "--cam-downscale",

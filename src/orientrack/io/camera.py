@@ -296,9 +296,11 @@ class _Video:
         finally:
             cap.release()
 
-    def read(self, indices: NDArray[np.int64] | None = None) -> Iterator[np.ndarray]:
+    def read(
+        self, indices: NDArray[np.int64] | None = None, stamps_ms: list[float] | None = None
+    ) -> Iterator[np.ndarray]:
         """The kept frames at increasing ``indices`` (None: all), decoded in order; the others are grabbed (decoded,
-        not converted)."""
+        not converted). ``stamps_ms``, if given, gets each frame's presentation time (ms) as it is read."""
         wanted = None if indices is None else iter(indices.tolist())
         want = None if wanted is None else next(wanted, None)
         if wanted is not None and want is None:
@@ -314,6 +316,8 @@ class _Video:
                 ok, bgr = cap.read()
                 if not ok:
                     return
+                if stamps_ms is not None:
+                    stamps_ms.append(float(cap.get(self.cv2.CAP_PROP_POS_MSEC)))
                 yield _reduce(np.ascontiguousarray(bgr[..., ::-1]), self.downscale)
                 if wanted is not None:
                     want = next(wanted, None)
@@ -322,17 +326,45 @@ class _Video:
         finally:
             cap.release()
 
-    def count(self) -> int:
-        """How many frames are kept: the video's frames counted by grabbing each (a container's stated count can be
-        wrong)."""
+    def stamps_ms(self) -> NDArray[np.float64]:
+        """The presentation times (ms) of the kept frames, found by grabbing every frame: they count the frames too
+        (a container's stated count can be wrong)."""
         cap = self._open()
+        stamps = []
         try:
-            n = 0
-            while cap.grab():
-                n += 1
+            for k in itertools.count():
+                if not cap.grab():
+                    break
+                if k % self.every == 0:
+                    stamps.append(float(cap.get(self.cv2.CAP_PROP_POS_MSEC)))
         finally:
             cap.release()
-        return -(-n // self.every)
+        return np.asarray(stamps, dtype=float)
+
+
+def _video_times(
+    stamps_ms: NDArray[np.float64], video: _Video, rate_hz: float | None, t0_s: float
+) -> NDArray[np.float64]:
+    """The kept frames' times, s: ``t0_s + k every / rate_hz`` if given, else the frames' own presentation times from
+    ``t0_s`` at the first (a phone's video often has no constant rate), else (times that do not increase) at the
+    video's stated rate, with a warning."""
+    n = len(stamps_ms)
+    if rate_hz is not None:
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise OrientrackError(f"{video.name}: expected rate_hz > 0, got {rate_hz}")
+        return t0_s + video.every * np.arange(n) / float(rate_hz)
+    if np.all(np.isfinite(stamps_ms)) and np.all(np.diff(stamps_ms) > 0):
+        return t0_s + (stamps_ms - stamps_ms[0]) / 1000.0
+    fps = video.fps()
+    if not (np.isfinite(fps) and fps > 0):
+        raise OrientrackError(
+            f"{video.name}: the video's frames carry no increasing times and it states no frame rate: pass rate_hz "
+            "(--cam-rate-hz)"
+        )
+    warn(
+        f"{video.name}: the video's frame times do not increase; its frames are taken at its stated {fps:g} Hz"
+    )
+    return t0_s + video.every * np.arange(n) / fps
 
 
 def _load_video(
@@ -344,23 +376,22 @@ def _load_video(
     max_array_bytes: int,
     stream: bool,
 ) -> CameraFrames:
-    """The frames of a video file (decoded by OpenCV), at ``t0_s + k / rate`` with the video's frame rate unless
-    ``rate_hz`` is given; every ``every``-th frame kept (the others decoded and dropped)."""
+    """The frames of a video file (decoded by OpenCV), at their presentation times from ``t0_s`` (or
+    ``t0_s + k / rate_hz`` if given: :func:`_video_times`); every ``every``-th frame kept (the others decoded and
+    dropped)."""
     name = str(path)
     _check_read_options(downscale, every, name)
     video = _Video(path, downscale, every)
-    fps = float(rate_hz) if rate_hz is not None else video.fps()
-    if not (np.isfinite(fps) and fps > 0):
-        raise OrientrackError(f"{name}: the video states no frame rate: pass rate_hz (--cam-rate-hz)")
     if stream:
         first = next(video.read(np.zeros(1, np.int64)), None)
-        n = video.count() if first is not None else 0
-        if first is None or n == 0:
+        stamps = video.stamps_ms() if first is not None else np.empty(0)
+        if first is None or len(stamps) == 0:
             raise OrientrackError(f"{name}: expected video frames, decoded none")
-        images: Any = FrameStream(video, np.arange(n), first.shape[:2], max_array_bytes)
-        return CameraFrames(t_s=t0_s + every * np.arange(n) / fps, images=images, source=name)
+        images: Any = FrameStream(video, np.arange(len(stamps)), first.shape[:2], max_array_bytes)
+        return CameraFrames(t_s=_video_times(stamps, video, rate_hz, t0_s), images=images, source=name)
     frames: list[np.ndarray] = []
-    for k, rgb in enumerate(video.read()):
+    read: list[float] = []
+    for k, rgb in enumerate(video.read(stamps_ms=read)):
         if frames and rgb.shape != frames[0].shape:
             raise OrientrackError(f"{name}: expected frames of one size, frame {k * every} changes it")
         if (len(frames) + 1) * rgb.nbytes > max_array_bytes:
@@ -370,7 +401,7 @@ def _load_video(
         frames.append(rgb)
     if not frames:
         raise OrientrackError(f"{name}: expected video frames, decoded none")
-    t_s = t0_s + every * np.arange(len(frames)) / fps
+    t_s = _video_times(np.asarray(read), video, rate_hz, t0_s)
     return CameraFrames(t_s=t_s, images=np.stack(frames), source=name)
 
 
@@ -394,8 +425,9 @@ def load_camera(
       * a directory of image files (sorted by name, numbers in natural order) or a list of image files; their
         times are ``t0_s + k / rate_hz`` (``rate_hz`` required). Gray images are replicated to RGB with a
         DataWarning; every image must have the same size. ``downscale`` > 1 shrinks them by that integer factor.
-      * a video file (``.mp4``, ``.mov``, ``.avi``, ``.mkv``, ...; OpenCV, the ``refine`` extra): its frames at
-        ``t0_s + k / fps``, the video's own frame rate unless ``rate_hz`` is given; ``downscale`` as for images.
+      * a video file (``.mp4``, ``.mov``, ``.avi``, ``.mkv``, ...; OpenCV, the ``refine`` extra): its frames at their
+        own presentation times from ``t0_s`` at the first (a variable frame rate kept), or at ``t0_s + k / rate_hz``
+        if ``rate_hz`` is given; ``downscale`` as for images.
 
     Image files and videos are read a frame at a time: ``every`` and ``downscale`` bound the memory they take.
     With ``stream``, their frames are not read here at all (a video is decoded once to count its frames, image
@@ -405,7 +437,7 @@ def load_camera(
 
     Args:
         source: the file, directory or list of image files.
-        rate_hz: frame rate for image files (a video's own rate unless given), Hz.
+        rate_hz: frame rate for image files, Hz; for a video, in place of its frames' own times.
         t0_s: time of the first image file, s.
         downscale: integer shrink factor (box filter) of every frame.
         every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
