@@ -702,3 +702,28 @@ def test_camera_video_frames_take_their_own_times(tmp_path, name, codec):
     np.testing.assert_allclose(load_camera(path, rate_hz=10.0).t_s, np.arange(30) / 10.0)
     stated = cv2.VideoCapture(str(path)).get(cv2.CAP_PROP_FPS)
     assert np.abs(np.arange(30) / stated - t).max() > 0.05
+
+
+def test_video_times_that_do_not_increase_fall_back_to_the_stated_rate():
+    """Stamps a decoder could not give (repeated, NaN) are not used: the frames go at the stated rate with a warning,
+    and with no stated rate either the message asks for rate_hz."""
+    from orientrack.io.camera import _video_times
+
+    class Stated:
+        name, every = "odd.mp4", 2
+
+        def __init__(self, fps: float) -> None:
+            self._fps = fps
+
+        def fps(self) -> float:
+            return self._fps
+
+    np.testing.assert_allclose(
+        _video_times(np.array([5.0, 45.0, 125.0]), Stated(25.0), None, 1.0), [1.0, 1.04, 1.12]
+    )
+    for bad in ([0.0, 0.0, 80.0], [0.0, np.nan, 80.0]):
+        with pytest.warns(DataWarning, match="do not increase; its frames are taken at its stated 25 Hz"):
+            t = _video_times(np.array(bad), Stated(25.0), None, 0.0)
+        np.testing.assert_allclose(t, [0.0, 0.08, 0.16])  # every second frame
+        with pytest.raises(OrientrackError, match="states no frame rate: pass rate_hz"):
+            _video_times(np.array(bad), Stated(0.0), None, 0.0)
