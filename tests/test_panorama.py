@@ -914,6 +914,75 @@ def test_fisheye_model_is_opencvs_and_its_frames_stitch(tmp_path, capsys):
     assert scores[0] > 28.0 and scores[0] > scores[1] + 5.0
 
 
+def test_a_wide_fisheye_stitches_at_its_own_resolution_from_a_larger_pinhole_frame(capsys):
+    """A fisheye of 147 x 125 degrees (fx 55 px): resampled to the pinhole of its own size, which must shrink fx to
+    32 px to hold its view, it loses resolution at the centre; the panorama takes its frames resampled instead to a
+    pinhole twice as large at the lens's fx, with the pixels the lens saw marked (lens.pinhole_canvas_for,
+    seen_by_lens): at least the same coverage, over 1.5 dB better where both see (against the scene; measured
+    31.2 / 28.9 dB), with every blend and method, either warp backend and gain compensation (which leaves the
+    unseen pixels out)."""
+    from PIL import Image
+
+    from orientrack import pipeline, synth
+    from orientrack.data import CameraFrames, Trajectory
+    from orientrack.panorama import Camera, lens, undistort_frames
+
+    rec = synth.make_recording(
+        synth.SynthConfig(duration_s=12.0, cam_rate_hz=4.0, cam_size=(160, 120), seed=2)
+    )
+    cam = Camera(160, 120, 55.0, 55.0, 79.5, 59.5)
+    d = lens.distortion_coefficients([0.02, -0.01], "fisheye")
+    q_truth = quat.from_matrix(rec.truth.R_world_body)
+    t_cam = rec.camera.t_s[::6]  # 8 frames: their views do not yet cover the sphere
+    q = frame_orientations(t_cam, rec.truth.t_s, q_truth, "slerp")
+    frames = render_frames_from_equirect(rec.scene, q, cam, distortion=d, distortion_model="fisheye")
+    ref = np.asarray(Image.fromarray(rec.scene).resize((400, 200), Image.BILINEAR))
+    kw = {"projection": "equirect", "extent": "full", "size": (400, 200)}
+    config = pipeline.TrackConfig(
+        intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy),
+        distortion=tuple(d[:4]),
+        distortion_model="fisheye",
+        projection="equirect",
+        time_rule="slerp",
+    )
+    traj = Trajectory(rec.truth.t_s, q_truth, "truth")
+    whole = pipeline.build_panorama(CameraFrames(t_cam, frames), traj, config, extent="full", size=(400, 200))
+    pin_frames, pin = undistort_frames(frames, cam, d, "fisheye")
+    inner = stitch(pin_frames, q, pin, method="warp", blend="feather", **kw)
+    both = whole.coverage & inner.coverage
+    cover = {"whole view": whole.coverage.mean(), "own-size pinhole": inner.coverage.mean()}
+    db = {
+        "whole view": psnr(whole.image, ref, whole.coverage),
+        "own-size pinhole": psnr(inner.image, ref, inner.coverage),
+    }
+    shared = psnr(whole.image, ref, both), psnr(inner.image, ref, both)
+    with capsys.disabled():
+        print(
+            " ".join(f"{k}: coverage {cover[k]:.3f}, {db[k]:.2f} dB;" for k in cover)
+            + f" where both see {shared[0]:.2f} / {shared[1]:.2f} dB; own-size pinhole fx {pin.fx:.1f}"
+        )
+    assert cover["whole view"] >= cover["own-size pinhole"] and pin.fx < 0.6 * cam.fx
+    assert db["whole view"] > 30.0 and shared[0] > shared[1] + 1.5
+    canvas = lens.pinhole_canvas_for(cam, d, "fisheye")
+    seen = lens.seen_by_lens(cam, d, canvas, "fisheye")
+    assert canvas.fx == cam.fx and canvas.width == 2 * cam.width and 0.5 < seen.mean() < 1.0  # clipped at 2x
+    undistort, _ = lens.frame_undistorter(cam, d, "fisheye", canvas)
+    big = np.stack([undistort(f) for f in frames])
+    for method, blend, extra in (
+        ("warp", "feather", {"backend": "numpy"}),
+        ("warp", "average", {"gain_compensation": True}),
+        ("warp", "overwrite", {}),
+        ("warp", "median", {}),
+        ("splat", "feather", {}),
+    ):
+        res = stitch(big, q, canvas, method=method, blend=blend, seen=seen, **kw, **extra)
+        score = psnr(res.image, ref, res.coverage)
+        assert score > db["whole view"] - (3.0 if method == "splat" else 1.5), (method, blend, score)
+        assert res.coverage.mean() > 0.98 * cover["own-size pinhole"], (method, blend)
+    with pytest.raises(OrientrackError, match="expected seen as"):
+        stitch(big, q, canvas, seen=seen[1:], **kw)
+
+
 def test_undistort_frames_without_opencv_gives_opencvs_frames(monkeypatch):
     """The NumPy resampling of the lens's frames matches cv2.remap's to a grey level or two (OpenCV quantises the
     sample positions to 1/32 pixel)."""

@@ -14,11 +14,15 @@ the ray at angle θ = atan(r) off the axis at the distorted radius θ_d = θ (1 
 x_d = (θ_d / r) x, y_d = (θ_d / r) y.
 The stitcher, the splat and the refinement work with pinhole frames: :func:`undistort_frames` resamples each frame
 (bilinearly, once) to the pinhole camera :func:`pinhole_for` chooses, the widest view of the same size whose every
-pixel the lens saw, so no frame brings a black border into the blend.
+pixel the lens saw, so no frame brings a black border into the blend. For a wide lens that view has a shorter
+focal length than the lens (less resolution at the centre); the panorama instead resamples to
+:func:`pinhole_canvas_for`'s larger frame at the lens's focal length, its pixels the lens did not see marked by
+:func:`seen_by_lens` and weighing nothing in the blend.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
@@ -201,6 +205,69 @@ def pinhole_for(camera: Camera, dist: ArrayLike, n_per_edge: int = 256, model: s
     return replace(camera, fx=camera.fx * hi, fy=camera.fy * hi)
 
 
+def pinhole_canvas_for(
+    camera: Camera, dist: ArrayLike, model: str = "radtan", max_scale: float = 2.0, n_per_edge: int = 256
+) -> Camera:
+    """A pinhole camera that holds the lens's whole view: its focal lengths (the same density at the centre),
+    its size and principal point those of the bounding box of the frame's border seen through the lens, each side
+    at most ``max_scale`` times the frame's own from the principal point (a fisheye's rim toward 90° would need an
+    unbounded one). Its pixels outside what the lens saw are :func:`seen_by_lens`'s False.
+
+    Args:
+        camera: the calibrated camera.
+        dist: distortion coefficients.
+        model: "radtan" or "fisheye".
+        max_scale: bound on each side's extent, in the frame's extents from its principal point.
+        n_per_edge: border points per edge.
+    Returns:
+        Camera, pinhole, with ``fx, fy`` of ``camera``.
+    """
+    d = distortion_coefficients(dist, model)
+    border = border_pixels(camera, n_per_edge)
+    x, y = undistort(
+        (border[:, 0] - camera.cx) / camera.fx, (border[:, 1] - camera.cy) / camera.fy, d, model=model
+    )
+    fold = _fold(d, model)
+    r = np.hypot(x, y)
+    ok = np.isfinite(r) & ((np.arctan(r) if model == "fisheye" else r) < fold)
+    left, right = camera.cx + 0.5, camera.width - 0.5 - camera.cx  # the frame's extents from its centre, px
+    top, bottom = camera.cy + 0.5, camera.height - 0.5 - camera.cy
+    if ok.any():
+        xs, ys = x[ok] * camera.fx, y[ok] * camera.fy
+        left, right = max(left, -xs.min()), max(right, xs.max())
+        top, bottom = max(top, -ys.min()), max(bottom, ys.max())
+    m = float(max_scale)
+    left = min(left, m * (camera.cx + 0.5))
+    right = min(right, m * (camera.width - 0.5 - camera.cx))
+    top = min(top, m * (camera.cy + 0.5))
+    bottom = min(bottom, m * (camera.height - 0.5 - camera.cy))
+    width, height = math.ceil(left + right), math.ceil(top + bottom)
+    return Camera(width, height, camera.fx, camera.fy, left - 0.5, top - 0.5)
+
+
+def seen_by_lens(
+    camera: Camera, dist: ArrayLike, pinhole: Camera, model: str = "radtan"
+) -> NDArray[np.bool_]:
+    """Which pixels of a pinhole camera (:func:`pinhole_canvas_for`) the lens of ``camera`` saw: those whose ray
+    is imaged inside its frame, short of where the model folds back.
+
+    Args:
+        camera: the calibrated camera.
+        dist: distortion coefficients.
+        pinhole: the pinhole camera (same orientation and optical axis).
+        model: "radtan" or "fisheye".
+    Returns:
+        (pinhole.height, pinhole.width) bool.
+    """
+    d = distortion_coefficients(dist, model)
+    v, u = np.mgrid[0 : pinhole.height, 0 : pinhole.width].astype(float)
+    src = _source_pixels(camera, d, pinhole, np.stack([u, v], axis=-1), model)
+    r = np.hypot((u - pinhole.cx) / pinhole.fx, (v - pinhole.cy) / pinhole.fy)
+    su, sv = src[..., 0], src[..., 1]
+    inside = (su >= -0.5) & (su <= camera.width - 0.5) & (sv >= -0.5) & (sv <= camera.height - 0.5)
+    return inside & ((np.arctan(r) if model == "fisheye" else r) < _fold(d, model))
+
+
 def _fold(dist: Array, model: str) -> float:
     """Where the model stops growing outward (its radial map's slope reaches 0): beyond it the model folds back
     over the image, which no lens does, so no pinhole pixel may lie there. Radtan: a normalised radius; fisheye:
@@ -244,7 +311,7 @@ def undistort_frames(
 
 
 def frame_undistorter(
-    camera: Camera, dist: ArrayLike, model: str = "radtan"
+    camera: Camera, dist: ArrayLike, model: str = "radtan", pinhole: Camera | None = None
 ) -> tuple[Callable[[NDArray[np.uint8]], NDArray[np.uint8]], Camera]:
     """What :func:`undistort_frames` does to each frame, as a function of one frame (its maps computed once).
 
@@ -252,12 +319,15 @@ def frame_undistorter(
         camera: the calibrated camera.
         dist: distortion coefficients (OpenCV's order).
         model: "radtan" or "fisheye".
+        pinhole: the pinhole camera to resample to (default :func:`pinhole_for`'s; or
+            :func:`pinhole_canvas_for`'s, whose pixels the lens did not see take the frame's nearest edge pixel).
     Returns:
         (function of an (H, W, 3) uint8 frame of ``camera`` returning its pinhole frame, the pinhole camera).
     """
     d = distortion_coefficients(dist, model)
-    pinhole = pinhole_for(camera, d, model=model)
-    v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
+    if pinhole is None:
+        pinhole = pinhole_for(camera, d, model=model)
+    v, u = np.mgrid[0 : pinhole.height, 0 : pinhole.width].astype(float)
     src = _source_pixels(camera, d, pinhole, np.stack([u, v], axis=-1), model)
     map_u, map_v = src[..., 0].astype(np.float32), src[..., 1].astype(np.float32)
     cv2 = load_cv2("auto")

@@ -17,6 +17,7 @@ from orientrack.panorama.blend import (
     feather_weights,
     make_accumulator,
     pack_rgb,
+    seen_feather_weights,
 )
 from orientrack.panorama.camera import (
     Camera,
@@ -136,6 +137,7 @@ def stitch(
     grid: PanoGrid | None = None,
     map_step: int = 8,
     prefilter: bool = True,
+    seen: NDArray[np.bool_] | None = None,
 ) -> PanoramaResult:
     """Stitch frames with known orientations into a panorama.
 
@@ -168,6 +170,9 @@ def stitch(
             :mod:`orientrack.panorama.prefilter`; ``meta["prefilter_sigma_px"]`` its σ, 0 for none). The splat is
             left as it is: its average and feather blends sum every frame pixel into its panorama pixel, a box
             filter already.
+        seen: optional (H, W) bool, the camera pixels that saw the scene (a lens's whole view in a larger pinhole
+            frame, :func:`orientrack.panorama.lens.seen_by_lens`): the others weigh nothing, and the feather falls
+            off toward the seen region's edge (:func:`orientrack.panorama.blend.seen_feather_weights`).
     Returns:
         PanoramaResult.
     """
@@ -178,6 +183,12 @@ def stitch(
         raise OrientrackError(f"expected blend in {BLENDS}, got {blend!r}")
     if not isinstance(camera, Camera):
         raise OrientrackError(f"expected a panorama.Camera, got {type(camera).__name__}")
+    if seen is not None:
+        seen = np.asarray(seen, dtype=bool)
+        if seen.shape != (camera.height, camera.width):
+            raise OrientrackError(
+                f"expected seen as ({camera.height}, {camera.width}) bool to match the camera, got {seen.shape}"
+            )
     R_world_cam = cam_rotations(q_world_body, R_body_cam)
     k_total = len(R_world_cam)
     frames, n = _frames_and_count(images, k_total)
@@ -191,22 +202,28 @@ def stitch(
         if not isinstance(frames, np.ndarray) and iter(frames) is frames:
             frames = list(frames)  # a one-shot iterator: keep it for the second pass
         gains = estimate_gains(
-            (_check_frame(f, camera, k) for k, f in enumerate(frames)), R_world_cam, camera
+            (_check_frame(f, camera, k) for k, f in enumerate(frames)), R_world_cam, camera, seen=seen
         )
 
     acc = make_accumulator(blend, grid.height, grid.width, median_max_samples, cv2)
     seams = SeamStats(grid.height, grid.width) if seam_stats else None
     feather = blend == "feather"
-    w_cam = (
-        feather_weights(camera.width, camera.height)
-        if feather
-        else np.ones((camera.height, camera.width), np.float32)
-    )
-    if method == "splat":
-        b = np.ascontiguousarray(pixel_bearings(camera, np.float32).reshape(-1, 3).T)
-        w_flat = w_cam.reshape(-1)
+    if seen is None:
+        w_cam = (
+            feather_weights(camera.width, camera.height)
+            if feather
+            else np.ones((camera.height, camera.width), np.float32)
+        )
     else:
-        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step)
+        w_cam = seen_feather_weights(seen) if feather else seen.astype(np.float32)
+    if method == "splat":
+        used = None if seen is None else seen.reshape(-1)  # the camera pixels splatted
+        b = pixel_bearings(camera, np.float32).reshape(-1, 3)
+        b = np.ascontiguousarray((b if used is None else b[used]).T)
+        w_flat = w_cam.reshape(-1) if used is None else w_cam.reshape(-1)[used]
+    else:
+        weights = None if seen is None else w_cam
+        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step, weights=weights)
         sinks = [acc] if seams is None else [acc, seams]
         plans = ctx.plan_frames(R_world_cam, ctx.planner.extents(R_world_cam), parts_ok(sinks))
 
@@ -218,7 +235,7 @@ def stitch(
         R = R_world_cam[k]
         if method == "splat":
             lin, valid = splat_indices(grid, R, b)
-            flat = a.reshape(-1, 3)
+            flat = a.reshape(-1, 3) if used is None else a.reshape(-1, 3)[used]
             cols: NDArray | None = None
             if isinstance(acc, OverwriteAccumulator) and gains is None:
                 acc.add_packed(lin, pack_rgb(flat)[valid])

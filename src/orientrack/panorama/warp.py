@@ -77,8 +77,10 @@ class WarpContext:
         n_border: int = 64,
         map_step: int = 8,
         sub_rows: int = 36,
+        weights: NDArray[np.float32] | None = None,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
+        self.weights = None if weights is None else np.ascontiguousarray(weights, dtype=np.float32)
         self.planner = FootprintPlanner(
             grid,
             camera,
@@ -117,6 +119,8 @@ class WarpContext:
 
     def _weight(self) -> NDArray[np.float32]:
         c = self.camera
+        if self.weights is not None:
+            return self.weights
         return (
             feather_weights(c.width, c.height) if self.feather else np.ones((c.height, c.width), np.float32)
         )
@@ -252,7 +256,7 @@ class WarpContext:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
                 rgb *= np.float32(gain)
-            weight_fn = make_weight_fn(self.feather, self.camera)
+            weight_fn = make_weight_fn(self.feather, self.camera, self.weights)
         parts = plan.parts
         if cv2 is not None and parts is not None and plan.front:
             self._warp_parts(plan, prem, sinks)
@@ -392,8 +396,25 @@ def sample_numpy(
     return out
 
 
-def make_weight_fn(feather: bool, camera: Camera):  # noqa: ANN201
-    """Weight at continuous frame coordinates: feather ramp, or 1 inside the frame."""
+def make_weight_fn(feather: bool, camera: Camera, weights: NDArray[np.float32] | None = None):  # noqa: ANN201
+    """Weight at continuous frame coordinates: feather ramp, or 1 inside the frame; or the given (H, W) per-pixel
+    weights sampled bilinearly (0 beyond the frame's edge pixels)."""
+    if weights is not None:
+        return lambda u, v: _bilinear_map(weights, u, v)
     if feather:
         return lambda u, v: feather_at(u, v, camera.width, camera.height)
     return lambda u, v: np.ones(np.shape(u), np.float32)
+
+
+def _bilinear_map(weights: NDArray[np.float32], u: NDArray, v: NDArray) -> NDArray[np.float32]:
+    """Bilinear samples of an (H, W) map at index-centred coordinates (u, v), the map taken as 0 one pixel beyond
+    its edges."""
+    padded = np.pad(weights.astype(np.float32), 1)
+    h, w = padded.shape
+    uu, vv = np.clip(np.asarray(u) + 1.0, 0.0, w - 1.0), np.clip(np.asarray(v) + 1.0, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(uu), w - 2).astype(np.int64)
+    y0 = np.minimum(np.floor(vv), h - 2).astype(np.int64)
+    ax, ay = (uu - x0).astype(np.float32), (vv - y0).astype(np.float32)
+    top = padded[y0, x0] * (1 - ax) + padded[y0, x0 + 1] * ax
+    bottom = padded[y0 + 1, x0] * (1 - ax) + padded[y0 + 1, x0 + 1] * ax
+    return top * (1 - ay) + bottom * ay

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from orientrack import quat
 from orientrack.data import Trajectory
 from orientrack.errors import OrientrackError
-from orientrack.pipeline.camera import body_cam_rotation, pinhole_frames, resolve_time_offset
+from orientrack.pipeline.camera import body_cam_rotation, panorama_frames, pinhole_frames, resolve_time_offset
 from orientrack.pipeline.config import Progress, TrackConfig
 
 
@@ -52,14 +52,16 @@ def build_panorama(
     q_frames = panorama.frame_orientations(
         t_cam[inside], traj.t_s, traj.q_world_body, rule=config.time_rule, offset_s=time_offset_s
     )
-    images, cam = pinhole_frames(frames, config, frames.images if inside.all() else frames.images[inside])
+    used = frames.images if inside.all() else frames.images[inside]
     R_body_cam = body_cam_rotation(config)
-    if refine_frames:
+    if refine_frames:  # on the pinhole frames of the frame's size: every pixel of them seen
         from orientrack import refine
 
+        pin_images, pin_cam = pinhole_frames(frames, config, used)
         q_body_cam = quat.from_matrix(R_body_cam)
-        res = refine.refine_rotations(np.asarray(images), quat.multiply(q_frames, q_body_cam), cam.K)
+        res = refine.refine_rotations(np.asarray(pin_images), quat.multiply(q_frames, q_body_cam), pin_cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
+    images, cam, seen = panorama_frames(frames, config, used)
 
     def cb(done: int, total: int) -> None:
         if progress is not None:
@@ -78,6 +80,7 @@ def build_panorama(
         pixels_per_rad=config.pixels_per_rad,
         gain_compensation=gain_compensation,
         progress=cb,
+        seen=seen,
     )
     result.meta["frames_outside_trajectory"] = int(np.sum(~inside))
     result.meta["time_offset_s"] = float(time_offset_s)
