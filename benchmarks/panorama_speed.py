@@ -30,11 +30,9 @@ import resource
 import time
 from pathlib import Path
 
-import numpy as np
+from _data import stitch_scene
 
-from orientrack import quat
-from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect, stitch
-from orientrack.panorama.bench import _load_photo, _resize, _truth
+from orientrack.panorama import camera_from_fov, render_frames_from_equirect, stitch
 
 
 def _load() -> str:
@@ -51,17 +49,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"load average at start {_load()} ({os.cpu_count()} cores)")
 
-    photo = _resize(
-        _load_photo(args.data / "images/equirect/huginsample_rhein3_rodenkirchen.jpg"), (4096, 2048)
-    )
-    qs = []
-    for n in (1, 2, 8, 9):
-        t, q = _truth(args.data, n)
-        qs.append(frame_orientations(np.arange(t[0], t[-1], 0.05), t, q, "slerp"))
-    q_all = np.concatenate(qs)
-    while len(q_all) < args.frames:
-        q_all = np.concatenate([q_all, q_all[::-1]])
-    q_all = quat.normalize(q_all[: args.frames])
+    photo, q_all = stitch_scene(args.data, args.frames)
     cam = camera_from_fov(320, 240)
     t0 = time.perf_counter()
     frames = render_frames_from_equirect(photo, q_all, cam)

@@ -57,22 +57,12 @@ def main() -> None:
         return
 
     import cv2
+    from _data import stitch_scene
 
-    from orientrack import io, quat
-    from orientrack.panorama import camera_from_fov, frame_orientations, render_frames_from_equirect
-    from orientrack.panorama.bench import _load_photo, _resize, _truth
+    from orientrack import io
+    from orientrack.panorama import camera_from_fov, render_frames_from_equirect
 
-    photo = _resize(
-        _load_photo(args.data / "images/equirect/huginsample_rhein3_rodenkirchen.jpg"), (4096, 2048)
-    )
-    qs = []
-    for n in (1, 2, 8, 9):
-        t, q = _truth(args.data, n)
-        qs.append(frame_orientations(np.arange(t[0], t[-1], 0.05), t, q, "slerp"))
-    q_all = np.concatenate(qs)
-    while len(q_all) < args.frames:
-        q_all = np.concatenate([q_all, q_all[::-1]])
-    q_all = quat.normalize(q_all[: args.frames])
+    photo, q_all = stitch_scene(args.data, args.frames)
     t_s = np.arange(len(q_all)) / 20.0
     cam = camera_from_fov(320, 240)
     with tempfile.TemporaryDirectory() as tmp:
