@@ -400,16 +400,15 @@ def make_weight_fn(feather: bool, camera: Camera, weights: NDArray[np.float32] |
     """Weight at continuous frame coordinates: feather ramp, or 1 inside the frame; or the given (H, W) per-pixel
     weights sampled bilinearly (0 beyond the frame's edge pixels)."""
     if weights is not None:
-        return lambda u, v: _bilinear_map(weights, u, v)
+        padded = np.pad(np.asarray(weights, np.float32), 1)  # 0 one pixel beyond the edges
+        return lambda u, v: _bilinear_padded(padded, u, v)
     if feather:
         return lambda u, v: feather_at(u, v, camera.width, camera.height)
     return lambda u, v: np.ones(np.shape(u), np.float32)
 
 
-def _bilinear_map(weights: NDArray[np.float32], u: NDArray, v: NDArray) -> NDArray[np.float32]:
-    """Bilinear samples of an (H, W) map at index-centred coordinates (u, v), the map taken as 0 one pixel beyond
-    its edges."""
-    padded = np.pad(weights.astype(np.float32), 1)
+def _bilinear_padded(padded: NDArray[np.float32], u: NDArray, v: NDArray) -> NDArray[np.float32]:
+    """Bilinear samples, at index-centred coordinates (u, v) of a map, of that map padded by one pixel a side."""
     h, w = padded.shape
     uu, vv = np.clip(np.asarray(u) + 1.0, 0.0, w - 1.0), np.clip(np.asarray(v) + 1.0, 0.0, h - 1.0)
     x0 = np.minimum(np.floor(uu), w - 2).astype(np.int64)
