@@ -136,8 +136,8 @@ def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
 def test_a_video_longer_than_the_memory_cap_is_stitched_from_its_stream(tmp_path):
     """A video through a lens (k1 -0.3) stamped from 0, with --time-offset-s auto: streamed (capped at 8 frames
     in memory, a tenth of it) it gives the panorama and the clock of its frames loaded, bit for bit, with gain
-    compensation too (the stream read again); frames outside the trajectory left out as before. Only what needs
-    every frame at once (the refinement) reads the stream whole, and is refused the cap by name."""
+    compensation too (the stream read again) and with the frames' refinement (which keeps their features only);
+    frames outside the trajectory left out as before. Reading the stream whole is refused the cap by name."""
     import cv2
 
     from orientrack.data import Trajectory
@@ -179,8 +179,12 @@ def test_a_video_longer_than_the_memory_cap_is_stitched_from_its_stream(tmp_path
         assert got.meta["time_offset_s"] == want.meta["time_offset_s"] == pytest.approx(0.0, abs=0.02)
         assert got.meta["frames_outside_trajectory"] == want.meta["frames_outside_trajectory"] > 0
     assert got.coverage.mean() > 0.3
+    # The refinement reads a stream once for its features (the frames themselves are not kept): the same result.
+    given = replace(config, time_offset_auto=False)
+    refined = [pipeline.build_panorama(f, traj, given, refine_frames=True) for f in (eager, lazy)]
+    np.testing.assert_array_equal(refined[1].image, refined[0].image)
     with pytest.raises(OrientrackError, match="cap of frames held in memory"):
-        pipeline.build_panorama(lazy, traj, replace(config, time_offset_auto=False), refine_frames=True)
+        np.asarray(lazy.images)
 
 
 def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tmp_path):

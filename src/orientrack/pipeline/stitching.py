@@ -59,7 +59,7 @@ def build_panorama(
 
         pin_images, pin_cam = pinhole_frames(frames, config, used)
         q_body_cam = quat.from_matrix(R_body_cam)
-        res = refine.refine_rotations(np.asarray(pin_images), quat.multiply(q_frames, q_body_cam), pin_cam.K)
+        res = refine.refine_rotations(pin_images, quat.multiply(q_frames, q_body_cam), pin_cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
     images, cam, seen = panorama_frames(frames, config, used)
 

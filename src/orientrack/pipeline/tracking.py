@@ -285,7 +285,7 @@ def _refine(
         imu.t_s,
         q_world_body,
         np.asarray(frames.t_s, dtype=float)[inside] + config.time_offset_s,  # the frames on the IMU clock
-        np.asarray(images),  # all at once (a stream: read within its byte cap)
+        images,  # read once for their features (a stream: one frame in memory at a time)
         camera.K,
         q_body_cam=quat.from_matrix(body_cam_rotation(config)),
         progress=_stage_progress(progress),

@@ -295,13 +295,11 @@ def _as_intrinsics(K_matrix: ArrayLike, n_frames: int) -> Array:
     raise OrientrackError(f"expected K_matrix of shape (3, 3) or ({n_frames}, 3, 3), got {Km.shape}")
 
 
-def _check_images(images: Sequence[NDArray[np.uint8]] | NDArray[np.uint8]) -> list[NDArray[np.uint8]]:
-    imgs = list(images)
-    for k, im in enumerate(imgs):
-        a = np.asarray(im)
-        if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
-            raise OrientrackError(f"expected frame {k} as (H, W, 3) uint8 RGB, got {a.dtype} {a.shape}")
-    return imgs
+def _check_image(im: NDArray[np.uint8], k: int) -> NDArray[np.uint8]:
+    a = np.asarray(im)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        raise OrientrackError(f"expected frame {k} as (H, W, 3) uint8 RGB, got {a.dtype} {a.shape}")
+    return a
 
 
 def _loop_candidates(
@@ -405,7 +403,8 @@ def refine_rotations(
     """Refine every frame's orientation by aligning overlapping frames (rotation-only bundle adjustment).
 
     Args:
-        images: (K, H, W, 3) uint8 RGB frames in time order, or a list of (H_k, W_k, 3) frames.
+        images: (K, H, W, 3) uint8 RGB frames in time order, a list of (H_k, W_k, 3) frames, or a
+            :class:`orientrack.io.FrameStream`; read once, in order, each frame's features kept and not the frame.
         q_world_cam_init: (K, 4) wxyz initial orientations (IMU, or identity / a rough guess).
         K_matrix: (3, 3) shared intrinsics or (K, 3, 3) per frame, pixels.
         options: tuning knobs.
@@ -415,7 +414,9 @@ def refine_rotations(
     """
     t0 = time.perf_counter()
     opt = RefineOptions() if options is None else options
-    imgs = _check_images(images)
+    imgs = (
+        images if hasattr(images, "__len__") else list(images)
+    )  # read once, below: a stream's frames are not kept
     n = len(imgs)
     q0 = np.asarray(q_world_cam_init, dtype=float)
     if q0.shape != (n, 4):
@@ -431,13 +432,17 @@ def refine_rotations(
     report = progress if progress is not None else (lambda stage, frac: None)
     rng = np.random.default_rng(opt.seed)
 
-    feats = []
+    feats, widths = [], []
     for k, im in enumerate(imgs):
-        feats.append(detect(im, opt.feature, opt.n_features, opt.max_side_px))
+        a = _check_image(im, k)
+        feats.append(detect(a, opt.feature, opt.n_features, opt.max_side_px))
+        widths.append(a.shape[1])
         report("features", (k + 1) / n)
+    if len(feats) != n:
+        raise OrientrackError(f"expected {n} frames, read {len(feats)}")
 
     if opt.loop_max_angle_deg is None:
-        hfov = 2.0 * np.arctan2(0.5 * np.array([im.shape[1] for im in imgs]), Ks[:, 0, 0])
+        hfov = 2.0 * np.arctan2(0.5 * np.array(widths, dtype=float), Ks[:, 0, 0])
         loop_angle = float(np.median(hfov))
     else:
         loop_angle = np.deg2rad(opt.loop_max_angle_deg)

@@ -89,7 +89,7 @@ def refine_trajectory(
         t_s: (N,) IMU sample times, s.
         q_world_body: (N, 4) wxyz IMU orientation estimate.
         cam_t_s: (K,) frame times on the IMU clock, s.
-        images: (K, H, W, 3) uint8 RGB frames.
+        images: (K, H, W, 3) uint8 RGB frames (or a stream of them: :func:`refine_rotations`).
         K_matrix: (3, 3) or (K, 3, 3) intrinsics, pixels.
         q_body_cam: (4,) wxyz camera mounting; default :data:`orientrack.conventions.R_BODY_CAM`.
         options: refinement options (the IMU prior is on by default).
