@@ -555,7 +555,7 @@ def _write_video(path: Path, n: int = 12, size: tuple[int, int] = (64, 48)) -> N
     assert writer.isOpened()
     for k in range(n):
         bgr = np.zeros((size[1], size[0], 3), np.uint8)
-        bgr[..., 2] = 20 * k  # red grows frame by frame
+        bgr[..., 2] = (20 * k) % 256  # red grows frame by frame (wrapping)
         bgr[k % size[1], :, 1] = 255  # a green line moving down
         writer.write(bgr)
     writer.release()
@@ -727,3 +727,26 @@ def test_video_times_that_do_not_increase_fall_back_to_the_stated_rate():
         np.testing.assert_allclose(t, [0.0, 0.08, 0.16])  # every second frame
         with pytest.raises(OrientrackError, match="states no frame rate: pass rate_hz"):
             _video_times(np.array(bad), Stated(0.0), None, 0.0)
+
+
+def test_damaged_files_in_a_stream_fail_by_name_or_give_their_readable_frames(tmp_path):
+    """A PNG cut after its header passes the folder's header check and fails when the stream reaches it, naming
+    it; a video cut mid-file streams the frames it holds, the ones loading it gives."""
+    frames = _frames(4, 24, 32)
+    for k, img in enumerate(frames):
+        Image.fromarray(img).save(tmp_path / f"f{k}.png")
+    whole = (tmp_path / "f2.png").read_bytes()
+    (tmp_path / "f2.png").write_bytes(whole[: len(whole) // 2])
+    cam = load_camera(tmp_path, rate_hz=5.0, stream=True)
+    assert len(cam.images) == 4
+    with pytest.raises(OrientrackError, match=r"f2\.png: expected an image file, got unreadable data"):
+        list(cam.images)
+    video = tmp_path / "rig.avi"
+    _write_video(video, n=40)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    loaded = load_camera(cut)
+    streamed = load_camera(cut, stream=True)
+    assert 5 < len(loaded.t_s) < 40
+    np.testing.assert_array_equal(streamed.t_s, loaded.t_s)
+    np.testing.assert_array_equal(np.asarray(streamed.images), loaded.images)
