@@ -1,16 +1,16 @@
-"""Panoramas from frames through a lens: resampled to the pinhole of the frame's own size (before session 13), or to
-a larger pinhole frame at the lens's focal length with the unseen pixels marked (what ``panorama`` does now), or
-taken as pinhole frames (no lens model), by PSNR against the scene.
+"""Panoramas from frames through a lens: resampled to the pinhole of the frame's own size (before session 13), or
+sampled as they are through the lens (what ``panorama`` does now), or taken as pinhole frames (no lens model), by
+PSNR against the scene.
 
 640 x 480 frames are rendered at 4 Hz along the VICON trajectory of ECE276A set 1 out of the real 360-degree photo
 ``huginsample_rhein3_rodenkirchen.jpg``, Lanczos-downsampled to the lenses' density at the centre (a camera's
-frames are band-limited at their pixel pitch), through three lenses: radial-tangential k1 -0.3, k2 0.08 (fx 400);
-a fisheye with the focal length of a 100 x 80 degree pinhole (fx 269; about 137 x 96 degrees); a wider fisheye
-(fx 220; 147 x 125 degrees). Each is stitched (warp + feather) into 1024 x 512 and 2048 x 1024 equirects and scored
-against the photo Lanczos-downsampled to each, over the panorama's coverage and over the pixels both lens-model
-panoramas cover; seconds include resampling the frames (the larger pinhole's frames are up to four times as
-large: that much more to warp). At 1024 x 512 the radtan frames are 2.2-2.5 times as fine as the panorama: the
-warp blurs them first (``panorama.prefilter``), each by its own focal length.
+frames are band-limited at their pixel pitch), through four lenses: radial-tangential k1 -0.3, k2 0.08 (fx 400);
+fisheyes of 137 x 103, 167 x 125 and 190 x 142 degrees (fx 269, 220, 193; the last two see past 90 degrees at
+their corners or edges, which no pinhole holds). Each is stitched (warp + feather) into 1024 x 512 and 2048 x 1024
+equirects and scored against the photo Lanczos-downsampled to each, over the panorama's coverage and over the
+pixels both lens-model panoramas cover; seconds include resampling the frames. At 1024 x 512 the radtan frames are
+2.2-2.5 times as fine as the panorama: the warp blurs them first (``panorama.prefilter``), each by its own focal
+length.
 
     python benchmarks/lens_frames.py [--data ../shared/data]
 """
@@ -47,7 +47,8 @@ LENSES = (
         (0.05, -0.02, 0.004, -0.001),
         "fisheye",
     ),
-    ("fisheye 147 deg", Camera(640, 480, 220.0, 220.0, 319.5, 239.5), (0.02, -0.01), "fisheye"),
+    ("fisheye 167 deg", Camera(640, 480, 220.0, 220.0, 319.5, 239.5), (0.02, -0.01), "fisheye"),
+    ("fisheye 190 deg", Camera(640, 480, 193.0, 193.0, 319.5, 239.5), (0.0,), "fisheye"),
 )
 
 
@@ -99,7 +100,7 @@ def main() -> None:
             )
             t0 = time.perf_counter()
             now = pipeline.build_panorama(CameraFrames(t_cam, frames), traj, config, extent="full", size=size)
-            rows["larger pinhole (now)"] = (now, cam.fx, time.perf_counter() - t0)
+            rows["through the lens (now)"] = (now, cam.fx, time.perf_counter() - t0)
             t0 = time.perf_counter()
             rows["pinhole (no lens model)"] = (
                 stitch(frames, q_cam, cam, **kw),

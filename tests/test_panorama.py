@@ -559,11 +559,25 @@ CAM_POSES = [
 ]
 
 
-@pytest.mark.parametrize("projection", ["equirect", "cylindrical"])
-def test_footprint_holds_every_pixel_the_frame_sees(projection):
+@pytest.mark.parametrize(
+    "projection, lens_model",
+    [("equirect", None), ("cylindrical", None), ("equirect", "fisheye"), ("equirect", "radtan")],
+)
+def test_footprint_holds_every_pixel_the_frame_sees(projection, lens_model):
+    """The planned rectangles hold every panorama pixel whose exact map falls inside the frame (disjoint, on the
+    step's multiples, and tight), for a pinhole and through a lens: a 204 x 153 degree fisheye, whose corners see
+    127 degrees off the axis, and a barrel lens."""
+    from orientrack.panorama import lens
+
     cam = camera_from_fov(320, 240)
+    view = None
+    if lens_model == "fisheye":
+        cam = Camera(320, 240, 90.0, 90.0, 159.5, 119.5)
+        view = lens.lens_view(cam, [0.01, -0.005], "fisheye")
+    elif lens_model == "radtan":
+        view = lens.lens_view(cam, [-0.3, 0.08, 0.001, -0.002], "radtan")
     g = full_grid(projection, (2048, 1024))
-    ctx = WarpContext(g, cam, None)
+    ctx = WarpContext(g, cam, None, lens=view)
     assert ctx.step > 1
     n_seen = n_sampled = 0
     for rpy in CAM_POSES:
@@ -914,13 +928,12 @@ def test_fisheye_model_is_opencvs_and_its_frames_stitch(tmp_path, capsys):
     assert scores[0] > 28.0 and scores[0] > scores[1] + 5.0
 
 
-def test_a_wide_fisheye_stitches_at_its_own_resolution_from_a_larger_pinhole_frame(capsys):
-    """A fisheye of 147 x 125 degrees (fx 55 px): resampled to the pinhole of its own size, which must shrink fx to
-    32 px to hold its view, it loses resolution at the centre; the panorama takes its frames resampled instead to a
-    pinhole twice as large at the lens's fx, with the pixels the lens saw marked (lens.pinhole_canvas_for,
-    seen_by_lens): at least the same coverage, over 1.5 dB better where both see (against the scene; measured
-    31.2 / 28.9 dB), with every blend and method, either warp backend and gain compensation (which leaves the
-    unseen pixels out)."""
+def test_a_wide_fisheye_is_stitched_through_its_lens(capsys):
+    """A fisheye of 166 x 125 degrees (fx 55 px, 160 x 120; its corners see 104 degrees off the axis): resampled to
+    the pinhole of its own size it must shrink fx to 32 px and still loses all past 90 degrees; the panorama
+    samples the frames as they are through the lens (lens.lens_view, project_lens) and covers more of the sphere
+    (measured 0.716 against 0.685 of it), better where both see (31.4 against 29.0 dB against the scene), with
+    every blend and method, either warp backend (which agree) and gain compensation."""
     from PIL import Image
 
     from orientrack import pipeline, synth
@@ -946,28 +959,27 @@ def test_a_wide_fisheye_stitches_at_its_own_resolution_from_a_larger_pinhole_fra
         time_rule="slerp",
     )
     traj = Trajectory(rec.truth.t_s, q_truth, "truth")
-    whole = pipeline.build_panorama(CameraFrames(t_cam, frames), traj, config, extent="full", size=(400, 200))
+    direct = pipeline.build_panorama(
+        CameraFrames(t_cam, frames), traj, config, extent="full", size=(400, 200)
+    )
     pin_frames, pin = undistort_frames(frames, cam, d, "fisheye")
     inner = stitch(pin_frames, q, pin, method="warp", blend="feather", **kw)
-    both = whole.coverage & inner.coverage
-    cover = {"whole view": whole.coverage.mean(), "own-size pinhole": inner.coverage.mean()}
+    both = direct.coverage & inner.coverage
+    cover = {"through the lens": direct.coverage.mean(), "own-size pinhole": inner.coverage.mean()}
     db = {
-        "whole view": psnr(whole.image, ref, whole.coverage),
+        "through the lens": psnr(direct.image, ref, direct.coverage),
         "own-size pinhole": psnr(inner.image, ref, inner.coverage),
     }
-    shared = psnr(whole.image, ref, both), psnr(inner.image, ref, both)
+    shared = psnr(direct.image, ref, both), psnr(inner.image, ref, both)
     with capsys.disabled():
         print(
             " ".join(f"{k}: coverage {cover[k]:.3f}, {db[k]:.2f} dB;" for k in cover)
             + f" where both see {shared[0]:.2f} / {shared[1]:.2f} dB; own-size pinhole fx {pin.fx:.1f}"
         )
-    assert cover["whole view"] >= cover["own-size pinhole"] and pin.fx < 0.6 * cam.fx
-    assert db["whole view"] > 30.0 and shared[0] > shared[1] + 1.5
-    canvas = lens.pinhole_canvas_for(cam, d, "fisheye")
-    seen = lens.seen_by_lens(cam, d, canvas, "fisheye")
-    assert canvas.fx == cam.fx and canvas.width == 2 * cam.width and 0.5 < seen.mean() < 1.0  # clipped at 2x
-    undistort, _ = lens.frame_undistorter(cam, d, "fisheye", canvas)
-    big = np.stack([undistort(f) for f in frames])
+    assert pin.fx < 0.6 * cam.fx and cover["through the lens"] > cover["own-size pinhole"] + 0.02
+    assert db["through the lens"] > 30.0 and shared[0] > shared[1] + 1.5
+    view = lens.lens_view(cam, d, "fisheye")
+    assert math.degrees(view.theta_max_rad) > 104.0  # past the corners' 104 degrees
     for method, blend, extra in (
         ("warp", "feather", {"backend": "numpy"}),
         ("warp", "average", {"gain_compensation": True}),
@@ -975,25 +987,31 @@ def test_a_wide_fisheye_stitches_at_its_own_resolution_from_a_larger_pinhole_fra
         ("warp", "median", {}),
         ("splat", "feather", {}),
     ):
-        res = stitch(big, q, canvas, method=method, blend=blend, seen=seen, **kw, **extra)
+        res = stitch(frames, q, cam, method=method, blend=blend, lens=view, **kw, **extra)
         score = psnr(res.image, ref, res.coverage)
-        assert score > db["whole view"] - (3.0 if method == "splat" else 1.5), (method, blend, score)
-        assert res.coverage.mean() > 0.98 * cover["own-size pinhole"], (method, blend)
-    with pytest.raises(OrientrackError, match="expected seen as"):
-        stitch(big, q, canvas, seen=seen[1:], **kw)
+        slack = 6.0 if method == "splat" else 2.5 if blend == "overwrite" else 1.5  # a forward splat: holes
+        assert score > db["through the lens"] - slack, (method, blend, score)
+        if method == "warp":  # a forward splat leaves holes where the frames are coarser than the panorama
+            assert res.coverage.mean() > cover["own-size pinhole"] + 0.015, (method, blend)
+        if extra.get("backend") == "numpy":
+            on = res.coverage & direct.coverage
+            assert on.sum() > 0.99 * direct.coverage.sum()
+            assert np.abs(res.image[on].astype(float) - direct.image[on]).mean() < 0.5  # the backends agree
+    with pytest.raises(OrientrackError, match="expected the lens of this camera"):
+        stitch(frames, q, pin, lens=view, **kw)
 
 
 def test_undistort_frames_without_opencv_gives_opencvs_frames(monkeypatch):
     """The NumPy resampling of the lens's frames matches cv2.remap's to a grey level or two (OpenCV quantises the
     sample positions to 1/32 pixel)."""
     pytest.importorskip("cv2")
-    from orientrack.panorama import lens
+    from orientrack.panorama import lens, warp
 
     cam = camera_from_fov(160, 120)
     rng = np.random.default_rng(1)
     images = gaussian_filter(rng.uniform(0, 255, (2, 120, 160, 3)), (0, 1.5, 1.5, 0)).astype(np.uint8)
     with_cv2, pin = lens.undistort_frames(images, cam, [-0.2, 0.03])
-    monkeypatch.setattr(lens, "load_cv2", lambda backend: None)
+    monkeypatch.setattr(warp, "load_cv2", lambda backend: None)  # as lens.frame_undistorter loads it
     without, pin2 = lens.undistort_frames(images, cam, [-0.2, 0.03])
     assert pin2 == pin
     diff = np.abs(with_cv2.astype(int) - without.astype(int))

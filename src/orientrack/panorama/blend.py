@@ -39,24 +39,6 @@ def feather_weights(width: int, height: int) -> NDArray[np.float32]:
     ).astype(np.float32)
 
 
-def seen_feather_weights(seen: NDArray[np.bool_]) -> NDArray[np.float32]:
-    """Feather weights of a frame only part of which saw the scene (a lens's whole view resampled to a larger
-    pinhole frame): each seen pixel's distance to the nearest unseen one or the frame's edge, over the largest; 0
-    where unseen. A fully seen frame gets a pyramid falling to its edges (where :func:`feather_weights` is a
-    product of two ramps).
-
-    Args:
-        seen: (H, W) bool.
-    Returns:
-        (H, W) float32 in [0, 1].
-    """
-    from scipy.ndimage import distance_transform_edt
-
-    d = distance_transform_edt(np.pad(np.asarray(seen, bool), 1))[1:-1, 1:-1]
-    top = float(d.max())
-    return (d / top).astype(np.float32) if top > 0 else np.zeros(d.shape, np.float32)
-
-
 def _ramp(x: NDArray, n: int) -> NDArray:
     """1 at the centre, 0 at the outer pixel edges x = -0.5 and x = n - 0.5 (index-centred coordinates)."""
     return np.clip(np.minimum(x + 0.5, n - 0.5 - x) / (n / 2.0), 0.0, 1.0)

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.panorama.camera import Camera, bearings_from_pixels, border_pixels
+from orientrack.panorama.lens import LensView, distorted_bearings, project_lens
 from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_profile, vertical_coord
 
 Z_MIN = 0.05  # interpolate a rectangle's map only where every node is well in front of the camera
@@ -93,6 +94,10 @@ class FootprintPlanner:
             pixel exact).
         sub_rows: with OpenCV and a frame wholly in front, each band is cut into parts of about this many rows,
             each sampled over its own column run (fewer samples outside the frame; same result).
+        lens: the frames' distortion (:func:`orientrack.panorama.lens.lens_view`), or None: the node maps go
+            through it (:func:`~orientrack.panorama.lens.project_lens`, whose margin stands for a pinhole's depth),
+            its border is sampled as finely in angle as a 60-degree pinhole's, and its margins use its largest
+            pixels per radian.
     """
 
     def __init__(
@@ -105,8 +110,9 @@ class FootprintPlanner:
         n_border: int = 64,
         map_step: int = 8,
         sub_rows: int = 36,
+        lens: LensView | None = None,
     ) -> None:
-        self.grid, self.camera = grid, camera
+        self.grid, self.camera, self.lens = grid, camera, lens
         # Interpolate over at most ~0.01 rad, where the map's curvature error stays below ~0.01 px.
         cap = int(0.01 * min(grid.cols_per_rad, grid.rows_per_unit))
         s = self.step = max(1, min(int(map_step) if map_step > 1 else 8, cap))
@@ -131,11 +137,21 @@ class FootprintPlanner:
         self.cos_k, self.sin_k = np.cos(thk), np.sin(thk)
         self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
         self._rho_k32 = self.rho_k.astype(np.float32)
-        self.border_cam = bearings_from_pixels(camera, border_pixels(camera, n_border))
+        if lens is None:
+            self.border_cam = bearings_from_pixels(camera, border_pixels(camera, n_border))
+        else:  # border points as close in angle as a 60-degree pinhole's (a wide lens has fewer pixels a radian)
+            n = max(
+                n_border, math.ceil(max(camera.width, camera.height) / (0.018 * min(camera.fx, camera.fy)))
+            )
+            self.border_cam = distorted_bearings(camera, lens.dist, lens.model, border_pixels(camera, n))
         # A pixel inside the frame has a node within half a cell diagonal; in frame pixels that is at most
         # 0.71 step times the largest magnification (frame pixels per panorama pixel, at the frame's corner).
-        cos_corner = float(self.border_cam[:, 2].min())
-        mag = max(camera.fx, camera.fy) / min(grid.cols_per_rad, grid.rows_per_unit) / cos_corner**2
+        if lens is None:
+            cos_corner = float(self.border_cam[:, 2].min())
+            px_per_rad = max(camera.fx, camera.fy) / cos_corner**2
+        else:
+            px_per_rad = lens.px_per_rad
+        mag = px_per_rad / min(grid.cols_per_rad, grid.rows_per_unit)
         self.margin_px = 0.75 * s * mag + 1.0
         # OpenCV samples a copy of the premultiplied frame with a zero border of `pad` pixels, and every map
         # coordinate is clamped into that padded image: the same samples as a constant-zero border, and
@@ -230,26 +246,35 @@ class FootprintPlanner:
         lo, c_lo = (lo // s) * s, (c_lo // s) * s
         kr0, kr1 = lo // s - 1, -(-hi // s)  # nodes kr0..kr1 (inclusive) cover every rectangle below
         kc0, kc1 = c_lo // s - 1, -(-c_hi // s)
-        M = self._K_src @ R_world_cam.T
+        lens = self.lens
+        M = self._K_src @ R_world_cam.T if lens is None else R_world_cam.T
         ir, jc = slice(kr0 + 1, kr1 + 2), slice(kc0 + 1, kc1 + 2)
         # _combine's arithmetic (same rounding) into a fresh buffer, with the node rows' rho in float32 cached.
         a = (M[:, :1] * self.cos_k[jc] - M[:, 1:2] * self.sin_k[jc]).astype(np.float32)
         b = (M[:, 2:] * self.zeta_k[ir]).astype(np.float32)
         XYZ = np.multiply(self._rho_k32[None, ir, None], a[:, None, :])
         XYZ += b[:, :, None]
+        if (
+            lens is not None
+        ):  # pixels through the lens, and how far inside what it images (as Z for a pinhole)
+            u_l, v_l, margin = project_lens(lens, *XYZ)
+            XYZ = np.stack([u_l + np.float32(self.pad), v_l + np.float32(self.pad), margin])
         X, Y, Z = XYZ
         all_front = bool(Z.min() > Z_MIN)
         r0 = np.arange(lo, hi, self.band_rows)
         r1 = np.minimum(r0 + self.band_rows, hi)
         if tight and self.interpolate and all_front:
-            uv = np.divide(XYZ[:2], Z, out=XYZ[:2])
+            uv = XYZ[:2] if lens is not None else np.divide(XYZ[:2], Z, out=XYZ[:2])
             np.maximum(uv, np.float32(0.0), out=uv)  # np.clip(uv, 0, clamp): no NaN in front of the camera
             np.minimum(uv, self._clamp_uv, out=uv)
             rects, parts = self._tight_rects(uv, r0, r1, kr0, kc0, c_lo, c_hi)
             return FramePlan(rects, uv[0], uv[1], Z, kr0, kc0, True, parts)
         front = Z > 1e-6
-        with np.errstate(divide="ignore", invalid="ignore"):  # meaningless behind the camera (z <= 0)
-            u, v = np.divide(X, Z, out=X), np.divide(Y, Z, out=Y)
+        if lens is not None:
+            u, v = X, Y
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):  # meaningless behind the camera (z <= 0)
+                u, v = np.divide(X, Z, out=X), np.divide(Y, Z, out=Y)
         # Near the frame: |u - centre| < half width + margin (same for v), and in front.
         m = self.margin_px
         hw, hh = cam.width / 2.0, cam.height / 2.0

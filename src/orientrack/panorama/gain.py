@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.panorama.camera import Camera, pixel_bearings
+from orientrack.panorama.lens import LensView, distorted_bearings
 from orientrack.panorama.projection import full_grid
 from orientrack.panorama.splat import splat_indices
 
@@ -27,7 +28,7 @@ def estimate_gains(
     sigma_g: float = 1.0,
     cell_px: float = 4.0,
     saturated: int = 250,
-    seen: NDArray[np.bool_] | None = None,
+    lens: LensView | None = None,
 ) -> NDArray[np.float64]:
     """Gains that make the frames agree on their overlaps.
 
@@ -40,7 +41,7 @@ def estimate_gains(
             with a 30 % exposure change most of the way back to 1; 1.0 only fixes the overall scale.
         cell_px: coarse cell size in frame pixels (at the image centre).
         saturated: grey levels at or above this are left out (clipped highlights carry no gain information).
-        seen: optional (H, W) bool, the camera pixels that saw the scene (the others are left out).
+        lens: optional distortion of the frames (:func:`orientrack.panorama.lens.lens_view`).
     Returns:
         (K,) gains; multiply frame k's colours by gains[k].
     """
@@ -50,16 +51,17 @@ def estimate_gains(
     k_frames = len(R_world_cam)
     grid = full_grid("equirect", pixels_per_rad=camera.fx / cell_px)
     step = max(1, int(cell_px // 2))
-    used = None if seen is None else np.asarray(seen, bool)[::step, ::step].reshape(-1)
-    b = pixel_bearings(camera, np.float32)[::step, ::step].reshape(-1, 3)
-    b = np.ascontiguousarray((b if used is None else b[used]).T)
+    bearings = (
+        pixel_bearings(camera, np.float32)
+        if lens is None
+        else distorted_bearings(camera, lens.dist, lens.model).astype(np.float32)
+    )
+    b = np.ascontiguousarray(bearings[::step, ::step].reshape(-1, 3).T)
     rows, cols, vals = [], [], []
     for k, img in enumerate(frames):
         if k >= k_frames:
             break
         g = np.asarray(img)[::step, ::step].reshape(-1, 3).mean(axis=1)
-        if used is not None:
-            g = g[used]
         lin, valid = splat_indices(grid, R_world_cam[k], b)
         g = g[valid]
         ok = g < saturated

@@ -15,23 +15,21 @@ x_d = (θ_d / r) x, y_d = (θ_d / r) y.
 The stitcher, the splat and the refinement work with pinhole frames: :func:`undistort_frames` resamples each frame
 (bilinearly, once) to the pinhole camera :func:`pinhole_for` chooses, the widest view of the same size whose every
 pixel the lens saw, so no frame brings a black border into the blend. For a wide lens that view has a shorter
-focal length than the lens (less resolution at the centre); the panorama instead resamples to
-:func:`pinhole_canvas_for`'s larger frame at the lens's focal length, its pixels the lens did not see marked by
-:func:`seen_by_lens` and weighing nothing in the blend.
+focal length than the lens (less resolution at the centre) and leaves out what lies past it; the panorama instead
+samples the frames as they are, through the lens (:func:`lens_view`, :func:`project_lens`): one resampling, at
+the lens's own resolution, and a fisheye's whole view, past 90 degrees too.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from orientrack.errors import OrientrackError
 from orientrack.panorama.camera import Camera, border_pixels
-from orientrack.panorama.warp import load_cv2
 
 Array = NDArray[np.float64]
 
@@ -205,69 +203,6 @@ def pinhole_for(camera: Camera, dist: ArrayLike, n_per_edge: int = 256, model: s
     return replace(camera, fx=camera.fx * hi, fy=camera.fy * hi)
 
 
-def pinhole_canvas_for(
-    camera: Camera, dist: ArrayLike, model: str = "radtan", max_scale: float = 2.0, n_per_edge: int = 256
-) -> Camera:
-    """A pinhole camera that holds the lens's whole view: its focal lengths (the same density at the centre),
-    its size and principal point those of the bounding box of the frame's border seen through the lens, each side
-    at most ``max_scale`` times the frame's own from the principal point (a fisheye's rim toward 90° would need an
-    unbounded one). Its pixels outside what the lens saw are :func:`seen_by_lens`'s False.
-
-    Args:
-        camera: the calibrated camera.
-        dist: distortion coefficients.
-        model: "radtan" or "fisheye".
-        max_scale: bound on each side's extent, in the frame's extents from its principal point.
-        n_per_edge: border points per edge.
-    Returns:
-        Camera, pinhole, with ``fx, fy`` of ``camera``.
-    """
-    d = distortion_coefficients(dist, model)
-    border = border_pixels(camera, n_per_edge)
-    x, y = undistort(
-        (border[:, 0] - camera.cx) / camera.fx, (border[:, 1] - camera.cy) / camera.fy, d, model=model
-    )
-    fold = _fold(d, model)
-    r = np.hypot(x, y)
-    ok = np.isfinite(r) & ((np.arctan(r) if model == "fisheye" else r) < fold)
-    left, right = camera.cx + 0.5, camera.width - 0.5 - camera.cx  # the frame's extents from its centre, px
-    top, bottom = camera.cy + 0.5, camera.height - 0.5 - camera.cy
-    if ok.any():
-        xs, ys = x[ok] * camera.fx, y[ok] * camera.fy
-        left, right = max(left, -xs.min()), max(right, xs.max())
-        top, bottom = max(top, -ys.min()), max(bottom, ys.max())
-    m = float(max_scale)
-    left = min(left, m * (camera.cx + 0.5))
-    right = min(right, m * (camera.width - 0.5 - camera.cx))
-    top = min(top, m * (camera.cy + 0.5))
-    bottom = min(bottom, m * (camera.height - 0.5 - camera.cy))
-    width, height = math.ceil(left + right), math.ceil(top + bottom)
-    return Camera(width, height, camera.fx, camera.fy, left - 0.5, top - 0.5)
-
-
-def seen_by_lens(
-    camera: Camera, dist: ArrayLike, pinhole: Camera, model: str = "radtan"
-) -> NDArray[np.bool_]:
-    """Which pixels of a pinhole camera (:func:`pinhole_canvas_for`) the lens of ``camera`` saw: those whose ray
-    is imaged inside its frame, short of where the model folds back.
-
-    Args:
-        camera: the calibrated camera.
-        dist: distortion coefficients.
-        pinhole: the pinhole camera (same orientation and optical axis).
-        model: "radtan" or "fisheye".
-    Returns:
-        (pinhole.height, pinhole.width) bool.
-    """
-    d = distortion_coefficients(dist, model)
-    v, u = np.mgrid[0 : pinhole.height, 0 : pinhole.width].astype(float)
-    src = _source_pixels(camera, d, pinhole, np.stack([u, v], axis=-1), model)
-    r = np.hypot((u - pinhole.cx) / pinhole.fx, (v - pinhole.cy) / pinhole.fy)
-    su, sv = src[..., 0], src[..., 1]
-    inside = (su >= -0.5) & (su <= camera.width - 0.5) & (sv >= -0.5) & (sv <= camera.height - 0.5)
-    return inside & ((np.arctan(r) if model == "fisheye" else r) < _fold(d, model))
-
-
 def _fold(dist: Array, model: str) -> float:
     """Where the model stops growing outward (its radial map's slope reaches 0): beyond it the model folds back
     over the image, which no lens does, so no pinhole pixel may lie there. Radtan: a normalised radius; fisheye:
@@ -311,7 +246,7 @@ def undistort_frames(
 
 
 def frame_undistorter(
-    camera: Camera, dist: ArrayLike, model: str = "radtan", pinhole: Camera | None = None
+    camera: Camera, dist: ArrayLike, model: str = "radtan"
 ) -> tuple[Callable[[NDArray[np.uint8]], NDArray[np.uint8]], Camera]:
     """What :func:`undistort_frames` does to each frame, as a function of one frame (its maps computed once).
 
@@ -319,17 +254,16 @@ def frame_undistorter(
         camera: the calibrated camera.
         dist: distortion coefficients (OpenCV's order).
         model: "radtan" or "fisheye".
-        pinhole: the pinhole camera to resample to (default :func:`pinhole_for`'s; or
-            :func:`pinhole_canvas_for`'s, whose pixels the lens did not see take the frame's nearest edge pixel).
     Returns:
         (function of an (H, W, 3) uint8 frame of ``camera`` returning its pinhole frame, the pinhole camera).
     """
     d = distortion_coefficients(dist, model)
-    if pinhole is None:
-        pinhole = pinhole_for(camera, d, model=model)
+    pinhole = pinhole_for(camera, d, model=model)
     v, u = np.mgrid[0 : pinhole.height, 0 : pinhole.width].astype(float)
     src = _source_pixels(camera, d, pinhole, np.stack([u, v], axis=-1), model)
     map_u, map_v = src[..., 0].astype(np.float32), src[..., 1].astype(np.float32)
+    from orientrack.panorama.warp import load_cv2  # here: the warp imports this module
+
     cv2 = load_cv2("auto")
 
     def undistort(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -354,17 +288,24 @@ def _bilinear(img: NDArray[np.uint8], u: NDArray[np.float32], v: NDArray[np.floa
     return np.clip(np.rint(top * (1 - ay) + bottom * ay), 0, 255).astype(np.uint8)
 
 
-def distorted_bearings(camera: Camera, dist: ArrayLike, model: str = "radtan") -> Array:
+def distorted_bearings(
+    camera: Camera, dist: ArrayLike, model: str = "radtan", uv: ArrayLike | None = None
+) -> Array:
     """Unit bearing (optical frame) of every pixel centre of a distorted camera: what each pixel sees.
 
     Args:
         camera: the calibrated camera.
         dist: distortion coefficients.
         model: "radtan" or "fisheye" (whose pixels may see 90° or more off the axis).
+        uv: optional (..., 2) pixel positions to take instead of every pixel centre.
     Returns:
-        (H, W, 3) unit vectors (z forward, x right, y down).
+        (H, W, 3) unit vectors (z forward, x right, y down); (..., 3) for ``uv``.
     """
-    v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
+    if uv is None:
+        v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
+    else:
+        pts = np.asarray(uv, dtype=float)
+        u, v = pts[..., 0], pts[..., 1]
     xd, yd = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
     if model == "fisheye":
         th = _fisheye_angle(xd, yd, distortion_coefficients(dist, model))
@@ -374,3 +315,118 @@ def distorted_bearings(camera: Camera, dist: ArrayLike, model: str = "radtan") -
     x, y = undistort(xd, yd, dist)
     b = np.stack([x, y, np.ones_like(x)], axis=-1)
     return b / np.linalg.norm(b, axis=-1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class LensView:
+    """A distorted camera as the backward warp samples it directly (:func:`lens_view`): no resampled frames.
+
+    Attributes:
+        camera: the calibrated camera (its intrinsics; the frames are its own, distorted).
+        dist: (5,) distortion coefficients (:func:`distortion_coefficients`).
+        model: "radtan" or "fisheye".
+        theta_max_rad: off-axis angle beyond which a direction is not imaged (short of where the model folds back;
+            a fisheye may see past 90°).
+        px_per_rad: the most frame pixels per radian anywhere in the frame (the warp's margins).
+    """
+
+    camera: Camera
+    dist: Array
+    model: str
+    theta_max_rad: float
+    px_per_rad: float
+
+
+def lens_view(camera: Camera, dist: ArrayLike, model: str = "radtan") -> LensView:
+    """The :class:`LensView` of a calibrated camera.
+
+    Args:
+        camera: the calibrated camera.
+        dist: distortion coefficients (OpenCV's order).
+        model: "radtan" or "fisheye".
+    Returns:
+        LensView.
+    """
+    d = distortion_coefficients(dist, model)
+    border = border_pixels(camera, 64)
+    b = distorted_bearings(camera, d, model, border)
+    theta_frame = float(np.arccos(np.clip(b[:, 2], -1.0, 1.0)).max())
+    if model == "fisheye":
+        x = np.linspace(0.0, np.pi, 40001)[1:]
+        bad = np.flatnonzero(_theta_d_slope(x, d) <= 0.0)
+        fold = float(x[bad[0]]) if len(bad) else np.pi
+    else:
+        fold = float(np.arctan(_fold(d, model)))
+    theta_max = min(fold, theta_frame + 0.1, np.pi - 1e-3)
+    # Pixels per radian: the displacement of a pixel's image when its ray turns by a small angle, over the frame.
+    v, u = np.mgrid[0 : camera.height : 8, 0 : camera.width : 8].astype(float)
+    pts = np.concatenate([np.stack([u.ravel(), v.ravel()], axis=1), border])
+    rays = distorted_bearings(camera, d, model, pts)
+    view = LensView(camera, d, model, theta_max, 1.0)
+    u0, v0, _ = project_lens(view, *rays.T)
+    eps, rate = 1e-4, 0.0
+    for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+        t = np.cross(rays, axis)
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+        u1, v1, ok = project_lens(view, *(rays + eps * t).T)
+        step = np.hypot(u1 - u0, v1 - v0)[ok > 0] / eps
+        rate = max(rate, float(step.max()) if step.size else 0.0)
+    return replace(view, px_per_rad=max(rate, float(max(camera.fx, camera.fy))))
+
+
+_ANTIPODE_RAD = 0.1
+"""How close to the direction opposite the optical axis :func:`project_lens` maps no pixel (its azimuth turns too
+fast there for a map interpolated between nodes)."""
+
+
+def project_lens(
+    view: LensView, X: ArrayLike, Y: ArrayLike, Z: ArrayLike
+) -> tuple[NDArray, NDArray, NDArray]:  # noqa: N803
+    """Pixels of a lens's frame where camera-frame directions are imaged.
+
+    Up to ``theta_max_rad`` off the axis the lens model itself; beyond, where nothing is imaged, its image radius
+    grows on linearly in the angle (the model's slope there), so the map stays smooth and far outside the frame
+    (the warp interpolates it between coarse nodes) up to near the direction opposite the axis.
+
+    Args:
+        view: the lens.
+        X, Y, Z: (...,) direction components in the optical frame (any length).
+    Returns:
+        (u, v, margin): (...,) float32 index-centred pixel coordinates (-1e5 near the opposite direction) and
+        π - 0.1 - θ, where the map is defined (positive), as a pinhole's Z is in front of it.
+    """
+    X, Y, Z = (np.asarray(c, dtype=np.float32) for c in (X, Y, Z))  # float32: 1e-7 rad, far below a pixel
+    r = np.sqrt(X * X + Y * Y)
+    theta = np.arctan2(r, Z)
+    t_max = view.theta_max_rad
+    th = np.minimum(theta, np.float32(t_max))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_r = np.where(r > 1e-12, np.float32(1.0) / r, np.float32(0.0))
+    if view.model == "fisheye":
+        rd = _theta_d(th, view.dist.astype(np.float32))  # the image radius, normalised
+        slope = float(_theta_d_slope(np.array(t_max), view.dist))
+        rd_max = float(_theta_d(np.array(t_max), view.dist))
+        s_ = rd * inv_r
+        xd, yd = X * s_, Y * s_
+        xd = np.where(r > 1e-12, xd, np.float32(0.0))
+        yd = np.where(r > 1e-12, yd, np.float32(0.0))
+    else:
+        rn = np.tan(th) * inv_r  # pinhole x = X / Z = tan θ cos(az)
+        xd, yd = distort(X * rn, Y * rn, view.dist, "radtan")
+        xd, yd = xd.astype(np.float32), yd.astype(np.float32)
+        h = 1e-6
+        rd_lo, rd_hi = (
+            float(np.hypot(*distort(np.tan(a), 0.0, view.dist, "radtan"))) for a in (t_max - h, t_max)
+        )
+        slope, rd_max = (rd_hi - rd_lo) / h, rd_hi
+    beyond = theta > np.float32(t_max)
+    if beyond.any():
+        k = np.float32(max(slope, rd_max / max(t_max, 1e-6)) / max(rd_max, 1e-12))
+        grow = np.where(beyond, np.float32(1.0) + k * (theta - np.float32(t_max)), np.float32(1.0))
+        xd, yd = xd * grow, yd * grow
+    margin = np.float32(np.pi - _ANTIPODE_RAD) - theta
+    ok = margin > 0
+    cam = view.camera
+    u = np.where(ok, np.float32(cam.fx) * xd + np.float32(cam.cx), np.float32(-1.0e5))
+    v = np.where(ok, np.float32(cam.fy) * yd + np.float32(cam.cy), np.float32(-1.0e5))
+    return u.astype(np.float32, copy=False), v.astype(np.float32, copy=False), margin

@@ -17,7 +17,6 @@ from orientrack.panorama.blend import (
     feather_weights,
     make_accumulator,
     pack_rgb,
-    seen_feather_weights,
 )
 from orientrack.panorama.camera import (
     Camera,
@@ -27,6 +26,7 @@ from orientrack.panorama.camera import (
     pixel_bearings,
 )
 from orientrack.panorama.gain import estimate_gains
+from orientrack.panorama.lens import LensView, distorted_bearings, project_lens
 from orientrack.panorama.prefilter import blur_frame, prefilter_sigma
 from orientrack.panorama.projection import PROJECTIONS, PanoGrid, auto_grid, full_grid
 from orientrack.panorama.splat import splat_indices
@@ -94,25 +94,37 @@ def pano_grid_for(
     extent: str,
     size: tuple[int, int] | None,
     pixels_per_rad: float,
+    lens: LensView | None = None,
 ) -> PanoGrid:
-    """The panorama grid stitch() uses: full extent, or just large enough for every frame's border."""
+    """The panorama grid stitch() uses: full extent, or just large enough for every frame's border (seen through
+    its lens, if given)."""
     if projection not in PROJECTIONS:
         raise OrientrackError(f"expected projection in {PROJECTIONS}, got {projection!r}")
     if extent == "full":
         return full_grid(projection, size, pixels_per_rad)
     if extent != "auto":
         raise OrientrackError(f"expected extent in {EXTENTS}, got {extent!r}")
-    border = bearings_from_pixels(camera, border_pixels(camera, 16))
+    pixels = border_pixels(camera, 16)
+    border = (
+        bearings_from_pixels(camera, pixels)
+        if lens is None
+        else distorted_bearings(camera, lens.dist, lens.model, pixels)
+    )
     d = np.einsum("kij,pj->kpi", R_world_cam, border)
     # A frame sees a pole when the pole projects inside it.
     up_cam = R_world_cam[:, 2, :]  # R_cam_world @ z = row 2 of R_world_cam
     poles = []
     for s in (1.0, -1.0):
         z = s * up_cam[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = camera.fx * s * up_cam[:, 0] / z + camera.cx
-            v = camera.fy * s * up_cam[:, 1] / z + camera.cy
-        inside = (z > 0) & (u >= -0.5) & (u <= camera.width - 0.5) & (v >= -0.5) & (v <= camera.height - 0.5)
+        if lens is None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = camera.fx * s * up_cam[:, 0] / z + camera.cx
+                v = camera.fy * s * up_cam[:, 1] / z + camera.cy
+            front = z > 0
+        else:
+            u, v, margin = project_lens(lens, *(s * up_cam.T))
+            front = margin > 0
+        inside = front & (u >= -0.5) & (u <= camera.width - 0.5) & (v >= -0.5) & (v <= camera.height - 0.5)
         poles.append(bool(np.any(inside)))
     return auto_grid(projection, d, size, pixels_per_rad, sees_pole=(poles[0], poles[1]))
 
@@ -137,7 +149,7 @@ def stitch(
     grid: PanoGrid | None = None,
     map_step: int = 8,
     prefilter: bool = True,
-    seen: NDArray[np.bool_] | None = None,
+    lens: LensView | None = None,
 ) -> PanoramaResult:
     """Stitch frames with known orientations into a panorama.
 
@@ -170,9 +182,8 @@ def stitch(
             :mod:`orientrack.panorama.prefilter`; ``meta["prefilter_sigma_px"]`` its σ, 0 for none). The splat is
             left as it is: its average and feather blends sum every frame pixel into its panorama pixel, a box
             filter already.
-        seen: optional (H, W) bool, the camera pixels that saw the scene (a lens's whole view in a larger pinhole
-            frame, :func:`orientrack.panorama.lens.seen_by_lens`): the others weigh nothing, and the feather falls
-            off toward the seen region's edge (:func:`orientrack.panorama.blend.seen_feather_weights`).
+        lens: optional distortion of the frames (:func:`orientrack.panorama.lens.lens_view` of ``camera``): they are
+            sampled through it as they are, with no resampling to a pinhole first (every method and blend).
     Returns:
         PanoramaResult.
     """
@@ -183,17 +194,13 @@ def stitch(
         raise OrientrackError(f"expected blend in {BLENDS}, got {blend!r}")
     if not isinstance(camera, Camera):
         raise OrientrackError(f"expected a panorama.Camera, got {type(camera).__name__}")
-    if seen is not None:
-        seen = np.asarray(seen, dtype=bool)
-        if seen.shape != (camera.height, camera.width):
-            raise OrientrackError(
-                f"expected seen as ({camera.height}, {camera.width}) bool to match the camera, got {seen.shape}"
-            )
+    if lens is not None and lens.camera != camera:
+        raise OrientrackError(f"expected the lens of this camera {camera}, got one of {lens.camera}")
     R_world_cam = cam_rotations(q_world_body, R_body_cam)
     k_total = len(R_world_cam)
     frames, n = _frames_and_count(images, k_total)
     if grid is None:
-        grid = pano_grid_for(R_world_cam, camera, projection, extent, size, pixels_per_rad)
+        grid = pano_grid_for(R_world_cam, camera, projection, extent, size, pixels_per_rad, lens)
     cv2 = load_cv2(backend) if method == "warp" else None
     sigma = prefilter_sigma(camera, grid) if prefilter and method == "warp" else 0.0
 
@@ -202,28 +209,30 @@ def stitch(
         if not isinstance(frames, np.ndarray) and iter(frames) is frames:
             frames = list(frames)  # a one-shot iterator: keep it for the second pass
         gains = estimate_gains(
-            (_check_frame(f, camera, k) for k, f in enumerate(frames)), R_world_cam, camera, seen=seen
+            (_check_frame(f, camera, k) for k, f in enumerate(frames)),
+            R_world_cam,
+            camera,
+            lens=lens,
         )
 
     acc = make_accumulator(blend, grid.height, grid.width, median_max_samples, cv2)
     seams = SeamStats(grid.height, grid.width) if seam_stats else None
     feather = blend == "feather"
-    if seen is None:
-        w_cam = (
-            feather_weights(camera.width, camera.height)
-            if feather
-            else np.ones((camera.height, camera.width), np.float32)
-        )
-    else:
-        w_cam = seen_feather_weights(seen) if feather else seen.astype(np.float32)
+    w_cam = (
+        feather_weights(camera.width, camera.height)
+        if feather
+        else np.ones((camera.height, camera.width), np.float32)
+    )
     if method == "splat":
-        used = None if seen is None else seen.reshape(-1)  # the camera pixels splatted
-        b = pixel_bearings(camera, np.float32).reshape(-1, 3)
-        b = np.ascontiguousarray((b if used is None else b[used]).T)
-        w_flat = w_cam.reshape(-1) if used is None else w_cam.reshape(-1)[used]
+        b = (
+            pixel_bearings(camera, np.float32)
+            if lens is None
+            else distorted_bearings(camera, lens.dist, lens.model).astype(np.float32)
+        )
+        b = np.ascontiguousarray(b.reshape(-1, 3).T)
+        w_flat = w_cam.reshape(-1)
     else:
-        weights = None if seen is None else w_cam
-        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step, weights=weights)
+        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step, lens=lens)
         sinks = [acc] if seams is None else [acc, seams]
         plans = ctx.plan_frames(R_world_cam, ctx.planner.extents(R_world_cam), parts_ok(sinks))
 
@@ -235,7 +244,7 @@ def stitch(
         R = R_world_cam[k]
         if method == "splat":
             lin, valid = splat_indices(grid, R, b)
-            flat = a.reshape(-1, 3) if used is None else a.reshape(-1, 3)[used]
+            flat = a.reshape(-1, 3)
             cols: NDArray | None = None
             if isinstance(acc, OverwriteAccumulator) and gains is None:
                 acc.add_packed(lin, pack_rgb(flat)[valid])

@@ -30,6 +30,7 @@ from orientrack.errors import OrientrackError
 from orientrack.panorama.blend import WeightedAccumulator, feather_at, feather_weights
 from orientrack.panorama.camera import Camera
 from orientrack.panorama.footprint import Z_MIN, FootprintPlanner, FramePlan, Rect
+from orientrack.panorama.lens import LensView, project_lens
 from orientrack.panorama.projection import PanoGrid, row_profile
 
 BACKENDS = ("auto", "numpy", "opencv")
@@ -65,6 +66,8 @@ class WarpContext:
         band_rows, n_border, map_step, sub_rows: the footprint planning's
             (:class:`~orientrack.panorama.footprint.FootprintPlanner`); with OpenCV the map is interpolated
             between the coarse nodes, every ``map_step`` pixels (map_step 1: every pixel exact).
+        lens: the frames' distortion (:func:`orientrack.panorama.lens.lens_view`): the map goes through it, the frames
+            are sampled as they are; None for a pinhole camera.
     """
 
     def __init__(
@@ -77,10 +80,9 @@ class WarpContext:
         n_border: int = 64,
         map_step: int = 8,
         sub_rows: int = 36,
-        weights: NDArray[np.float32] | None = None,
+        lens: LensView | None = None,
     ) -> None:
-        self.grid, self.camera, self.cv2, self.feather = grid, camera, cv2, feather
-        self.weights = None if weights is None else np.ascontiguousarray(weights, dtype=np.float32)
+        self.grid, self.camera, self.cv2, self.feather, self.lens = grid, camera, cv2, feather, lens
         self.planner = FootprintPlanner(
             grid,
             camera,
@@ -89,6 +91,7 @@ class WarpContext:
             n_border=n_border,
             map_step=map_step,
             sub_rows=sub_rows,
+            lens=lens,
         )
         planner = self.planner
         self.step, self.interpolate = planner.step, planner.interpolate
@@ -119,8 +122,6 @@ class WarpContext:
 
     def _weight(self) -> NDArray[np.float32]:
         c = self.camera
-        if self.weights is not None:
-            return self.weights
         return (
             feather_weights(c.width, c.height) if self.feather else np.ones((c.height, c.width), np.float32)
         )
@@ -160,7 +161,8 @@ class WarpContext:
         R_world_cam: NDArray,  # noqa: N803
         rect: Rect,
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Exact frame pixel coordinates (u, v) of the panorama pixels of a rectangle (-1e5 behind the camera).
+        """Exact frame pixel coordinates (u, v) of the panorama pixels of a rectangle (-1e5 behind the camera),
+        through the lens if the context has one.
 
         Args:
             R_world_cam: (3, 3) camera orientation.
@@ -168,9 +170,12 @@ class WarpContext:
         Returns:
             u, v: (r1 - r0, c1 - c0) float32 index-centred frame coordinates.
         """
-        M = self.K @ R_world_cam.T
         cs, sn = self.cos_c[rect.c0 : rect.c1], self.sin_c[rect.c0 : rect.c1]
         rho, zeta = self.rho_r[rect.r0 : rect.r1], self.zeta_r[rect.r0 : rect.r1]
+        if self.lens is not None:
+            u, v, _ = project_lens(self.lens, *_combine(R_world_cam.T.astype(np.float32), cs, sn, rho, zeta))
+            return u, v
+        M = self.K @ R_world_cam.T
         X, Y, Z = _combine(M.astype(np.float32), cs, sn, rho, zeta)
         behind = Z <= 1e-6
         np.divide(1.0, Z, out=Z)
@@ -256,7 +261,7 @@ class WarpContext:
             rgb = frame.astype(np.float32)
             if gain != 1.0:
                 rgb *= np.float32(gain)
-            weight_fn = make_weight_fn(self.feather, self.camera, self.weights)
+            weight_fn = make_weight_fn(self.feather, self.camera)
         parts = plan.parts
         if cv2 is not None and parts is not None and plan.front:
             self._warp_parts(plan, prem, sinks)
@@ -396,24 +401,8 @@ def sample_numpy(
     return out
 
 
-def make_weight_fn(feather: bool, camera: Camera, weights: NDArray[np.float32] | None = None):  # noqa: ANN201
-    """Weight at continuous frame coordinates: feather ramp, or 1 inside the frame; or the given (H, W) per-pixel
-    weights sampled bilinearly (0 beyond the frame's edge pixels)."""
-    if weights is not None:
-        padded = np.pad(np.asarray(weights, np.float32), 1)  # 0 one pixel beyond the edges
-        return lambda u, v: _bilinear_padded(padded, u, v)
+def make_weight_fn(feather: bool, camera: Camera):  # noqa: ANN201
+    """Weight at continuous frame coordinates: feather ramp, or 1 inside the frame."""
     if feather:
         return lambda u, v: feather_at(u, v, camera.width, camera.height)
     return lambda u, v: np.ones(np.shape(u), np.float32)
-
-
-def _bilinear_padded(padded: NDArray[np.float32], u: NDArray, v: NDArray) -> NDArray[np.float32]:
-    """Bilinear samples, at index-centred coordinates (u, v) of a map, of that map padded by one pixel a side."""
-    h, w = padded.shape
-    uu, vv = np.clip(np.asarray(u) + 1.0, 0.0, w - 1.0), np.clip(np.asarray(v) + 1.0, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(uu), w - 2).astype(np.int64)
-    y0 = np.minimum(np.floor(vv), h - 2).astype(np.int64)
-    ax, ay = (uu - x0).astype(np.float32), (vv - y0).astype(np.float32)
-    top = padded[y0, x0] * (1 - ax) + padded[y0, x0 + 1] * ax
-    bottom = padded[y0 + 1, x0] * (1 - ax) + padded[y0 + 1, x0 + 1] * ax
-    return top * (1 - ay) + bottom * ay

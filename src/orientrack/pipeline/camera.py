@@ -82,27 +82,21 @@ def pinhole_frames(frames: Any, config: TrackConfig, images: Any = None) -> tupl
 
 
 def panorama_frames(frames: Any, config: TrackConfig, images: Any = None) -> tuple[Any, Any, Any]:
-    """The frames as the panorama stitches them: :func:`pinhole_frames`, except that a lens's frames are resampled
-    to :func:`orientrack.panorama.lens.pinhole_canvas_for`'s larger pinhole camera at the lens's own focal length
-    (the pinhole of the frame's own size must shrink it to hold a wide lens's view: a fisheye of 147 degrees,
-    fx 55 -> 32 px, 2.3 dB lower in ``tests/test_panorama.py -k own_resolution``).
+    """The frames as the panorama stitches them: :func:`pinhole_frames`, except that a lens's frames are not
+    resampled at all; the warp samples them through the lens (:func:`orientrack.panorama.lens.lens_view`; the
+    pinhole of the frame's own size must shrink the focal length to hold a wide lens's view, and gives up what lies
+    past 90 degrees).
 
     Returns:
-        (images, camera, seen): ``seen`` the (H, W) bool pixels of the camera the lens saw, or None (no lens).
+        (images, camera, lens): ``lens`` the LensView to stitch with, or None (a pinhole camera).
     """
-    from orientrack import panorama
     from orientrack.panorama import lens
 
     if config.distortion is None:
         return (*pinhole_frames(frames, config, images), None)
     cam = camera_for_frames(frames, config)
-    canvas = lens.pinhole_canvas_for(cam, config.distortion, config.distortion_model)
-    undistort, _ = panorama.frame_undistorter(cam, config.distortion, config.distortion_model, canvas)
-    seen = lens.seen_by_lens(cam, config.distortion, canvas, config.distortion_model)
     imgs = frames.images if images is None else images
-    if isinstance(imgs, io.FrameStream):
-        return imgs.mapped(undistort), canvas, seen
-    return np.stack([undistort(img) for img in np.asarray(imgs)]), canvas, seen
+    return imgs, cam, lens.lens_view(cam, config.distortion, config.distortion_model)
 
 
 def resolve_time_offset(

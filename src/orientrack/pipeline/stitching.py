@@ -61,7 +61,7 @@ def build_panorama(
         q_body_cam = quat.from_matrix(R_body_cam)
         res = refine.refine_rotations(pin_images, quat.multiply(q_frames, q_body_cam), pin_cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
-    images, cam, seen = panorama_frames(frames, config, used)
+    images, cam, lens = panorama_frames(frames, config, used)
 
     def cb(done: int, total: int) -> None:
         if progress is not None:
@@ -80,7 +80,7 @@ def build_panorama(
         pixels_per_rad=config.pixels_per_rad,
         gain_compensation=gain_compensation,
         progress=cb,
-        seen=seen,
+        lens=lens,
     )
     result.meta["frames_outside_trajectory"] = int(np.sum(~inside))
     result.meta["time_offset_s"] = float(time_offset_s)
