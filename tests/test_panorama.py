@@ -884,6 +884,27 @@ def test_frames_of_a_distorted_lens_stitch_once_resampled_to_a_pinhole(tmp_path,
     assert "--camera-axes or the camera calibration's own" in capsys.readouterr().err
 
 
+def test_undistort_inverts_a_wide_barrel_lens_to_its_corners():
+    """Radial-tangential undistortion out to a 640 x 480 frame's corners at fx 250 (k1 -0.2, k2 0.03, 64 degrees
+    off the axis): plain fixed-point iteration settles there on a point that is no solution (it re-distorts 0.29
+    off); with the Newton steps after it, distort(undistort(p)) is p, and the warp's projection of each pixel's
+    bearing lands on that pixel."""
+    from orientrack.panorama import Camera, lens
+
+    d = lens.distortion_coefficients([-0.2, 0.03, 0.001, 0.001], "radtan")
+    rng = np.random.default_rng(0)
+    xd, yd = rng.uniform(-1.28, 1.28, 500), rng.uniform(-0.96, 0.96, 500)
+    x, y = lens.undistort(xd, yd, d)
+    back = np.stack(lens.distort(x, y, d))
+    np.testing.assert_allclose(back, np.stack([xd, yd]), atol=1e-9)
+    cam = Camera(640, 480, 250.0, 250.0, 319.5, 239.5)
+    view = lens.lens_view(cam, d, "radtan")
+    uv = np.c_[rng.uniform(0, 639, 500), rng.uniform(0, 479, 500)]
+    u, v, margin = lens.project_lens(view, *lens.distorted_bearings(cam, d, "radtan", uv).T)
+    assert (margin > 0).all()
+    np.testing.assert_allclose(np.c_[u, v], uv, atol=2e-3)
+
+
 def test_fisheye_model_is_opencvs_and_its_frames_stitch(tmp_path, capsys):
     """The fisheye model is what cv2.fisheye.projectPoints makes of the same coefficients, undistort() inverts it;
     frames rendered through a 100 x 80 degree fisheye stitch with --distortion-model fisheye far better than as a

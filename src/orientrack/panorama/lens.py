@@ -142,7 +142,41 @@ def undistort(
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         x = (xd - 2.0 * p1 * x * y - p2 * (r2 + 2.0 * x * x)) / radial
         y = (yd - p1 * (r2 + 2.0 * y * y) - 2.0 * p2 * x * y) / radial
-    return x, y
+    return _newton_polish(x, y, xd, yd, (k1, k2, p1, p2, k3))
+
+
+def _newton_polish(
+    x: Array, y: Array, xd: Array, yd: Array, dist: tuple[float, ...], steps: int = 8
+) -> tuple[Array, Array]:
+    """Newton steps on distort(x, y) = (x_d, y_d) from the fixed-point iterate, kept per point where they lower the
+    residual: with strong distortion far off the axis (a wide lens's corners) the fixed point can settle on a point
+    that is no solution."""
+    k1, k2, p1, p2, k3 = dist
+
+    def residual(x: Array, y: Array) -> tuple[Array, Array]:
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        return (
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd,
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd,
+        )
+
+    ex, ey = residual(x, y)
+    nx, ny = x.copy(), y.copy()
+    for _ in range(steps):
+        r2 = nx * nx + ny * ny
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        d_radial = 2.0 * (k1 + r2 * (2.0 * k2 + r2 * 3.0 * k3))  # d radial / d r2, times 2
+        fx_, fy_ = residual(nx, ny)
+        a = radial + nx * nx * d_radial + 2.0 * p1 * ny + 6.0 * p2 * nx  # d f_x / d x
+        b = nx * ny * d_radial + 2.0 * p1 * nx + 2.0 * p2 * ny  # d f_x / d y (= d f_y / d x)
+        c = radial + ny * ny * d_radial + 6.0 * p1 * ny + 2.0 * p2 * nx  # d f_y / d y
+        det = a * c - b * b
+        det = np.where(np.abs(det) > 1e-12, det, 1e-12)
+        nx, ny = nx - (c * fx_ - b * fy_) / det, ny - (a * fy_ - b * fx_) / det
+    gx, gy = residual(nx, ny)
+    better = np.isfinite(gx) & np.isfinite(gy) & (gx * gx + gy * gy < ex * ex + ey * ey)
+    return np.where(better, nx, x), np.where(better, ny, y)
 
 
 def _source_pixels(camera: Camera, dist: Array, pinhole: Camera, uv: Array, model: str = "radtan") -> Array:
@@ -355,8 +389,8 @@ def lens_view(camera: Camera, dist: ArrayLike, model: str = "radtan") -> LensVie
         x = np.linspace(0.0, np.pi, 40001)[1:]
         bad = np.flatnonzero(_theta_d_slope(x, d) <= 0.0)
         fold = float(x[bad[0]]) if len(bad) else np.pi
-    else:
-        fold = float(np.arctan(_fold(d, model)))
+    else:  # a pinhole's rays reach 90 degrees at most: short of it, so tan stays finite
+        fold = min(float(np.arctan(_fold(d, model))), np.pi / 2 - 0.01)
     theta_max = min(fold, theta_frame + 0.1, np.pi - 1e-3)
     # Pixels per radian: the displacement of a pixel's image when its ray turns by a small angle, over the frame.
     v, u = np.mgrid[0 : camera.height : 8, 0 : camera.width : 8].astype(float)
