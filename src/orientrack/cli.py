@@ -168,7 +168,7 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="K",
         help="the lens's distortion coefficients k1 [k2 [p1 [p2 [k3]]]] (OpenCV's order; a fisheye's k1 [k2 [k3 "
-        "[k4]]]): frames are resampled to a pinhole camera before stitching",
+        "[k4]]]): the panorama samples the frames through it; --refine and the clock resample them to a pinhole",
     )
     p.add_argument(
         "--distortion-model",

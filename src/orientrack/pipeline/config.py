@@ -41,7 +41,8 @@ class TrackConfig:
         intrinsics_size: (width, height) of the images the intrinsics were calibrated on, or None: frames of another
             size (the same aspect) get them scaled (:func:`orientrack.io.scale_intrinsics`).
         distortion: the lens's distortion coefficients k1 [k2 [p1 [p2 [k3]]]] (OpenCV's order), or None for a
-            pinhole: frames are resampled to a pinhole camera first (:mod:`orientrack.panorama.lens`).
+            pinhole: the panorama samples the frames through it, the refinement and the clock resample them to a
+            pinhole camera first (:mod:`orientrack.panorama.lens`).
         distortion_model: "radtan" (OpenCV's radial-tangential) or "fisheye" (``cv2.fisheye``, k1-k4).
         camera_axes: the body axes the camera's optical axis and its image's right point along
             (:func:`orientrack.panorama.camera_mount`; default the ECE276A rig's, "+x" and "-y").
