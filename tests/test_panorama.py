@@ -598,6 +598,34 @@ def test_footprint_holds_every_pixel_the_frame_sees(projection, lens_model):
     )  # tight: few pixels outside the frame are sampled (old bands: 0.64 equirect, 0.45 cylindrical)
 
 
+@pytest.mark.parametrize("size", [(1024, 512), (2048, 1024), (4096, 2048)])
+def test_the_map_through_a_lens_is_interpolated_within_a_tenth_of_a_pixel(cv2, size):
+    """The warp's map through a lens, interpolated between coarse nodes, against the exact map, over every pixel the
+    frame sees: a 190 x 142 degree fisheye within 0.01 px (step 2 at 1024 x 512, where its frame is under twice as
+    fine as the panorama; measured 0.009, 0.006, 0.007), a k1 -0.3 barrel lens at fx 400 within 0.1 px (measured
+    0.08 at 2048 and 4096; exact per pixel at 1024, 2.5 times as fine), a pinhole of its focal length 0.017."""
+    from orientrack.panorama import Camera, lens
+
+    for cam, d, model, bound in (
+        (Camera(640, 480, 193.0, 193.0, 319.5, 239.5), (0.0,), "fisheye", 0.01),
+        (Camera(640, 480, 400.0, 400.0, 319.5, 239.5), (-0.3, 0.08), "radtan", 0.1),
+    ):
+        view = lens.lens_view(cam, d, model)
+        ctx = WarpContext(full_grid("equirect", size), cam, cv2, lens=view)
+        assert ctx.interpolate == (model == "fisheye" or size[0] > 1024)
+        worst = 0.0
+        for rpy in ((0.1, 0.2, 0.3), (0.0, 1.2, 0.5), (-0.3, -1.0, 2.0)):
+            R = so3.from_rpy(np.array(rpy)) @ R_BODY_CAM
+            plan = ctx.planner.plan(R)
+            for rect in plan.rects:
+                u, v = ctx.rect_map(plan, R, rect)
+                ue, ve = ctx.pixel_map(R, rect)
+                inside = (ue > -1) & (ue < cam.width) & (ve > -1) & (ve < cam.height)
+                if inside.any():
+                    worst = max(worst, float(np.hypot(u - ctx.pad - ue, v - ctx.pad - ve)[inside].max()))
+        assert worst < bound, (model, size, worst)
+
+
 def test_streaming_input_matches_array(sweep_frames):
     scene, cam, q, frames = sweep_frames
     kw = dict(projection="cylindrical", method="warp", blend="feather")

@@ -115,6 +115,10 @@ class FootprintPlanner:
         self.grid, self.camera, self.lens = grid, camera, lens
         # Interpolate over at most ~0.01 rad, where the map's curvature error stays below ~0.01 px.
         cap = int(0.01 * min(grid.cols_per_rad, grid.rows_per_unit))
+        if lens is not None and lens.px_per_rad <= 2.0 * min(grid.cols_per_rad, grid.rows_per_unit):
+            # The exact map through a lens costs ten pinhole ones a pixel; where its frame is at most twice as fine
+            # as the panorama anywhere, a step of 2 interpolates within 0.01 px (a fisheye's, tested).
+            cap = max(cap, 2)
         s = self.step = max(1, min(int(map_step) if map_step > 1 else 8, cap))
         self.interpolate = opencv and map_step > 1 and s > 1
         self.band_rows = max(s, (int(band_rows) // s) * s)
