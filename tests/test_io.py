@@ -701,7 +701,9 @@ def test_camera_video_frames_take_their_own_times(tmp_path, name, codec):
         np.testing.assert_allclose(every.t_s, t[::4], atol=1e-6)
     np.testing.assert_allclose(load_camera(path, rate_hz=10.0).t_s, np.arange(30) / 10.0)
     stated = cv2.VideoCapture(str(path)).get(cv2.CAP_PROP_FPS)
-    assert np.abs(np.arange(30) / stated - t).max() > 0.05
+    off = np.abs(np.arange(30) / stated - t).max()
+    print(f"{name}: k / its stated {stated:g} Hz would put frames up to {1000 * off:.0f} ms off")
+    assert off > 0.05
 
 
 def test_video_times_that_do_not_increase_fall_back_to_the_stated_rate():
