@@ -565,15 +565,15 @@ CAM_POSES = [
 )
 def test_footprint_holds_every_pixel_the_frame_sees(projection, lens_model):
     """The planned rectangles hold every panorama pixel whose exact map falls inside the frame (disjoint, on the
-    step's multiples, and tight), for a pinhole and through a lens: a 204 x 153 degree fisheye, whose corners see
-    127 degrees off the axis, and a barrel lens."""
+    step's multiples, and tight), for a pinhole and through a lens: a 197 x 150 degree fisheye, whose corners see
+    121 degrees off the axis, and a barrel lens."""
     from orientrack.panorama import lens
 
     cam = camera_from_fov(320, 240)
     view = None
     if lens_model == "fisheye":
         cam = Camera(320, 240, 90.0, 90.0, 159.5, 119.5)
-        view = lens.lens_view(cam, [0.01, -0.005], "fisheye")
+        view = lens.lens_view(cam, [0.01], "fisheye")
     elif lens_model == "radtan":
         view = lens.lens_view(cam, [-0.3, 0.08, 0.001, -0.002], "radtan")
     g = full_grid(projection, (2048, 1024))
@@ -931,6 +931,21 @@ def test_undistort_inverts_a_wide_barrel_lens_to_its_corners():
     u, v, margin = lens.project_lens(view, *lens.distorted_bearings(cam, d, "radtan", uv).T)
     assert (margin > 0).all()
     np.testing.assert_allclose(np.c_[u, v], uv, atol=2e-3)
+
+
+def test_a_lens_whose_model_folds_inside_the_frame_is_refused():
+    """Coefficients no real lens has, whose model turns back before the frame's edge (radtan k1 -2, fisheye k1 -1):
+    the frame's outer pixels see no ray the model gives, so the panorama's lens view refuses them, saying how far
+    the frame reaches and how far the model images (the warp would otherwise map rays past the fold into them)."""
+    from orientrack.panorama import lens
+
+    cam = camera_from_fov(320, 240)
+    for d, model in (([-2.0], "radtan"), ([-1.0], "fisheye")):
+        with pytest.raises(
+            OrientrackError, match=r"of a real lens.*past the [0-9.]+ the model images before it folds"
+        ):
+            lens.lens_view(cam, d, model)
+    assert lens.lens_view(cam, [-0.3, 0.08], "radtan").theta_max_rad > 0.6  # a real barrel lens is taken
 
 
 def test_fisheye_model_is_opencvs_and_its_frames_stitch(tmp_path, capsys):

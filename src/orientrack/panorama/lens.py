@@ -383,14 +383,26 @@ def lens_view(camera: Camera, dist: ArrayLike, model: str = "radtan") -> LensVie
     """
     d = distortion_coefficients(dist, model)
     border = border_pixels(camera, 64)
-    b = distorted_bearings(camera, d, model, border)
-    theta_frame = float(np.arccos(np.clip(b[:, 2], -1.0, 1.0)).max())
     if model == "fisheye":
         x = np.linspace(0.0, np.pi, 40001)[1:]
         bad = np.flatnonzero(_theta_d_slope(x, d) <= 0.0)
         fold = float(x[bad[0]]) if len(bad) else np.pi
+        reach = float(_theta_d(np.array(fold), d))
     else:  # a pinhole's rays reach 90 degrees at most: short of it, so tan stays finite
         fold = min(float(np.arctan(_fold(d, model))), np.pi / 2 - 0.01)
+        r = np.tan(fold)
+        reach = float(r * (1.0 + r * r * (d[0] + r * r * (d[1] + r * r * d[4]))))
+    corner = float(
+        np.hypot((border[:, 0] - camera.cx) / camera.fx, (border[:, 1] - camera.cy) / camera.fy).max()
+    )
+    if not corner < 0.999 * reach:  # the model cannot image the frame's edge: its rays there would be guesses
+        raise OrientrackError(
+            f"expected {model} distortion coefficients of a real lens, got {d.tolist()}: the "
+            f"{camera.width}x{camera.height} frame reaches {corner:.3f} (normalised) from its centre, past the "
+            f"{reach:.3f} the model images before it folds back"
+        )
+    b = distorted_bearings(camera, d, model, border)
+    theta_frame = float(np.arccos(np.clip(b[:, 2], -1.0, 1.0)).max())
     theta_max = min(fold, theta_frame + 0.1, np.pi - 1e-3)
     # Pixels per radian: the displacement of a pixel's image when its ray turns by a small angle, over the frame.
     v, u = np.mgrid[0 : camera.height : 8, 0 : camera.width : 8].astype(float)
