@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack.panorama.camera import Camera, bearings_from_pixels, border_pixels
-from orientrack.panorama.lens import LensView, distorted_bearings, project_lens
+from orientrack.panorama.camera import Camera, border_pixels
+from orientrack.panorama.lens import LensView, project_lens, view_bearings
 from orientrack.panorama.projection import TWO_PI, PanoGrid, azimuth_rad, row_profile, vertical_coord
 
 Z_MIN = 0.05  # interpolate a rectangle's map only where every node is well in front of the camera
@@ -141,13 +141,12 @@ class FootprintPlanner:
         self.cos_k, self.sin_k = np.cos(thk), np.sin(thk)
         self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
         self._rho_k32 = self.rho_k.astype(np.float32)
-        if lens is None:
-            self.border_cam = bearings_from_pixels(camera, border_pixels(camera, n_border))
-        else:  # border points as close in angle as a 60-degree pinhole's (a wide lens has fewer pixels a radian)
-            n = max(
-                n_border, math.ceil(max(camera.width, camera.height) / (0.018 * min(camera.fx, camera.fy)))
-            )
-            self.border_cam = distorted_bearings(camera, lens.dist, lens.model, border_pixels(camera, n))
+        n = n_border
+        if (
+            lens is not None
+        ):  # border points as close in angle as a 60-degree pinhole's (fewer pixels a radian)
+            n = max(n, math.ceil(max(camera.width, camera.height) / (0.018 * min(camera.fx, camera.fy))))
+        self.border_cam = view_bearings(camera, lens, border_pixels(camera, n))
         # A pixel inside the frame has a node within half a cell diagonal; in frame pixels that is at most
         # 0.71 step times the largest magnification (frame pixels per panorama pixel, at the frame's corner).
         if lens is None:

@@ -14,8 +14,8 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import NDArray
 
-from orientrack.panorama.camera import Camera, pixel_bearings
-from orientrack.panorama.lens import LensView, distorted_bearings
+from orientrack.panorama.camera import Camera
+from orientrack.panorama.lens import LensView, view_bearings
 from orientrack.panorama.projection import full_grid
 from orientrack.panorama.splat import splat_indices
 
@@ -51,12 +51,7 @@ def estimate_gains(
     k_frames = len(R_world_cam)
     grid = full_grid("equirect", pixels_per_rad=camera.fx / cell_px)
     step = max(1, int(cell_px // 2))
-    bearings = (
-        pixel_bearings(camera, np.float32)
-        if lens is None
-        else distorted_bearings(camera, lens.dist, lens.model).astype(np.float32)
-    )
-    b = np.ascontiguousarray(bearings[::step, ::step].reshape(-1, 3).T)
+    b = np.ascontiguousarray(view_bearings(camera, lens, dtype=np.float32)[::step, ::step].reshape(-1, 3).T)
     rows, cols, vals = [], [], []
     for k, img in enumerate(frames):
         if k >= k_frames:

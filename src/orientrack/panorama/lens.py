@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from orientrack.errors import OrientrackError
-from orientrack.panorama.camera import Camera, border_pixels
+from orientrack.panorama.camera import Camera, bearings_from_pixels, border_pixels, pixel_bearings
 
 Array = NDArray[np.float64]
 
@@ -418,6 +418,26 @@ def lens_view(camera: Camera, dist: ArrayLike, model: str = "radtan") -> LensVie
         step = np.hypot(u1 - u0, v1 - v0)[ok > 0] / eps
         rate = max(rate, float(step.max()) if step.size else 0.0)
     return replace(view, px_per_rad=max(rate, float(max(camera.fx, camera.fy))))
+
+
+def view_bearings(
+    camera: Camera, view: LensView | None, uv: ArrayLike | None = None, dtype: type = np.float64
+) -> NDArray:
+    """Unit bearings (optical frame) of a camera's pixels: through its lens if ``view`` is given, else the pinhole's.
+
+    Args:
+        camera: the camera.
+        view: its :class:`LensView`, or None for a pinhole camera.
+        uv: optional (..., 2) pixel positions (default every pixel centre).
+        dtype: of the result.
+    Returns:
+        (H, W, 3), or (..., 3) for ``uv``.
+    """
+    if view is None:
+        if uv is None:
+            return pixel_bearings(camera, dtype)
+        return bearings_from_pixels(camera, uv).astype(dtype, copy=False)
+    return distorted_bearings(camera, view.dist, view.model, uv).astype(dtype, copy=False)
 
 
 _ANTIPODE_RAD = 0.1

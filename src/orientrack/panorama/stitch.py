@@ -20,13 +20,11 @@ from orientrack.panorama.blend import (
 )
 from orientrack.panorama.camera import (
     Camera,
-    bearings_from_pixels,
     border_pixels,
     cam_rotations,
-    pixel_bearings,
 )
 from orientrack.panorama.gain import estimate_gains
-from orientrack.panorama.lens import LensView, distorted_bearings, project_lens
+from orientrack.panorama.lens import LensView, project_lens, view_bearings
 from orientrack.panorama.prefilter import blur_frame, prefilter_sigma
 from orientrack.panorama.projection import PROJECTIONS, PanoGrid, auto_grid, full_grid
 from orientrack.panorama.splat import splat_indices
@@ -104,12 +102,7 @@ def pano_grid_for(
         return full_grid(projection, size, pixels_per_rad)
     if extent != "auto":
         raise OrientrackError(f"expected extent in {EXTENTS}, got {extent!r}")
-    pixels = border_pixels(camera, 16)
-    border = (
-        bearings_from_pixels(camera, pixels)
-        if lens is None
-        else distorted_bearings(camera, lens.dist, lens.model, pixels)
-    )
+    border = view_bearings(camera, lens, border_pixels(camera, 16))
     d = np.einsum("kij,pj->kpi", R_world_cam, border)
     # A frame sees a pole when the pole projects inside it.
     up_cam = R_world_cam[:, 2, :]  # R_cam_world @ z = row 2 of R_world_cam
@@ -224,12 +217,7 @@ def stitch(
         else np.ones((camera.height, camera.width), np.float32)
     )
     if method == "splat":
-        b = (
-            pixel_bearings(camera, np.float32)
-            if lens is None
-            else distorted_bearings(camera, lens.dist, lens.model).astype(np.float32)
-        )
-        b = np.ascontiguousarray(b.reshape(-1, 3).T)
+        b = np.ascontiguousarray(view_bearings(camera, lens, dtype=np.float32).reshape(-1, 3).T)
         w_flat = w_cam.reshape(-1)
     else:
         ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step, lens=lens)
