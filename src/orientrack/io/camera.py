@@ -430,8 +430,8 @@ def load_camera(
         if ``rate_hz`` is given; ``downscale`` as for images.
 
     Image files and videos are read a frame at a time: ``every`` and ``downscale`` bound the memory they take.
-    With ``stream``, their frames are not read here at all (a video is decoded once to count its frames, image
-    files' headers are read): ``images`` is a :class:`~orientrack.io.frame_stream.FrameStream`, decoding them
+    With ``stream``, their frames are not read here at all (a video is decoded once to count and time its frames,
+    image files' headers are read): ``images`` is a :class:`~orientrack.io.frame_stream.FrameStream`, decoding them
     each time it is iterated, one frame in memory at a time, so the panorama of a video longer than memory holds
     can be stitched; ``np.asarray(images)`` reads them all (within ``max_array_bytes``).
 

@@ -3,9 +3,9 @@
 A :class:`FrameStream` stands where a (K, H, W, 3) uint8 stack would: it has the stack's ``len``, ``shape`` and
 ``dtype``, iterating it decodes the frames in order (one in memory at a time), ``stream[mask]`` or
 ``stream[indices]`` selects frames without reading any, and ``np.asarray(stream)`` reads them all into one array
-(refused beyond its byte cap, as :func:`orientrack.io.load_camera` refuses such a stack). The panorama streams its
-frames, so a video of any length is stitched in the memory of one frame; what needs every frame at once (the
-image-based refinement) reads them into an array.
+(refused beyond its byte cap, as :func:`orientrack.io.load_camera` refuses such a stack). The panorama, the
+camera clock and the image-based refinement read their frames in order, so a video of any length is stitched and
+refined in the memory of one frame.
 
 Each iteration reads the source again: a video is decoded from its start, the frames left out grabbed and dropped.
 """

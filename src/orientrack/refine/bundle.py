@@ -414,9 +414,8 @@ def refine_rotations(
     """
     t0 = time.perf_counter()
     opt = RefineOptions() if options is None else options
-    imgs = (
-        images if hasattr(images, "__len__") else list(images)
-    )  # read once, below: a stream's frames are not kept
+    # Read once, below, keeping each frame's features only (a stream's frames are not kept); a generator is listed.
+    imgs = images if hasattr(images, "__len__") else list(images)
     n = len(imgs)
     q0 = np.asarray(q_world_cam_init, dtype=float)
     if q0.shape != (n, 4):
