@@ -249,7 +249,9 @@ def sweep_frames():
     return scene, cam, q, render_frames_from_equirect(scene, q, cam)
 
 
-@pytest.mark.parametrize("method,blend", [("splat", "average"), ("warp", "feather"), ("warp", "overwrite")])
+@pytest.mark.parametrize(
+    "method,blend", [("splat", "average"), ("warp", "feather"), ("warp", "overwrite"), ("warp", "multiband")]
+)
 def test_stitch_round_trip_psnr(sweep_frames, method, blend):
     scene, cam, q, frames = sweep_frames
     res = stitch(
@@ -320,6 +322,110 @@ def test_blend_modes_on_overlap(method):
     c0, r0 = grid_from_dirs(g, [math.cos(19 * DEG), math.sin(19 * DEG), 0.0])  # 19° left of +x
     for res in out.values():
         np.testing.assert_allclose(res.image[int(r0), int(c0)], (200, 50, 50), atol=1)
+
+
+def test_multiband_of_flat_frames_is_their_feathered_colour():
+    """Frames of one colour each have no high band: the multiband blend is the feather blend (either backend)."""
+    cam, q, frames = two_frame_setup()
+    g = full_grid("equirect", pixels_per_rad=cam.fx)
+    for backend in ("numpy", "opencv"):
+        fe = stitch(frames, q, cam, method="warp", blend="feather", grid=g, backend=backend)
+        mb = stitch(frames, q, cam, method="warp", blend="multiband", grid=g, backend=backend)
+        np.testing.assert_array_equal(mb.coverage, fe.coverage)
+        assert np.abs(mb.image.astype(int) - fe.image).max() <= 1, backend
+        assert mb.meta["band_sigma_px"] == 2.0 and "band_sigma_px" not in fe.meta
+
+
+@pytest.mark.parametrize("use_cv2", [False, True])
+def test_band_accumulator_arithmetic(use_cv2):
+    """Low bands summed, each pixel's high band the one of largest weight (the first on a tie), finish adds them;
+    OpenCV's in-place selection the same as NumPy's, bit for bit."""
+    from orientrack.panorama.blend import BandAccumulator
+
+    cv2 = load_cv2("opencv") if use_cv2 else None
+    rng = np.random.default_rng(1)
+    acc = BandAccumulator(20, 30, cv2)
+    low, high = acc.sinks()
+    assert (low.source, high.source) == ("low", "high")
+    patches = []
+    for _ in range(6):
+        r0, c0 = int(rng.integers(0, 8)), int(rng.integers(0, 12))
+        h, w = int(rng.integers(5, 12)), int(rng.integers(5, 18))
+        wgt = rng.choice([0.0, 0.25, 0.5, 0.75], size=(h, w)).astype(np.float32)  # ties on purpose
+        rgb = rng.uniform(0, 200, (h, w, 3)).astype(np.float32)
+        hi = rng.uniform(-30, 30, (h, w, 3)).astype(np.float32)
+        low.add_dense(r0, c0, np.concatenate([rgb * wgt[..., None], wgt[..., None]], axis=2))
+        high.add_dense(r0, c0, np.concatenate([hi, wgt[..., None]], axis=2))
+        patches.append((r0, c0, wgt, rgb, hi))
+    # Brute force, pixel by pixel.
+    want_w = np.zeros((20, 30))
+    want_sum = np.zeros((20, 30, 3))
+    best_w = np.zeros((20, 30))
+    best = np.zeros((20, 30, 3))
+    for r0, c0, wgt, rgb, hi in patches:
+        sl = (slice(r0, r0 + wgt.shape[0]), slice(c0, c0 + wgt.shape[1]))
+        want_w[sl] += wgt
+        want_sum[sl] += rgb * wgt[..., None]
+        wins = wgt > best_w[sl]
+        best[sl][wins] = hi[wins]
+        best_w[sl] = np.maximum(best_w[sl], wgt)
+    np.testing.assert_array_equal(acc.high.best[..., :3], best.astype(np.float32))
+    np.testing.assert_array_equal(acc.high.best[..., 3], best_w.astype(np.float32))
+    image, covered = acc.finish()
+    np.testing.assert_array_equal(covered, want_w > 1e-6)
+    mean = np.divide(want_sum, want_w[..., None], out=np.zeros_like(want_sum), where=want_w[..., None] > 0)
+    want = np.clip(np.where(covered[..., None], mean + best, 0.0), 0, 255)
+    assert np.abs(image - want).max() <= 0.5 + 1e-3
+    with pytest.raises(OrientrackError, match="multiband"):
+        acc.add_sparse(np.zeros(1, np.int64), np.zeros((1, 3), np.float32), np.ones(1, np.float32))
+
+
+def test_multiband_keeps_detail_that_feathering_blurs():
+    """Orientations a degree or so off: every frame puts an edge a few pixels elsewhere, and the feathered mean of
+    the overlapping frames blurs it; the multiband blend takes the detail from one frame (RMS of the Laplacian over
+    the panorama, against the panorama of exact orientations). With exact orientations it costs at most a little
+    PSNR (the mean of many frames also averages their resampling errors)."""
+    scene = smooth_scene(256, 512, sigma=1.0)
+    cam = camera_from_fov(64, 48)
+    q = sweep(72, pitch=0.1)
+    frames = render_frames_from_equirect(scene, q, cam)
+    rng = np.random.default_rng(3)
+    tilt = rng.normal(size=(len(q), 3))
+    tilt *= math.radians(1.5) / np.linalg.norm(tilt, axis=1, keepdims=True)
+    q_off = quat.multiply(q, quat.from_rotvec(tilt))
+    kw = dict(projection="equirect", method="warp", extent="full", size=(512, 256))
+
+    def sharpness(res):
+        lap = np.stack([np.gradient(np.gradient(res.image[..., c].astype(float), axis=a), axis=a) for c in range(3)
+                        for a in (0, 1)])  # fmt: skip
+        inner = gaussian_filter(res.coverage.astype(float), 2.0) > 0.999
+        return float(np.sqrt(np.mean(lap[:, inner] ** 2)))
+
+    out = {(blend, name): stitch(frames, qq, cam, blend=blend, **kw)
+           for blend in ("feather", "multiband") for name, qq in (("exact", q), ("off", q_off))}  # fmt: skip
+    sharp = {key: sharpness(res) for key, res in out.items()}
+    db = {key: psnr(res.image, scene, res.coverage) for key, res in out.items()}
+    print({f"{b} {n}": f"{sharp[b, n]:.2f} / {db[b, n]:.2f} dB" for b, n in sharp})
+    assert sharp["multiband", "off"] > 1.5 * sharp["feather", "off"]
+    assert sharp["multiband", "off"] > 0.8 * sharp["feather", "exact"]
+    assert db["multiband", "exact"] > db["feather", "exact"] - 1.5
+
+
+def test_multiband_with_gain_compensation(sweep_frames):
+    """Gains multiply both bands: darkened frames, compensated, give the panorama of the frames as they were (up to
+    the one overall factor that gain compensation leaves free)."""
+    scene, cam, q, frames = sweep_frames
+    true_gain = np.ones(len(q))
+    true_gain[[3, 10, 17]] = (0.7, 0.8, 0.6)
+    dark = np.clip(frames * true_gain[:, None, None, None], 0, 255).astype(np.uint8)
+    kw = dict(projection="equirect", method="warp", blend="multiband", extent="full", size=(256, 128))
+    ref = stitch(frames, q, cam, **kw)
+    plain = stitch(dark, q, cam, **kw)
+    comp = stitch(dark, q, cam, gain_compensation=True, **kw)
+    scale = float(np.median(comp.gains * true_gain))
+    ref_comp = np.clip(ref.image * scale + 0.5, 0, 255).astype(np.uint8)
+    db_plain, db_comp = psnr(plain.image, ref.image, ref.coverage), psnr(comp.image, ref_comp, ref.coverage)
+    assert db_comp > db_plain + 6.0 and db_comp > 38.0, (db_plain, db_comp)
 
 
 def test_median_rejects_a_moving_object_with_bounded_samples():
@@ -626,9 +732,10 @@ def test_the_map_through_a_lens_is_interpolated_within_a_tenth_of_a_pixel(cv2, s
         assert worst < bound, (model, size, worst)
 
 
-def test_streaming_input_matches_array(sweep_frames):
+@pytest.mark.parametrize("blend", ["feather", "multiband"])
+def test_streaming_input_matches_array(sweep_frames, blend):
     scene, cam, q, frames = sweep_frames
-    kw = dict(projection="cylindrical", method="warp", blend="feather")
+    kw = dict(projection="cylindrical", method="warp", blend=blend)
     calls = []
     a = stitch(frames, q, cam, **kw)
     b = stitch((f for f in frames), q, cam, progress=lambda d, t: calls.append((d, t)), **kw)
@@ -642,6 +749,10 @@ def test_stitch_bad_input(sweep_frames):
         stitch(frames, q, cam, method="magic")
     with pytest.raises(OrientrackError, match="expected blend"):
         stitch(frames, q, cam, blend="max")
+    with pytest.raises(OrientrackError, match="expected method 'warp' for the multiband blend"):
+        stitch(frames, q, cam, method="splat", blend="multiband")
+    with pytest.raises(OrientrackError, match="expected band_sigma_px > 0"):
+        stitch(frames, q, cam, method="warp", blend="multiband", band_sigma_px=0.0)
     with pytest.raises(OrientrackError, match="expected images of shape"):
         stitch(frames[:3], q, cam)
     with pytest.raises(OrientrackError, match="got fewer|got 3"):

@@ -11,6 +11,17 @@ weight, 0 outside the frame) or as sparse samples (forward splat: flat panorama 
 * ``median``: per-pixel median of the samples, robust to moving objects. Memory is bounded by keeping at most
   ``max_samples`` samples per pixel by reservoir sampling (every sample of a pixel is kept with the same
   probability); memory is ``max_samples × H × W × 3`` bytes, e.g. 377 MB at 4096 x 2048 with 15 samples.
+* ``multiband``: two bands, after Burt and Adelson's multi-band blending (as Brown and Lowe stitch): each frame is
+  split into a low band (the frame blurred by a Gaussian of ``band_sigma_px`` frame pixels) and a high band (the
+  rest). The low bands are feathered; each panorama pixel takes its high band from the one frame with the largest
+  feather weight there, the frame it is nearest the centre of. Frames whose orientations are a degree or two off
+  disagree by a few pixels, and a feathered mean of a dozen such frames blurs every edge; here only the low band
+  is averaged, and the detail comes whole from one frame, with steps where the chosen frame changes
+  (:class:`BandAccumulator`; backward warp only).
+
+Sinks take what they ask for by their ``source``: ``"frame"`` (the premultiplied frame), ``"low"`` (the
+premultiplied low band) or ``"high"`` (the high band, not premultiplied, and the weight: ``(h r, h g, h b, w)``).
+An accumulator hands the warp its sinks by :meth:`Accumulator.sinks`.
 """
 
 from __future__ import annotations
@@ -19,11 +30,32 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.errors import OrientrackError
+from orientrack.panorama.camera import Camera
+from orientrack.panorama.projection import PanoGrid
 
-BLENDS = ("overwrite", "average", "feather", "median")
+BLENDS = ("overwrite", "average", "feather", "median", "multiband")
+
+BAND_SIGMA_PX = 2.0
+"""Default σ of the multiband blend's low band, in frame pixels."""
 
 # A dense patch sample counts as "inside the frame" when at least half of its bilinear footprint is.
 _INSIDE = 0.5
+
+
+def band_sigma(camera: Camera, grid: PanoGrid) -> float:
+    """The multiband blend's default low-band σ in frame pixels: :data:`BAND_SIGMA_PX`
+    pixels of the frame, or of the panorama where that is coarser (detail finer than a panorama pixel is not seen,
+    so the split moves with it): ``BAND_SIGMA_PX * max(1, r)``, r as in
+    :func:`orientrack.panorama.prefilter.prefilter_sigma`.
+
+    Args:
+        camera: the frames' pinhole camera.
+        grid: the panorama grid.
+    Returns:
+        σ, frame pixels.
+    """
+    ratio = min(camera.fx, camera.fy) / max(grid.cols_per_rad, grid.rows_per_unit)
+    return BAND_SIGMA_PX * max(1.0, ratio)
 
 
 def feather_weights(width: int, height: int) -> NDArray[np.float32]:
@@ -58,9 +90,14 @@ class Accumulator:
 
     uses_weights = False
     split_ok = True
+    source = "frame"
 
     def __init__(self, height: int, width: int) -> None:
         self.height, self.width = height, width
+
+    def sinks(self) -> list[Accumulator]:
+        """The objects the warp hands samples to (``add_dense``, each of its ``source``): this one."""
+        return [self]
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
         raise NotImplementedError
@@ -124,10 +161,11 @@ class WeightedAccumulator(Accumulator):
 
     uses_weights = True
 
-    def __init__(self, height: int, width: int, cv2=None) -> None:  # noqa: ANN001 - cv2 module or None
+    def __init__(self, height: int, width: int, cv2=None, source: str = "frame") -> None:  # noqa: ANN001
         super().__init__(height, width)
         self.acc = np.zeros((height, width, 4), np.float32)
-        self.cv2 = cv2
+        self.cv2 = cv2  # the cv2 module, or None
+        self.source = source  # "frame", or "low" in a BandAccumulator
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
         h, w = prem.shape[:2]
@@ -190,6 +228,79 @@ class WeightedAccumulator(Accumulator):
             np.clip(y, 0, 255, out=y)
             y += 0.5  # as _to_uint8, on all four channels
             img[r : r + chunk_rows, c0:c1] = cv2.cvtColor(y.astype(np.uint8), cv2.COLOR_RGBA2RGB)
+        return img, covered
+
+
+class MaxWeightSelector(Accumulator):
+    """Each pixel keeps the sample of the largest weight it has been given: ``(h r, h g, h b, w)`` patches, not
+    premultiplied (the high band of :class:`BandAccumulator`); on equal weights the first stays."""
+
+    uses_weights = True
+    source = "high"
+
+    def __init__(self, height: int, width: int, cv2=None) -> None:  # noqa: ANN001 - cv2 module or None
+        super().__init__(height, width)
+        self.best = np.zeros((height, width, 4), np.float32)  # the kept (r, g, b) and its weight
+        self.cv2 = cv2
+
+    def add_dense(self, r0: int, c0: int, patch: NDArray[np.float32]) -> None:
+        h, w = patch.shape[:2]
+        view = self.best[r0 : r0 + h, c0 : c0 + w]
+        cv2 = self.cv2
+        if cv2 is not None:  # in place, as NumPy's (tested)
+            wins = cv2.compare(cv2.extractChannel(patch, 3), cv2.extractChannel(view, 3), cv2.CMP_GT)
+            cv2.copyTo(patch, wins, view)
+        else:
+            wins = patch[..., 3] > view[..., 3]
+            view[wins] = patch[wins]
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        raise OrientrackError(
+            "expected dense patches for the multiband blend (the backward warp), got a splat"
+        )
+
+    def finish(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        return _to_uint8(self.best[..., :3]), self.best[..., 3] > 0
+
+
+class BandAccumulator(Accumulator):
+    """The ``multiband`` blend: a feathered low band (:class:`WeightedAccumulator` of source ``"low"``) plus, per
+    pixel, the high band of the frame with the largest weight there (:class:`MaxWeightSelector`). Covered where
+    the low band's weights are; memory 32 bytes a pixel (256 MiB at 4096 x 2048)."""
+
+    uses_weights = True
+
+    def __init__(self, height: int, width: int, cv2=None) -> None:  # noqa: ANN001 - cv2 module or None
+        super().__init__(height, width)
+        self.low = WeightedAccumulator(height, width, cv2, source="low")
+        self.high = MaxWeightSelector(height, width, cv2)
+
+    def sinks(self) -> list[Accumulator]:
+        return [self.low, self.high]
+
+    def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
+        raise OrientrackError(
+            "expected the multiband blend's samples by band (its sinks()), got a whole frame's"
+        )
+
+    def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
+        raise OrientrackError(
+            "expected dense patches for the multiband blend (the backward warp), got a splat"
+        )
+
+    def finish(self, chunk_rows: int = 64) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        img = np.zeros((self.height, self.width, 3), np.uint8)
+        covered = np.empty((self.height, self.width), np.bool_)
+        for r in range(0, self.height, chunk_rows):  # in row chunks: the temporaries stay in the cache
+            acc = self.low.acc[r : r + chunk_rows]
+            cov = np.greater(acc[..., 3], 1e-6, out=covered[r : r + chunk_rows])
+            if not cov.any():
+                continue
+            inv = np.divide(1.0, acc[..., 3], out=np.zeros(cov.shape, np.float32), where=cov)
+            y = acc[..., :3] * inv[..., None]
+            y += self.high.best[r : r + chunk_rows, :, :3]
+            y[~cov] = 0.0
+            img[r : r + chunk_rows] = _to_uint8(y)
         return img, covered
 
 
@@ -298,4 +409,6 @@ def make_accumulator(
         return WeightedAccumulator(height, width, cv2)
     if blend == "median":
         return MedianAccumulator(height, width, median_max_samples)
+    if blend == "multiband":
+        return BandAccumulator(height, width, cv2)
     raise OrientrackError(f"expected blend in {BLENDS}, got {blend!r}")

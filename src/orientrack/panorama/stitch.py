@@ -1,4 +1,4 @@
-"""Stitch camera frames with known orientations into a panorama (splat or backward warp, four blends)."""
+"""Stitch camera frames with known orientations into a panorama (splat or backward warp, five blends)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from orientrack.panorama.blend import (
     BLENDS,
     OverwriteAccumulator,
     SeamStats,
+    band_sigma,
     feather_weights,
     make_accumulator,
     pack_rgb,
@@ -143,6 +144,7 @@ def stitch(
     map_step: int = 8,
     prefilter: bool = True,
     lens: LensView | None = None,
+    band_sigma_px: float | None = None,
 ) -> PanoramaResult:
     """Stitch frames with known orientations into a panorama.
 
@@ -159,7 +161,8 @@ def stitch(
             R_world_cam = R_world_body @ R_body_cam.
         projection: "cylindrical" or "equirect" (conventions in :mod:`orientrack.panorama.projection`).
         method: "splat" (forward nearest-neighbour, the original method) or "warp" (backward bilinear).
-        blend: "overwrite", "average", "feather" or "median" (:mod:`orientrack.panorama.blend`).
+        blend: "overwrite", "average", "feather", "median" or "multiband" (the warp only; see
+            :mod:`orientrack.panorama.blend`).
         extent: "auto" (bounds from the frames) or "full" (360°, and ±90° or the cylinder's cut).
         size: optional (width, height) of the panorama; default from pixels_per_rad.
         pixels_per_rad: resolution when size is None.
@@ -177,6 +180,9 @@ def stitch(
             filter already.
         lens: optional distortion of the frames (:func:`orientrack.panorama.lens.lens_view` of ``camera``): they are
             sampled through it as they are, with no resampling to a pinhole first (every method and blend).
+        band_sigma_px: the multiband blend's low band: each frame blurred by a Gaussian of this σ (frame pixels);
+            None: :func:`orientrack.panorama.blend.band_sigma` (2 pixels of the frame or of the panorama, whichever
+            is coarser; ``meta["band_sigma_px"]`` the one used).
     Returns:
         PanoramaResult.
     """
@@ -185,6 +191,8 @@ def stitch(
         raise OrientrackError(f"expected method in {METHODS}, got {method!r}")
     if blend not in BLENDS:
         raise OrientrackError(f"expected blend in {BLENDS}, got {blend!r}")
+    if blend == "multiband" and method != "warp":
+        raise OrientrackError(f"expected method 'warp' for the multiband blend, got {method!r}")
     if not isinstance(camera, Camera):
         raise OrientrackError(f"expected a panorama.Camera, got {type(camera).__name__}")
     if lens is not None and lens.camera != camera:
@@ -196,6 +204,8 @@ def stitch(
         grid = pano_grid_for(R_world_cam, camera, projection, extent, size, pixels_per_rad, lens)
     cv2 = load_cv2(backend) if method == "warp" else None
     sigma = prefilter_sigma(camera, grid) if prefilter and method == "warp" else 0.0
+    if band_sigma_px is None:
+        band_sigma_px = band_sigma(camera, grid)
 
     gains = None
     if gain_compensation:
@@ -210,7 +220,7 @@ def stitch(
 
     acc = make_accumulator(blend, grid.height, grid.width, median_max_samples, cv2)
     seams = SeamStats(grid.height, grid.width) if seam_stats else None
-    feather = blend == "feather"
+    feather = blend in ("feather", "multiband")
     w_cam = (
         feather_weights(camera.width, camera.height)
         if feather
@@ -220,8 +230,10 @@ def stitch(
         b = np.ascontiguousarray(view_bearings(camera, lens, dtype=np.float32).reshape(-1, 3).T)
         w_flat = w_cam.reshape(-1)
     else:
-        ctx = WarpContext(grid, camera, cv2, feather, map_step=map_step, lens=lens)
-        sinks = [acc] if seams is None else [acc, seams]
+        ctx = WarpContext(
+            grid, camera, cv2, feather, map_step=map_step, lens=lens, band_sigma_px=band_sigma_px
+        )
+        sinks = acc.sinks() if seams is None else [*acc.sinks(), seams]
         plans = ctx.plan_frames(R_world_cam, ctx.planner.extents(R_world_cam), parts_ok(sinks))
 
     done = 0
@@ -265,6 +277,7 @@ def stitch(
             "projection": grid.projection,
             "backend": "opencv" if cv2 is not None else "numpy",
             "prefilter_sigma_px": sigma,
+            **({"band_sigma_px": float(band_sigma_px)} if blend == "multiband" else {}),
         },
     )
 

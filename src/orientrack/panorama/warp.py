@@ -16,6 +16,9 @@ colour and weight together. OpenCV samples that frame inside a zero border, with
 into it (see ``WarpContext``: the same samples, a faster remap). The remap and the map interpolation write into
 buffers kept by the context (a fresh output array per rectangle costs a third of the remap's time in page
 faults); the patches handed to the sinks are therefore only valid until the next rectangle.
+
+A sink's ``source`` says what it samples: the frame (the default), or the multiband blend's two bands, its low band
+premultiplied and its high band beside the weight; each part's map serves every source the sinks ask for.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orientrack.errors import OrientrackError
-from orientrack.panorama.blend import WeightedAccumulator, feather_at, feather_weights
+from orientrack.panorama.blend import BAND_SIGMA_PX, WeightedAccumulator, feather_at, feather_weights
 from orientrack.panorama.camera import Camera
 from orientrack.panorama.footprint import Z_MIN, FootprintPlanner, FramePlan, Rect
 from orientrack.panorama.lens import LensView, project_lens
@@ -68,6 +71,8 @@ class WarpContext:
             between the coarse nodes, every ``map_step`` pixels (map_step 1: every pixel exact).
         lens: the frames' distortion (:func:`orientrack.panorama.lens.lens_view`): the map goes through it, the frames
             are sampled as they are; None for a pinhole camera.
+        band_sigma_px: σ of the low band's Gaussian (frame pixels), for sinks of source "low" or "high"
+            (:mod:`orientrack.panorama.blend`).
     """
 
     def __init__(
@@ -81,8 +86,12 @@ class WarpContext:
         map_step: int = 8,
         sub_rows: int = 36,
         lens: LensView | None = None,
+        band_sigma_px: float = BAND_SIGMA_PX,
     ) -> None:
         self.grid, self.camera, self.cv2, self.feather, self.lens = grid, camera, cv2, feather, lens
+        if not (math.isfinite(band_sigma_px) and band_sigma_px > 0):
+            raise OrientrackError(f"expected band_sigma_px > 0 (frame pixels), got {band_sigma_px!r}")
+        self.band_sigma_px = float(band_sigma_px)
         self.planner = FootprintPlanner(
             grid,
             camera,
@@ -110,7 +119,11 @@ class WarpContext:
         self._buf: dict[str, NDArray[np.float32]] = {}
         self._rgba = np.empty((camera.height, camera.width, 4), np.uint8)
         p = self.pad
-        self._prem = np.zeros((camera.height + 2 * p, camera.width + 2 * p, 4), np.float32)
+        padded = (camera.height + 2 * p, camera.width + 2 * p, 4)
+        # The sampled images, each inside a zero border of `pad`: the premultiplied frame and, for the bands, the
+        # premultiplied low band and the high band beside its weight (made when first asked for).
+        self._prem = np.zeros(padded, np.float32)
+        self._padded: dict[str, NDArray[np.float32]] = {"frame": self._prem}
 
     def _scratch(self, name: str, shape: tuple[int, ...]) -> NDArray[np.float32]:
         """A reusable float32 buffer of the given shape (grown as needed, never shrunk)."""
@@ -200,8 +213,9 @@ class WarpContext:
             R_world_cam: (3, 3) camera orientation.
             frame: (H, W, 3) uint8 frame.
             gain: factor on the frame's colours (gain compensation; 1.0 for none).
-            sinks: objects with ``add_dense(r0, c0, prem)`` receiving premultiplied (h, w, 4) float32 patches
-                (valid during the call only); a sink with ``split_ok = False`` gets the band rectangles, no parts.
+            sinks: objects with ``add_dense(r0, c0, patch)`` receiving (h, w, 4) float32 patches of their
+                ``source`` (default "frame": premultiplied; see :mod:`orientrack.panorama.blend`), valid during the
+                call only; a sink with ``split_ok = False`` gets the band rectangles, no parts.
             extent: the frame's row of :meth:`FootprintPlanner.extents`, or None.
         """
         plan = self.planner.plan(R_world_cam, extent, tight=parts_ok(sinks))
@@ -246,26 +260,19 @@ class WarpContext:
         if plan is None:
             return
         cv2 = self.cv2
+        groups: dict[str, list] = {}
+        for sink in sinks:
+            groups.setdefault(getattr(sink, "source", "frame"), []).append(sink)
         if cv2 is not None:
-            w4 = self.w4
-            if gain != 1.0:  # w4 * float32 [g, g, g, 1], bitwise (tested); NumPy's 4-wide broadcast is slow
-                g = float(np.float32(gain))
-                w4 = cv2.multiply(self.w4, (g, g, g, 1.0), dst=self._scratch("w4_gain", self.w4.shape))
-            rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
-            p, (h, w) = self.pad, frame.shape[:2]
-            cv2.multiply(
-                rgba, w4, dst=self._prem[p : p + h, p : p + w], dtype=cv2.CV_32F
-            )  # in place (tested)
-            prem = self._prem
+            images = self._sampled_images(frame, gain, groups)
+            parts = plan.parts
+            if parts is not None and plan.front:
+                self._warp_parts(plan, [(images[name], group) for name, group in groups.items()])
+                return
         else:
-            rgb = frame.astype(np.float32)
-            if gain != 1.0:
-                rgb *= np.float32(gain)
+            colours = self._numpy_colours(frame, gain, groups)
             weight_fn = make_weight_fn(self.feather, self.camera)
-        parts = plan.parts
-        if cv2 is not None and parts is not None and plan.front:
-            self._warp_parts(plan, prem, sinks)
-            return
+            parts = plan.parts
         for n, rect in enumerate(plan.rects):
             u, v = self.rect_map(plan, R_world_cam, rect)
             for part in (rect,) if parts is None else parts[n]:
@@ -277,26 +284,91 @@ class WarpContext:
                     pu, pv = u[rows, cols], v[rows, cols]
                 else:
                     pu, pv = u, v
-                if cv2 is not None:
-                    patch = self._scratch("patch", (*pu.shape, 4))
-                    patch = cv2.remap(
-                        prem, pu, pv, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE
-                    )
-                else:
-                    patch = sample_numpy(rgb, weight_fn, pu, pv)
-                for sink in sinks:
-                    sink.add_dense(part.r0, part.c0, patch)
+                for name, group in groups.items():
+                    if cv2 is not None:
+                        patch = self._scratch("patch", (*pu.shape, 4))
+                        patch = cv2.remap(
+                            images[name], pu, pv, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_REPLICATE
+                        )
+                    else:
+                        patch = sample_numpy(colours[name], weight_fn, pu, pv)
+                        if name == "high":  # (w h, w) -> (h, w)
+                            np.divide(
+                                patch[..., :3], patch[..., 3:], out=patch[..., :3], where=patch[..., 3:] > 0
+                            )
+                    for sink in group:
+                        sink.add_dense(part.r0, part.c0, patch)
 
-    def _warp_parts(self, plan: FramePlan, prem: NDArray[np.float32], sinks: list) -> None:
+    def _sampled_images(
+        self, frame: NDArray[np.uint8], gain: float, groups: dict[str, list]
+    ) -> dict[str, NDArray]:
+        """The padded float32 images OpenCV samples for these sinks' sources (see :mod:`orientrack.panorama.blend`):
+        ``frame`` (w r, w g, w b, w); ``low`` the same of the low band; ``high`` (h r, h g, h b, w).
+
+        The low band is blurred in uint8 (OpenCV's fixed-point Gaussian, several times faster than in float) and
+        the high band is the frame minus it in float, so the two still add up to the frame exactly.
+        """
+        cv2 = self.cv2
+        p, (h, w) = self.pad, frame.shape[:2]
+        inner = (slice(p, p + h), slice(p, p + w))
+        w4 = self.w4
+        if gain != 1.0:  # w4 * float32 [g, g, g, 1], bitwise (tested); NumPy's 4-wide broadcast is slow
+            g = float(np.float32(gain))
+            w4 = cv2.multiply(self.w4, (g, g, g, 1.0), dst=self._scratch("w4_gain", self.w4.shape))
+        if "frame" in groups:
+            rgba = cv2.cvtColor(frame, cv2.COLOR_RGB2RGBA, dst=self._rgba)
+            cv2.multiply(rgba, w4, dst=self._prem[inner], dtype=cv2.CV_32F)  # in place (tested)
+        if "low" in groups or "high" in groups:
+            if "low" not in self._padded:
+                self._padded["low"] = np.zeros_like(self._prem)
+                self._padded["high"] = np.zeros_like(self._prem)
+                ones = np.ones(self.w4.shape[:2], np.float32)
+                self._h4 = cv2.merge([ones, ones, ones, self._weight()])  # times (h r, h g, h b, 1)
+            low = cv2.GaussianBlur(frame, (0, 0), self.band_sigma_px, borderType=cv2.BORDER_REFLECT_101)
+            rgba = cv2.cvtColor(low, cv2.COLOR_RGB2RGBA, dst=self._rgba)
+            cv2.multiply(rgba, w4, dst=self._padded["low"][inner], dtype=cv2.CV_32F)
+            high = cv2.subtract(frame, low, dtype=cv2.CV_32F)
+            h4 = self._h4
+            if gain != 1.0:
+                h4 = cv2.multiply(self._h4, (g, g, g, 1.0), dst=self._scratch("h4_gain", self._h4.shape))
+            cv2.multiply(cv2.cvtColor(high, cv2.COLOR_RGB2RGBA), h4, dst=self._padded["high"][inner])
+        return self._padded
+
+    def _numpy_colours(
+        self, frame: NDArray[np.uint8], gain: float, groups: dict[str, list]
+    ) -> dict[str, NDArray]:
+        """The float32 (H, W, 3) colours the NumPy warp samples for these sinks' sources: the frame, its low band
+        (SciPy's Gaussian, mirrored at the border as OpenCV's) and its high band."""
+        rgb = frame.astype(np.float32)
+        if gain != 1.0:
+            rgb *= np.float32(gain)
+        out = {"frame": rgb}
+        if "low" in groups or "high" in groups:
+            from scipy.ndimage import gaussian_filter
+
+            s = self.band_sigma_px
+            out["low"] = gaussian_filter(rgb, sigma=(s, s, 0.0), mode="mirror", truncate=4.0)
+            out["high"] = rgb - out["low"]
+        return out
+
+    def _warp_parts(self, plan: FramePlan, sources: list[tuple[NDArray[np.float32], list]]) -> None:
         """warp_frame's loop for a plan with parts (OpenCV, interpolated map): what rect_map and the generic
-        loop do, with the per-call Python work cut down (it was about a tenth of the frame's time)."""
+        loop do, with the per-call Python work cut down (it was about a tenth of the frame's time).
+
+        Args:
+            plan: the frame's plan.
+            sources: (padded image to sample, its sinks) pairs; each part's map serves them all.
+        """
         cv2, s = self.cv2, self.step
         resize, remap, lin, rep = cv2.resize, cv2.remap, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
         nodes_u, nodes_v, kr0, kc0 = plan.u, plan.v, plan.kr0, plan.kc0
-        adds = [sink.add_dense for sink in sinks]
-        # One feather/average accumulator summing with OpenCV (the common case): its add_dense inlined.
-        only = sinks[0] if len(sinks) == 1 else None
-        acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
+        # Per image: its sinks' add_dense, or (the common case) the one feather/average accumulator summing with
+        # OpenCV, whose add_dense is inlined.
+        targets = []
+        for image, sinks in sources:
+            only = sinks[0] if len(sinks) == 1 else None
+            acc = only.acc if isinstance(only, WeightedAccumulator) and only.cv2 is not None else None
+            targets.append((image, acc, [sink.add_dense for sink in sinks]))
         accumulate = cv2.accumulate
         nbuf, uvbuf, pbuf = self._flat("nodes"), self._flat("uv"), self._flat("patch")
         for rect, parts in zip(plan.rects, plan.parts or (), strict=True):
@@ -322,20 +394,15 @@ class WarpContext:
                 m = (pr1 - pr0) * (pc1 - pc0) * 4
                 if m > pbuf.size:
                     pbuf = self._flat("patch", m)
-                patch = remap(
-                    prem,
-                    u[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc],
-                    v[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc],
-                    lin,
-                    pbuf[:m].reshape(pr1 - pr0, pc1 - pc0, 4),
-                    rep,
-                )
-                if acc is not None:
-                    view = acc[pr0:pr1, pc0:pc1]
-                    accumulate(patch, view)  # WeightedAccumulator.add_dense
-                    continue
-                for add in adds:
-                    add(pr0, pc0, patch)
+                pu = u[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc]
+                pv = v[pr0 + dr : pr1 + dr, pc0 + dc : pc1 + dc]
+                for image, acc, adds in targets:
+                    patch = remap(image, pu, pv, lin, pbuf[:m].reshape(pr1 - pr0, pc1 - pc0, 4), rep)
+                    if acc is not None:
+                        accumulate(patch, acc[pr0:pr1, pc0:pc1])  # WeightedAccumulator.add_dense
+                        continue
+                    for add in adds:
+                        add(pr0, pc0, patch)
 
     def _flat(self, name: str, n: int = 0) -> NDArray[np.float32]:
         """The context's reusable flat float32 buffer ``name``, grown to at least n elements."""
