@@ -196,6 +196,24 @@ def test_panorama_from_trajectory_csv(synthetic_files, tmp_path, capsys):
     assert "perpendicular" in capsys.readouterr().err
     assert main([*argv, "--camera-axes", "+x", "--out", str(tmp_path / "bad.png")]) == 2
     assert "FORWARD,RIGHT" in capsys.readouterr().err
+    # The multiband blend: sharper than the feather blend where orientations disagree, here (the truth) the same
+    # panorama within a few grey levels; with the splat, or a band sigma without it, refused before any work.
+    for extra, name in (
+        (["--blend", "multiband"], "mb"),
+        (["--blend", "multiband", "--band-sigma-px", "3"], "mb3"),
+    ):
+        assert main([*argv, *extra, "--out", str(tmp_path / f"{name}.png")]) == 0, capsys.readouterr().err
+    mb, mb3 = (np.asarray(Image.open(tmp_path / f"{name}.png")).astype(int) for name in ("mb", "mb3"))
+    assert 0 < np.abs(mb - same).mean() < 3 and 0 < np.abs(mb3 - mb).mean() < 3
+    capsys.readouterr()
+    for extra, message in (
+        (["--blend", "multiband", "--method", "splat"], "expected --method warp for --blend multiband"),
+        (["--band-sigma-px", "2"], "with --blend multiband only"),
+        (["--blend", "multiband", "--band-sigma-px", "0"], "expected --band-sigma-px > 0"),
+    ):
+        assert main([*argv, *extra, "--out", str(tmp_path / "bad.png")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_demo_runs_everything(tmp_path, capsys):

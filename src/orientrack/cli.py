@@ -186,7 +186,16 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pixels-per-rad", type=float, default=300.0)
     p.add_argument("--projection", choices=("cylindrical", "equirect"), default="cylindrical")
     p.add_argument("--method", choices=("splat", "warp"), default="warp")
-    p.add_argument("--blend", choices=("overwrite", "average", "feather", "median"), default="feather")
+    p.add_argument(
+        "--blend", choices=("overwrite", "average", "feather", "median", "multiband"), default="feather"
+    )
+    p.add_argument(
+        "--band-sigma-px",
+        type=float,
+        default=None,
+        help="the multiband blend's low band: each frame blurred by a Gaussian of this sigma, frame pixels "
+        "(default: 2 pixels of the frame, or of the panorama where it is coarser)",
+    )
     p.add_argument(
         "--refine", action="store_true", help="refine frame rotations from the images (extra: refine)"
     )
@@ -445,11 +454,28 @@ def _track_config(args: argparse.Namespace) -> Any:
         projection=args.projection,
         method=args.method,
         blend=args.blend,
+        **_blend_options(args),
         refine=args.refine,
         gyro_timing=args.gyro_timing,
         acc_csv=args.acc_csv,
         time_rule=args.time_rule,
     )
+
+
+def _blend_options(args: argparse.Namespace) -> dict[str, Any]:
+    """TrackConfig's band_sigma_px from --band-sigma-px (none given: its default), with --blend multiband only;
+    the multiband blend refused with the splat before any work."""
+    if args.blend == "multiband" and args.method != "warp":
+        raise OrientrackError(f"expected --method warp for --blend multiband, got --method {args.method}")
+    if args.band_sigma_px is None:
+        return {}
+    if args.blend != "multiband":
+        raise OrientrackError(
+            f"expected --band-sigma-px with --blend multiband only, got --blend {args.blend}"
+        )
+    if not (math.isfinite(args.band_sigma_px) and args.band_sigma_px > 0):
+        raise OrientrackError(f"expected --band-sigma-px > 0 (frame pixels), got {args.band_sigma_px}")
+    return {"band_sigma_px": args.band_sigma_px}
 
 
 def _print_unscored(outputs: Any) -> None:
@@ -560,6 +586,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         projection=args.projection,
         method=args.method,
         blend=args.blend,
+        **_blend_options(args),
         time_rule=args.time_rule,
     )
     frames = pipeline.load_frames(args.cam, config)

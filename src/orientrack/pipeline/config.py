@@ -54,7 +54,8 @@ class TrackConfig:
         time_offset_auto: estimate ``time_offset_s`` from the frames (their rotation rate against the trajectory's,
             :mod:`orientrack.refine.clock`; needs the ``refine`` extra).
         pixels_per_rad: panorama resolution.
-        projection, method, blend: panorama options (see :func:`orientrack.panorama.stitch`).
+        projection, method, blend, band_sigma_px: panorama options (see :func:`orientrack.panorama.stitch`;
+            band_sigma_px None: the blend's default for the frames and the panorama).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
         peers: other projects' filters (names of :data:`orientrack.peers.PEERS`) to run on the same calibrated
             samples and score beside our solvers (the ``bench`` extra).
@@ -93,6 +94,7 @@ class TrackConfig:
     projection: str = "cylindrical"
     method: str = "warp"
     blend: str = "feather"
+    band_sigma_px: float | None = None
     refine: bool = False
     peers: tuple[str, ...] = ()
     align_truth: bool = False

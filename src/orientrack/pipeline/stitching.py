@@ -75,6 +75,7 @@ def build_panorama(
         projection=config.projection,
         method=config.method,
         blend=config.blend,
+        band_sigma_px=config.band_sigma_px,
         extent=extent,
         size=size,
         pixels_per_rad=config.pixels_per_rad,
