@@ -41,7 +41,8 @@ DEFAULT_SETS = (1,)
 ``benchmarks/panorama_quality.py`` runs sets 1, 2, 8 and 9."""
 ALL_SETS = (1, 2, 8, 9)
 DEFAULT_SIZES = ((2048, 1024), (4096, 2048))
-METHODS = (("warp", "feather"), ("splat", "overwrite"))  # warp first: its coverage is the scored region
+METHODS = (("warp", "feather"), ("warp", "multiband"), ("splat", "overwrite"))  # warp first: its coverage is
+# the scored region
 COLUMNS = (
     "set",
     "source",
@@ -49,6 +50,7 @@ COLUMNS = (
     "method",
     "psnr_db",
     "ssim",
+    "detail",
     "psnr_own_db",
     "coverage",
     "holes_px",
@@ -314,8 +316,10 @@ def run_pano_bench(
             seams: dict[str, float | None] = {}
             for size in sorted(sizes):
                 region = None
+                measured: set[str] = set()
                 for method, blend in METHODS:
-                    measure = size[0] <= seam_max_width or method not in seams
+                    # The seam error is the frames' disagreement before blending: once per method and size.
+                    measure = method not in measured and (size[0] <= seam_max_width or method not in seams)
                     res = stitch(
                         frames,
                         q_est,
@@ -329,6 +333,7 @@ def run_pano_bench(
                     )
                     if measure:
                         seams[method] = res.seam_error
+                        measured.add(method)
                     if region is None:
                         region = res.coverage  # the union of the frames' footprints (warp has no holes)
                     s = score_panorama(res.image, res.coverage, refs[size], region=region)
@@ -359,7 +364,8 @@ def write_pano_bench(
     panels: dict[tuple[int, tuple[int, int]], list[tuple[str, NDArray]]],
     out_dir: Path,
 ) -> list[Path]:
-    """Write pano_bench.md, pano_bench.csv and pano_bench_set{n}_{W}x{H}.png (panoramas side by side)."""
+    """Write pano_bench.md, pano_bench.csv and pano_bench_set{n}_{W}x{H}.png (panoramas side by side: a row per
+    source, its methods in the order of :data:`METHODS`)."""
     from orientrack.io import atomic_save_png, atomic_write_text
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -368,14 +374,41 @@ def write_pano_bench(
         atomic_write_text(out_dir / "pano_bench.csv", result.to_csv()),
     ]
     for (n, size), items in panels.items():
+        name = f"pano_bench_set{n}_{size[0]}x{size[1]}"
+        files.append(atomic_save_png(out_dir / f"{name}.png", side_by_side(items, per_row=len(METHODS))))
         files.append(
-            atomic_save_png(out_dir / f"pano_bench_set{n}_{size[0]}x{size[1]}.png", side_by_side(items))
+            atomic_save_png(out_dir / f"{name}_detail.png", detail_crops(items, per_row=len(METHODS)))
         )
     return [Path(f) for f in files]
 
 
-def side_by_side(items: list[tuple[str, NDArray[np.uint8]]], width: int = 1024) -> NDArray[np.uint8]:
-    """Panoramas in a grid, two per row (splat | warp), each resized to ``width`` and labelled."""
+def detail_crops(
+    items: list[tuple[str, NDArray[np.uint8]]], crop: tuple[int, int] = (480, 270), per_row: int = 2
+) -> NDArray[np.uint8]:
+    """The same window of every panorama at its own resolution, side by side (:func:`side_by_side`), where a
+    person can see blur and seams: centred on the median covered pixel of the first (non-black) one.
+
+    Args:
+        items: (label, (H, W, 3) uint8 panorama) of one size.
+        crop: (width, height) of the window, panorama pixels (clipped to the panorama).
+        per_row: windows to a row.
+    Returns:
+        The grid, uint8.
+    """
+    first = items[0][1]
+    rows, cols = np.nonzero(first.any(axis=2))
+    h, w = first.shape[:2]
+    cw, ch = min(crop[0], w), min(crop[1], h)
+    r_mid, c_mid = (int(np.median(rows)), int(np.median(cols))) if len(rows) else (h // 2, w // 2)
+    r0 = min(max(0, r_mid - ch // 2), h - ch)
+    c0 = min(max(0, c_mid - cw // 2), w - cw)
+    return side_by_side([(label, img[r0 : r0 + ch, c0 : c0 + cw]) for label, img in items], cw, per_row)
+
+
+def side_by_side(
+    items: list[tuple[str, NDArray[np.uint8]]], width: int = 1024, per_row: int = 2
+) -> NDArray[np.uint8]:
+    """Panoramas in a grid, ``per_row`` to a row (one source's methods), each resized to ``width`` and labelled."""
     from PIL import Image, ImageDraw
 
     tiles = []
@@ -385,10 +418,9 @@ def side_by_side(items: list[tuple[str, NDArray[np.uint8]]], width: int = 1024) 
         ImageDraw.Draw(im).text((8, 8), label, fill=(255, 255, 0))
         tiles.append(np.asarray(im))
     h = tiles[0].shape[0]
-    if len(tiles) % 2:
-        tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.concatenate(tiles[i : i + 2], axis=1) for i in range(0, len(tiles), 2)]
-    sep = np.full((4, 2 * width, 3), 255, np.uint8)
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % per_row)
+    rows = [np.concatenate(tiles[i : i + per_row], axis=1) for i in range(0, len(tiles), per_row)]
+    sep = np.full((4, per_row * width, 3), 255, np.uint8)
     out = [rows[0]]
     for r in rows[1:]:
         out += [sep, r[:h]]

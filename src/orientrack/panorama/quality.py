@@ -102,6 +102,32 @@ def hole_mask(coverage: NDArray[np.bool_], wraps: bool = True, max_hole_px: int 
     return is_hole[labels]
 
 
+def detail_ratio(image: NDArray[np.uint8], reference: NDArray[np.uint8], region: NDArray[np.bool_]) -> float:
+    """How much fine detail a panorama keeps: the RMS of its grey level's Laplacian over the region, over the
+    reference's (1: as much as the reference; below 1: blurred, e.g. misaligned frames averaged; above 1: noise or
+    aliasing the reference does not have). A measure of sharpness only: an image of the right sharpness in the wrong
+    place scores as well as the reference, where PSNR and SSIM count the misplacement.
+
+    Args:
+        image, reference: (H, W, 3) uint8.
+        region: (H, W) bool; the Laplacian is taken where the region holds a pixel and its four neighbours.
+    Returns:
+        The ratio (nan when the region holds no such pixel or the reference is flat there).
+    """
+    inner = _check_pair(image, reference, region)
+    inner = inner[1:-1, 1:-1] & inner[:-2, 1:-1] & inner[2:, 1:-1] & inner[1:-1, :-2] & inner[1:-1, 2:]
+    if not inner.any():
+        return float("nan")
+
+    def rms_laplacian(img: NDArray[np.uint8]) -> float:
+        g = img.astype(np.float32).mean(axis=2)
+        lap = g[:-2, 1:-1] + g[2:, 1:-1] + g[1:-1, :-2] + g[1:-1, 2:] - 4.0 * g[1:-1, 1:-1]
+        return float(np.sqrt(np.mean(np.square(lap[inner], dtype=np.float64))))
+
+    ref = rms_laplacian(reference)
+    return rms_laplacian(image) / ref if ref > 0 else float("nan")
+
+
 def score_panorama(
     image: NDArray[np.uint8],
     coverage: NDArray[np.bool_],
@@ -119,13 +145,14 @@ def score_panorama(
             footprints, the same for every method, so that uncovered pixels inside it count as errors);
             default: the panorama's own coverage.
     Returns:
-        dict with psnr_db, ssim (over region), psnr_own_db (over the panorama's own coverage), coverage
-        (fraction of all pixels) and holes_px (:func:`hole_mask`).
+        dict with psnr_db, ssim, detail (:func:`detail_ratio`; all three over region), psnr_own_db (over the
+        panorama's own coverage), coverage (fraction of all pixels) and holes_px (:func:`hole_mask`).
     """
     r = coverage if region is None else region
     return {
         "psnr_db": psnr(image, reference, r),
         "ssim": ssim(image, reference, r),
+        "detail": detail_ratio(image, reference, r),
         "psnr_own_db": psnr(image, reference, coverage),
         "coverage": coverage_fraction(coverage),
         "holes_px": int(np.sum(hole_mask(coverage, wraps))),
