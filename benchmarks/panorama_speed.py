@@ -4,14 +4,15 @@ Frames are rendered once (before timing) from the Rhein 3 equirect photo along t
 ECE276A sets 1 and 2 at 20 Hz (2000 frames by default), then stitched with
 
 * splat + overwrite (NumPy; the original method),
-* warp + feather with OpenCV's remap (the ``refine`` extra), OpenCV limited to one thread,
+* warp + feather, warp + average and warp + multiband with OpenCV's remap (the ``refine`` extra), OpenCV limited
+  to one thread,
 * warp + feather in pure NumPy (on a subset, once: it is the slow fallback).
 
 Prints wall and CPU seconds, camera megapixels per second (best of --repeat runs), the peak RSS of the process
 and the load average before and after. Threads are pinned to one (OpenCV, OpenMP, OpenBLAS).
 
 The host's speed can change by 1.6x between minutes, so the splat (fixed NumPy work) is the yardstick: the
-configurations run in turn within each repeat (splat, warp + feather, warp + average), and the last line gives
+configurations run in turn within each repeat (splat, the three warps), and the last line gives
 the warp + feather / splat throughput ratio of each repeat, from runs a few seconds apart.
 
     python benchmarks/panorama_speed.py [--frames 2000] [--numpy-frames 200] [--repeat 1] [--data ../shared/data]
@@ -83,6 +84,13 @@ def main() -> None:
                 blend="average",
                 backend="opencv",
             )
+            run(
+                "warp + multiband (opencv, 1 thr)",
+                args.frames,
+                method="warp",
+                blend="multiband",
+                backend="opencv",
+            )
     # The NumPy fallback is not a speed target: once.
     run("warp + feather (numpy)", min(args.frames, args.numpy_frames), method="warp", blend="feather",
         backend="numpy")  # fmt: skip
@@ -91,7 +99,7 @@ def main() -> None:
         wall, cpu = min(r[1] for r in rows), min(r[2] for r in rows)
         px = k * cam.width * cam.height
         print(
-            f"{label:<28} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
+            f"{label:<32} {k:5d} frames  wall {wall:7.2f} s  cpu {cpu:7.2f} s  "
             f"{px / wall / 1e6:6.2f} Mpx/s (wall)  {px / cpu / 1e6:6.2f} Mpx/s (cpu)  "
             f"coverage {coverage:.3f}  backend {backend}"
         )
