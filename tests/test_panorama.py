@@ -1155,23 +1155,30 @@ def test_a_wide_fisheye_is_stitched_through_its_lens(capsys):
     assert db["through the lens"] > 30.0 and shared[0] > shared[1] + 1.5
     view = lens.lens_view(cam, d, "fisheye")
     assert math.degrees(view.theta_max_rad) > 104.0  # past the corners' 104 degrees
+    with_opencv = {"feather": direct}
     for method, blend, extra in (
         ("warp", "feather", {"backend": "numpy"}),
         ("warp", "average", {"gain_compensation": True}),
         ("warp", "overwrite", {}),
         ("warp", "median", {}),
+        ("warp", "multiband", {}),
+        ("warp", "multiband", {"backend": "numpy"}),
         ("splat", "feather", {}),
     ):
         res = stitch(frames, q, cam, method=method, blend=blend, lens=view, **kw, **extra)
         score = psnr(res.image, ref, res.coverage)
-        slack = 6.0 if method == "splat" else 2.5 if blend == "overwrite" else 1.5  # a forward splat: holes
+        # A forward splat leaves holes; overwrite, and multiband's detail, take one frame where feather averages all.
+        slack = 6.0 if method == "splat" else 2.5 if blend in ("overwrite", "multiband") else 1.5
         assert score > db["through the lens"] - slack, (method, blend, score)
         if method == "warp":  # a forward splat leaves holes where the frames are coarser than the panorama
             assert res.coverage.mean() > cover["own-size pinhole"] + 0.015, (method, blend)
-        if extra.get("backend") == "numpy":
-            on = res.coverage & direct.coverage
-            assert on.sum() > 0.99 * direct.coverage.sum()
-            assert np.abs(res.image[on].astype(float) - direct.image[on]).mean() < 0.5  # the backends agree
+        if extra.get("backend") == "numpy":  # the backends agree (OpenCV's feather: direct)
+            other = with_opencv[blend]
+            on = res.coverage & other.coverage
+            assert on.sum() > 0.99 * other.coverage.sum()
+            assert np.abs(res.image[on].astype(float) - other.image[on]).mean() < 0.5, blend
+        elif method == "warp":
+            with_opencv[blend] = res
     with pytest.raises(OrientrackError, match="expected the lens of this camera"):
         stitch(frames, q, pin, lens=view, **kw)
 
