@@ -5,11 +5,11 @@ R_world_cam = R_world_body @ R_body_cam (default :data:`orientrack.conventions.R
 cylindrical maps with world +x at the centre column, -y to its right, up at the top
 (:mod:`~orientrack.panorama.projection`).
 
-Modules: ``camera`` (pinhole model), ``lens`` (distortion; frames resampled to a pinhole), ``projection``
-(grids), ``timing`` (frame orientations), ``splat`` and ``warp`` (forward / backward mapping), ``blend``
-(overwrite, average, feather, median), ``gain`` (exposure compensation), ``stitch`` (the driver), ``render``
-(frames out of an equirect scene), ``quality`` (PSNR, SSIM, coverage, holes), ``bench`` (the known-answer benchmark
-behind ``orientrack pano-bench``).
+Modules: ``camera`` (pinhole model), ``lens`` (distortion: the warp's map through it, or frames resampled to a
+pinhole), ``projection`` (grids), ``timing`` (frame orientations), ``splat`` and ``warp`` (forward / backward
+mapping), ``blend`` (overwrite, average, feather, median, multiband), ``gain`` (exposure compensation), ``stitch``
+(the driver), ``render`` (frames out of an equirect scene), ``quality`` (PSNR, SSIM, detail, coverage, holes),
+``bench`` (the known-answer benchmark behind ``orientrack pano-bench``).
 """
 
 from orientrack.panorama.blend import BLENDS, feather_weights
