@@ -8,7 +8,8 @@ Usage:
 
 The script prints the commands with the real paths. "Maximum resident set size" in the output of
 /usr/bin/time -v is the peak memory. ``--load-peak FILE`` prints the peak resident memory and time of loading one
-file, with ``safe_pickle_load`` and with ``load_camera``, each in a fresh process.
+file, with ``safe_pickle_load``, with ``load_camera`` and with ``load_camera(stream=True)`` (its frames iterated),
+each in a fresh process.
 """
 
 from __future__ import annotations
@@ -50,19 +51,25 @@ def main(out: Path) -> None:
 
 _LOAD_PEAK = """
 import resource, sys, time
-from orientrack.io import {fn}
+from orientrack.io import load_camera, safe_pickle_load
 t0 = time.perf_counter()
-{fn}(sys.argv[1])
+{call}
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(f"{fn:<17} peak RSS {{peak:7.0f}} MiB  {{time.perf_counter() - t0:5.2f}} s")
+print(f"{label:<28} peak RSS {{peak:7.0f}} MiB  {{time.perf_counter() - t0:5.2f}} s")
 """
 
 
 def load_peak(path: Path) -> None:
-    """Peak memory of loading ``path`` with each loader, each in a fresh interpreter."""
+    """Peak memory of loading ``path`` with each loader, each in a fresh interpreter (the stream: its frames read
+    too, one after another, as the panorama reads them)."""
     print(f"{path}: {path.stat().st_size / 2**20:.0f} MiB")
-    for fn in ("safe_pickle_load", "load_camera"):
-        subprocess.run([sys.executable, "-c", _LOAD_PEAK.format(fn=fn), str(path)], check=True)
+    for label, call in (
+        ("safe_pickle_load", "safe_pickle_load(sys.argv[1])"),
+        ("load_camera", "load_camera(sys.argv[1])"),
+        ("load_camera(stream=True)", "for f in load_camera(sys.argv[1], stream=True).images: pass"),
+    ):
+        code = _LOAD_PEAK.format(call=call, label=label)
+        subprocess.run([sys.executable, "-c", code, str(path)], check=True)
 
 
 if __name__ == "__main__":

@@ -610,6 +610,35 @@ def test_camera_video_and_image_files_stream_the_frames_they_load(tmp_path):
     )
 
 
+def test_camera_pickle_in_the_course_layout_streams_its_frames(tmp_path):
+    """An (H, W, 3, K) uint8 stack streams (frame-major a chunk at a time, never copied whole): the same frames and
+    times as loading it, with every / downscale, a repeated stamp dropped with its warning, frames past a chunk
+    boundary, a second pass; other layouts load as arrays."""
+    from orientrack.io import FrameStream, save_camera_pickle
+
+    rng = np.random.default_rng(5)
+    k = 150  # more than two chunks of 64
+    frames = rng.integers(0, 256, (k, 25, 33, 3), dtype=np.uint8)
+    ts = 0.05 * np.arange(k)
+    ts[70] = ts[69]  # a repeated stamp: the later frame dropped
+    path = tmp_path / "cam.p"
+    save_camera_pickle(path, frames, ts)  # the course's (H, W, 3, K) layout
+    for kw in ({}, {"every": 3}, {"downscale": 2}, {"every": 2, "downscale": 3}):
+        with pytest.warns(DataWarning, match="repeated"):
+            eager = load_camera(path, **kw)
+        with pytest.warns(DataWarning, match="repeated"):
+            lazy = load_camera(path, stream=True, **kw)
+        assert isinstance(lazy.images, FrameStream) and lazy.images.shape == eager.images.shape, kw
+        np.testing.assert_array_equal(lazy.t_s, eager.t_s)
+        np.testing.assert_array_equal(np.asarray(lazy.images), eager.images)
+        np.testing.assert_array_equal(np.stack(list(lazy.images)), eager.images)  # a second pass
+    np.testing.assert_array_equal(lazy.images[-1], eager.images[-1])
+    # A frame-major stack in the file is an array already.
+    with open(path, "wb") as fh:
+        pickle.dump({"cam": frames, "ts": 0.05 * np.arange(k)[None]}, fh)
+    assert isinstance(load_camera(path, stream=True).images, np.ndarray)
+
+
 def test_camera_image_files_streamed_are_checked_when_loaded(tmp_path):
     """A stream of image files reads every header when loaded: a file of another size, or one that is no image, is
     refused then (as when loading the pixels), and gray images are warned of; a source that gives other frames

@@ -1,5 +1,6 @@
-"""Camera frame loaders: ECE276A ``camN.p`` / ``.mat`` stacks, a directory / list of image files, or a video; the
-last two also as a :class:`~orientrack.io.frame_stream.FrameStream`, read while it is iterated."""
+"""Camera frame loaders: ECE276A ``camN.p`` / ``.mat`` stacks, a directory / list of image files, or a video; each
+also as a :class:`~orientrack.io.frame_stream.FrameStream`, read while it is iterated (a stack in the course's
+(H, W, 3, K) layout: turned frame-major as read)."""
 
 from __future__ import annotations
 
@@ -82,6 +83,30 @@ def _frames_first(cam: np.ndarray, tile: int = 512) -> np.ndarray:
     return out.reshape(k, h, w, c)
 
 
+class _PixelMajorStack:
+    """A :class:`~orientrack.io.frame_stream.FrameReader` of an (H, W, 3, K) uint8 stack (the ECE276A files' layout),
+    its frames turned frame-major a few dozen at a time (:func:`_frames_first`), so that the stack in memory is
+    never copied whole; ``downscale`` shrinks each."""
+
+    def __init__(self, cam: np.ndarray, name: str, downscale: int, chunk: int = 64) -> None:
+        self.cam, self.name, self.downscale, self.chunk = cam, name, downscale, chunk
+
+    def read(self, indices: NDArray[np.int64]) -> Iterator[np.ndarray]:
+        h, w, c, k = self.cam.shape
+        flat = self.cam.reshape(h * w * c, k)  # a view of a C-contiguous stack, else a copy: as loading makes
+        for i in range(0, len(indices), self.chunk):
+            idx = indices[i : i + self.chunk]
+            step = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+            if np.all(
+                np.diff(idx) == step
+            ):  # evenly spaced (every frame, every n-th): a strided slice, 5x faster
+                cols = flat[:, int(idx[0]) : int(idx[-1]) + 1 : step]
+            else:
+                cols = np.take(flat, idx, axis=1)
+            for img in _frames_first(np.ascontiguousarray(cols).reshape(h, w, c, len(idx))):
+                yield _reduce(img, self.downscale) if self.downscale > 1 else img
+
+
 def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
     """Reorder a camera stack to (K, H, W, 3), using the frame count K from the timestamps to pick the layout."""
     shape = cam.shape
@@ -111,6 +136,29 @@ def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
         f"{name}: expected camera stack of shape (H, W, 3, K) or (K, H, W, 3) (or gray (H, W, K) / (K, H, W)) "
         f"with K = {k} frames (the length of 'ts'), got {describe(cam)}"
     )
+
+
+def _pixel_major(cam: np.ndarray, k: int) -> bool:
+    """The stack is (H, W, 3, K) uint8 and nothing else (a shape that is also (K, H, W, 3) is read as the loader
+    reads it, with its warning)."""
+    s = cam.shape
+    return (
+        cam.dtype == np.uint8 and cam.ndim == 4 and s[2] == 3 and s[3] == k and not (s[0] == k and s[3] == 3)
+    )
+
+
+def _stream_pixel_major(
+    cam: np.ndarray, t_s: np.ndarray, name: str, downscale: int, every: int, max_array_bytes: int
+) -> CameraFrames:
+    """load_camera's stream of an (H, W, 3, K) uint8 stack: the frames :func:`_check_images` and ``every`` keep,
+    turned frame-major (and shrunk) as they are read."""
+    if cam.shape[0] < 1 or cam.shape[1] < 1:
+        raise OrientrackError(f"{name}: expected camera images of at least 1 x 1 pixels, got {cam.shape[:2]}")
+    keep = repair_time_order(t_s, name, "camera timestamps")[::every]
+    h, w = cam.shape[:2]
+    shape = (-(-h // downscale), -(-w // downscale))  # as PIL's reduce: rounded up
+    images = FrameStream(_PixelMajorStack(cam, name, downscale), keep, shape, max_array_bytes)
+    return CameraFrames(t_s=np.ascontiguousarray(t_s[keep]), images=images, source=name)
 
 
 def _check_images(images: np.ndarray, t_s: np.ndarray, name: str) -> CameraFrames:
@@ -433,7 +481,9 @@ def load_camera(
     With ``stream``, their frames are not read here at all (a video is decoded once to count and time its frames,
     image files' headers are read): ``images`` is a :class:`~orientrack.io.frame_stream.FrameStream`, decoding them
     each time it is iterated, one frame in memory at a time, so the panorama of a video longer than memory holds
-    can be stitched; ``np.asarray(images)`` reads them all (within ``max_array_bytes``).
+    can be stitched; ``np.asarray(images)`` reads them all (within ``max_array_bytes``). A ``.p`` / ``.mat`` stack in
+    the course's (H, W, 3, K) uint8 layout streams too: it is in memory, and its frames are turned frame-major 64 at
+    a time as they are read, where loading copies the whole stack.
 
     Args:
         source: the file, directory or list of image files.
@@ -443,8 +493,9 @@ def load_camera(
         every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
         max_bytes: refuse larger ``.p`` / ``.mat`` files.
         max_array_bytes: refuse stacks larger than this.
-        stream: read a video's or image files' frames while ``images`` is iterated (``.p`` / ``.mat`` stacks are in
-            memory anyway: an array).
+        stream: read a video's or image files' frames while ``images`` is iterated; a ``.p`` / ``.mat`` stack in the
+            ECE276A layout (H, W, 3, K) uint8 is in memory anyway, and its frames are turned frame-major (and
+            shrunk) while read, so it is never copied whole (other stacks: an array).
     Returns:
         CameraFrames with ``images`` (K, H, W, 3) uint8 (or a FrameStream of that shape) and ``t_s`` (K,) s.
     Raises:
@@ -476,6 +527,8 @@ def load_camera(
     t_s = time_vector(obj["ts"], name, "camera 'ts'")
     if t_s.size < 1:
         raise OrientrackError(f"{name}: expected at least 1 camera frame, got 0 timestamps")
+    if stream and _pixel_major(cam, t_s.size):
+        return _stream_pixel_major(cam, t_s, name, downscale, every, max_array_bytes)
     images = _to_uint8(_stack_to_khw3(cam, t_s.size, name), name)
     frames = _check_images(images, t_s, name)
     if every == 1 and downscale == 1:
