@@ -382,9 +382,11 @@ def test_band_accumulator_arithmetic(use_cv2):
 
 def test_multiband_keeps_detail_that_feathering_blurs():
     """Orientations a degree or so off: every frame puts an edge a few pixels elsewhere, and the feathered mean of
-    the overlapping frames blurs it; the multiband blend takes the detail from one frame (RMS of the Laplacian over
-    the panorama, against the panorama of exact orientations). With exact orientations it costs at most a little
-    PSNR (the mean of many frames also averages their resampling errors)."""
+    the overlapping frames blurs it; the multiband blend takes the detail from one frame (the benchmark's detail
+    score, :func:`~orientrack.panorama.quality.detail_ratio`, against the scene). With exact orientations it costs at
+    most a little PSNR (the mean of many frames also averages their resampling errors)."""
+    from orientrack.panorama.quality import detail_ratio
+
     scene = smooth_scene(256, 512, sigma=1.0)
     cam = camera_from_fov(64, 48)
     q = sweep(72, pitch=0.1)
@@ -394,20 +396,14 @@ def test_multiband_keeps_detail_that_feathering_blurs():
     tilt *= math.radians(1.5) / np.linalg.norm(tilt, axis=1, keepdims=True)
     q_off = quat.multiply(q, quat.from_rotvec(tilt))
     kw = dict(projection="equirect", method="warp", extent="full", size=(512, 256))
-
-    def sharpness(res):
-        lap = np.stack([np.gradient(np.gradient(res.image[..., c].astype(float), axis=a), axis=a) for c in range(3)
-                        for a in (0, 1)])  # fmt: skip
-        inner = gaussian_filter(res.coverage.astype(float), 2.0) > 0.999
-        return float(np.sqrt(np.mean(lap[:, inner] ** 2)))
-
     out = {(blend, name): stitch(frames, qq, cam, blend=blend, **kw)
            for blend in ("feather", "multiband") for name, qq in (("exact", q), ("off", q_off))}  # fmt: skip
-    sharp = {key: sharpness(res) for key, res in out.items()}
-    db = {key: psnr(res.image, scene, res.coverage) for key, res in out.items()}
-    print({f"{b} {n}": f"{sharp[b, n]:.2f} / {db[b, n]:.2f} dB" for b, n in sharp})
-    assert sharp["multiband", "off"] > 1.5 * sharp["feather", "off"]
-    assert sharp["multiband", "off"] > 0.8 * sharp["feather", "exact"]
+    region = out["feather", "exact"].coverage
+    detail = {key: detail_ratio(res.image, scene, region) for key, res in out.items()}
+    db = {key: psnr(res.image, scene, region) for key, res in out.items()}
+    print({f"{b} {n}": f"detail {detail[b, n]:.3f}, {db[b, n]:.2f} dB" for b, n in detail})
+    assert detail["multiband", "off"] > 1.5 * detail["feather", "off"]
+    assert detail["multiband", "off"] > 0.8 * detail["feather", "exact"]
     assert db["multiband", "exact"] > db["feather", "exact"] - 1.5
 
 
