@@ -633,6 +633,12 @@ def test_camera_pickle_in_the_course_layout_streams_its_frames(tmp_path):
         np.testing.assert_array_equal(np.asarray(lazy.images), eager.images)
         np.testing.assert_array_equal(np.stack(list(lazy.images)), eager.images)  # a second pass
     np.testing.assert_array_equal(lazy.images[-1], eager.images[-1])
+    # A .mat file's stack (Fortran order: each frame one block) streams frame by frame.
+    mat = tmp_path / "cam.mat"
+    scipy.io.savemat(mat, {"cam": np.moveaxis(frames[:40], 0, -1), "ts": 0.05 * np.arange(40)[None]})
+    streamed = load_camera(mat, stream=True, every=3, downscale=2)
+    assert isinstance(streamed.images, FrameStream)
+    np.testing.assert_array_equal(np.asarray(streamed.images), load_camera(mat, every=3, downscale=2).images)
     # A frame-major stack in the file is an array already.
     with open(path, "wb") as fh:
         pickle.dump({"cam": frames, "ts": 0.05 * np.arange(k)[None]}, fh)

@@ -85,15 +85,21 @@ def _frames_first(cam: np.ndarray, tile: int = 512) -> np.ndarray:
 
 class _PixelMajorStack:
     """A :class:`~orientrack.io.frame_stream.FrameReader` of an (H, W, 3, K) uint8 stack (the ECE276A files' layout),
-    its frames turned frame-major a few dozen at a time (:func:`_frames_first`), so that the stack in memory is
-    never copied whole; ``downscale`` shrinks each."""
+    its frames turned frame-major a few dozen at a time (:func:`_frames_first`; in a .mat file's Fortran order each
+    frame is one block, copied alone), so that the stack in memory is never copied whole; ``downscale`` shrinks
+    each."""
 
     def __init__(self, cam: np.ndarray, name: str, downscale: int, chunk: int = 64) -> None:
         self.cam, self.name, self.downscale, self.chunk = cam, name, downscale, chunk
 
     def read(self, indices: NDArray[np.int64]) -> Iterator[np.ndarray]:
         h, w, c, k = self.cam.shape
-        flat = self.cam.reshape(h * w * c, k)  # a view of a C-contiguous stack, else a copy: as loading makes
+        if not self.cam.flags.c_contiguous:  # MATLAB's order (a .mat file): each frame is one block already
+            for j in indices.tolist():
+                img = np.ascontiguousarray(self.cam[:, :, :, j])
+                yield _reduce(img, self.downscale) if self.downscale > 1 else img
+            return
+        flat = self.cam.reshape(h * w * c, k)  # a view
         for i in range(0, len(indices), self.chunk):
             idx = indices[i : i + self.chunk]
             step = int(idx[1] - idx[0]) if len(idx) > 1 else 1
@@ -139,12 +145,11 @@ def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
 
 
 def _pixel_major(cam: np.ndarray, k: int) -> bool:
-    """The stack is (H, W, 3, K) uint8 and nothing else (a shape that is also (K, H, W, 3) is read as the loader
-    reads it, with its warning)."""
+    """The stack is (H, W, 3, K) uint8, in C order (a pickle's) or Fortran order (a .mat file's), and nothing else
+    (a shape that is also (K, H, W, 3) is read as the loader reads it, with its warning)."""
     s = cam.shape
-    return (
-        cam.dtype == np.uint8 and cam.ndim == 4 and s[2] == 3 and s[3] == k and not (s[0] == k and s[3] == 3)
-    )
+    layout = cam.ndim == 4 and s[2] == 3 and s[3] == k and not (s[0] == k and s[3] == 3)
+    return layout and cam.dtype == np.uint8 and (cam.flags.c_contiguous or cam.flags.f_contiguous)
 
 
 def _stream_pixel_major(
