@@ -96,21 +96,19 @@ class _PixelMajorStack:
         h, w, c, k = self.cam.shape
         if not self.cam.flags.c_contiguous:  # MATLAB's order (a .mat file): each frame is one block already
             for j in indices.tolist():
-                img = np.ascontiguousarray(self.cam[:, :, :, j])
-                yield _reduce(img, self.downscale) if self.downscale > 1 else img
+                yield _reduce(np.ascontiguousarray(self.cam[:, :, :, j]), self.downscale)
             return
         flat = self.cam.reshape(h * w * c, k)  # a view
         for i in range(0, len(indices), self.chunk):
             idx = indices[i : i + self.chunk]
             step = int(idx[1] - idx[0]) if len(idx) > 1 else 1
-            if np.all(
-                np.diff(idx) == step
-            ):  # evenly spaced (every frame, every n-th): a strided slice, 5x faster
+            # Evenly spaced (every frame, every n-th): a strided slice, 5x faster than gathering the columns.
+            if np.all(np.diff(idx) == step):
                 cols = flat[:, int(idx[0]) : int(idx[-1]) + 1 : step]
             else:
                 cols = np.take(flat, idx, axis=1)
             for img in _frames_first(np.ascontiguousarray(cols).reshape(h, w, c, len(idx))):
-                yield _reduce(img, self.downscale) if self.downscale > 1 else img
+                yield _reduce(img, self.downscale)
 
 
 def _stack_to_khw3(cam: np.ndarray, k: int, name: str) -> np.ndarray:
@@ -157,16 +155,14 @@ def _stream_pixel_major(
 ) -> CameraFrames:
     """load_camera's stream of an (H, W, 3, K) uint8 stack: the frames :func:`_check_images` and ``every`` keep,
     turned frame-major (and shrunk) as they are read."""
-    if cam.shape[0] < 1 or cam.shape[1] < 1:
-        raise OrientrackError(f"{name}: expected camera images of at least 1 x 1 pixels, got {cam.shape[:2]}")
-    keep = repair_time_order(t_s, name, "camera timestamps")[::every]
     h, w = cam.shape[:2]
     shape = (-(-h // downscale), -(-w // downscale))  # as PIL's reduce: rounded up
-    images = FrameStream(_PixelMajorStack(cam, name, downscale), keep, shape, max_array_bytes)
-    return CameraFrames(t_s=np.ascontiguousarray(t_s[keep]), images=images, source=name)
+    stream = FrameStream(_PixelMajorStack(cam, name, downscale), np.arange(t_s.size), shape, max_array_bytes)
+    frames = _check_images(stream, t_s, name)  # a stream selects frames as an array does
+    return CameraFrames(t_s=frames.t_s[::every].copy(), images=frames.images[::every], source=name)
 
 
-def _check_images(images: np.ndarray, t_s: np.ndarray, name: str) -> CameraFrames:
+def _check_images(images: np.ndarray | FrameStream, t_s: np.ndarray, name: str) -> CameraFrames:
     if images.shape[1] < 1 or images.shape[2] < 1:
         raise OrientrackError(
             f"{name}: expected camera images of at least 1 x 1 pixels, got {images.shape[1:3]}"
