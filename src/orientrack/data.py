@@ -74,8 +74,8 @@ class CameraFrames:
 
     Attributes:
         t_s: (K,) non-decreasing frame times in s.
-        images: (K, H, W, 3) uint8 RGB images, row 0 at the top; or a FrameStream of them (a video or image files
-            read while iterated: :func:`orientrack.io.load_camera` with ``stream``).
+        images: (K, H, W, 3) uint8 RGB images, row 0 at the top; or a FrameStream of them (a video, image files or
+            an (H, W, 3, K) stack read while iterated: :func:`orientrack.io.load_camera` with ``stream``).
         source: where the data came from.
     """
 

@@ -142,9 +142,8 @@ class FootprintPlanner:
         self.rho_k, self.zeta_k = row_profile(grid, (kr + 0.5) * s - 0.5)
         self._rho_k32 = self.rho_k.astype(np.float32)
         n = n_border
-        if (
-            lens is not None
-        ):  # border points as close in angle as a 60-degree pinhole's (fewer pixels a radian)
+        # A lens's border points as close in angle as a 60-degree pinhole's (it has fewer pixels a radian).
+        if lens is not None:
             n = max(n, math.ceil(max(camera.width, camera.height) / (0.018 * min(camera.fx, camera.fy))))
         self.border_cam = view_bearings(camera, lens, border_pixels(camera, n))
         # A pixel inside the frame has a node within half a cell diagonal; in frame pixels that is at most
@@ -257,9 +256,8 @@ class FootprintPlanner:
         b = (M[:, 2:] * self.zeta_k[ir]).astype(np.float32)
         XYZ = np.multiply(self._rho_k32[None, ir, None], a[:, None, :])
         XYZ += b[:, :, None]
-        if (
-            lens is not None
-        ):  # pixels through the lens, and how far inside what it images (as Z for a pinhole)
+        # Through a lens: its pixels, and how far inside what it images (as Z is for a pinhole).
+        if lens is not None:
             u_l, v_l, margin = project_lens(lens, *XYZ)
             XYZ = np.stack([u_l + np.float32(self.pad), v_l + np.float32(self.pad), margin])
         X, Y, Z = XYZ

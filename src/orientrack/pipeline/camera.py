@@ -15,8 +15,9 @@ from orientrack.pipeline.config import TrackConfig
 
 
 def load_frames(cam_path: Any, config: TrackConfig) -> Any:
-    """The run's camera frames (:func:`orientrack.io.load_camera` with its rate, downscale and frame step); a video's
-    or image files' as a stream, read while the panorama is stitched (:class:`orientrack.io.FrameStream`)."""
+    """The run's camera frames (:func:`orientrack.io.load_camera` with its rate, downscale and frame step); a video's,
+    image files' or a course-layout stack's as a stream, read while the panorama is stitched
+    (:class:`orientrack.io.FrameStream`)."""
     return io.load_camera(
         cam_path,
         rate_hz=config.cam_rate_hz,
