@@ -220,3 +220,33 @@ def test_truth_for_scoring_is_levelled_and_on_regular_stamps() -> None:
     np.testing.assert_allclose(np.diff(out.t_s), np.diff(out.t_s)[0], atol=1e-9)  # regular grid
     assert abs(np.median(out.t_s - np.sort(t))) < 1e-3
     np.testing.assert_allclose(out.R_world_body[:, :, 2] @ [0, 0, 1.0], 1.0, atol=1e-12)  # body z is up again
+
+
+def test_variants_may_set_a_preset_field_and_presets_can_be_switched_off(
+    monkeypatch: pytest.MonkeyPatch, data_dir: Path
+) -> None:
+    """A variant's own value of a field the BROAD preset sets reaches the solver (the preset fills only the
+    fields it leaves at their defaults); with use_preset=False our solvers get the options as given, BROAD's
+    gyro timing kept."""
+    from orientrack import presets, trajectory
+
+    require_data("broad/data_mat")
+    used: list[trajectory.SolverOptions] = []
+    real_solve = trajectory.solve
+
+    def spy(imu, *args, options=None, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        used.append(options)
+        return real_solve(imu, *args, options=options, **kwargs)
+
+    monkeypatch.setattr(trajectory, "solve", spy)
+    wide = trajectory.SolverOptions(velocity_prior_m_s=0.3)
+    kw = dict(methods=["gn"], ece_sets=(), broad_trials=["04"], broad_seconds=3.0)
+    res = run_bench(data_dir, variants={"gn_wide": wide}, **kw)
+    broad = presets.SOLVER_PRESETS["broad"]
+    assert [o.velocity_prior_m_s for o in used] == [broad["velocity_prior_m_s"], 0.3]
+    assert all(o.bias_random_walk_rad_s2 == broad["bias_random_walk_rad_s2"] for o in used)
+    assert res.methods == ("gn", "gn_wide")
+    used.clear()
+    bare = run_bench(data_dir, use_preset=False, **kw)
+    assert used == [trajectory.SolverOptions(gyro_timing=broad["gyro_timing"])]
+    assert any("without the input presets" in note for note in bare.notes)

@@ -80,6 +80,19 @@ def test_track_synthetic_writes_every_output(synthetic_files, tmp_path, capsys):
     assert "wrote:" in capsys.readouterr().out
 
 
+def test_track_no_preset_runs_the_plain_defaults(synthetic_files, tmp_path, capsys):
+    """--no-preset: metrics.json records no preset and the plain SolverOptions defaults (the datasheet file's
+    preset would set a gyro scale sigma); without it the preset's value is recorded."""
+    _, files = synthetic_files
+    for label, extra in (("preset", ()), ("bare", ("--no-preset",))):
+        assert main(_track_argv(files, tmp_path / label, *extra)) == 0, capsys.readouterr().err
+    with_preset = json.loads((tmp_path / "preset" / "metrics.json").read_text())
+    bare = json.loads((tmp_path / "bare" / "metrics.json").read_text())
+    assert with_preset["preset"] == "datasheet" and with_preset["solver_options"]["gyro_scale_sigma"] == 0.05
+    assert bare["preset"] is None and bare["solver_options"]["gyro_scale_sigma"] == 0.0
+    assert with_preset["gn"]["rms_deg"] != bare["gn"]["rms_deg"]
+
+
 def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, capsys):
     _, files = synthetic_files
     out = tmp_path / "out"

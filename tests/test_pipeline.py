@@ -1,7 +1,7 @@
 """The pipeline's stages through their Python interface: the input's gyro timing, decided in one place
 (:func:`orientrack.pipeline.load_recording`) for the command line and for Python callers alike."""
 
-from dataclasses import replace
+from dataclasses import asdict, fields, replace
 
 import numpy as np
 import pytest
@@ -10,6 +10,7 @@ from conftest import require_data
 from orientrack import calibration, calibration_rates, io, pipeline, quat, synth, trajectory
 from orientrack.data import ImuSamples
 from orientrack.errors import OrientrackError
+from orientrack.pipeline import tracking
 
 
 def _identity_rate_calibration(gyro_timing: str) -> calibration_rates.RateCalibration:
@@ -281,8 +282,6 @@ def test_a_raw_log_in_motion_throughout_gets_its_gyro_bias_from_the_acceleromete
     the bias (synthetic, seed 8: GN heading-aligned error 39 deg with the tight prior)."""
     import warnings
 
-    from orientrack.pipeline import tracking
-
     rec = synth.make_recording(synth.SynthConfig(static_s=0.0, seed=8, cam_rate_hz=1.0, cam_size=(32, 24)))
     files = pipeline.write_synthetic_files(rec, tmp_path)
     with warnings.catch_warnings():
@@ -292,7 +291,7 @@ def test_a_raw_log_in_motion_throughout_gets_its_gyro_bias_from_the_acceleromete
         assert "left to the solvers" in calibration.format_calibration_summary(out.calibration_summary)
         assert any("no rest anywhere" in note for note in out.metrics["notes"])
         assert out.metrics["gn"]["rms_heading_aligned_deg"] < 3.0
-        monkeypatch.setattr(tracking, "unmeasured_bias_options", lambda options: options)
+        monkeypatch.setattr(tracking, "unmeasured_bias_options", lambda options, user=None: options)
         tight = pipeline.track(files["imu"], files["vicon"])
     assert tight.metrics["gn"]["rms_heading_aligned_deg"] > 20.0
     # A log that rests first is measured there, and keeps the tight prior (the defaults, unchanged).
@@ -372,3 +371,44 @@ def test_a_px4_log_in_frd_axes_scores_against_its_ned_attitude_as_the_same_log_i
     for key in ("rms_heading_aligned_deg", "tilt_rms_deg"):
         assert b_out[key] == pytest.approx(a_out[key], abs=0.05), key
     assert a_out["tilt_rms_deg"] < 2.0
+
+
+def test_a_preset_fills_only_the_options_the_user_left_at_their_defaults():
+    """The input's preset sets its fields where the user's options keep the default; a field the user set keeps
+    the user's value (a sweep over a preset field is honoured), and use_preset=False runs the options as given
+    with the input's gyro timing. A bias prior the user set is not widened for an unmeasured bias either."""
+    from orientrack import presets
+
+    learned = presets.SOLVER_PRESETS["learned"]
+    plain = tracking.solver_options(pipeline.TrackConfig(), "learned", "forward")
+    assert plain.velocity_prior_m_s == learned["velocity_prior_m_s"]
+    assert plain.dropout_acc_noise_g == learned["dropout_acc_noise_g"]
+    mine = trajectory.SolverOptions(velocity_prior_m_s=0.3, acc_noise_g=0.05)
+    opts = tracking.solver_options(pipeline.TrackConfig(options=mine), "learned", "backward")
+    assert opts.velocity_prior_m_s == 0.3 and opts.acc_noise_g == 0.05 and opts.gyro_timing == "backward"
+    assert opts.dropout_acc_noise_g == learned["dropout_acc_noise_g"]
+    bare = tracking.solver_options(
+        pipeline.TrackConfig(options=mine, use_preset=False, cost="original"), "broad", "backward"
+    )
+    assert bare == replace(mine, gyro_timing="backward", cost="original")
+    wide = tracking.solver_options(pipeline.TrackConfig(), "learned", "forward", gyro_bias_at_rest=False)
+    assert wide.bias_prior_rad_s == presets.BIAS_PRIOR_UNMEASURED_RAD_S
+    tight = trajectory.SolverOptions(bias_prior_rad_s=0.001)
+    kept = tracking.solver_options(pipeline.TrackConfig(options=tight), "learned", "forward", False)
+    assert kept.bias_prior_rad_s == 0.001
+    with pytest.raises(OrientrackError, match="expected a preset in"):
+        presets.preset_options(None, "sensor")
+
+
+def test_metrics_record_the_preset_and_the_options_the_solvers_ran_with(tmp_path):
+    """metrics.json names the input's preset and every solver option used (a datasheet file: the datasheet
+    preset's gyro scale sigma); with use_preset=False the plain defaults, and the preset null."""
+    rec = synth.make_recording(synth.SynthConfig(duration_s=6.0, seed=3, cam_rate_hz=1.0, cam_size=(32, 24)))
+    files = pipeline.write_synthetic_files(rec, tmp_path)
+    out = pipeline.track(files["imu"], files["vicon"])
+    assert out.metrics["preset"] == "datasheet"
+    assert out.metrics["solver_options"]["gyro_scale_sigma"] == 0.05
+    assert set(out.metrics["solver_options"]) == {f.name for f in fields(trajectory.SolverOptions)}
+    bare = pipeline.track(files["imu"], files["vicon"], config=pipeline.TrackConfig(use_preset=False))
+    assert bare.metrics["preset"] is None
+    assert bare.metrics["solver_options"] == asdict(trajectory.SolverOptions())

@@ -242,7 +242,17 @@ def _add_solver_options(p: argparse.ArgumentParser) -> None:
         help="learned calibration JSON (orientrack calibrate), or the built-in name ece276a",
     )
     p.add_argument("--no-dropouts", action="store_true", help="do not detect or handle gyro lock-ups")
+    _add_no_preset(p)
     _add_imu_log_options(p)
+
+
+def _add_no_preset(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-preset",
+        action="store_true",
+        help="run our solvers with the plain SolverOptions defaults, without the settings each kind of input gets "
+        "(presets.SOLVER_PRESETS: specific-force model, noise models; the input's gyro timing is kept)",
+    )
 
 
 def _add_imu_log_options(p: argparse.ArgumentParser) -> None:
@@ -394,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave-one-out: also every BROAD trial corrected by a rate calibration fitted on the other trials "
         "(table broad_loo_calibrated)",
     )
+    _add_no_preset(p)
 
     p = sub.add_parser("pano-bench", help="panorama quality benchmark with a known answer (extra: bench)")
     p.add_argument("--data", type=Path, default=Path(os.environ.get("ORIENTRACK_DATA", "../shared/data")))
@@ -445,6 +456,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         solver=args.solver,
         compare=args.compare,
         options=options,
+        use_preset=not args.no_preset,
         cost=args.cost,
         calibration_path=args.calibration,
         max_static_s=args.max_static_s,
@@ -695,6 +707,7 @@ def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
         quick=args.quick,
         progress=bar,
         broad_calibration=args.broad_calibration.replace("-", "_"),
+        use_preset=not args.no_preset,
     )
     bar.close()
     print(result.to_markdown())

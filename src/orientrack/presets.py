@@ -6,6 +6,7 @@ from dataclasses import replace
 from typing import Any
 
 from orientrack import io, trajectory
+from orientrack.errors import OrientrackError
 
 SOLVER_PRESETS: dict[str, dict[str, Any]] = {
     # Datasheet scales are 5-10 % off on the ECE276A rig (a fit against VICON gives 0.92, 0.95, 1.03): the
@@ -44,8 +45,9 @@ SOLVER_PRESETS: dict[str, dict[str, Any]] = {
         "bias_random_walk_rad_s2": 4e-5,
     },
 }
-"""Solver settings that follow from what is known about the input (calibration source, sensor), applied on
-top of the user's options by ``track`` and ``bench``; ``orientrack.trajectory.SolverOptions`` holds the rest."""
+"""Solver settings that follow from what is known about the input (calibration source, sensor), applied by
+``track`` and ``bench`` to the fields the user's options leave at their defaults (:func:`preset_options`);
+``orientrack.trajectory.SolverOptions`` holds the rest."""
 
 
 BIAS_PRIOR_UNMEASURED_RAD_S = 0.05
@@ -58,19 +60,41 @@ accelerometer must find the bias; the default σ (0.005 rad/s) holds it there. `
 0.1 s)."""
 
 
-def unmeasured_bias_options(options: trajectory.SolverOptions) -> trajectory.SolverOptions:
+def unmeasured_bias_options(
+    options: trajectory.SolverOptions, user: trajectory.SolverOptions | None = None
+) -> trajectory.SolverOptions:
     """The options for a log whose gyro bias was not measured at rest: the bias prior widened to at least
-    :data:`BIAS_PRIOR_UNMEASURED_RAD_S`."""
+    :data:`BIAS_PRIOR_UNMEASURED_RAD_S`, unless ``user`` (the options as the user gave them) sets a bias prior of
+    its own."""
+    if user is not None and _user_set(user, "bias_prior_rad_s"):
+        return options
     return replace(options, bias_prior_rad_s=max(options.bias_prior_rad_s, BIAS_PRIOR_UNMEASURED_RAD_S))
 
 
+def _user_set(options: trajectory.SolverOptions, name: str) -> bool:
+    """Whether ``options`` sets field ``name`` to something other than its default (the user's choice)."""
+    return bool(getattr(options, name) != getattr(_DEFAULTS, name))
+
+
+_DEFAULTS = trajectory.SolverOptions()
+
+
 def preset_options(options: trajectory.SolverOptions | None, kind: str) -> trajectory.SolverOptions:
-    """The options for one kind of input: the preset's fields over ``options`` (or the defaults).
+    """The options for one kind of input: the preset's value for every field of it that ``options`` leaves at its
+    default; a field the user set to anything else keeps the user's value (so a sweep or an ablation over a preset
+    field is honoured; to run without presets at all, pass the options to the solver directly, or
+    ``TrackConfig(use_preset=False)`` / ``run_bench(use_preset=False)`` / ``--no-preset``).
 
     Args:
         options: the user's options (None: defaults).
         kind: a key of :data:`SOLVER_PRESETS`.
     Returns:
         SolverOptions.
+    Raises:
+        OrientrackError: ``kind`` is not a preset.
     """
-    return replace(options or trajectory.SolverOptions(), **SOLVER_PRESETS[kind])
+    if kind not in SOLVER_PRESETS:
+        raise OrientrackError(f"expected a preset in {sorted(SOLVER_PRESETS)}, got {kind!r}")
+    base = options or trajectory.SolverOptions()
+    chosen = {k: v for k, v in SOLVER_PRESETS[kind].items() if not _user_set(base, k)}
+    return replace(base, **chosen)

@@ -222,6 +222,7 @@ class _Setup:
     broad_peer_timing: str
     variants: dict[str, Any] = field(default_factory=dict)
     broad_calibration: str = "none"
+    use_preset: bool = True
 
 
 def run_bench(
@@ -241,6 +242,7 @@ def run_bench(
     broad_peer_timing: str = "native",
     variants: dict[str, Any] | None = None,
     broad_calibration: str = "none",
+    use_preset: bool = True,
 ) -> BenchResult:
     """Leave-one-out ECE276A and BROAD accuracy of our solvers and the peers, as one table.
 
@@ -256,7 +258,8 @@ def run_bench(
         broad_trials: BROAD file stems (or unique prefixes such as "06") to evaluate (None: all; quick: the first).
         ece_seconds: cut every evaluated ECE recording to its first seconds (quick sets it).
         broad_seconds: cut every BROAD trial to its initial rest plus this many seconds (quick sets it).
-        options: SolverOptions for our solvers (None: defaults).
+        options: SolverOptions for our solvers (None: defaults); each input's preset fills the fields it leaves at
+            their defaults (:func:`orientrack.presets.preset_options`), as ``track`` does.
         clock_offset: VICON-minus-IMU offset used to score an ECE set: "learned" (the median of the training
             sets' offsets: nothing from the evaluated set) or "per_recording" (estimated from the evaluated
             set's VICON with the learned gyro model: an evaluation-time alignment like the heading offset).
@@ -265,12 +268,15 @@ def run_bench(
         broad_peer_timing: peers' ``gyro_timing`` on BROAD, whose truth is on the IMU clock: "native"
             (default), the packages' own use, which matches that clock best.
         variants: extra named GN configurations {name: SolverOptions}, run after the methods and shown as
-            their own columns (e.g. {"gn_fixed_bias": SolverOptions(estimate_bias=False)}).
+            their own columns (e.g. {"gn_fixed_bias": SolverOptions(estimate_bias=False)}); the preset fills
+            their default fields too, so a variant may set a preset field to another value.
         broad_calibration: "none" (BROAD as distributed, the issue's comparison) or "leave_one_out": also every
             evaluated trial corrected by a rate calibration (backward gyro timing) fitted on the OTHER trials found
             and their optical truth, and scored with that calibration's clock offset and body rotation, as
             ``track --calibration`` scores; its rows are the dataset ``broad_loo_calibrated``, and ``extra``
             holds each fit's scale factors, clock offset and body rotation. Needs at least two trials.
+        use_preset: apply each input's solver preset (False: ``options`` and ``variants`` as given, for
+            ablations).
     Returns:
         The :class:`BenchResult`.
     Raises:
@@ -310,6 +316,7 @@ def run_bench(
         broad_peer_timing,
         variants,
         broad_calibration,
+        use_preset,
     )
 
     all_sets = find_ece_sets(data_dir)
@@ -362,6 +369,8 @@ def run_bench(
             "fitted on the other trials found and their optical truth, and scored with its clock offset and body "
             "rotation; every method gets the corrected samples"
         )
+    if not use_preset:
+        notes.append("our solvers without the input presets: the options as given (BROAD's gyro timing kept)")
     notes.append(
         "rms_deg aligns the heading at the first scored sample, rms_heading_aligned_deg fits one heading "
         "offset; peers start from their own accelerometer tilt and heading, our solvers from identity"
@@ -370,6 +379,24 @@ def run_bench(
     if out_dir is not None:
         write_bench(result, Path(out_dir))
     return result
+
+
+def _with_preset(setup: _Setup, kind: str) -> _Setup:
+    """``setup`` with the input's preset on its options and variants; with ``setup.use_preset`` off, only the
+    input's own gyro timing (BROAD's), as ``track`` resolves it."""
+    from orientrack.presets import SOLVER_PRESETS, preset_options
+    from orientrack.trajectory import SolverOptions
+
+    def options(o: Any) -> Any:
+        if setup.use_preset:
+            return preset_options(o, kind)
+        o = o or SolverOptions()
+        timing = SOLVER_PRESETS[kind].get("gyro_timing")
+        return o if timing is None else replace(o, gyro_timing=timing)
+
+    return replace(
+        setup, options=options(setup.options), variants={k: options(v) for k, v in setup.variants.items()}
+    )
 
 
 def _bench_ece(
@@ -382,14 +409,9 @@ def _bench_ece(
 ) -> list[dict[str, Any]]:
     from orientrack import calibration, calibration_fit, dropouts
     from orientrack.pipeline import truth_check_report
-    from orientrack.presets import preset_options
 
     # Our solvers run as ``track --calibration`` runs them: with the preset for a learned calibration.
-    setup = replace(
-        setup,
-        options=preset_options(setup.options, "learned"),
-        variants={k: preset_options(v, "learned") for k, v in setup.variants.items()},
-    )
+    setup = _with_preset(setup, "learned")
     # Calibration is always fitted on full recordings; only the evaluated recording is cut in quick mode.
     eval_numbers = sorted(wanted) if wanted is not None else [n for n, _, _ in all_sets]
     loaded = {s.number: s for s in _load_ece(all_sets, None, progress)}
@@ -464,17 +486,12 @@ def _bench_broad(
     """One BROAD trial's rows: as distributed, and with ``setup.broad_calibration == "leave_one_out"`` also
     corrected by a rate calibration fitted on the other trials of ``all_trials`` (their truth only)."""
     from orientrack import io
-    from orientrack.presets import preset_options
 
     trial = _truncate_broad(io.load_broad(path), setup.broad_seconds)
     movement = np.asarray(trial.movement, dtype=bool)
     extra["broad"][path.stem] = {"samples": len(trial.imu.t_s), "movement_samples": int(movement.sum())}
     # Our solvers run with what is known of BROAD's sensor (gyro timing, vibration), variants included.
-    setup = replace(
-        setup,
-        options=preset_options(setup.options, "broad"),
-        variants={k: preset_options(v, "broad") for k, v in setup.variants.items()},
-    )
+    setup = _with_preset(setup, "broad")
     rows = _score_methods(
         path.stem, "broad", trial.imu, trial.truth, setup, setup.broad_peer_timing, None, dict(mask=movement)
     )

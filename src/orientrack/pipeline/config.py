@@ -28,7 +28,11 @@ class TrackConfig:
     Attributes:
         solver: the solver whose trajectory is written to trajectory.csv ("gyro", "pgd" or "gn").
         compare: also run every other solver and report each in metrics.json.
-        options: solver knobs (None: the defaults of :class:`orientrack.trajectory.SolverOptions`).
+        options: solver knobs (None: the defaults of :class:`orientrack.trajectory.SolverOptions`). The input's
+            preset (:data:`orientrack.presets.SOLVER_PRESETS`) fills the fields left at their defaults; a field set
+            to anything else is kept.
+        use_preset: apply the input's preset; False runs the solvers with ``options`` as given (the gyro timing
+            still the input's), for ablations.
         cost: "full" (weights, robust loss, bias state; the default) or "original" (the original method's cost).
         calibration_path: a calibration JSON (``orientrack calibrate``) or a built-in name (``ece276a``): a learned
             calibration of ADC counts for ECE276A/ESE650 files, a rate calibration for a CSV log or a BROAD trial;
@@ -76,6 +80,7 @@ class TrackConfig:
     solver: str = "gn"
     compare: bool = False
     options: trajectory.SolverOptions | None = None
+    use_preset: bool = True
     cost: str = "full"
     calibration_path: Path | None = None
     max_static_s: float = 5.0

@@ -3,6 +3,7 @@ panorama out (:func:`track`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -35,14 +36,17 @@ Array = NDArray[np.float64]
 def solver_options(
     config: TrackConfig, kind: str, gyro_timing: str, gyro_bias_at_rest: bool = True
 ) -> trajectory.SolverOptions:
-    """The solvers' options for a run: the user's (with the run's cost), the input's preset over them, the gyro
-    timing the input was resolved to and, for a gyro bias not measured at rest, a wider bias prior
-    (:class:`orientrack.pipeline.inputs.Recording`)."""
-    options = config.options or trajectory.SolverOptions()
-    if config.cost != options.cost:
-        options = replace(options, cost=config.cost)
-    options = replace(preset_options(options, kind), gyro_timing=gyro_timing)
-    return options if gyro_bias_at_rest else unmeasured_bias_options(options)
+    """The solvers' options for a run: the user's (with the run's cost); with ``config.use_preset``, the input's
+    preset on the fields the user left at their defaults and, for a gyro bias not measured at rest, a wider bias
+    prior unless the user set one (:class:`orientrack.pipeline.inputs.Recording`); always the gyro timing the input
+    was resolved to."""
+    user = config.options or trajectory.SolverOptions()
+    if config.cost != user.cost:
+        user = replace(user, cost=config.cost)
+    if not config.use_preset:
+        return replace(user, gyro_timing=gyro_timing)
+    options = replace(preset_options(user, kind), gyro_timing=gyro_timing)
+    return options if gyro_bias_at_rest else unmeasured_bias_options(options, user)
 
 
 def _solve_all(
@@ -131,6 +135,8 @@ def track(
             if config.calibration_path
             else ("none: the input is in rad/s and g" if rec.kind in ("broad", "calibrated") else "datasheet")
         ),
+        "preset": rec.kind if config.use_preset else None,
+        "solver_options": dataclasses.asdict(options),
         "gyro_dropouts": _dropouts_seconds(t_rel, rec.dropout_intervals),
         "imu_time_gaps": _dropouts_seconds(t_rel, rec.time_gaps),
         "imu_time_gaps_bridged": _dropouts_seconds(t_rel, rec.bridged_gaps),
