@@ -313,6 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="also run other projects' filters on the same samples and score them (extra bench): any of "
         "vqf, offline_vqf, madgwick, mahony, imufusion; none named: every one installed",
     )
+    p.add_argument(
+        "--uncertainty",
+        action="store_true",
+        help="also write the GN solution's tilt and heading sigma at every sample (uncertainty.csv, metrics.json, "
+        "the 2-sigma tilt band in error.png): its orientation covariance under the solver's noise model",
+    )
     _add_panorama_options(p)
 
     p = sub.add_parser("panorama", help="stitch camera frames with IMU orientations")
@@ -468,6 +474,7 @@ def _track_config(args: argparse.Namespace) -> Any:
         blend=args.blend,
         **_blend_options(args),
         refine=args.refine,
+        uncertainty=args.uncertainty,
         gyro_timing=args.gyro_timing,
         acc_csv=args.acc_csv,
         time_rule=args.time_rule,

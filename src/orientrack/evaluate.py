@@ -150,6 +150,27 @@ def tilt_error(R_est: ArrayLike, R_true: ArrayLike) -> Array:
     return np.arctan2(s, c)
 
 
+def tilt_heading_sigma(R_world_body: ArrayLike, cov_body: ArrayLike) -> tuple[Array, Array]:
+    """Tilt and heading standard deviations of orientations with covariances in their body axes.
+
+    A body-frame perturbation δ (R exp(δ^)) is the world-frame rotation R δ; its components about the world's
+    horizontal axes tilt the body (the tilt error of :func:`tilt_error`, to first order, is their norm), the one
+    about world z turns its heading.
+
+    Args:
+        R_world_body: (..., 3, 3) orientations.
+        cov_body: (..., 3, 3) covariances of the right perturbation, rad² (``SolveResult.orientation_cov``).
+    Returns:
+        (sigma_tilt, sigma_heading), each (...,) rad: sqrt of the world covariance's horizontal trace, and
+        sqrt of its z-z entry.
+    """
+    R = np.asarray(R_world_body, dtype=float)
+    cov = np.asarray(cov_body, dtype=float)
+    world = R @ cov @ np.swapaxes(R, -1, -2)
+    tilt = np.sqrt(np.clip(world[..., 0, 0] + world[..., 1, 1], 0.0, None))
+    return tilt, np.sqrt(np.clip(world[..., 2, 2], 0.0, None))
+
+
 def best_heading_offset(R_est: ArrayLike, R_true: ArrayLike, mask: ArrayLike | None = None) -> float:
     """The rotation about world z, ψ, that minimises the RMS angle error of Rz(ψ) R_est against R_true.
 

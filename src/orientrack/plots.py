@@ -114,6 +114,7 @@ def plot_errors(
     dropouts_s: Sequence[tuple[float, float]] = (),
     title: str = "",
     truth_faults_s: Sequence[tuple[float, float]] = (),
+    tilt_sigma_rad: tuple[str, Array] | None = None,
 ) -> None:
     """Rotation-angle error (and tilt error) of each estimate against ground truth.
 
@@ -125,6 +126,7 @@ def plot_errors(
         dropouts_s: stretches to shade.
         title: figure title.
         truth_faults_s: (start, end) windows where the truth turns and the gyro does not, s (shaded).
+        tilt_sigma_rad: optional (name, (N,) σ_tilt in rad) of one estimate: its 2σ band in the tilt panel.
     """
     n_rows = 2 if tilt_errors_rad else 1
     fig, axes = plt.subplots(n_rows, 1, figsize=(11, 3.5 * n_rows), sharex=True, squeeze=False)
@@ -135,6 +137,11 @@ def plot_errors(
         stride = _stride(len(t_s))
         for name, e in errs.items():
             ax.plot(t_s[::stride], np.degrees(e[::stride]), label=name, **_STYLES.get(name, {}))
+        if tilt_sigma_rad is not None and errs is tilt_errors_rad:
+            name, sigma = tilt_sigma_rad
+            band = 2.0 * np.degrees(sigma[::stride])
+            colour = _STYLES.get(name, {}).get("color", "tab:gray")
+            ax.fill_between(t_s[::stride], 0.0, band, color=colour, alpha=0.15, label=f"{name} 2σ tilt")
         _shade_dropouts(ax, dropouts_s, label=(k == 0))
         _shade(ax, truth_faults_s, "purple", 0.12, "truth turns, gyro does not" if k == 0 else None)
         ax.set_ylabel(label)

@@ -61,6 +61,9 @@ class TrackConfig:
         projection, method, blend, band_sigma_px: panorama options (see :func:`orientrack.panorama.stitch`;
             band_sigma_px None: the blend's default for the frames and the panorama).
         refine: refine the camera rotations from the frames themselves (needs the ``refine`` extra).
+        uncertainty: also compute the GN solution's tilt and heading standard deviation at every sample (its
+            orientation covariance, :attr:`orientrack.trajectory.SolverOptions.covariance`): ``uncertainty.csv``,
+            metrics.json's ``gn`` ``uncertainty``, the 2σ tilt band in error.png. Needs ``solver="gn"``.
         peers: other projects' filters (names of :data:`orientrack.peers.PEERS`) to run on the same calibrated
             samples and score beside our solvers (the ``bench`` extra).
         align_truth: fit the truth's clock offset and body rotation on this recording
@@ -101,6 +104,7 @@ class TrackConfig:
     blend: str = "feather"
     band_sigma_px: float | None = None
     refine: bool = False
+    uncertainty: bool = False
     peers: tuple[str, ...] = ()
     align_truth: bool = False
     cam_rate_hz: float | None = None
@@ -125,6 +129,9 @@ class TrackOutputs:
     truth_valid: NDArray[np.bool_] | None = None
     panorama: Any = None
     refined: Array | None = None
+    # With TrackConfig.uncertainty: the GN solution's per-sample tilt and heading sigma, rad.
+    sigma_tilt_rad: Array | None = None
+    sigma_heading_rad: Array | None = None
     R_body_truth: Array | None = None
     movement: NDArray[np.bool_] | None = None
     notes: list[str] = field(default_factory=list)

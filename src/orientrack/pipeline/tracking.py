@@ -28,6 +28,7 @@ from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutp
 from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
 from orientrack.pipeline.stitching import build_panorama, frames_inside
+from orientrack.pipeline.uncertainty import orientation_sigmas, uncertainty_metrics
 from orientrack.presets import preset_options, unmeasured_bias_options
 
 Array = NDArray[np.float64]
@@ -43,6 +44,8 @@ def solver_options(
     user = config.options or trajectory.SolverOptions()
     if config.cost != user.cost:
         user = replace(user, cost=config.cost)
+    if config.uncertainty:
+        user = replace(user, covariance=True)
     if not config.use_preset:
         return replace(user, gyro_timing=gyro_timing)
     options = replace(preset_options(user, kind), gyro_timing=gyro_timing)
@@ -116,6 +119,10 @@ def track(
         The outputs (see :func:`orientrack.pipeline.write_track_outputs`).
     """
     config = config or TrackConfig()
+    if config.uncertainty and config.solver != "gn":
+        raise OrientrackError(
+            f"expected solver 'gn' with uncertainty (the covariance is the GN solution's), got {config.solver!r}"
+        )
     rec = load_recording(Path(imu_path), vicon_path, config)
     if config.align_truth and rec.truth is None:
         raise OrientrackError("expected --truth (or --vicon) with --align-truth: there is no truth to align")
@@ -188,6 +195,12 @@ def track(
         }
     if rec.truth is not None:
         score_truth(outputs, rec, align=config.align_truth, dropout_mask=mask)
+    if config.uncertainty:
+        gn = results["gn"]
+        outputs.sigma_tilt_rad, outputs.sigma_heading_rad = orientation_sigmas(gn, intervals)
+        metrics["gn"]["uncertainty"] = uncertainty_metrics(
+            outputs, outputs.sigma_tilt_rad, outputs.sigma_heading_rad, gn.q_world_body
+        )
     if cam_path is not None:
         frames = load_frames(Path(cam_path), config)
         q_traj = results[config.solver].q_world_body

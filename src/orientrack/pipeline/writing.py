@@ -13,6 +13,7 @@ import numpy as np
 from orientrack import evaluate, io, quat
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import TrackOutputs
+from orientrack.pipeline.uncertainty import format_uncertainty_csv
 
 
 def _json(obj: Any) -> str:
@@ -71,6 +72,7 @@ TRACK_FILES = (
     "cost.png",
     "panorama.png",
     "trajectory_refined.csv",
+    "uncertainty.csv",
 )
 
 
@@ -100,6 +102,10 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
     put_text("trajectory_gyro.csv", io.format_trajectory_csv(t, outputs.results["gyro"].q_world_body))
     if outputs.refined is not None:
         put_text("trajectory_refined.csv", io.format_trajectory_csv(t, outputs.refined))
+    if outputs.sigma_tilt_rad is not None and outputs.sigma_heading_rad is not None:
+        put_text(
+            "uncertainty.csv", format_uncertainty_csv(t, outputs.sigma_tilt_rad, outputs.sigma_heading_rad)
+        )
     put_text("metrics.json", _json(outputs.metrics))
 
     t_rel = t - t[0]
@@ -136,6 +142,7 @@ def write_track_outputs(outputs: TrackOutputs, out_dir: Path, force: bool = Fals
             drop_s,
             title=Path(outputs.source).name,
             truth_faults_s=faults,
+            tilt_sigma_rad=None if outputs.sigma_tilt_rad is None else ("gn", outputs.sigma_tilt_rad),
         )
         written.append(out_dir / "error.png")
     histories = {n: r.cost_history for n, r in outputs.results.items() if n != "gyro"}

@@ -137,3 +137,55 @@ def solve_bordered(ab: Array, packed: Array, corner: Array, rhs_b: Array) -> tup
     if info != 0:
         raise np.linalg.LinAlgError(f"banded triangular solve failed (LAPACK tbtrs info={info})")
     return x[:, 0], y
+
+
+def inverse_diagonal_blocks(
+    diag_blocks: Array, upper_blocks: Array, border: Array | None = None, corner: Array | None = None
+) -> Array:
+    """The diagonal blocks of H⁻¹ for a symmetric positive definite block-tridiagonal H, optionally bordered.
+
+    The block recursion of the factorisation H = L S Lᵀ (L unit block-bidiagonal): forward
+    S_0 = A_0, S_t = A_t - U_{t-1}ᵀ S_{t-1}⁻¹ U_{t-1}; backward Σ_{T-1} = S_{T-1}⁻¹,
+    Σ_t = S_t⁻¹ + G_t Σ_{t+1} G_tᵀ with G_t = S_t⁻¹ U_t. O(T m³), one Python step per sample (about 10-20 µs).
+    With a border [[H, C], [Cᵀ, D]], the per-sample marginals of the whole inverse:
+    Σ_t + W_t (D - Cᵀ W)⁻¹ W_tᵀ, W = H⁻¹ C.
+
+    Args:
+        diag_blocks: (m, m, T) component-major diagonal blocks H[t, t].
+        upper_blocks: (m, m, T-1) H[t, t+1].
+        border: (m, k, T) coupling of each sample's states to k border states, or None.
+        corner: (k, k) the border states' block D (with ``border``).
+    Returns:
+        (T, m, m) covariance blocks (the marginal covariance of each sample's states under the Gaussian with
+        information matrix H).
+    Raises:
+        np.linalg.LinAlgError: H (or the border's Schur complement) is not positive definite.
+    """
+    A = np.ascontiguousarray(np.moveaxis(diag_blocks, -1, 0))
+    U = np.ascontiguousarray(np.moveaxis(upper_blocks, -1, 0))
+    T, m, _ = A.shape
+    S_inv = np.empty((T, m, m))
+    G = np.empty((max(T - 1, 0), m, m))
+    S = A[0]
+    for t in range(T):
+        if t > 0:
+            S = A[t] - U[t - 1].T @ G[t - 1]
+        c = np.linalg.cholesky(S)  # raises LinAlgError when S is not positive definite
+        c_inv = np.linalg.inv(c)
+        S_inv[t] = c_inv.T @ c_inv
+        if t < T - 1:
+            G[t] = S_inv[t] @ U[t]
+    cov = np.empty((T, m, m))
+    cov[T - 1] = S_inv[T - 1]
+    for t in range(T - 2, -1, -1):
+        cov[t] = S_inv[t] + G[t] @ cov[t + 1] @ G[t].T
+    if border is None:
+        return cov
+    if corner is None:
+        raise ValueError("expected the border's corner block D with a border")
+    k = border.shape[1]
+    C = np.ascontiguousarray(np.moveaxis(border, -1, 0)).reshape(T * m, k)
+    W = solve_band(to_band(diag_blocks, upper_blocks), np.asfortranarray(C))
+    schur = np.asarray(corner, dtype=float) - C.T @ W
+    Ws = W.reshape(T, m, k)
+    return cov + np.einsum("tik,kl,tjl->tij", Ws, np.linalg.inv(schur), Ws)

@@ -640,7 +640,13 @@ def levenberg_marquardt(
         k = 0 if lin[3] is None else lin[3].shape[1]
         final_grad = (lin[2], None if lin[4] is None else lin[4][k])
     gnorm = gn._gradient_norm(*final_grad)
+    cov = None
+    if options.covariance:
+        A, U, _, border, D = linearize(ctx, x, ev, r, R)
+        k = 0 if border is None else border.shape[1]
+        cov = gn.orientation_covariance(A, U, border, None if D is None else D[:k], p.fix_q0)
     return {
+        "orientation_cov": cov,
         "q_world_body": np.ascontiguousarray(x.q.T),
         "bias_rad_s": gn.bias_output(x.b),
         "cost_history": np.asarray(history),

@@ -111,6 +111,9 @@ class SolverOptions:
             σ_f,t² = σ_f² + (c |R_{t+1} a_{t+1} - R_t a_t|)² (the specific force's change across the step, from
             the measured rates; see :func:`orientrack.trajectory.inertial.step_change_weights`): the one-sample
             integration's error grows with it, so taps and jerks count less. 0 disables it.
+        covariance: "gn" only: also compute each sample's orientation covariance at the solution
+            (``SolveResult.orientation_cov``; :func:`orientrack.trajectory.gauss_newton.orientation_covariance`),
+            one more linearisation and an O(T) block recursion (about 1 s on 57k samples with 9 states each).
     """
 
     max_iterations: int | None = None
@@ -144,6 +147,7 @@ class SolverOptions:
     dropout_acc_noise_g: float | None = None
     gyro_scale_prior: float | None = None
     inertial_step_change_factor: float = 0.0
+    covariance: bool = False
 
 
 @dataclass(frozen=True)
@@ -166,6 +170,9 @@ class SolveResult:
         message: which criterion stopped the solver, plus notes (skipped samples).
         velocity_m_s: (T, 3) world velocity of the specific-force model (``velocity_prior_m_s`` set), else None.
         gyro_scale: (3,) estimated per-axis gyro scale factor 1 + s (``gyro_scale_prior`` set), else None.
+        orientation_cov: (T, 3, 3) with ``covariance`` ("gn"): each sample's orientation covariance, rad², in
+            the body axes of the right perturbation q_t exp(δ/2) (the noise model's: as trustworthy as its σs;
+            :func:`orientrack.evaluate.tilt_heading_sigma` turns it into tilt and heading σ), else None.
     """
 
     q_world_body: Array
@@ -181,3 +188,4 @@ class SolveResult:
     message: str
     velocity_m_s: Array | None = None
     gyro_scale: Array | None = None
+    orientation_cov: Array | None = None
