@@ -3,7 +3,7 @@
 The stages, in the order a run takes them: :mod:`~orientrack.pipeline.inputs` (a recording loaded, calibrated,
 its gyro dropouts found), :mod:`~orientrack.pipeline.tracking` (the solvers, the peers, :func:`track`),
 :mod:`~orientrack.pipeline.scoring` (the truth on the IMU samples, the scores), :mod:`~orientrack.pipeline.checking`
-(the truth against the gyro),
+(the truth against the gyro), :mod:`~orientrack.pipeline.uncertainty` (the GN solution's tilt and heading σ),
 :mod:`~orientrack.pipeline.camera` (the camera's model, lens and mount; its frames as pinhole images),
 :mod:`~orientrack.pipeline.stitching` (the panorama) and :mod:`~orientrack.pipeline.writing` (the output files);
 :mod:`~orientrack.pipeline.table2` runs the original report's table, :mod:`~orientrack.pipeline.synthetic_files`

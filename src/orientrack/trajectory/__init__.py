@@ -5,7 +5,8 @@
 - :func:`solve`: "gyro" (integration), "pgd" (projected gradient descent on the original cost, as in the
   original project) or "gn" (Levenberg-Marquardt on SO(3) with an O(T) banded solve; ``cost="full"`` adds
   noise weights, a robust gravity loss, a gyro-bias state and a dropout prior; optionally the specific-force
-  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`).
+  model and a gyro-scale state of :mod:`orientrack.trajectory.inertial`); with ``covariance`` each sample's
+  orientation covariance at the solution.
 """
 
 from __future__ import annotations
