@@ -93,6 +93,25 @@ def test_track_no_preset_runs_the_plain_defaults(synthetic_files, tmp_path, caps
     assert with_preset["gn"]["rms_deg"] != bare["gn"]["rms_deg"]
 
 
+def test_a_count_calibration_refuses_another_gyro_timing(tmp_path, capsys):
+    """The shipped calibration of ADC counts was fitted pairing each gyro sample with the interval that starts at
+    it; --gyro-timing backward with it is refused before any work, as for a rate calibration."""
+    imu = require_data("ece276a/trainset/imu/imuRaw3.p")
+    argv = [
+        "track",
+        str(imu),
+        "--calibration",
+        "ece276a",
+        "--gyro-timing",
+        "backward",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(argv) == 2
+    assert "pairs each gyro sample with the interval that starts at it" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, capsys):
     _, files = synthetic_files
     out = tmp_path / "out"
@@ -102,6 +121,13 @@ def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, cap
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--force" in err
     assert main(["track", str(files["imu"]), "--out", str(out), "--solver", "gyro", "--force"]) == 0
+    # --force removes the earlier run's outputs this run does not write: no stale error plot or panorama beside it.
+    full = tmp_path / "full"
+    assert main(_track_argv(files, full, "--pixels-per-rad", "40", cam=True)) == 0
+    (full / "notes.txt").write_text("mine")
+    assert main(["track", str(files["imu"]), "--out", str(full), "--solver", "gyro", "--force"]) == 0
+    assert not (full / "error.png").exists() and not (full / "panorama.png").exists()
+    assert (full / "metrics.json").exists() and (full / "notes.txt").read_text() == "mine"
 
 
 def test_track_without_truth_prints_the_solvers_figures_not_empty_scores(synthetic_files, tmp_path, capsys):
@@ -446,6 +472,18 @@ def test_calibrate_fits_sets_and_refuses_bad_arguments(tmp_path, capsys):
     mismatched = ["calibrate", "--imu", argv[2], "--vicon", argv[4], "--vicon", argv[8], "--out", str(out)]
     assert main(mismatched) == 2
     assert "expected one --vicon per --imu, got 1 --imu and 2 --vicon" in capsys.readouterr().err
+    # The same VICON frames as reference CSVs (t_s,qw,qx,qy,qz), as --truth takes them: the same fit.
+    as_csv = list(argv[:-2])
+    for k, n in enumerate((3, 4, 6)):
+        vicon = io.load_vicon(root / "vicon" / f"viconRot{n}.p")
+        ok = np.isfinite(vicon.R_world_body).all(axis=(1, 2))
+        ref = tmp_path / f"vicon{n}.csv"
+        ref.write_text(io.format_trajectory_csv(vicon.t_s[ok], quat.from_matrix(vicon.R_world_body[ok])))
+        as_csv[4 + 4 * k] = str(ref)
+    assert main([*as_csv, "--out", str(tmp_path / "csv.json")]) == 0, capsys.readouterr().err
+    from_csv = calibration_fit.load_calibration(tmp_path / "csv.json")
+    assert from_csv.gyro_scale_ratio == pytest.approx(learned.gyro_scale_ratio, abs=2e-3)
+    assert from_csv.clock_offset_s == pytest.approx(learned.clock_offset_s, abs=2e-3)
 
 
 def test_bench_and_pano_bench_quick_write_their_tables(data_dir, tmp_path, capsys):

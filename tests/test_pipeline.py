@@ -216,7 +216,8 @@ def test_a_reference_csv_that_leaves_lost_frames_out_scores_as_the_vicon_file(tm
 def test_a_reference_that_does_not_follow_the_imu_is_named_with_the_likely_cause(tmp_path):
     """Set 3's VICON written as q_body_world (inverted), or with its quaternions in x, y, z, w order under
     w, x, y, z names: the truth check names the mix-up and that undone it agrees to under a degree; another set's
-    VICON: the note asks about the recording, the body and the clock; set 3's own VICON: no such note."""
+    VICON: the note asks about the recording, the body and the clock, and --align-truth refuses it; set 3's own
+    VICON: no such note."""
     import warnings
 
     imu = require_data("ece276a/trainset/imu/imuRaw3.p")
@@ -244,6 +245,9 @@ def test_a_reference_that_does_not_follow_the_imu_is_named_with_the_likely_cause
         assert case[0]["median_disagreement_deg"] > 10 and case[0]["fixes_median_disagreement_deg"][fix] < 1.0
         assert f"if the reference {fix}" in case[1]
     assert other[0]["median_disagreement_deg"] > 5 and "another recording, another body" in other[1]
+    # Aligned on the recording itself, another set's VICON is refused: no clock offset makes it follow the gyro.
+    with pytest.raises(OrientrackError, match="turns unexplained"):
+        pipeline.track(imu, tmp_path / "other.csv", config=replace(config, align_truth=True))
 
 
 def test_a_camera_mounted_otherwise_stitches_with_its_axes():
@@ -398,6 +402,16 @@ def test_a_preset_fills_only_the_options_the_user_left_at_their_defaults():
     assert kept.bias_prior_rad_s == 0.001
     with pytest.raises(OrientrackError, match="expected a preset in"):
         presets.preset_options(None, "sensor")
+    # The cost is in TrackConfig and in the options: the options' holds unless TrackConfig sets another.
+    original = trajectory.SolverOptions(cost="original")
+    assert (
+        tracking.solver_options(pipeline.TrackConfig(options=original), "learned", "forward").cost
+        == "original"
+    )
+    assert (
+        tracking.solver_options(pipeline.TrackConfig(cost="original"), "learned", "forward").cost
+        == "original"
+    )
 
 
 def test_metrics_record_the_preset_and_the_options_the_solvers_ran_with(tmp_path):

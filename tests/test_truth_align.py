@@ -7,9 +7,14 @@ import pytest
 from conftest import require_data
 
 from orientrack import calibration, dropouts, so3
-from orientrack.data import GroundTruth
+from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.truth_align import align_truth_to_imu, coarse_clock_offset
+from orientrack.truth_align import (
+    MAX_RELATIVE_RESIDUAL,
+    align_truth_from_any_clock,
+    align_truth_to_imu,
+    coarse_clock_offset,
+)
 
 R_BODY_TRUTH = so3.from_rpy(np.radians([5.0, 10.0, -3.0]))
 
@@ -145,3 +150,64 @@ def test_coarse_offset_on_raw_vicon_stamps(i):
     assert coarse_clock_offset(imu, vicon, dropout_mask=mask) == pytest.approx(
         learned.clock_offsets_s[k], abs=0.01
     )
+
+
+def _cut(imu: ImuSamples, mask: np.ndarray, keep: np.ndarray) -> tuple[ImuSamples, np.ndarray]:
+    return ImuSamples(imu.t_s[keep], imu.omega_body_rad_s[keep], imu.acc_body_g[keep]), mask[keep]
+
+
+def test_a_short_log_against_a_long_reference_of_another_epoch(recording):
+    """8 s cut from the middle of the log against the whole 30 s reference, 1000.37 s away: the correlation over
+    each lag's overlap (not the plain sum, which favours the reference's most energetic stretch) finds the lag,
+    and the fit recovers offset and body rotation; its relative residual is small."""
+    rec, imu, mask = recording
+    t = imu.t_s - imu.t_s[0]
+    short, short_mask = _cut(imu, mask, (t > 14.0) & (t < 22.0))
+    truth = GroundTruth(rec.truth.t_s + 1000.37, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    assert coarse_clock_offset(short, truth, dropout_mask=short_mask) == pytest.approx(1000.37, abs=0.01)
+    al = align_truth_from_any_clock(short, truth, dropout_mask=short_mask)
+    assert al.clock_offset_s == pytest.approx(1000.37, abs=1e-3)
+    assert np.degrees(so3.angle(al.R_body_truth.T @ R_BODY_TRUTH)) < 0.2
+    assert al.relative_residual < 0.2 and al.to_dict()["relative_residual"] == al.relative_residual
+
+
+def test_a_log_at_rest_or_a_reference_of_another_recording_is_refused(recording):
+    """No fit is returned that leaves most of the gyro unexplained: a log that only rests (no motion to align
+    on), and a reference of another recording (another seed), are refused with the share left unexplained."""
+    from orientrack import synth
+
+    rec, imu, mask = recording
+    t = imu.t_s - imu.t_s[0]
+    truth = GroundTruth(rec.truth.t_s, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    rest, rest_mask = _cut(imu, mask, t < 2.5)
+    with pytest.raises(OrientrackError, match="unexplained|expected"):
+        align_truth_from_any_clock(rest, truth, dropout_mask=rest_mask)
+    other = synth.make_recording(synth.SynthConfig(duration_s=30.0, cam_rate_hz=0.0, seed=11)).truth
+    with pytest.raises(OrientrackError, match="turns unexplained"):
+        align_truth_from_any_clock(imu, other, dropout_mask=mask)
+    assert 0.0 < MAX_RELATIVE_RESIDUAL < 1.0
+
+
+@pytest.mark.parametrize("i", [3, 4, 6])
+def test_the_first_10_s_of_a_real_set_align_to_its_whole_vicon(i):
+    """ECE276A sets 3, 4 and 6 cut to their first 10 s (5 s of rest, then motion), shipped calibration, against
+    their whole VICON: within 10 ms of the learned offset and 1.5 deg of the learned body rotation (the plain
+    correlation put sets 3 and 6 4.6 and 6.9 s off, with 78 and 158 deg). Set 1's first 10 s hold little motion
+    beside a lock-up: refused rather than aligned wrong."""
+    from orientrack import calibration_fit, io
+
+    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
+    for n in (i, 1):
+        raw = io.load_imu(require_data(f"ece276a/trainset/imu/imuRaw{n}.p"))
+        imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
+        mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(raw))
+        imu, mask = _cut(imu, mask, imu.t_s - imu.t_s[0] < 10.0)
+        vicon = io.load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{n}.p"))
+        if n == 1:
+            with pytest.raises(OrientrackError, match="enough motion"):
+                align_truth_from_any_clock(imu, vicon, dropout_mask=mask, estimate_bias=True)
+            continue
+        al = align_truth_from_any_clock(imu, vicon, dropout_mask=mask, estimate_bias=True)
+        k = [s.endswith(f"imuRaw{n}.p") for s in learned.sources].index(True)
+        assert al.clock_offset_s == pytest.approx(learned.clock_offsets_s[k], abs=0.01)
+        assert np.degrees(so3.angle(al.R_body_truth.T @ learned.R_body_vicon)) < 1.5

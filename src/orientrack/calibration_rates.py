@@ -239,10 +239,7 @@ def fit_rate_calibration(
     kw: dict[str, Any] = dict(window_s=window_s, stride_s=stride_s, gyro_timing=gyro_timing)
     offsets = []
     for (imu, truth), mask in zip(recordings, masks, strict=True):
-        center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=mask)
-        al = truth_align.align_truth_to_imu(
-            imu, truth, dropout_mask=mask, center_s=center, search_s=0.25, **kw
-        )
+        al = truth_align.align_truth_from_any_clock(imu, truth, dropout_mask=mask, **kw)
         offsets.append(al.clock_offset_s)
     C = np.eye(3)
     for refit in (True, False):

@@ -66,12 +66,12 @@ def unmeasured_bias_options(
     """The options for a log whose gyro bias was not measured at rest: the bias prior widened to at least
     :data:`BIAS_PRIOR_UNMEASURED_RAD_S`, unless ``user`` (the options as the user gave them) sets a bias prior of
     its own."""
-    if user is not None and _user_set(user, "bias_prior_rad_s"):
+    if user is not None and user_set(user, "bias_prior_rad_s"):
         return options
     return replace(options, bias_prior_rad_s=max(options.bias_prior_rad_s, BIAS_PRIOR_UNMEASURED_RAD_S))
 
 
-def _user_set(options: trajectory.SolverOptions, name: str) -> bool:
+def user_set(options: trajectory.SolverOptions, name: str) -> bool:
     """Whether ``options`` sets field ``name`` to something other than its default (the user's choice)."""
     return bool(getattr(options, name) != getattr(_DEFAULTS, name))
 
@@ -96,5 +96,5 @@ def preset_options(options: trajectory.SolverOptions | None, kind: str) -> traje
     if kind not in SOLVER_PRESETS:
         raise OrientrackError(f"expected a preset in {sorted(SOLVER_PRESETS)}, got {kind!r}")
     base = options or trajectory.SolverOptions()
-    chosen = {k: v for k, v in SOLVER_PRESETS[kind].items() if not _user_set(base, k)}
+    chosen = {k: v for k, v in SOLVER_PRESETS[kind].items() if not user_set(base, k)}
     return replace(base, **chosen)

@@ -49,6 +49,8 @@ class TruthAlignment:
         R_body_truth: (3, 3) truth-body -> IMU-body rotation (what :func:`orientrack.evaluate.score_trajectory`
             takes).
         rate_residual_rad_s: RMS over the windows used of |∫ω - R φ_ref - b L| / window length L, rad/s.
+        relative_residual: RMS |∫ω - R φ_ref - b L| over RMS |∫ω - b L|: the share of the gyro's turns the
+            fit leaves unexplained (about 0.1 where the reference follows the gyro; near 1 for a wrong fit).
         windows: windows used.
         gyro_bias_rad_s: (3,) the constant gyro bias b fitted beside the rotation, or None (not fitted: b = 0).
     """
@@ -58,6 +60,7 @@ class TruthAlignment:
     rate_residual_rad_s: float
     windows: int
     gyro_bias_rad_s: Array | None = None
+    relative_residual: float = float("nan")
 
     def to_dict(self) -> dict:
         """JSON-ready, with the body rotation's angle in degrees."""
@@ -66,6 +69,7 @@ class TruthAlignment:
             "R_body_truth": np.asarray(self.R_body_truth).tolist(),
             "body_rotation_deg": float(np.degrees(so3.angle(self.R_body_truth))),
             "rate_residual_rad_s": self.rate_residual_rad_s,
+            "relative_residual": self.relative_residual,
             "windows": self.windows,
             "gyro_bias_rad_s": None
             if self.gyro_bias_rad_s is None
@@ -287,11 +291,43 @@ def _rate_norm_on_grid(t: Array, rate: Array, t0: float, n: int, dt: float) -> A
     return out
 
 
+MIN_OVERLAP_FRACTION = 0.5
+"""A lag of :func:`coarse_clock_offset` must overlap the shorter signal by at least this fraction."""
+
+
+def _normalised_correlation(b: Array, a: Array) -> Array:
+    """Pearson correlation of ``a`` with ``b`` shifted by every lag of ``correlate(b, a, "full")``, over their
+    overlap only (each overlap's own means and spreads); NaN where the overlap is under
+    :data:`MIN_OVERLAP_FRACTION` of the shorter signal or either part is constant.
+
+    The plain correlation sum favours the lags that put ``a`` on the reference's most energetic stretch: a short
+    log against a long reference locked onto the wrong motion (10 s of an ECE276A set: offsets 0.7-19 s off).
+    """
+    ones_a, ones_b = np.ones_like(a), np.ones_like(b)
+
+    def c(x: Array, y: Array) -> Array:
+        return np.asarray(correlate(x, y, mode="full", method="fft"))
+
+    n = np.rint(c(ones_b, ones_a))
+    s_a, s_aa = c(ones_b, a), c(ones_b, a * a)
+    s_b, s_bb = c(b, ones_a), c(b * b, ones_a)
+    s_ab = c(b, a)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cov = s_ab - s_a * s_b / n
+        var = (s_aa - s_a**2 / n) * (s_bb - s_b**2 / n)
+        r = cov / np.sqrt(var)
+    scale = max(float(np.sum(a * a)), float(np.sum(b * b)), 1e-300)
+    bad = (n < MIN_OVERLAP_FRACTION * min(a.size, b.size)) | ~(var > 1e-12 * scale**2)
+    r[bad] = np.nan
+    return r
+
+
 def coarse_clock_offset(
     imu: ImuSamples, truth: GroundTruth, *, dropout_mask: ArrayLike | None = None, dt_s: float = 0.01
 ) -> float:
     """The truth-minus-IMU clock offset to within a few dt_s, whatever the two clocks' epochs: the lag that best
-    correlates the gyro's rate magnitude with the reference's (both are independent of the body rotation).
+    correlates the gyro's rate magnitude with the reference's (both are independent of the body rotation;
+    :func:`coarse_clock_offsets`' first).
 
     Args:
         imu: calibrated samples.
@@ -300,6 +336,33 @@ def coarse_clock_offset(
         dt_s: resampling step, s.
     Returns:
         Offset in s.
+    """
+    return coarse_clock_offsets(imu, truth, dropout_mask=dropout_mask, dt_s=dt_s, count=1)[0]
+
+
+def coarse_clock_offsets(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    *,
+    dropout_mask: ArrayLike | None = None,
+    dt_s: float = 0.01,
+    count: int = 5,
+    min_separation_s: float = 1.0,
+) -> list[float]:
+    """Candidate truth-minus-IMU clock offsets, best first: the peaks of the correlation of the gyro's rate
+    magnitude with the reference's over every lag (Pearson, over each lag's overlap, which must cover half the
+    shorter signal), at least ``min_separation_s`` apart. A short log against a long reference can correlate
+    best at the wrong lag; :func:`align_truth_from_any_clock` tries each candidate.
+
+    Args:
+        imu: calibrated samples.
+        truth: the reference, on its own clock (NaN frames allowed).
+        dropout_mask: (N,) bool, gyro dropouts (their rates count as unknown).
+        dt_s: resampling step, s.
+        count: at most this many candidates.
+        min_separation_s: the least distance between two candidates, s.
+    Returns:
+        Offsets in s (at least one).
     """
     t, omega, _ = check_imu_samples(imu)
     rate_imu = np.linalg.norm(omega, axis=1)
@@ -326,17 +389,36 @@ def coarse_clock_offset(
     n_ref = int((t_mid[-1] - t_mid[0]) / dt_s) + 1
     a = _rate_norm_on_grid(t, rate_imu, t[0], n_imu, dt_s)
     b = _rate_norm_on_grid(t_mid, step, t_mid[0], n_ref, dt_s)
-    corr = correlate(b, a, mode="full", method="fft")
+    corr = _normalised_correlation(b, a)
     lags = correlation_lags(b.size, a.size, mode="full")  # b[k + lag] ~ a[k]
-    k = int(np.argmax(corr))
-    lag = float(lags[k])
-    if 0 < k < corr.size - 1:  # the parabola through the peak and its neighbours: a fraction of dt_s
-        c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
-        curvature = c0 - 2.0 * c1 + c2
-        if curvature < 0:
-            lag += float(np.clip(0.5 * (c0 - c2) / curvature, -0.5, 0.5))
-    # b sample k + lag is at t_mid[0] + (k + lag) dt, matching the IMU at t[0] + k dt: offset = difference.
-    return float(t_mid[0] + lag * dt_s - t[0])
+    if not np.any(np.isfinite(corr)):
+        peaks = [int(np.argmin(np.abs(lags)))]
+    else:
+        # Local maxima, best first, at least min_separation_s apart.
+        c = np.where(np.isfinite(corr), corr, -np.inf)
+        is_peak = np.r_[c[0] > c[1], (c[1:-1] >= c[:-2]) & (c[1:-1] > c[2:]), c[-1] > c[-2]] & np.isfinite(
+            corr
+        )
+        order = np.flatnonzero(is_peak)[np.argsort(-c[is_peak], kind="stable")]
+        gap = max(1, int(round(min_separation_s / dt_s)))
+        peaks = []
+        for k in order.tolist():
+            if all(abs(k - j) >= gap for j in peaks):
+                peaks.append(k)
+            if len(peaks) == count:
+                break
+    offsets = []
+    for k in peaks:
+        lag = float(lags[k])
+        if 0 < k < corr.size - 1 and np.all(np.isfinite(corr[k - 1 : k + 2])):
+            # The parabola through the peak and its neighbours: a fraction of dt_s.
+            c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
+            curvature = c0 - 2.0 * c1 + c2
+            if curvature < 0:
+                lag += float(np.clip(0.5 * (c0 - c2) / curvature, -0.5, 0.5))
+        # b sample k + lag is at t_mid[0] + (k + lag) dt, matching the IMU at t[0] + k dt: offset = difference.
+        offsets.append(float(t_mid[0] + lag * dt_s - t[0]))
+    return offsets
 
 
 def align_truth_to_imu(
@@ -406,11 +488,80 @@ def align_truth_to_imu(
         X = X - lengths[:, None] * b
     else:
         R = _procrustes(X, Y)
-    rate = np.linalg.norm(X - Y @ R.T, axis=1) / lengths
+    miss = np.linalg.norm(X - Y @ R.T, axis=1)
+    rate = miss / lengths
+    relative = float(np.sqrt(np.mean(miss**2)) / max(float(np.sqrt(np.mean(np.sum(X**2, axis=1)))), 1e-300))
     return TruthAlignment(
         clock_offset_s=float(offset),
         R_body_truth=R,
         rate_residual_rad_s=float(np.sqrt(np.mean(rate**2))),
         windows=int(X.shape[0]),
         gyro_bias_rad_s=b,
+        relative_residual=relative,
     )
+
+
+MAX_RELATIVE_RESIDUAL = 0.5
+"""An alignment that leaves more than this share of the gyro's turns unexplained
+(:attr:`TruthAlignment.relative_residual`) is no alignment: the reference does not follow the gyro there (ECE276A
+sets 1-6 cut to 10 or 15 s: 0.04-0.24 at the right offset, 0.59-6.3 at wrong ones)."""
+
+
+def align_truth_from_any_clock(
+    imu: ImuSamples,
+    truth: GroundTruth,
+    *,
+    dropout_mask: ArrayLike | None = None,
+    candidates: int = 5,
+    search_s: float = 0.25,
+    **kwargs: object,
+) -> TruthAlignment:
+    """:func:`align_truth_to_imu` for a reference on a clock of any epoch: a fine fit around each of
+    :func:`coarse_clock_offsets`' candidates (and around 0 where the two time spans overlap), the one that
+    explains the gyro best kept.
+
+    Args:
+        imu, truth, dropout_mask: as for :func:`align_truth_to_imu`.
+        candidates: coarse offsets tried.
+        search_s: the fine search around each, s.
+        kwargs: the other arguments of :func:`align_truth_to_imu` (window_s, stride_s, gyro_timing,
+            estimate_bias).
+    Returns:
+        TruthAlignment, its relative residual at most :data:`MAX_RELATIVE_RESIDUAL`.
+    Raises:
+        OrientrackError: no candidate explains the gyro (the reference is of another recording or body, or the log
+            holds too little motion to tell), or the fits fail.
+    """
+    starts = coarse_clock_offsets(imu, truth, dropout_mask=dropout_mask, count=candidates)
+    t_imu, t_ref = np.asarray(imu.t_s, dtype=float), np.asarray(truth.t_s, dtype=float)
+    shared = t_ref.size and t_imu.size and np.nanmin(t_ref) < t_imu[-1] and np.nanmax(t_ref) > t_imu[0]
+    if shared and all(abs(o) > search_s for o in starts):
+        starts.append(0.0)  # clocks of one epoch (a shared time base): the offset is small
+    best: TruthAlignment | None = None
+    errors = []
+    for center in starts:
+        try:
+            fit = align_truth_to_imu(
+                imu,
+                truth,
+                dropout_mask=dropout_mask,
+                center_s=center,
+                search_s=search_s,
+                **kwargs,  # type: ignore[arg-type]
+            )
+        except OrientrackError as exc:
+            errors.append(str(exc))
+            continue
+        if best is None or fit.relative_residual < best.relative_residual:
+            best = fit
+    if best is None:
+        raise OrientrackError(f"expected the truth to align with the gyro at some clock offset: {errors[0]}")
+    if not best.relative_residual <= MAX_RELATIVE_RESIDUAL:
+        tried = ", ".join(f"{o:+.3f}" for o in starts)
+        raise OrientrackError(
+            f"expected the truth to follow the gyro at some clock offset, got none that does: the best fit (offset "
+            f"{best.clock_offset_s:+.3f} s of those near {tried} s) leaves {best.relative_residual:.0%} of the gyro's "
+            f"turns unexplained (a match leaves about 10 %; over {MAX_RELATIVE_RESIDUAL:.0%}: no alignment). Is the "
+            "truth of this recording and body, and does the log hold enough motion?"
+        )
+    return best

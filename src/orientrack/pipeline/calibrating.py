@@ -79,7 +79,7 @@ def calibrate(
 
     Args:
         imu_paths: IMU files: all ADC-count files (.p/.mat), all calibrated CSV logs, or all BROAD trials.
-        truth_paths: one reference per IMU file (VICON for counts, a reference CSV for CSV logs); none for BROAD.
+        truth_paths: one reference per IMU file (a VICON file or a reference CSV); none for BROAD.
         gyro_timing: the gyro timing to fit with (CSV logs: default "forward"; BROAD: only its own, backward);
             refused for ADC counts, whose calibration pairs each sample with the interval that starts at it.
         acc_paths: CSV logs only: each IMU file's accelerometer file (the IMU files then the gyro's), or none.
@@ -98,7 +98,7 @@ def calibrate(
     drops: list[list[tuple[int, int]] | None] = []
     for imu_path, vicon_path in zip(imu_paths, truth_paths, strict=True):
         raw = io.load_imu(imu_path)
-        recordings.append((raw, io.load_vicon(vicon_path)))
+        recordings.append((raw, load_truth(vicon_path)))  # a VICON file, or its frames as a reference CSV
         drops.append(dropouts.with_time_gaps(dropouts.detect_gyro_dropouts(raw), raw.t_s))
     return calibration_fit.fit_calibration(recordings, dropouts=drops)
 

@@ -45,6 +45,7 @@ def truth_check_report(
     R_body_truth: Array | None,
     dropout_mask: NDArray[np.bool_] | None,
     gyro_timing: str,
+    aligned: bool = False,
 ) -> tuple[dict[str, Any], str | None]:
     """The truth against the gyro over half-second windows (:func:`truth_check.truth_gyro_disagreement`), as
     ``metrics.json`` reports it, and a note naming the flagged windows (None when there are none).
@@ -60,6 +61,8 @@ def truth_check_report(
         R_body_truth: (3, 3) truth body to IMU body, or None for the same body.
         dropout_mask: (N,) bool gyro dropouts, or None.
         gyro_timing: the solvers' ``gyro_timing``.
+        aligned: the clock offset and body rotation were fitted on this recording (``--align-truth``): a note on
+            a truth that does not follow the gyro does not suggest that fit again.
     Returns:
         (report, note).
     """
@@ -117,8 +120,8 @@ def truth_check_report(
             note = head + f"it would agree to {fixes_deg[best]:.1f} deg if the reference {best}: does it?"
         else:
             note = head + (
-                "is it another recording, another body, or on another clock (--align-truth fits the clock offset "
-                "and the body rotation)?"
+                "is it another recording, another body, or on another clock"
+                + ("?" if aligned else " (--align-truth fits the clock offset and the body rotation)?")
             )
     report = {
         "window_s": window_s,

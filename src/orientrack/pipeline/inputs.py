@@ -160,6 +160,13 @@ def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -
                 f"ADC counts of {imu_path}"
             )
         learned = read
+        timing = config.gyro_timing or _options_timing(config)
+        if timing != "forward":
+            raise OrientrackError(
+                f"{config.calibration_path}: a calibration of ADC counts pairs each gyro sample with the interval "
+                f"that starts at it (its clock offset holds for that pairing), but the solvers would integrate "
+                f"{imu_path} with {timing!r}: drop --gyro-timing {timing}, or track without the calibration"
+            )
         cal = calibration_fit.calibration_from_learned(learned, raw, max_static_s=config.max_static_s)
     else:
         cal = calibration.calibrate_datasheet(raw, max_static_s=config.max_static_s)

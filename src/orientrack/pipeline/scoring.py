@@ -54,14 +54,11 @@ def score_truth(
         clock_offset, R_body_truth = rate_cal.clock_offset_s, rate_cal.R_body_truth
         outputs.truth_interpolated = True  # a fraction of a sample off the truth's own stamps
     if align:
-        # Start at the best correlation of the rate magnitudes: the two clocks may share nothing.
-        center = truth_align.coarse_clock_offset(imu, truth, dropout_mask=dropout_mask)
-        aligned = truth_align.align_truth_to_imu(
+        # Fits around the best correlations of the rate magnitudes: the two clocks may share nothing.
+        aligned = truth_align.align_truth_from_any_clock(
             imu,
             truth,
             dropout_mask=dropout_mask,
-            center_s=center,
-            search_s=0.25,
             gyro_timing=rec.gyro_timing,
             estimate_bias=True,  # a log in rad/s may carry one; Procrustes alone would turn R to absorb it
         )
@@ -114,6 +111,7 @@ def score_truth(
             R_body_truth=R_body_truth,
             dropout_mask=dropout_mask,
             gyro_timing=rec.gyro_timing,
+            aligned=align,
         )
         notes += [note] if note else []
 

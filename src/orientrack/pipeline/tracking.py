@@ -29,7 +29,7 @@ from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
 from orientrack.pipeline.stitching import build_panorama, frames_inside
 from orientrack.pipeline.uncertainty import orientation_sigmas, uncertainty_metrics
-from orientrack.presets import preset_options, unmeasured_bias_options
+from orientrack.presets import preset_options, unmeasured_bias_options, user_set
 
 Array = NDArray[np.float64]
 
@@ -42,7 +42,8 @@ def solver_options(
     prior unless the user set one (:class:`orientrack.pipeline.inputs.Recording`); always the gyro timing the input
     was resolved to."""
     user = config.options or trajectory.SolverOptions()
-    if config.cost != user.cost:
+    # The cost is in both: TrackConfig's wins unless it is the default and the options set another.
+    if config.cost != user.cost and not (config.cost == TrackConfig.cost and user_set(user, "cost")):
         user = replace(user, cost=config.cost)
     if config.uncertainty:
         user = replace(user, covariance=True)

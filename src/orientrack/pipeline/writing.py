@@ -43,8 +43,10 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create:
 
     Args:
         out_dir: directory to write into.
-        force: allow overwriting files from an earlier run.
-        expected: file names this run will write.
+        force: allow overwriting files from an earlier run; with ``create``, the earlier run's files among
+            ``expected`` are removed first, so none that this run does not write (a panorama, an error plot) is
+            left beside its outputs.
+        expected: the file names a run of this kind may write.
         create: create the directory (False: only check, so a run that fails on its input leaves nothing).
     Returns:
         The directory path.
@@ -59,6 +61,8 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create:
         )
     if create:
         out_dir.mkdir(parents=True, exist_ok=True)
+        for name in clash:
+            (out_dir / name).unlink(missing_ok=True)
     return out_dir
 
 
