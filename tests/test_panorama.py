@@ -437,6 +437,27 @@ def test_median_rejects_a_moving_object_with_bounded_samples():
     assert avg.image[avg.coverage].max() > 95
 
 
+def test_median_keeps_the_same_frames_at_pixels_that_saw_the_same_frames():
+    """40 frames of one pose, each a flat grey of its own (random), 15 samples kept: every pixel saw the same
+    frames, so every pixel keeps the same ones (evenly spread: the rule replayed here) and the panorama is flat; a
+    reservoir drawn pixel by pixel gave each pixel the median of other frames (speckle)."""
+    cam = camera_from_fov(40, 30)
+    levels = np.random.default_rng(4).integers(0, 256, 40)
+    frames = np.broadcast_to(levels[:, None, None, None], (40, 30, 40, 3)).astype(np.uint8)
+    g = full_grid("equirect", pixels_per_rad=cam.fx)
+    res = stitch(frames, q_from_ypr(np.zeros(40), 0.0), cam, method="warp", blend="median", grid=g)
+    kept, stride = [], 1
+    for n, level in enumerate(levels):
+        if n % stride == 0:
+            kept.append(int(level))
+            if len(kept) == 15:
+                kept, stride = kept[::2], 2 * stride
+    inner = res.image[res.coverage]
+    assert np.all(inner == inner[0])
+    assert abs(int(inner[0, 0]) - float(np.median(kept))) <= 0.5
+    assert kept != sorted(levels.tolist())[:15] and len(kept) > 8
+
+
 def test_gain_compensation_recovers_known_gains(sweep_frames):
     scene, cam, q, frames = sweep_frames
     true_gain = np.ones(len(q))
@@ -636,7 +657,7 @@ def test_tight_parts_hold_every_nonzero_sample_and_change_nothing(cv2):
         whole = _override_plan(WarpContext(g, cam, cv2, feather=True), parts=None)
         _assert_same_accumulators(g, cv2, R, frame, ctx, whole)
     assert n_tight >= 4 and n_part < 0.95 * n_rect  # the parts ran and skip samples
-    # The median draws random numbers sample by sample: it gets the margin-based band rectangles, no parts.
+    # The median (split_ok False) gets the margin-based band rectangles, no parts.
     from orientrack.panorama.blend import MedianAccumulator
 
     seen = []

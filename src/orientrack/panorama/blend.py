@@ -9,8 +9,9 @@ weight, 0 outside the frame) or as sparse samples (forward splat: flat panorama 
 * ``feather``: weighted mean, with weights falling off linearly to 0 at each frame's border
   (:func:`feather_weights`), which hides seams.
 * ``median``: per-pixel median of the samples, robust to moving objects. Memory is bounded by keeping at most
-  ``max_samples`` samples per pixel by reservoir sampling (every sample of a pixel is kept with the same
-  probability); memory is ``max_samples × H × W × 3`` bytes, e.g. 377 MB at 4096 x 2048 with 15 samples.
+  ``max_samples`` samples per pixel, spread evenly over all it has seen (when the buffer fills, every other one is
+  dropped and only every 2nd, then 4th, ... sample taken), so pixels that saw the same frames keep the same ones;
+  memory is ``max_samples × H × W × 3`` bytes, e.g. 377 MB at 4096 x 2048 with 15 samples.
 * ``multiband``: two bands, after Burt and Adelson's multi-band blending (as Brown and Lowe stitch): each frame is
   split into a low band (the frame blurred by a Gaussian of ``band_sigma_px`` frame pixels) and a high band (the
   rest). The low bands are feathered; each panorama pixel takes its high band from the one frame with the largest
@@ -305,22 +306,27 @@ class BandAccumulator(Accumulator):
 
 
 class MedianAccumulator(Accumulator):
-    """Per-pixel median over at most ``max_samples`` samples per pixel kept by reservoir sampling.
+    """Per-pixel median over at most ``max_samples`` samples per pixel, spread evenly over all it has seen.
 
-    Random numbers are drawn sample by sample in the order the patches arrive, so the kept samples depend on how a
-    frame is cut into patches.
+    Each pixel keeps the samples at seen-indices 0, s, 2s, ... (stride s, from 1): when its buffer fills, every
+    other kept sample is dropped and s doubles. The choice depends only on how many frames a pixel has seen, so
+    neighbouring pixels that have seen the same frames keep the same ones, and the same samples whatever the
+    patches. (A reservoir drawn pixel by pixel made each pixel's median one of different frames: speckle wherever
+    more than ``max_samples`` frames disagree; the synthetic demo's mean |Laplacian| 10.4 against 5.8 with 100
+    samples.)
     """
 
     split_ok = False
 
-    def __init__(self, height: int, width: int, max_samples: int = 15, seed: int = 0) -> None:
+    def __init__(self, height: int, width: int, max_samples: int = 15) -> None:
         super().__init__(height, width)
         if max_samples < 1:
             raise OrientrackError(f"expected median_max_samples >= 1, got {max_samples}")
         self.m = int(max_samples)
         self.samples = np.zeros((self.m, height * width, 3), np.uint8)
-        self.count = np.zeros(height * width, np.int64)
-        self.rng = np.random.default_rng(seed)
+        self.count = np.zeros(height * width, np.int64)  # samples seen
+        self.stride = np.ones(height * width, np.int64)
+        self.kept = np.zeros(height * width, np.int64)  # samples in the buffer
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
         h, w = prem.shape[:2]
@@ -332,19 +338,28 @@ class MedianAccumulator(Accumulator):
 
     def add_sparse(self, lin: NDArray[np.int64], rgb: NDArray[np.float32], w: NDArray[np.float32]) -> None:
         lin, first = np.unique(lin, return_index=True)  # one sample per pixel per frame
-        rgb = rgb[first]
-        n = self.count[lin] + 1
-        self.count[lin] = n
-        slot = np.where(n <= self.m, n - 1, self.rng.integers(0, np.maximum(n, 1)))
-        keep = slot < self.m
-        self.samples[slot[keep], lin[keep]] = _to_uint8(rgb[keep])
+        seen = self.count[lin]
+        self.count[lin] = seen + 1
+        take = seen % self.stride[lin] == 0
+        lin = lin[take]
+        k = self.kept[lin]
+        self.samples[k, lin] = _to_uint8(rgb[first[take]])
+        k += 1
+        full = k == self.m
+        if np.any(full):
+            px = lin[full]
+            every_other = np.arange(0, self.m, 2)
+            self.samples[: every_other.size, px] = self.samples[every_other[:, None], px[None, :]]
+            k[full] = every_other.size
+            self.stride[px] *= 2
+        self.kept[lin] = k
 
     def finish(self, chunk: int = 1 << 18) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
         npix = self.height * self.width
         out = np.zeros((npix, 3), np.uint8)
         for s in range(0, npix, chunk):
             e = min(npix, s + chunk)
-            k = np.minimum(self.count[s:e], self.m)
+            k = self.kept[s:e]
             vals = self.samples[:, s:e].astype(np.int16)
             # Unused slots sort last; the median is the mean of the two middle valid samples.
             unused = np.arange(self.m)[:, None] >= k[None, :]
