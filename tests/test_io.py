@@ -334,6 +334,45 @@ def test_camera_directory_gray_png_warns(tmp_path):
     assert cam.images.shape == (1, 4, 5, 3) and (cam.images == 7).all()
 
 
+def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):
+    """A 16-bit gray PNG (PIL's own conversion clipped it at 255: a white panorama) is scaled by 255/65535, also
+    shrunk; a float TIFF in [0, 1] by 255; one outside [0, 255] is refused."""
+    ramp = (np.arange(48 * 64).reshape(48, 64) * 21).astype(np.uint16)
+    Image.fromarray(ramp).save(tmp_path / "g16.png")
+    with pytest.warns(DataWarning, match="gray-scale"):
+        cam = load_camera(tmp_path, rate_hz=1.0)
+    np.testing.assert_allclose(cam.images[0, ..., 1], ramp / 257.0, atol=0.5)
+    small = load_image(tmp_path / "g16.png", downscale=2)
+    assert small.shape == (24, 32, 3) and abs(float(small.mean()) - ramp.mean() / 257.0) < 1.0
+    Image.fromarray(np.linspace(0, 1, 48 * 64, dtype=np.float32).reshape(48, 64)).save(tmp_path / "f.tif")
+    f = load_image(tmp_path / "f.tif")
+    assert f.min() == 0 and f.max() == 255
+    Image.fromarray(np.full((4, 4), 300.0, np.float32)).save(tmp_path / "hot.tif")
+    with pytest.raises(
+        OrientrackError, match=r"hot.tif: expected float pixels within \[0, 1\] or \[0, 255\]"
+    ):
+        load_image(tmp_path / "hot.tif")
+
+
+def test_an_exif_orientation_turns_the_image_upright_when_loaded_and_streamed(tmp_path):
+    """A phone's portrait photo: 120 x 160 pixels stored with EXIF orientation 6 (turn 90 deg clockwise to show):
+    loaded and streamed as the 160 x 120 image shown, its stored top row on the right."""
+    rgb = np.zeros((120, 160, 3), np.uint8)
+    rgb[:8] = 255  # the stored image's top rows
+    stored = Image.fromarray(rgb)
+    exif = stored.getexif()
+    exif[0x0112] = 6
+    for k in range(2):
+        stored.save(tmp_path / f"{k}.jpg", exif=exif.tobytes(), quality=95)
+    shown = load_image(tmp_path / "0.jpg")
+    assert shown.shape == (160, 120, 3)
+    assert shown[:, -4:].mean() > 240 and shown[:, :100].mean() < 10
+    streamed = load_camera(tmp_path, rate_hz=1.0, stream=True)
+    assert streamed.images.shape == (2, 160, 120, 3)
+    np.testing.assert_array_equal(np.asarray(streamed.images), load_camera(tmp_path, rate_hz=1.0).images)
+    assert load_camera(tmp_path, rate_hz=1.0, downscale=3).images.shape == (2, 54, 40, 3)
+
+
 def test_camera_real_photo_list_and_mixed_sizes(data_dir):
     weir = data_dir / "images" / "overlap" / "weir"
     cam = load_camera([weir / "weir_1.jpg", weir / "weir_2.jpg"], rate_hz=1.0, downscale=4)

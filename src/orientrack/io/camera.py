@@ -193,21 +193,65 @@ def _opened_image(f: Path) -> Iterator[Any]:
         raise OrientrackError(f"{f}: expected an image file, got unreadable data ({exc})") from None
 
 
+_WIDE_GRAY = ("I", "I;16", "I;16B", "I;16L", "I;16N", "F")
+"""PIL modes of gray images wider than 8 bits (16-bit PNG / TIFF, 32-bit integer or float)."""
+
+_TRANSPOSED = (5, 6, 7, 8)
+"""EXIF orientations whose image is shown turned by a quarter: its width and height swap."""
+
+
 def _is_gray(im: Any) -> bool:
-    return im.mode in ("1", "L", "LA", "I", "I;16", "F")
+    return im.mode in ("1", "L", "LA", "P;L", *_WIDE_GRAY)
+
+
+def _orientation(im: Any) -> int:
+    """The EXIF orientation tag (1: as stored; 6: a phone held upright, ...), 1 when absent or unreadable."""
+    try:
+        return int(im.getexif().get(0x0112, 1))
+    except Exception:  # a damaged EXIF block: show the image as stored
+        return 1
+
+
+def _rgb8(im: Any, f: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a PIL image: 16-bit gray scaled to 8 bits (0..65535 -> 0..255; a 32-bit integer
+    image whose values exceed 255 counts as 16-bit), float gray in [0, 1] scaled by 255 or in [0, 255] taken as it
+    is. (PIL's own conversion clips a 16-bit image at 255: white.)"""
+    if im.mode not in _WIDE_GRAY:
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    a = np.asarray(im, dtype=np.float64)
+    top = float(np.nanmax(a)) if a.size else 0.0
+    if im.mode == "F":
+        if not (np.all(np.isfinite(a)) and float(np.min(a, initial=0.0)) >= 0.0 and top <= 255.0):
+            raise OrientrackError(
+                f"{f}: expected float pixels within [0, 1] or [0, 255], got {np.nanmin(a):g}..{top:g}"
+            )
+        a = a * 255.0 if top <= 1.0 else a
+    elif im.mode.startswith("I;16") or top > 255.0:
+        a = a * (255.0 / 65535.0)
+    gray = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+    return np.repeat(gray[..., None], 3, axis=2)
 
 
 def _read_image(f: Path, downscale: int) -> tuple[np.ndarray, bool]:
-    """(H, W, 3) uint8 RGB pixels of one image file, and whether it was gray-scale."""
+    """(H, W, 3) uint8 RGB pixels of one image file, turned upright by its EXIF orientation (a phone's portrait
+    photo is stored sideways), and whether it was gray-scale."""
+    from PIL import ImageOps
+
     with _opened_image(f) as im:
-        small = im.reduce(downscale) if downscale > 1 else im
-        return np.asarray(small.convert("RGB"), dtype=np.uint8), _is_gray(im)
+        gray = _is_gray(im)
+        if im.mode.startswith("I;16"):
+            im = im.convert("I")  # lossless; PIL reduces and transposes 32-bit integers
+        upright = ImageOps.exif_transpose(im) if _orientation(im) != 1 else im
+        small = upright.reduce(downscale) if downscale > 1 else upright
+        return _rgb8(small, f), gray
 
 
 def _probe_image(f: Path, downscale: int) -> tuple[tuple[int, int], bool]:
-    """((H, W) after the shrink, gray-scale) of an image file, from its header (no pixels decoded)."""
+    """((H, W) after the shrink, upright, gray-scale) of an image file, from its header (no pixels decoded)."""
     with _opened_image(f) as im:
         w, h = im.size
+        if _orientation(im) in _TRANSPOSED:
+            w, h = h, w
         return (-(-h // downscale), -(-w // downscale)), _is_gray(im)  # PIL's reduce rounds up
 
 
@@ -239,7 +283,8 @@ def load_image(path: PathLike, *, downscale: int = 1) -> np.ndarray:
         path: the image file.
         downscale: integer shrink factor (box filter), >= 1.
     Returns:
-        (H, W, 3) uint8 RGB, row 0 at the top (gray images replicated to RGB).
+        (H, W, 3) uint8 RGB, row 0 at the top as the image is shown (its EXIF orientation applied), gray images
+        replicated to RGB (16-bit ones scaled to 8 bits).
     Raises:
         OrientrackError: naming the file, if it is missing or not a readable image.
     """
