@@ -369,7 +369,10 @@ def test_track_refine_recovers_heading_lost_in_a_dropout(tmp_path, capsys):
     assert main([*argv, "--pixels-per-rad", "100", "--out", str(longer)]) == 0, capsys.readouterr().err
     again = io.load_trajectory_csv(longer / "trajectory_refined.csv")
     assert np.degrees(quat.angle_between(again.q_world_body, refined.q_world_body)).max() < 1e-6
-    assert json.loads((longer / "metrics.json").read_text())["refined"]["frames_outside_trajectory"] == 12
+    longer_metrics = json.loads((longer / "metrics.json").read_text())
+    assert longer_metrics["refined"]["frames_outside_trajectory"] == 12
+    pano = longer_metrics["panorama"]
+    assert pano["frames"] == len(frames.t_s) + 12 and pano["frames_stitched"] == len(frames.t_s)
 
 
 def test_refine_progress_reaches_the_progress_bar_as_stage_done_total(capsys):
@@ -602,6 +605,8 @@ def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, 
         ("--step-size", "nan", "expected --step-size > 0, got nan"),
         ("--pixels-per-rad", "0", "expected --pixels-per-rad > 0, got 0.0"),
         ("--max-static-s", "0", "expected --max-static-s > 0, got 0.0"),
+        ("--time-offset-s", "inf", "expected --time-offset-s a finite number of seconds or auto, got inf"),
+        ("--distortion-model", "fisheye", "expected --distortion K1 ... with --distortion-model fisheye"),
     ],
 )
 def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, value, message):
@@ -643,6 +648,22 @@ def test_interrupts_and_internal_errors_end_in_one_line(monkeypatch, tmp_path, c
     monkeypatch.setenv("ORIENTRACK_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):  # asked for the traceback: it propagates
         main(["demo", "--out", str(tmp_path / "d")])
+
+
+def test_refine_says_so_when_no_frame_pair_matches(synthetic_files, tmp_path, capsys):
+    """Flat grey frames have no features: --refine cannot register any pair, and panorama and track say that
+    the rotations are the IMU's, unrefined (it used to pass in silence)."""
+    rec, files = synthetic_files
+    cam = io.load_camera(files["cam"])
+    flat = tmp_path / "flat.p"
+    io.save_camera_pickle(flat, np.full_like(cam.images, 128), cam.t_s)
+    argv = ["panorama", str(flat), "--imu", str(files["imu"]), "--size", "200", "100", "--refine"]
+    assert main([*argv, "--out", str(tmp_path / "p.png")]) == 0, capsys.readouterr().err
+    assert "note: refine: no pair of frames matched" in capsys.readouterr().out
+    out = tmp_path / "t"
+    assert main(["track", str(files["imu"]), "--cam", str(flat), "--refine", "--out", str(out)]) == 0
+    assert "refine: no pair of frames matched" in capsys.readouterr().out
+    assert json.loads((out / "metrics.json").read_text())["refined"]["pairs_used"] == 0
 
 
 def test_panorama_refine_registers_the_frames(synthetic_files, tmp_path, capsys):

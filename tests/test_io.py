@@ -334,6 +334,16 @@ def test_camera_directory_gray_png_warns(tmp_path):
     assert cam.images.shape == (1, 4, 5, 3) and (cam.images == 7).all()
 
 
+def test_a_camera_file_with_its_own_times_refuses_a_frame_rate(tmp_path):
+    """--cam-rate-hz names the rate of image files or a video; a .p camera carries its times, so a rate (valid or
+    not) is refused rather than ignored."""
+    save_camera_pickle(tmp_path / "c.p", np.zeros((2, 4, 5, 3), np.uint8), np.array([0.0, 0.1]))
+    for rate in (5.0, -5.0):
+        with pytest.raises(OrientrackError, match=r"c.p: expected no rate_hz \(--cam-rate-hz\)"):
+            load_camera(tmp_path / "c.p", rate_hz=rate)
+    assert load_camera(tmp_path / "c.p").images.shape == (2, 4, 5, 3)
+
+
 def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):
     """A 16-bit gray PNG (PIL's own conversion clipped it at 255: a white panorama) is scaled by 255/65535, also
     shrunk; a float TIFF in [0, 1] by 255; one outside [0, 255] is refused."""

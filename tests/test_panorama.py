@@ -101,6 +101,11 @@ def test_camera_bad_input():
         camera_from_fov(0, 240)
     with pytest.raises(OrientrackError, match="expected R_body_cam"):
         cam_rotations(np.array([[1.0, 0, 0, 0]]), np.ones((3, 3)))
+    # A zero quaternion (normalised to NaN, it wiped a whole auto-extent panorama) is refused like a NaN one.
+    with pytest.raises(OrientrackError, match=r"got 1 of norm ~0 \(rows \[1\]\)"):
+        cam_rotations(np.array([[1.0, 0, 0, 0], [0.0, 0, 0, 0]]))
+    with pytest.raises(OrientrackError, match="NaN or inf"):
+        cam_rotations(np.array([[np.nan, 0, 0, 0]]))
 
 
 def test_default_mounting_looks_along_body_x():

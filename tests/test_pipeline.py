@@ -132,6 +132,17 @@ def test_camera_frames_outside_the_trajectory_are_left_out_of_the_panorama():
     np.testing.assert_array_equal(got.image, want.image)
     with pytest.raises(OrientrackError, match="--time-offset-s"):
         pipeline.build_panorama(frames, traj, replace(config, time_offset_s=1e4))
+    # A frame a fraction of a sample before the first (an estimated offset of -0.1 ms on a camera that starts with
+    # the IMU) takes the first orientation; a whole sample before it is outside.
+    from orientrack.pipeline.stitching import frames_within
+
+    period = float(np.median(np.diff(traj.t_s)))
+    t0 = traj.t_s[0]
+    assert frames_within([t0 - 1e-4, t0 - period, traj.t_s[-1] + 0.9 * period], traj.t_s).tolist() == [
+        True,
+        False,
+        True,
+    ]
 
 
 def test_a_video_longer_than_the_memory_cap_is_stitched_from_its_stream(tmp_path):

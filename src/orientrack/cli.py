@@ -100,6 +100,11 @@ def _camera_model(args: argparse.Namespace) -> dict[str, Any]:
         fields.update(intrinsics=cal.intrinsics, intrinsics_size=cal.size, distortion=dist)
         fields["distortion_model"] = cal.distortion_model
     else:
+        if args.distortion_model is not None and args.distortion is None:
+            raise OrientrackError(
+                f"expected --distortion K1 ... with --distortion-model {args.distortion_model} (the model's "
+                "coefficients), got none"
+            )
         model = args.distortion_model or "radtan"
         fields["intrinsics"] = None if args.intrinsics is None else tuple(args.intrinsics)
         fields["distortion"] = (
@@ -115,6 +120,8 @@ def _camera_model(args: argparse.Namespace) -> dict[str, Any]:
     fields["camera_axes"] = _camera_axes("+x,-y" if axes is None else axes)
     fields["time_offset_auto"] = offset == "auto"
     fields["time_offset_s"] = 0.0 if offset in (None, "auto") else float(offset)
+    if not math.isfinite(fields["time_offset_s"]):
+        raise OrientrackError(f"expected --time-offset-s a finite number of seconds or auto, got {offset}")
     return fields
 
 
@@ -183,7 +190,13 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         help="body axes the camera looks along and its image's right points along, e.g. --camera-axes=-z,+x "
         "(with '=' when it starts with '-'; default +x,-y: the ECE276A rig)",
     )
-    p.add_argument("--pixels-per-rad", type=float, default=300.0)
+    p.add_argument(
+        "--pixels-per-rad",
+        type=float,
+        default=300.0,
+        metavar="P",
+        help="panorama resolution, pixels per radian (default 300: 1885 px around); a --size sets it instead",
+    )
     p.add_argument("--projection", choices=("cylindrical", "equirect"), default="cylindrical")
     p.add_argument("--method", choices=("splat", "warp"), default="warp")
     p.add_argument(
@@ -641,6 +654,12 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     clock = result.meta.get("time_offset_estimate")
     if clock is not None:
         print(pipeline.describe_clock(clock, "trajectory"))
+    refined = result.meta.get("refine")
+    note = refined and pipeline.refine_note(
+        refined["pairs_used"], refined["rejected_frames"], len(frames.t_s) - outside
+    )
+    if note:
+        print(f"note: {note}")
     sigma = result.meta.get("prefilter_sigma_px", 0.0)
     if sigma:
         print(f"frames finer than the panorama: blurred by a Gaussian of {sigma:.2f} px against aliasing")

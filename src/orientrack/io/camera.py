@@ -314,7 +314,9 @@ def _load_image_files(
     stream: bool,
 ) -> CameraFrames:
     if rate_hz is None or not np.isfinite(rate_hz) or rate_hz <= 0:
-        raise OrientrackError(f"{name}: image files carry no timestamps: pass rate_hz > 0, got {rate_hz}")
+        raise OrientrackError(
+            f"{name}: image files carry no timestamps: pass rate_hz > 0 (--cam-rate-hz), got {rate_hz}"
+        )
     if not files:
         raise OrientrackError(f"{name}: expected image files ({', '.join(IMAGE_SUFFIXES)}), found none")
     _check_read_options(downscale, every, name)
@@ -533,7 +535,8 @@ def load_camera(
 
     Args:
         source: the file, directory or list of image files.
-        rate_hz: frame rate for image files, Hz; for a video, in place of its frames' own times.
+        rate_hz: frame rate for image files, Hz; for a video, in place of its frames' own times (refused for a
+            ``.p`` / ``.mat`` file, whose frames carry their times).
         t0_s: time of the first image file, s.
         downscale: integer shrink factor (box filter) of every frame.
         every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
@@ -564,6 +567,11 @@ def load_camera(
     if Path(name).suffix.lower() in VIDEO_SUFFIXES:
         return _load_video(Path(name), rate_hz, t0_s, downscale, every, max_array_bytes, stream)
     _check_read_options(downscale, every, name)
+    if rate_hz is not None:
+        raise OrientrackError(
+            f"{name}: expected no rate_hz (--cam-rate-hz) for a .p / .mat camera file: its frames carry their own "
+            f"times ('ts'), got {rate_hz}"
+        )
     obj = load_container(source, max_bytes=max_bytes, max_array_bytes=max_array_bytes)
     if not (isinstance(obj, dict) and "cam" in obj and "ts" in obj):
         raise OrientrackError(f"{name}: {_CAM_EXPECTED}, got {describe(obj)}")

@@ -212,6 +212,12 @@ def cam_rotations(q_world_body: ArrayLike, R_body_cam: ArrayLike | None = None) 
         raise OrientrackError(f"expected q_world_body of shape (K, 4), got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise OrientrackError("expected finite q_world_body, got NaN or inf")
+    norm = np.linalg.norm(q, axis=1)
+    if q.shape[0] and not np.all(norm > 1e-6):
+        bad = np.flatnonzero(~(norm > 1e-6))
+        raise OrientrackError(
+            f"expected (unit) quaternions in q_world_body, got {bad.size} of norm ~0 (rows {bad[:5].tolist()})"
+        )
     R_bc = R_BODY_CAM if R_body_cam is None else np.asarray(R_body_cam, dtype=float)
     if R_bc.shape != (3, 3) or not np.allclose(R_bc @ R_bc.T, np.eye(3), atol=1e-6):
         raise OrientrackError(f"expected R_body_cam to be a (3, 3) rotation matrix, got {R_bc!r}")

@@ -18,7 +18,7 @@ from orientrack.pipeline.camera import describe_clock, load_frames
 from orientrack.pipeline.checking import truth_check_report
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import Recording, load_recording, load_truth, read_calibration
-from orientrack.pipeline.stitching import build_panorama
+from orientrack.pipeline.stitching import build_panorama, refine_note
 from orientrack.pipeline.synthetic_files import write_synthetic_files
 from orientrack.pipeline.table2 import report
 from orientrack.pipeline.tracking import track
@@ -38,6 +38,7 @@ __all__ = [
     "load_frames",
     "load_recording",
     "read_calibration",
+    "refine_note",
     "load_truth",
     "prepare_out_dir",
     "report",

@@ -14,6 +14,23 @@ from orientrack.pipeline.camera import body_cam_rotation, panorama_frames, pinho
 from orientrack.pipeline.config import Progress, TrackConfig
 
 
+def refine_note(pairs_used: int, rejected_frames: list[int], frames: int) -> str | None:
+    """What to tell of a refinement that could not use every frame (None when it did): no pair matched at all
+    (the rotations are the IMU's, unchanged), or frames without a verified link to the others (theirs kept)."""
+    if pairs_used == 0:
+        return (
+            "refine: no pair of frames matched (too few features, or too little overlap): the rotations are the "
+            "IMU's, unrefined"
+        )
+    if rejected_frames:
+        shown = ", ".join(str(k) for k in rejected_frames[:8]) + (", ..." if len(rejected_frames) > 8 else "")
+        return (
+            f"refine: {len(rejected_frames)} of {frames} frame(s) matched no other frame ({shown}): their rotations "
+            "are the IMU's, unrefined"
+        )
+    return None
+
+
 def build_panorama(
     frames: Any,
     traj: Trajectory,
@@ -61,6 +78,10 @@ def build_panorama(
         q_body_cam = quat.from_matrix(R_body_cam)
         res = refine.refine_rotations(pin_images, quat.multiply(q_frames, q_body_cam), pin_cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
+        refined_meta = {
+            "pairs_used": int(len(res.pairs_used)),
+            "rejected_frames": [int(k) for k in np.flatnonzero(inside)[res.rejected_frames]],
+        }
     images, cam, lens = panorama_frames(frames, config, used)
 
     def cb(done: int, total: int) -> None:
@@ -84,6 +105,8 @@ def build_panorama(
         lens=lens,
     )
     result.meta["frames_outside_trajectory"] = int(np.sum(~inside))
+    if refine_frames:
+        result.meta["refine"] = refined_meta
     result.meta["time_offset_s"] = float(time_offset_s)
     if clock is not None:
         result.meta["time_offset_estimate"] = clock
@@ -103,14 +126,20 @@ def frames_inside(cam_t_s: Any, traj_t_s: Any, offset_s: float = 0.0) -> NDArray
         tr = np.asarray(traj_t_s, dtype=float)
         raise OrientrackError(
             f"expected camera frames within the trajectory's time span {tr[0]:.3f}..{tr[-1]:.3f} s, got "
-            f"frames at {t_cam[0]:.3f}..{t_cam[-1]:.3f} s (camera times plus the offset {offset_s:g} s): a "
-            "camera on another clock needs --time-offset-s"
+            f"frames at {t_cam[0]:.3f}..{t_cam[-1]:.3f} s (camera times plus the offset {offset_s:g} s): "
+            + (
+                "a camera on another clock needs --time-offset-s (or auto)"
+                if offset_s == 0
+                else "is --time-offset-s right (IMU clock minus camera clock)?"
+            )
         )
     return inside
 
 
 def frames_within(cam_t_s: Any, traj_t_s: Any, offset_s: float = 0.0) -> NDArray[np.bool_]:
-    """Which camera frames fall within a trajectory's time span (plus one of its sample periods at the end).
+    """Which camera frames fall within a trajectory's time span, plus one of its sample periods at the end and half
+    of one at the start (a frame stamped a fraction of a sample before the first, as an estimated clock offset of
+    -0.1 ms puts the first frame of a camera that starts with the IMU, takes the first orientation).
 
     Args:
         cam_t_s: (K,) camera times, s (camera clock).
@@ -122,4 +151,4 @@ def frames_within(cam_t_s: Any, traj_t_s: Any, offset_s: float = 0.0) -> NDArray
     t = np.asarray(cam_t_s, dtype=float) + float(offset_s)
     tr = np.asarray(traj_t_s, dtype=float)
     period = float(np.median(np.diff(tr))) if tr.size > 1 else 0.0
-    return (t >= tr[0]) & (t <= tr[-1] + period)
+    return (t >= tr[0] - 0.5 * period) & (t <= tr[-1] + period)

@@ -27,7 +27,7 @@ from orientrack.pipeline.camera import (
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
-from orientrack.pipeline.stitching import build_panorama, frames_inside
+from orientrack.pipeline.stitching import build_panorama, frames_inside, refine_note
 from orientrack.pipeline.uncertainty import orientation_sigmas, uncertainty_metrics
 from orientrack.presets import preset_options, unmeasured_bias_options, user_set
 
@@ -223,6 +223,7 @@ def track(
         metrics["panorama"] = {
             "frames": int(len(frames.t_s)),
             "frames_outside_trajectory": int(outside),
+            "frames_stitched": int(len(frames.t_s) - outside),
             "size": list(outputs.panorama.image.shape[1::-1]),
             "coverage": float(np.mean(outputs.panorama.coverage)),
             "projection": config.projection,
@@ -321,4 +322,7 @@ def _refine(
     if outputs.truth is not None:
         info.update(score(outputs, q_refined))
     outputs.metrics["refined"] = info
+    note = refine_note(info["pairs_used"], info["rejected_frames"], int(inside.sum()))
+    if note:
+        outputs.notes.append(note)
     return q_refined
