@@ -70,3 +70,22 @@ def test_the_real_logs_raise_no_unit_warning(kind):
         warnings.simplefilter("ignore")
         for imu in logs:
             assert units_check.acc_unit_warning(imu) is None and units_check.gyro_unit_warning(imu) is None
+
+
+def test_rates_too_small_by_57_are_named_on_real_sets():
+    """ECE276A sets 1-7 (learned calibration) with their rates divided by 57.3, as rad/s under deg/s columns
+    give them: where the gravity direction turns the rates miss about all of the turn, a fifth to a third of it at
+    57.3 times their value, and the check names "rad/s read as deg/s" (the median miss over every window, which
+    rests and slow turns dominate, caught set 7 only). Sets 8 and 9 are not caught: their 0.2 s turns of the
+    gravity direction are mostly the accelerometer's linear acceleration, which even the right rates miss."""
+    from orientrack import calibration_fit
+
+    learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
+    for n in range(1, 8):
+        raw = io.load_imu(require_data(f"ece276a/trainset/imu/imuRaw{n}.p"))
+        imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
+        small = ImuSamples(imu.t_s, np.radians(imu.omega_body_rad_s), imu.acc_body_g)
+        relative = units_check.gyro_turn_relative_misses(small)
+        assert relative["as given"] > 0.9 and relative["rad/s read as deg/s"] < 0.4, (n, relative)
+        warning = units_check.gyro_unit_warning(small)
+        assert warning is not None and "rad/s read as deg/s" in warning, n

@@ -86,6 +86,47 @@ def gyro_scale_errors_deg(imu: ImuSamples, window_s: float = 0.2) -> dict[str, f
     return out
 
 
+TURN_MIN_DEG = 3.0
+"""Windows of :func:`gyro_turn_relative_misses` whose gravity direction turns by at least this much (deg)."""
+
+
+def gyro_turn_relative_misses(imu: ImuSamples, window_s: float = 0.2) -> dict[str, float]:
+    """For each candidate unit of :data:`GYRO_SCALES`, the median over the windows where the accelerometer's
+    gravity direction turns by :data:`TURN_MIN_DEG` or more of the miss (as in :func:`gyro_scale_errors_deg`) over
+    that turn: about 0.2-0.6 where the rates are in their unit and the body rotates, about 1 for rates 57.3 times too
+    small (they explain none of the turn), more for rates 57.3 times too large. Unlike the median miss over every
+    window, which rests and slow turns dominate, this tells rates too small by that factor from the right ones.
+
+    Args:
+        imu: the log.
+        window_s: window length, s.
+    Returns:
+        {candidate: median relative miss}; empty when fewer than 10 windows turn.
+    """
+    t, omega, acc = check_imu_samples(imu)
+    n = len(t)
+    if n < 4:
+        return {}
+    step = max(int(round(window_s / float(np.median(np.diff(t))))), 1)
+    a0 = np.arange(0, n - step, step)
+    norm = np.linalg.norm(acc, axis=1)
+    g = acc / np.maximum(norm, 1e-12)[:, None]
+    ok = np.isfinite(g).all(axis=1) & (np.abs(norm / max(float(np.median(norm)), 1e-12) - 1.0) < 0.1)
+    turn = np.degrees(np.arccos(np.clip(np.sum(g[a0] * g[a0 + step], axis=1), -1.0, 1.0)))
+    use = ok[a0] & ok[a0 + step] & (turn >= TURN_MIN_DEG)
+    if use.sum() < 10:
+        return {}
+    w = np.where(np.isfinite(omega), omega, 0.0)
+    out: dict[str, float] = {}
+    for name, s in GYRO_SCALES.items():
+        q = integrate_gyro(t, s * w)
+        rel = quat.multiply(quat.conjugate(q[a0[use]]), q[a0[use] + step])
+        predicted = quat.rotate(quat.conjugate(rel), g[a0[use]])
+        cos = np.clip(np.sum(predicted * g[a0[use] + step], axis=1), -1.0, 1.0)
+        out[name] = float(np.median(np.degrees(np.arccos(cos)) / turn[use]))
+    return out
+
+
 def gyro_unit_warning(imu: ImuSamples) -> str | None:
     """A message when the rates turn the gravity direction far better in another unit (None otherwise).
 
@@ -97,12 +138,22 @@ def gyro_unit_warning(imu: ImuSamples) -> str | None:
     errors = gyro_scale_errors_deg(imu)
     given = errors.get("as given", float("nan"))
     others = {k: v for k, v in errors.items() if k != "as given" and np.isfinite(v)}
-    if not others or not np.isfinite(given):
-        return None
-    best = min(others, key=lambda k: others[k])
-    if given > 3.0 and others[best] < 0.3 * given:
-        return (
-            f"the rates turn the accelerometer's gravity direction with a median miss of {given:.1f} deg per "
-            f"{0.2:g} s, {others[best]:.1f} deg if they were {best.split(' read as ')[0]}: {best}?"
-        )
+    if others and np.isfinite(given):
+        best = min(others, key=lambda k: others[k])
+        if given > 3.0 and others[best] < 0.3 * given:
+            return (
+                f"the rates turn the accelerometer's gravity direction with a median miss of {given:.1f} deg per "
+                f"{0.2:g} s, {others[best]:.1f} deg if they were {best.split(' read as ')[0]}: {best}?"
+            )
+    # Rates too small by 57.3 miss nearly all of every turn, which the median over all windows can hide.
+    relative = gyro_turn_relative_misses(imu)
+    given = relative.get("as given", float("nan"))
+    others = {k: v for k, v in relative.items() if k != "as given" and np.isfinite(v)}
+    if others and np.isfinite(given):
+        best = min(others, key=lambda k: others[k])
+        if given > 0.6 and others[best] < 0.5 * given:
+            return (
+                f"where the accelerometer's gravity direction turns, the rates miss a median {100 * given:.0f} % of "
+                f"the turn, {100 * others[best]:.0f} % if they were {best.split(' read as ')[0]}: {best}?"
+            )
     return None
