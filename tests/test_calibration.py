@@ -144,7 +144,8 @@ def test_a_recording_that_starts_in_motion_takes_the_gyro_bias_from_its_later_re
     np.testing.assert_allclose(cal.gyro_bias_counts, gyro_bias)
     summary = calibration_summary(cal, raw)
     assert summary["gyro_bias_rest_s"][0] == pytest.approx((r0) / 100.0)
-    assert "gyro bias from rest" in format_calibration_summary(summary)
+    text = format_calibration_summary(summary)
+    assert "gyro bias from rest" in text and "(MINIMAL: no rest at the start)" in text  # not "no rest found"
     # Without the final rest, nothing else qualifies (the lock-up fails the accelerometer test).
     cut = RawImu(raw.t_s[: rest[0]], raw.acc_counts[: rest[0]], raw.gyro_counts[: rest[0]], source="cut")
     assert find_rest(cut) is None

@@ -89,3 +89,16 @@ def test_rates_too_small_by_57_are_named_on_real_sets():
         assert relative["as given"] > 0.9 and relative["rad/s read as deg/s"] < 0.4, (n, relative)
         warning = units_check.gyro_unit_warning(small)
         assert warning is not None and "rad/s read as deg/s" in warning, n
+
+
+def test_times_in_ms_get_their_own_warning_and_no_gyro_unit_hint(log, tmp_path):
+    """Times in ms under t_s make every integrated rate 1000 times too large: the loader's warning names the
+    times; the gyro check, which would blame the rates' unit, stays silent."""
+    path = tmp_path / "ms.csv"
+    path.write_text(io.format_imu_csv(ImuSamples(log.t_s * 1000.0, log.omega_body_rad_s, log.acc_body_g)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pipeline.load_recording(path, None, pipeline.TrackConfig())
+    messages = [str(w.message) for w in caught if issubclass(w.category, io.DataWarning)]
+    assert any("in ms (t_s 1000x too large)" in m for m in messages)
+    assert not any("read as" in m for m in messages), messages

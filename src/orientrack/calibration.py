@@ -498,7 +498,15 @@ def format_calibration_summary(summary: dict) -> str:
             "static window",
             f"{summary['static_duration_s']:.2f} s, {summary['static_samples']} samples"
             + (" (capped)" if summary.get("static_capped") else "")
-            + (" (MINIMAL: no rest found)" if summary.get("static_minimal") else ""),
+            + (
+                (
+                    " (MINIMAL: no rest at the start)"
+                    if summary.get("gyro_bias_rest_s")
+                    else " (MINIMAL: no rest found)"
+                )
+                if summary.get("static_minimal")
+                else ""
+            ),
         ),
         *(
             [("gyro bias from rest", "{:.2f}-{:.2f} s".format(*summary["gyro_bias_rest_s"]))]

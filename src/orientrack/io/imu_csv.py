@@ -176,6 +176,10 @@ def _warn_ignored(header: list[str], used: list[int], name: str) -> None:
         warn(f"{name}: ignored column(s) {', '.join(extra)}")
 
 
+IMU_RATE_HZ = (2.0, 1e5)
+"""The sample rates (Hz) a log's median spacing may give; outside them its times are likely in another unit."""
+
+
 def _warn_implausible_rate(t_s: NDArray, name: str, what: str, plausible_hz: tuple[float, float]) -> None:
     """A DataWarning when the median sample rate lies outside ``plausible_hz``: times in ms or µs read as s (a
     1000x slower log integrates every rate a thousand times too long, silently)."""
@@ -286,7 +290,7 @@ def _load_two_files(gyro_path: PathLike, acc_path: PathLike, max_bytes: int) -> 
     table = _acc_at_gyro_times(g, a, name, "gyro and accelerometer in two files")
     if len(table) < 2:
         raise OrientrackError(f"{name}: expected at least 2 gyro samples within the accelerometer's span")
-    _warn_implausible_rate(table[:, 0], name, "IMU", (2.0, 1e5))
+    _warn_implausible_rate(table[:, 0], name, "IMU", IMU_RATE_HZ)
     return ImuSamples(
         t_s=np.ascontiguousarray(table[:, 0]),
         omega_body_rad_s=np.ascontiguousarray(table[:, 1:4]),
@@ -333,7 +337,7 @@ def load_imu_csv(
     if interleaved is None:
         table = table[repair_time_order(table[:, 0], name, "IMU times")]
     time_factor = _time_factor(table[:, 0], time_factor, name)
-    _warn_implausible_rate(table[:, 0] * time_factor, name, "IMU", (2.0, 1e5))
+    _warn_implausible_rate(table[:, 0] * time_factor, name, "IMU", IMU_RATE_HZ)
     return ImuSamples(
         t_s=np.ascontiguousarray(table[:, 0] * time_factor),
         omega_body_rad_s=np.ascontiguousarray(table[:, 1:4] * gyro_factor),
