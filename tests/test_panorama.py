@@ -461,6 +461,10 @@ def test_median_keeps_the_same_frames_at_pixels_that_saw_the_same_frames():
     assert np.all(inner == inner[0])
     assert abs(int(inner[0, 0]) - float(np.median(kept))) <= 0.5
     assert kept != sorted(levels.tolist())[:15] and len(kept) > 8
+    with pytest.raises(OrientrackError, match=r"median_max_samples in 3..1000, got 2"):
+        stitch(
+            frames, q_from_ypr(np.zeros(40), 0.0), cam, method="warp", blend="median", median_max_samples=2
+        )
 
 
 def test_gain_compensation_recovers_known_gains(sweep_frames):

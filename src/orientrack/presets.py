@@ -71,12 +71,12 @@ def unmeasured_bias_options(
     return replace(options, bias_prior_rad_s=max(options.bias_prior_rad_s, BIAS_PRIOR_UNMEASURED_RAD_S))
 
 
+_DEFAULTS = trajectory.SolverOptions()
+
+
 def user_set(options: trajectory.SolverOptions, name: str) -> bool:
     """Whether ``options`` sets field ``name`` to something other than its default (the user's choice)."""
     return bool(getattr(options, name) != getattr(_DEFAULTS, name))
-
-
-_DEFAULTS = trajectory.SolverOptions()
 
 
 def preset_options(options: trajectory.SolverOptions | None, kind: str) -> trajectory.SolverOptions:

@@ -15,8 +15,10 @@ beside R_body_truth, ∫ω dt ≈ R φ_ref + b (t_b - t_a): a log in rad/s may s
 R to absorb it (ECE276A set 9 as a CSV log, 0.1 rad/s added on every axis: a 14.9° body rotation, GN's tilt error
 3.2 -> 15.2°; set 3 0.6 -> 1.25°; with the bias fitted, 3.2° and 0.6° as without the added bias).
 
-The start is 0 (clocks already close) or :func:`coarse_clock_offset`, the lag that best
-correlates the two rotation-rate magnitudes, for clocks with nothing in common (another epoch).
+The start is 0 (clocks already close) or, for clocks with nothing in common (another epoch),
+:func:`align_truth_from_any_clock`: a fit around each of :func:`coarse_clock_offsets`' candidates (the peaks of the
+correlation of the two rotation-rate magnitudes, and 0 where the time spans overlap), the one that explains the gyro
+best kept, and refused when even that one leaves most of the gyro's turns unexplained.
 
 This uses the recording's own reference, so what it gives is an evaluation-time alignment (like the heading
 offset the scores remove), not a calibration of the IMU: scores after it measure the estimator, not the rig.
@@ -514,18 +516,20 @@ def align_truth_from_any_clock(
     dropout_mask: ArrayLike | None = None,
     candidates: int = 5,
     search_s: float = 0.25,
-    **kwargs: object,
+    window_s: float = 0.1,
+    stride_s: float = 0.02,
+    gyro_timing: str = "forward",
+    estimate_bias: bool = False,
 ) -> TruthAlignment:
     """:func:`align_truth_to_imu` for a reference on a clock of any epoch: a fine fit around each of
     :func:`coarse_clock_offsets`' candidates (and around 0 where the two time spans overlap), the one that
     explains the gyro best kept.
 
     Args:
-        imu, truth, dropout_mask: as for :func:`align_truth_to_imu`.
+        imu, truth, dropout_mask, window_s, stride_s, gyro_timing, estimate_bias: as for
+            :func:`align_truth_to_imu`.
         candidates: coarse offsets tried.
         search_s: the fine search around each, s.
-        kwargs: the other arguments of :func:`align_truth_to_imu` (window_s, stride_s, gyro_timing,
-            estimate_bias).
     Returns:
         TruthAlignment, its relative residual at most :data:`MAX_RELATIVE_RESIDUAL`.
     Raises:
@@ -547,7 +551,10 @@ def align_truth_from_any_clock(
                 dropout_mask=dropout_mask,
                 center_s=center,
                 search_s=search_s,
-                **kwargs,  # type: ignore[arg-type]
+                window_s=window_s,
+                stride_s=stride_s,
+                gyro_timing=gyro_timing,
+                estimate_bias=estimate_bias,
             )
         except OrientrackError as exc:
             errors.append(str(exc))

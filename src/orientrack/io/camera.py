@@ -201,7 +201,7 @@ _TRANSPOSED = (5, 6, 7, 8)
 
 
 def _is_gray(im: Any) -> bool:
-    return im.mode in ("1", "L", "LA", "P;L", *_WIDE_GRAY)
+    return im.mode in ("1", "L", "LA", *_WIDE_GRAY)
 
 
 def _orientation(im: Any) -> int:

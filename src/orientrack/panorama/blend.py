@@ -320,13 +320,14 @@ class MedianAccumulator(Accumulator):
 
     def __init__(self, height: int, width: int, max_samples: int = 15) -> None:
         super().__init__(height, width)
-        if max_samples < 1:
-            raise OrientrackError(f"expected median_max_samples >= 1, got {max_samples}")
+        if not 3 <= max_samples <= 1000:
+            # Three at least: halving a buffer of one or two keeps the first sample alone, for ever.
+            raise OrientrackError(f"expected median_max_samples in 3..1000, got {max_samples}")
         self.m = int(max_samples)
         self.samples = np.zeros((self.m, height * width, 3), np.uint8)
         self.count = np.zeros(height * width, np.int64)  # samples seen
-        self.stride = np.ones(height * width, np.int64)
-        self.kept = np.zeros(height * width, np.int64)  # samples in the buffer
+        self.stride = np.ones(height * width, np.int32)
+        self.kept = np.zeros(height * width, np.int16)  # samples in the buffer
 
     def add_dense(self, r0: int, c0: int, prem: NDArray[np.float32]) -> None:
         h, w = prem.shape[:2]
@@ -342,7 +343,7 @@ class MedianAccumulator(Accumulator):
         self.count[lin] = seen + 1
         take = seen % self.stride[lin] == 0
         lin = lin[take]
-        k = self.kept[lin]
+        k = self.kept[lin].astype(np.int64)
         self.samples[k, lin] = _to_uint8(rgb[first[take]])
         k += 1
         full = k == self.m

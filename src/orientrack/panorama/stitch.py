@@ -169,7 +169,7 @@ def stitch(
         gain_compensation: estimate and apply per-frame gains first (:mod:`orientrack.panorama.gain`).
         progress: optional callable(done, total) called after each frame.
         backend: "auto" (OpenCV's remap for the warp when installed), "numpy" or "opencv".
-        median_max_samples: samples kept per pixel by the median blend (memory bound).
+        median_max_samples: samples kept per pixel by the median blend (memory bound), 3..1000.
         seam_stats: also measure the seam error (slower).
         grid: optional explicit panorama grid (overrides projection, extent, size and pixels_per_rad).
         map_step: warp with OpenCV: exact frame coordinates every map_step panorama pixels, bilinear in

@@ -113,7 +113,8 @@ class SolverOptions:
             integration's error grows with it, so taps and jerks count less. 0 disables it.
         covariance: "gn" only: also compute each sample's orientation covariance at the solution
             (``SolveResult.orientation_cov``; :func:`orientrack.trajectory.gauss_newton.orientation_covariance`),
-            one more linearisation and an O(T) block recursion (about 1 s on 57k samples with 9 states each).
+            one more linearisation and an O(T) block recursion (0.8-2.5 s on BROAD's 53-61k samples with 9
+            states each: ``benchmarks/uncertainty.py``).
     """
 
     max_iterations: int | None = None
