@@ -995,7 +995,7 @@ def test_calibrate_keeps_the_gyro_timing_and_track_integrates_with_it(tmp_path, 
 
 def test_calibrate_broad_trials_then_track_another(tmp_path, capsys):
     """calibrate on BROAD trials 04 and 08 (their own optical truth, backward gyro timing) and track trial 01 with
-    it: the heading-aligned RMS falls from 4.48° to 2.72° (measured; asserted: by a third) and tilt stays within
+    it: the heading-aligned RMS falls from 4.48° to 2.73° (measured; asserted: by a third) and tilt stays within
     0.05° of its 0.36°. A calibration of ADC counts, a --vicon beside a trial and the forward timing (to calibrate
     or to track) are refused, each with a message."""
     root = require_data("broad/data_mat")
