@@ -346,7 +346,8 @@ def test_a_camera_file_with_its_own_times_refuses_a_frame_rate(tmp_path):
 
 def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):
     """A 16-bit gray PNG (PIL's own conversion clipped it at 255: a white panorama) is scaled by 255/65535, also
-    shrunk; a float TIFF in [0, 1] by 255; one outside [0, 255] is refused."""
+    shrunk, and a dark one too (the scale follows the mode, not the content: frames of a sequence agree); a float
+    TIFF in [0, 1] by 255; one outside [0, 1] is refused."""
     ramp = (np.arange(48 * 64).reshape(48, 64) * 21).astype(np.uint16)
     Image.fromarray(ramp).save(tmp_path / "g16.png")
     with pytest.warns(DataWarning, match="gray-scale"):
@@ -357,9 +358,11 @@ def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):
     Image.fromarray(np.linspace(0, 1, 48 * 64, dtype=np.float32).reshape(48, 64)).save(tmp_path / "f.tif")
     f = load_image(tmp_path / "f.tif")
     assert f.min() == 0 and f.max() == 255
-    Image.fromarray(np.full((4, 4), 300.0, np.float32)).save(tmp_path / "hot.tif")
+    Image.fromarray(np.full((8, 10), 200, np.uint16)).save(tmp_path / "dark.png")
+    assert (load_image(tmp_path / "dark.png") == 1).all()  # 200 / 257
+    Image.fromarray(np.full((4, 4), 1.5, np.float32)).save(tmp_path / "hot.tif")
     with pytest.raises(
-        OrientrackError, match=r"hot.tif: expected float pixels within \[0, 1\] or \[0, 255\]"
+        OrientrackError, match=r"hot.tif: expected float pixels within \[0, 1\], got 1.5..1.5"
     ):
         load_image(tmp_path / "hot.tif")
 

@@ -192,8 +192,10 @@ def test_a_log_at_rest_or_a_reference_of_another_recording_is_refused(recording)
 def test_the_first_10_s_of_a_real_set_align_to_its_whole_vicon(i):
     """ECE276A sets 3, 4 and 6 cut to their first 10 s (5 s of rest, then motion), shipped calibration, against
     their whole VICON: within 10 ms of the learned offset and 1.5 deg of the learned body rotation (the plain
-    correlation put sets 3 and 6 4.6 and 6.9 s off, with 78 and 158 deg). Set 1's first 10 s hold little motion
-    beside a lock-up: refused rather than aligned wrong."""
+    correlation put sets 3 and 6 4.6 and 6.9 s off, with 78 and 158 deg); sets 3 and 6 also against a VICON 1000 s
+    away, where set 4's cut is refused (no coarse candidate near the lag; its best wrong fit leaves 43 % of the
+    gyro's turns unexplained). Set 1's first 10 s hold little motion beside a lock-up: refused on either epoch.
+    Its first 5 s, at rest, are refused too (a bias fitted to a gyro at rest could mimic the reference's motion)."""
     from orientrack import calibration_fit, io
 
     learned = calibration_fit.load_calibration(calibration_fit.resolve_calibration_path("ece276a"))
@@ -201,13 +203,19 @@ def test_the_first_10_s_of_a_real_set_align_to_its_whole_vicon(i):
         raw = io.load_imu(require_data(f"ece276a/trainset/imu/imuRaw{n}.p"))
         imu = calibration.apply_calibration(raw, calibration_fit.calibration_from_learned(learned, raw))
         mask = dropouts.dropout_mask(len(imu.t_s), dropouts.detect_gyro_dropouts(raw))
-        imu, mask = _cut(imu, mask, imu.t_s - imu.t_s[0] < 10.0)
+        t = imu.t_s - imu.t_s[0]
+        cut, cut_mask = _cut(imu, mask, t < 10.0)
         vicon = io.load_vicon(require_data(f"ece276a/trainset/vicon/viconRot{n}.p"))
-        if n == 1:
-            with pytest.raises(OrientrackError, match="enough motion"):
-                align_truth_from_any_clock(imu, vicon, dropout_mask=mask, estimate_bias=True)
-            continue
-        al = align_truth_from_any_clock(imu, vicon, dropout_mask=mask, estimate_bias=True)
         k = [s.endswith(f"imuRaw{n}.p") for s in learned.sources].index(True)
-        assert al.clock_offset_s == pytest.approx(learned.clock_offsets_s[k], abs=0.01)
-        assert np.degrees(so3.angle(al.R_body_truth.T @ learned.R_body_vicon)) < 1.5
+        for shift in (0.0, -1000.0):
+            ref = GroundTruth(vicon.t_s + shift, vicon.R_world_body, vicon.source)
+            if n == 1 or (n == 4 and shift):
+                with pytest.raises(OrientrackError, match="enough motion"):
+                    align_truth_from_any_clock(cut, ref, dropout_mask=cut_mask, estimate_bias=True)
+                continue
+            al = align_truth_from_any_clock(cut, ref, dropout_mask=cut_mask, estimate_bias=True)
+            assert al.clock_offset_s == pytest.approx(learned.clock_offsets_s[k] + shift, abs=0.01)
+            assert np.degrees(so3.angle(al.R_body_truth.T @ learned.R_body_vicon)) < 1.5
+        rest, rest_mask = _cut(imu, mask, t < 4.5)
+        with pytest.raises(OrientrackError, match="unexplained"):
+            align_truth_from_any_clock(rest, vicon, dropout_mask=rest_mask, estimate_bias=True)

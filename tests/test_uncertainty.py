@@ -122,16 +122,16 @@ def test_covariance_comes_with_every_gn_model_and_only_when_asked(exact_model_re
         trajectory.solve(imu, solver="pgd", options=trajectory.SolverOptions(covariance=True)).orientation_cov
         is None
     )
-    for extra in (dict(velocity_prior_m_s=0.1), dict(gyro_scale_prior=0.01), dict(cost="original")):
+    models = (dict(velocity_prior_m_s=0.1), dict(gyro_scale_prior=0.01), dict(bias_random_walk_rad_s2=1e-4))
+    for extra in models:
         res = trajectory.solve(imu, solver="gn", options=trajectory.SolverOptions(covariance=True, **extra))
         cov = res.orientation_cov
         assert cov is not None and cov.shape == (len(t), 3, 3)
         np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-18)
-        if extra.get("cost") == "original":
-            assert np.all(cov[0] == 0.0)  # q_0 fixed
-            assert np.all(np.linalg.eigvalsh(cov[1:]) > 0)
-        else:
-            assert np.all(np.linalg.eigvalsh(cov) > 0)
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+    # The original cost weighs every residual 1: its inverse Gauss-Newton matrix is no covariance, none is given.
+    original = trajectory.SolverOptions(covariance=True, cost="original")
+    assert trajectory.solve(imu, solver="gn", options=original).orientation_cov is None
 
 
 def test_track_uncertainty_writes_sigmas_with_the_heading_unobservable_after_a_dropout(tmp_path, capsys):
@@ -163,3 +163,9 @@ def test_track_uncertainty_writes_sigmas_with_the_heading_unobservable_after_a_d
         pipeline.track(
             files["imu"], files["vicon"], config=pipeline.TrackConfig(solver="pgd", uncertainty=True)
         )
+    for config in (
+        pipeline.TrackConfig(cost="original", uncertainty=True),
+        pipeline.TrackConfig(options=trajectory.SolverOptions(cost="original"), uncertainty=True),
+    ):
+        with pytest.raises(OrientrackError, match="expected the full cost with uncertainty"):
+            pipeline.track(files["imu"], files["vicon"], config=config)

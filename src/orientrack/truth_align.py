@@ -51,8 +51,9 @@ class TruthAlignment:
         R_body_truth: (3, 3) truth-body -> IMU-body rotation (what :func:`orientrack.evaluate.score_trajectory`
             takes).
         rate_residual_rad_s: RMS over the windows used of |∫ω - R φ_ref - b L| / window length L, rad/s.
-        relative_residual: RMS |∫ω - R φ_ref - b L| over RMS |∫ω - b L|: the share of the gyro's turns the
-            fit leaves unexplained (about 0.1 where the reference follows the gyro; near 1 for a wrong fit).
+        relative_residual: RMS |∫ω - R φ_ref - b L| over RMS |∫ω|: the share of the gyro's turns the fit leaves
+            unexplained (about 0.1 where the reference follows the gyro; near 1 or more for a wrong fit, and for a
+            gyro at rest beside a moving reference).
         windows: windows used.
         gyro_bias_rad_s: (3,) the constant gyro bias b fitted beside the rotation, or None (not fitted: b = 0).
     """
@@ -485,6 +486,9 @@ def align_truth_to_imu(
         _vector_cost(w, offset, R, b),
     )
     X, Y, lengths = w.pairs(offset)
+    # The gyro's own turns, before any bias is taken off: a bias fitted to a log at rest can be as large as the
+    # reference's motion, and measured against what is left after it, a wrong fit would look small.
+    turns = float(np.sqrt(np.mean(np.sum(X**2, axis=1))))
     if estimate_bias:
         R, b = _procrustes_bias(X, Y, lengths)
         X = X - lengths[:, None] * b
@@ -492,7 +496,7 @@ def align_truth_to_imu(
         R = _procrustes(X, Y)
     miss = np.linalg.norm(X - Y @ R.T, axis=1)
     rate = miss / lengths
-    relative = float(np.sqrt(np.mean(miss**2)) / max(float(np.sqrt(np.mean(np.sum(X**2, axis=1)))), 1e-300))
+    relative = float(np.sqrt(np.mean(miss**2)) / max(turns, 1e-300))
     return TruthAlignment(
         clock_offset_s=float(offset),
         R_body_truth=R,
@@ -503,10 +507,12 @@ def align_truth_to_imu(
     )
 
 
-MAX_RELATIVE_RESIDUAL = 0.5
+MAX_RELATIVE_RESIDUAL = 0.35
 """An alignment that leaves more than this share of the gyro's turns unexplained
-(:attr:`TruthAlignment.relative_residual`) is no alignment: the reference does not follow the gyro there (ECE276A
-sets 1-6 cut to 10 or 15 s: 0.04-0.24 at the right offset, 0.59-6.3 at wrong ones)."""
+(:attr:`TruthAlignment.relative_residual`) is no alignment: the reference does not follow the gyro there. ECE276A
+sets 1-9 as CSV logs with their VICON as reference CSVs (gyro lock-ups masked), whole, cut to their first 10 s or to
+20-35 s, on the VICON's epoch or 1000 s away: 0.04-0.24 at the right offset; 0.43-6.3 at wrong ones, and far more
+for a log at rest. BROAD's trials: 0.01-0.04."""
 
 
 def align_truth_from_any_clock(

@@ -213,20 +213,20 @@ def _orientation(im: Any) -> int:
 
 
 def _rgb8(im: Any, f: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of a PIL image: 16-bit gray scaled to 8 bits (0..65535 -> 0..255; a 32-bit integer
-    image whose values exceed 255 counts as 16-bit), float gray in [0, 1] scaled by 255 or in [0, 255] taken as it
-    is. (PIL's own conversion clips a 16-bit image at 255: white.)"""
+    """(H, W, 3) uint8 RGB of a PIL image. Gray wider than 8 bits is scaled by a rule of its mode alone, never of
+    its content, so every frame of a sequence gets the same: integers (16-bit PNG / TIFF, PIL's "I;16" or "I") as
+    0..65535 -> 0..255, floats as 0..1 -> 0..255 (others refused). (PIL's own conversion clips a 16-bit image at
+    255: white.)"""
     if im.mode not in _WIDE_GRAY:
         return np.asarray(im.convert("RGB"), dtype=np.uint8)
     a = np.asarray(im, dtype=np.float64)
-    top = float(np.nanmax(a)) if a.size else 0.0
     if im.mode == "F":
-        if not (np.all(np.isfinite(a)) and float(np.min(a, initial=0.0)) >= 0.0 and top <= 255.0):
+        if a.size and not (np.all(np.isfinite(a)) and float(a.min()) >= 0.0 and float(a.max()) <= 1.0):
             raise OrientrackError(
-                f"{f}: expected float pixels within [0, 1] or [0, 255], got {np.nanmin(a):g}..{top:g}"
+                f"{f}: expected float pixels within [0, 1], got {np.nanmin(a):g}..{np.nanmax(a):g}"
             )
-        a = a * 255.0 if top <= 1.0 else a
-    elif im.mode.startswith("I;16") or top > 255.0:
+        a = a * 255.0
+    else:
         a = a * (255.0 / 65535.0)
     gray = np.clip(np.rint(a), 0, 255).astype(np.uint8)
     return np.repeat(gray[..., None], 3, axis=2)

@@ -34,6 +34,12 @@ from orientrack.presets import preset_options, unmeasured_bias_options, user_set
 Array = NDArray[np.float64]
 
 
+_UNCERTAINTY_COST = (
+    "expected the full cost with uncertainty: the original cost weighs every residual 1, so its inverse "
+    "Gauss-Newton matrix is no covariance (drop --cost original)"
+)
+
+
 def solver_options(
     config: TrackConfig, kind: str, gyro_timing: str, gyro_bias_at_rest: bool = True
 ) -> trajectory.SolverOptions:
@@ -124,12 +130,16 @@ def track(
         raise OrientrackError(
             f"expected solver 'gn' with uncertainty (the covariance is the GN solution's), got {config.solver!r}"
         )
+    if config.uncertainty and config.cost == "original":
+        raise OrientrackError(_UNCERTAINTY_COST)
     rec = load_recording(Path(imu_path), vicon_path, config)
     if config.align_truth and rec.truth is None:
         raise OrientrackError("expected --truth (or --vicon) with --align-truth: there is no truth to align")
     imu, intervals = rec.imu, rec.gyro_invalid
     mask = dropouts.dropout_mask(len(imu.t_s), intervals) if intervals else None
     options = solver_options(config, rec.kind, rec.gyro_timing, rec.gyro_bias_at_rest)
+    if options.covariance and options.cost == "original":
+        raise OrientrackError(_UNCERTAINTY_COST)
     results = _solve_all(imu, config, options, mask, progress)
     t_rel = imu.t_s - imu.t_s[0]
     metrics: dict[str, Any] = {
@@ -137,7 +147,7 @@ def track(
         "samples": int(len(imu.t_s)),
         "duration_s": float(t_rel[-1]),
         "solver": config.solver,
-        "cost": config.cost,
+        "cost": options.cost,
         "calibration": (
             str(config.calibration_path)
             if config.calibration_path

@@ -572,9 +572,7 @@ def _retract(q: Array, b: Array | None, dx: Array, db: Array | None) -> tuple[Ar
     return q_new, b + db
 
 
-def orientation_covariance(
-    A: Array, U: Array, border: Array | None, corner: Array | None, fix_q0: bool = False
-) -> Array:
+def orientation_covariance(A: Array, U: Array, border: Array | None, corner: Array | None) -> Array:
     """Each sample's orientation covariance under the Gauss-Newton approximation at the solution: the 3 x 3
     orientation part of the diagonal blocks of H⁻¹ (H undamped, the robust loss's IRLS weights in it; the other
     per-sample and border states marginalised), in the right perturbation's body axes, rad².
@@ -582,14 +580,10 @@ def orientation_covariance(
     Args:
         A, U: (M, M, T) diagonal and (M, M, T-1) upper blocks of H, the orientation first in each block.
         border, corner: (M, k, T) and (k, k), the border states' coupling and block, or None.
-        fix_q0: q_0 is fixed (the original cost): its covariance is zero.
     Returns:
         (T, 3, 3).
     """
-    cov = banded.inverse_diagonal_blocks(A, U, border, corner)[:, :3, :3]
-    if fix_q0:
-        cov[0] = 0.0
-    return np.ascontiguousarray(cov)
+    return np.ascontiguousarray(banded.inverse_diagonal_blocks(A, U, border, corner)[:, :3, :3])
 
 
 def levenberg_marquardt(
@@ -698,9 +692,9 @@ def levenberg_marquardt(
     gnorm = _gradient_norm(lin[2], None if lin[4] is None else lin[4][3])
     seconds = time.perf_counter() - start
     cov = None
-    if options.covariance:
+    if options.covariance and options.cost == "full":
         A, U, _, C, Dg = linearize(p, ev, b)
-        cov = orientation_covariance(A, U, C, None if Dg is None else Dg[:3], p.fix_q0)
+        cov = orientation_covariance(A, U, C, None if Dg is None else Dg[:3])
     return {
         "orientation_cov": cov,
         "q_world_body": np.ascontiguousarray(q.T),

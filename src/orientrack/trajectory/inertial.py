@@ -641,10 +641,10 @@ def levenberg_marquardt(
         final_grad = (lin[2], None if lin[4] is None else lin[4][k])
     gnorm = gn._gradient_norm(*final_grad)
     cov = None
-    if options.covariance:
+    if options.covariance and options.cost == "full":
         A, U, _, border, D = linearize(ctx, x, ev, r, R)
         k = 0 if border is None else border.shape[1]
-        cov = gn.orientation_covariance(A, U, border, None if D is None else D[:k], p.fix_q0)
+        cov = gn.orientation_covariance(A, U, border, None if D is None else D[:k])
     return {
         "orientation_cov": cov,
         "q_world_body": np.ascontiguousarray(x.q.T),

@@ -111,7 +111,8 @@ class SolverOptions:
             σ_f,t² = σ_f² + (c |R_{t+1} a_{t+1} - R_t a_t|)² (the specific force's change across the step, from
             the measured rates; see :func:`orientrack.trajectory.inertial.step_change_weights`): the one-sample
             integration's error grows with it, so taps and jerks count less. 0 disables it.
-        covariance: "gn" only: also compute each sample's orientation covariance at the solution
+        covariance: "gn" with the "full" cost only (the original cost's unit weights make its inverse Gauss-Newton
+            matrix no covariance): also compute each sample's orientation covariance at the solution
             (``SolveResult.orientation_cov``; :func:`orientrack.trajectory.gauss_newton.orientation_covariance`),
             one more linearisation and an O(T) block recursion (0.8-2.5 s on BROAD's 53-61k samples with 9
             states each: ``benchmarks/uncertainty.py``).
