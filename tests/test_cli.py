@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from conftest import require_data
 
 from orientrack import calibration_fit, io, pipeline, quat, synth
 from orientrack.cli import main
+from orientrack.errors import OrientrackError
 from orientrack.pipeline import tracking
 
 TRACK_OUTPUTS = [
@@ -110,6 +112,30 @@ def test_a_count_calibration_refuses_another_gyro_timing(tmp_path, capsys):
     assert main(argv) == 2
     assert "pairs each gyro sample with the interval that starts at it" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_outputs_that_cannot_be_made_and_special_files_end_in_one_line(synthetic_files, tmp_path, capsys):
+    """An output directory under a file, or one that cannot be created, is refused in one line with status 2 (it
+    was an internal error, after the work for report); a FIFO as input is refused, not waited on for ever."""
+    import os
+
+    _, files = synthetic_files
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for argv in (
+        ["track", str(files["imu"]), "--solver", "gyro", "--out", str(blocker / "sub")],
+        ["track", str(files["imu"]), "--solver", "gyro", "--out", str(blocker)],
+        ["report", "--data", str(tmp_path), "--out", str(blocker)],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("orientrack: error: ") and err.count("\n") == 1 and "internal" not in err, err
+    with pytest.raises(OrientrackError, match="cannot create"):
+        pipeline.prepare_out_dir(Path("/proc/orientrack_no_such_dir"), False, pipeline.TRACK_FILES)
+    fifo = tmp_path / "fifo.p"
+    os.mkfifo(fifo)
+    assert main(["track", str(fifo), "--out", str(tmp_path / "o")]) == 2
+    assert "expected a regular file, got a FIFO" in capsys.readouterr().err
 
 
 def test_track_refuses_to_overwrite_without_force(synthetic_files, tmp_path, capsys):
@@ -607,11 +633,12 @@ def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, 
         ("--max-static-s", "0", "expected --max-static-s > 0, got 0.0"),
         ("--time-offset-s", "inf", "expected --time-offset-s a finite number of seconds or auto, got inf"),
         ("--distortion-model", "fisheye", "expected --distortion K1 ... with --distortion-model fisheye"),
+        ("--fov-deg", "90 70 --intrinsics 100 100 80 60", "expected --fov-deg or --intrinsics"),
     ],
 )
 def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, value, message):
     _, files = synthetic_files
-    assert main(_track_argv(files, tmp_path / "o", flag, value)) == 2
+    assert main(_track_argv(files, tmp_path / "o", flag, *value.split())) == 2
     err = capsys.readouterr().err
     assert err.startswith("orientrack: error: ") and message in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()

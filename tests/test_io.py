@@ -344,6 +344,22 @@ def test_a_camera_file_with_its_own_times_refuses_a_frame_rate(tmp_path):
     assert load_camera(tmp_path / "c.p").images.shape == (2, 4, 5, 3)
 
 
+def test_a_downscale_that_leaves_frames_of_a_few_pixels_is_refused(tmp_path):
+    """--cam-downscale 1000 made 1 x 1 frames and a panorama of nothing: refused (a stack, streamed image files),
+    naming the size left; the original size of small frames is the user's, not refused."""
+    save_camera_pickle(tmp_path / "c.p", np.zeros((2, 60, 80, 3), np.uint8), np.array([0.0, 0.1]))
+    with pytest.raises(OrientrackError, match=r"at least 4 x 4 pixels after the downscale by 20, got 4 x 3"):
+        load_camera(tmp_path / "c.p", downscale=20)
+    assert load_camera(tmp_path / "c.p", downscale=15).images.shape == (2, 4, 6, 3)
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    Image.fromarray(np.zeros((60, 80, 3), np.uint8)).save(folder / "a.png")
+    with pytest.raises(OrientrackError, match="got 1 x 1"):
+        load_camera(folder, rate_hz=1.0, downscale=100, stream=True)
+    save_camera_pickle(tmp_path / "tiny.p", np.zeros((2, 4, 5, 3), np.uint8), np.array([0.0, 0.1]))
+    assert load_camera(tmp_path / "tiny.p").images.shape == (2, 4, 5, 3)
+
+
 def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):
     """A 16-bit gray PNG (PIL's own conversion clipped it at 255: a white panorama) is scaled by 255/65535, also
     shrunk, and a dark one too (the scale follows the mode, not the content: frames of a sequence agree); a float

@@ -262,6 +262,10 @@ def test_bad_input_messages() -> None:
         refine_rotations([frames[0], frames[1, :, :, 0], frames[2]], quat.identity((3,)), np.eye(3))
     with pytest.raises(OrientrackError, match="expected options.feature"):
         refine_rotations(frames, quat.identity((3,)), np.eye(3), RefineOptions(feature="surf"))
+    with pytest.raises(OrientrackError, match=r"expected options.anchor a frame index in 0..2, got 99"):
+        refine_rotations(frames, quat.identity((3,)), np.eye(3), RefineOptions(anchor=99))
+    with pytest.raises(OrientrackError, match="expected finite, non-zero quaternions"):
+        refine_rotations(frames, np.full((3, 4), np.nan), np.eye(3))
     with pytest.raises(OrientrackError, match="expected cam_t_s"):
         correct_trajectory(np.arange(3.0), quat.identity((3,)), np.arange(2.0), quat.identity((3,)))
 

@@ -80,7 +80,10 @@ def _camera_model(args: argparse.Namespace) -> dict[str, Any]:
     from orientrack.panorama import distortion_coefficients
 
     axes, offset = args.camera_axes, args.time_offset_s
-    fields: dict[str, Any] = {"fov_deg": _fov(args.fov_deg), "camera_rotation": None}
+    fields: dict[str, Any] = {"fov_deg": _fov(args.fov_deg or (60.0, 45.0)), "camera_rotation": None}
+    if args.fov_deg is not None and (args.intrinsics is not None or args.camera_calibration is not None):
+        given = "--intrinsics" if args.intrinsics is not None else "--camera-calibration"
+        raise OrientrackError(f"expected --fov-deg or {given} (the camera's own focal lengths), got both")
     if args.camera_calibration is not None:
         if args.intrinsics is not None or args.distortion is not None or args.distortion_model is not None:
             raise OrientrackError("expected --camera-calibration or --intrinsics/--distortion, got both")
@@ -150,7 +153,14 @@ def _add_panorama_options(p: argparse.ArgumentParser) -> None:
         help="added to the camera's times to put them on the IMU's clock (IMU clock minus camera clock), s "
         "(default 0); auto: estimated from the frames' rotation against the IMU's (extra: refine)",
     )
-    p.add_argument("--fov-deg", nargs=2, type=float, default=(60.0, 45.0), metavar=("W", "H"))
+    p.add_argument(
+        "--fov-deg",
+        nargs=2,
+        type=float,
+        default=None,
+        metavar=("W", "H"),
+        help="a pinhole's field of view, degrees (default 60 45); not with --intrinsics or --camera-calibration",
+    )
     p.add_argument(
         "--intrinsics",
         nargs=4,
@@ -524,12 +534,18 @@ def _print_unscored(outputs: Any) -> None:
     refined = outputs.metrics.get("refined")
     if refined:  # the count column holds the image pairs used
         print(f"{'refine':<11} {'':>14} {'':>14} {refined['pairs_used']:>10d} {refined['seconds']:8.3f}")
+        print(_REFINE_ROW)
     for name, peer in outputs.metrics.get("peers", {}).items():
         print(f"{name:<11} {'':>14} {'':>14} {'':>10} {peer['seconds']:8.3f}")
     print(
         "original_cost: the ECE276A cost of each result, comparable across solvers; solver_cost: what it minimised"
     )
     print("no ground truth given (--vicon or --truth): nothing scored")
+
+
+_REFINE_ROW = (
+    "refine: its count is the frame pairs matched (not iterations); its seconds, features to adjustment"
+)
 
 
 def _print_scores(outputs: Any) -> None:
@@ -552,6 +568,7 @@ def _print_scores(outputs: Any) -> None:
     refined = m.get("refined")
     if refined:  # the count column holds the image pairs used
         print(row("refine", refined, refined["pairs_used"], refined["seconds"]))
+        print(_REFINE_ROW)
     if m.get("peers"):  # other projects' filters, on the same samples
         print(f"{'peer':<11} " + " ".join(f"{c:>24}" for c in cols) + f" {'seconds':>8}")
         for name, scores in m["peers"].items():
@@ -702,7 +719,10 @@ def _cmd_demo(args: argparse.Namespace, bar: ProgressBar) -> int:
 
 def _cmd_report(args: argparse.Namespace, bar: ProgressBar) -> int:
     from orientrack import pipeline
+    from orientrack.pipeline.table2 import TABLE2_FILES
 
+    if args.out is not None:  # before the work: a file in the way, or a directory that cannot be made
+        pipeline.prepare_out_dir(args.out, True, TABLE2_FILES, create=False)
     markdown, _, _ = pipeline.report(args.data, args.out, progress=bar)
     bar.close()
     print(markdown, end="")

@@ -171,7 +171,8 @@ def plot_costs(path: Path, histories: Mapping[str, Array], title: str = "") -> N
     ax.set_xlabel("iteration")
     ax.set_ylabel("cost")
     ax.grid(alpha=0.3, which="both")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:  # gyro-only runs minimise nothing: no curve, no legend
+        ax.legend()
     ax.set_title(title or "cost history")
     fig.tight_layout()
     _save(fig, path)

@@ -202,7 +202,12 @@ def write_bench(result: BenchResult, out_dir: Path) -> list[Path]:
     """
     from orientrack import io
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OrientrackError(
+            f"{out_dir}: cannot create the output directory ({exc.strerror or exc})"
+        ) from None
     paths = [out_dir / "bench.md", out_dir / "bench.csv"]
     io.atomic_write_text(paths[0], result.to_markdown())
     io.atomic_write_text(paths[1], result.to_csv())

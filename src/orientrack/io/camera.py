@@ -20,7 +20,7 @@ from orientrack.errors import OrientrackError
 from orientrack.io._files import PathLike, describe, load_container, repair_time_order, time_vector, warn
 from orientrack.io.atomic import atomic_write_bytes
 from orientrack.io.frame_stream import SMALLER, FrameStream
-from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES
+from orientrack.io.safe_pickle import DEFAULT_MAX_ARRAY_BYTES, DEFAULT_MAX_FILE_BYTES, refuse_special_file
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 """File name endings :func:`load_camera` picks up from a directory."""
@@ -182,6 +182,7 @@ def _opened_image(f: Path) -> Iterator[Any]:
     """The PIL image of a file (its header read), with a missing or unreadable file refused by name."""
     from PIL import Image, UnidentifiedImageError
 
+    refuse_special_file(f)
     try:
         with Image.open(f) as im:
             yield im
@@ -550,6 +551,31 @@ def load_camera(
     Raises:
         OrientrackError: naming the file and saying what was expected and what came.
     """
+    frames = _load_camera(source, rate_hz, t0_s, downscale, every, max_bytes, max_array_bytes, stream)
+    h, w = frames.images.shape[1:3]
+    if downscale > 1 and min(h, w) < MIN_SHRUNK_PX:
+        raise OrientrackError(
+            f"{frames.source}: expected frames of at least {MIN_SHRUNK_PX} x {MIN_SHRUNK_PX} pixels after the "
+            f"downscale by {downscale}, got {w} x {h} (a smaller --cam-downscale)"
+        )
+    return frames
+
+
+MIN_SHRUNK_PX = 4
+"""The least width and height :func:`load_camera` leaves a frame with when it shrinks it."""
+
+
+def _load_camera(
+    source: PathLike | Sequence[PathLike],
+    rate_hz: float | None,
+    t0_s: float,
+    downscale: int,
+    every: int,
+    max_bytes: int,
+    max_array_bytes: int,
+    stream: bool,
+) -> CameraFrames:
+    """:func:`load_camera`'s work, by kind of source."""
     if not isinstance(source, str | os.PathLike):
         files = [Path(p) for p in source]
         return _load_image_files(

@@ -24,6 +24,7 @@ import io
 import math
 import os
 import pickle
+import stat
 import struct
 import warnings
 from collections.abc import Callable, Iterator
@@ -380,6 +381,7 @@ def open_capped(
         OrientrackError: naming the file, for a missing/unreadable/empty/too large file.
     """
     name = str(path)
+    refuse_special_file(path)
     try:
         fh = open(path, "rb")  # noqa: SIM115 - closed below, after the caller's block
     except FileNotFoundError:
@@ -398,6 +400,18 @@ def open_capped(
         if size == 0:
             raise OrientrackError(f"{name}: file is empty (0 bytes)")
         yield fh, size
+
+
+def refuse_special_file(path: str | os.PathLike[str]) -> None:
+    """Refuse a path that exists but is no regular file or directory (a FIFO, a socket, a device): opening a FIFO
+    blocks until something writes to it, and a device never ends. A missing path is left to the caller's open."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise OrientrackError(f"{path}: expected a regular file, got {kind}")
 
 
 def safe_pickle_loads(

@@ -12,6 +12,10 @@ from orientrack import io
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig
 from orientrack.pipeline.tracking import track
+from orientrack.pipeline.writing import prepare_out_dir
+
+TABLE2_FILES = ("table2.md", "table2.csv")
+"""What :func:`report` writes into its output directory."""
 
 
 def report(
@@ -72,8 +76,7 @@ def report(
     w.writeheader()
     w.writerows(rows)
     if out_dir is not None:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
+        out_dir = prepare_out_dir(Path(out_dir), True, TABLE2_FILES)  # the results are regenerated in place
         io.atomic_write_text(out_dir / "table2.md", markdown)
         io.atomic_write_text(out_dir / "table2.csv", buf.getvalue())
     return markdown, buf.getvalue(), rows

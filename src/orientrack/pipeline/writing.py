@@ -54,15 +54,23 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OrientrackError(f"{out_dir}: expected a directory for the outputs, got a file")
+    ancestor = next((a for a in (out_dir, *out_dir.parents) if a.exists()), Path("."))
+    if not ancestor.is_dir():
+        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, but {ancestor} is a file")
     clash = [name for name in expected if (out_dir / name).exists()]
     if clash and not force:
         raise OrientrackError(
             f"{out_dir}: holds outputs of an earlier run ({', '.join(clash)}); pass --force to overwrite"
         )
     if create:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for name in clash:
-            (out_dir / name).unlink(missing_ok=True)
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            for name in clash:
+                (out_dir / name).unlink(missing_ok=True)
+        except OSError as exc:
+            raise OrientrackError(
+                f"{out_dir}: cannot create the output directory ({exc.strerror or exc})"
+            ) from None
     return out_dir
 
 

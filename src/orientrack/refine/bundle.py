@@ -426,6 +426,10 @@ def refine_rotations(
         raise OrientrackError(f"expected options.init 'graph' or 'given', got {opt.init!r}")
     if opt.prior_weight < 0:
         raise OrientrackError(f"expected options.prior_weight >= 0, got {opt.prior_weight}")
+    if not 0 <= opt.anchor < max(n, 1):
+        raise OrientrackError(f"expected options.anchor a frame index in 0..{n - 1}, got {opt.anchor}")
+    if not np.all(np.isfinite(q0)) or not np.all(np.linalg.norm(q0, axis=1) > 1e-6):
+        raise OrientrackError("expected finite, non-zero quaternions in q_world_cam_init")
     Ks = _as_intrinsics(K_matrix, n)
     R_init = quat.to_matrix(quat.normalize(q0))
     report = progress if progress is not None else (lambda stage, frac: None)

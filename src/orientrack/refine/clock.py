@@ -155,6 +155,10 @@ def _wild(res: Array) -> NDArray[np.bool_]:
     return dev > WILD_SIGMAS * max(1.4826 * float(np.median(dev)), WILD_FLOOR_RAD_S)
 
 
+MIN_MATCHED_PAIRS = 10
+"""The least number of matched consecutive frame pairs the camera's clock is estimated from."""
+
+
 def _spikes(c: Array) -> NDArray[np.bool_]:
     """Rates far from their neighbours' (:func:`_wild` of each rate's difference from the median of the (up to)
     two rates on either side)."""
@@ -207,10 +211,10 @@ def estimate_time_offset(
     """
     t_mid, c = camera_rates(images, cam_t_s, K_matrix, max_pairs)
     ok = np.isfinite(c)
-    if ok.sum() < 10:
+    if ok.sum() < MIN_MATCHED_PAIRS:
         raise OrientrackError(
-            f"expected camera frames whose features match, to measure their rotation; {int(ok.sum())} of "
-            f"{len(c)} pairs did: give --time-offset-s"
+            f"expected at least {MIN_MATCHED_PAIRS} pairs of consecutive frames whose features match, to measure "
+            f"the camera's rotation against the IMU's; {int(ok.sum())} of {len(c)} pairs did: give --time-offset-s"
         )
     frame_dt = float(np.median(np.diff(np.asarray(cam_t_s, dtype=float))))
     return offset_from_rates(
