@@ -621,6 +621,9 @@ def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, 
     argv = ["panorama", str(files["cam"]), "--trajectory", traj, "--gyro-timing", "backward"]
     assert main([*argv, "--out", str(tmp_path / "x.png"), *common]) == 2
     assert "expected --gyro-timing with --imu only" in capsys.readouterr().err
+    argv = ["panorama", str(files["cam"]), "--trajectory", traj, "--solver", "pgd"]
+    assert main([*argv, "--out", str(tmp_path / "x.png"), *common]) == 2
+    assert "expected --solver with --imu only" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -634,6 +637,8 @@ def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, 
         ("--time-offset-s", "inf", "expected --time-offset-s a finite number of seconds or auto, got inf"),
         ("--distortion-model", "fisheye", "expected --distortion K1 ... with --distortion-model fisheye"),
         ("--fov-deg", "90 70 --intrinsics 100 100 80 60", "expected --fov-deg or --intrinsics"),
+        ("--cam-every", "3", "expected --cam with --cam-every"),
+        ("--time-offset-s", "auto", "expected --cam with --time-offset-s"),
     ],
 )
 def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, value, message):

@@ -356,7 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extent", choices=("auto", "full"), default="auto")
     p.add_argument("--size", nargs=2, type=int, default=None, metavar=("W", "H"))
     p.add_argument("--gain-compensation", action="store_true")
-    p.add_argument("--solver", choices=("gyro", "pgd", "gn"), default="gn")
+    p.add_argument(
+        "--solver", choices=("gyro", "pgd", "gn"), default=None, help="with --imu: the solver (default gn)"
+    )
     p.add_argument(
         "--calibration",
         type=Path,
@@ -608,6 +610,15 @@ def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
     if args.refine and args.cam is None:
         raise OrientrackError("expected --cam with --refine: the refinement registers the camera frames")
     config = _track_config(args)
+    if args.cam is None:
+        for flag, given in (
+            ("--time-offset-s", args.time_offset_s is not None),
+            ("--cam-every", args.cam_every != 1),
+            ("--cam-downscale", args.cam_downscale != 1),
+            ("--cam-rate-hz", args.cam_rate_hz is not None),
+        ):
+            if given:
+                raise OrientrackError(f"expected --cam with {flag}: it sets how the camera frames are read")
     pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES, create=False)
     outputs = pipeline.track(args.imu, args.vicon, args.cam, config, progress=bar)
     bar.close()
@@ -626,6 +637,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         ("--calibration", args.calibration),
         ("--gyro-timing", args.gyro_timing),
         ("--acc-csv", args.acc_csv),
+        ("--solver", args.solver),
     ):
         if args.trajectory is not None and value is not None:
             raise OrientrackError(f"expected {flag} with --imu only: a trajectory CSV is already estimated")
@@ -645,13 +657,14 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         from orientrack.data import Trajectory
 
         imu_config = pipeline.TrackConfig(
-            solver=args.solver,
+            solver=args.solver or "gn",
             calibration_path=args.calibration,
             gyro_timing=args.gyro_timing,
             acc_csv=args.acc_csv,
         )
         out = pipeline.track(args.imu, config=imu_config, progress=bar)
-        traj = Trajectory(out.imu.t_s, out.results[args.solver].q_world_body, args.solver)
+        solver = args.solver or "gn"
+        traj = Trajectory(out.imu.t_s, out.results[solver].q_world_body, solver)
     result = pipeline.build_panorama(
         frames,
         traj,
