@@ -358,6 +358,13 @@ def test_a_downscale_that_leaves_frames_of_a_few_pixels_is_refused(tmp_path):
         load_camera(folder, rate_hz=1.0, downscale=100, stream=True)
     save_camera_pickle(tmp_path / "tiny.p", np.zeros((2, 4, 5, 3), np.uint8), np.array([0.0, 0.1]))
     assert load_camera(tmp_path / "tiny.p").images.shape == (2, 4, 5, 3)
+    # Frames so large that stitching one would pass the array cap (about 20 times a frame's bytes) are refused,
+    # naming the downscale; shrunk, they load.
+    big = tmp_path / "big.p"
+    save_camera_pickle(big, np.zeros((2, 100, 100, 3), np.uint8), np.array([0.0, 0.1]))
+    with pytest.raises(OrientrackError, match=r"frames of 100 x 100 pixels: stitching one takes about"):
+        load_camera(big, max_frame_stitch_bytes=500_000)
+    assert load_camera(big, max_frame_stitch_bytes=500_000, downscale=2).images.shape == (2, 50, 50, 3)
 
 
 def test_wide_gray_images_are_scaled_to_8_bits(tmp_path):

@@ -512,6 +512,7 @@ def load_camera(
     max_bytes: int = DEFAULT_MAX_FILE_BYTES,
     max_array_bytes: int = DEFAULT_MAX_ARRAY_BYTES,
     stream: bool = False,
+    max_frame_stitch_bytes: int = DEFAULT_MAX_ARRAY_BYTES,
 ) -> CameraFrames:
     """Load camera frames.
 
@@ -543,6 +544,9 @@ def load_camera(
         every: keep every ``every``-th frame (1: all; the first is kept), with its own time.
         max_bytes: refuse larger ``.p`` / ``.mat`` files.
         max_array_bytes: refuse stacks larger than this.
+        max_frame_stitch_bytes: refuse frames (after ``downscale``) whose stitching would take more memory than
+            this (about :data:`STITCH_BYTES_PER_FRAME_BYTE` times a frame's bytes; default the array cap,
+            ``$ORIENTRACK_MAX_ARRAY_BYTES``, 4 GiB: frames up to about 70 Mpx).
         stream: read a video's or image files' frames while ``images`` is iterated; a ``.p`` / ``.mat`` stack in the
             ECE276A layout (H, W, 3, K) uint8 is in memory anyway, and its frames are turned frame-major (and
             shrunk) while read, so it is never copied whole (other stacks: an array).
@@ -558,11 +562,22 @@ def load_camera(
             f"{frames.source}: expected frames of at least {MIN_SHRUNK_PX} x {MIN_SHRUNK_PX} pixels after the "
             f"downscale by {downscale}, got {w} x {h} (a smaller --cam-downscale)"
         )
+    need = STITCH_BYTES_PER_FRAME_BYTE * h * w * 3
+    if need > max_frame_stitch_bytes:
+        raise OrientrackError(
+            f"{frames.source}: frames of {w} x {h} pixels: stitching one takes about {need / 2**30:.1f} GiB, over the "
+            f"{max_frame_stitch_bytes}-byte cap (max_frame_stitch_bytes, $ORIENTRACK_MAX_ARRAY_BYTES); shrink them "
+            "as they are read (downscale, --cam-downscale)"
+        )
     return frames
 
 
 MIN_SHRUNK_PX = 4
 """The least width and height :func:`load_camera` leaves a frame with when it shrinks it."""
+
+STITCH_BYTES_PER_FRAME_BYTE = 20
+"""Peak memory of stitching one frame over its uint8 bytes (float copies, prefilter, maps): a 95 Mpx frame, 285 MB,
+peaked at 5.8 GB. :func:`load_camera` refuses frames whose stitching would pass ``max_frame_stitch_bytes``."""
 
 
 def _load_camera(
