@@ -941,6 +941,15 @@ def test_calibrate_csv_logs_then_track_a_held_out_log(tmp_path, capsys):
     plain, calibrated = scores["plain"]["gn"], scores["calibrated"]["gn"]
     assert calibrated["rms_heading_aligned_deg"] < 0.5 * plain["rms_heading_aligned_deg"]
     assert calibrated["tilt_rms_deg"] < 1.0
+    # The fitted recordings share one clock offset: no note; had they spread by 60 ms, the median need not be the
+    # held-out log's, and a note says so and names --align-truth.
+    assert not any("clock offsets" in n for n in scores["calibrated"]["notes"])
+    spread = dict(fitted, clock_offsets_s=[0.07, 0.1, 0.13])
+    (tmp_path / "spread.json").write_text(json.dumps(spread))
+    argv = ["track", str(imu_csv), "--truth", str(truth_csv), "--calibration", str(tmp_path / "spread.json")]
+    assert main([*argv, "--out", str(tmp_path / "spread")]) == 0
+    notes = json.loads((tmp_path / "spread" / "metrics.json").read_text())["notes"]
+    assert any("clock offsets 60 ms apart" in n and "--align-truth" in n for n in notes), notes
     # The wrong kind of calibration, or a mix of inputs, is refused with a message that says why.
     raw_rec = synth.make_recording(synth.SynthConfig(duration_s=10.0, cam_rate_hz=0.0, seed=2))
     files = pipeline.write_synthetic_files(raw_rec, tmp_path / "raw")

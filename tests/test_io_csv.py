@@ -386,3 +386,36 @@ def test_a_bare_timestamp_column_takes_the_unit_of_a_usual_imu_rate(tmp_path):
     path.write_text("timestamp,field.angular_velocity.x,ax_g,ay_g,az_g\n0,0,0,0,1\n")
     with pytest.raises(OrientrackError, match="missing field.angular_velocity.y"):
         load_imu_csv(path)
+
+
+def test_bare_timestamps_at_the_rates_logs_are_kept_at(tmp_path):
+    """A reference's bare timestamp at 25 Hz or 10 Hz in µs (PX4 logs vehicle_attitude at 10-50 Hz) and an IMU's
+    at 2 kHz in ns are read in their units (the 50 Hz-2 kHz guess read them as seconds); an accelerometer file at
+    50 Hz, beside a 100 Hz gyro file, takes the gyro's unit (one clock), whatever its own rate."""
+    for rate in (25.0, 10.0):
+        t = 12.5 + np.arange(60) / rate
+        lines = ["timestamp,q[0],q[1],q[2],q[3]"] + [f"{int(round(v * 1e6))},1,0,0,0" for v in t]
+        path = tmp_path / f"att{rate:g}.csv"
+        path.write_text("\n".join(lines) + "\n")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DataWarning)
+            np.testing.assert_allclose(load_truth_csv(path).t_s, t, atol=1e-6)
+    t = 3.0 + np.arange(400) / 2000.0
+    path = tmp_path / "imu2k.csv"
+    lines = ["timestamp,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g"] + [
+        f"{int(round(v * 1e9))},0,0,0,0,0,1" for v in t
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        np.testing.assert_allclose(load_imu_csv(path).t_s, t, atol=1e-6)
+    t_g, t_a = 5.0 + np.arange(300) / 100.0, 5.0 + np.arange(150) / 49.7
+    gyro, acc = tmp_path / "gyro.csv", tmp_path / "acc.csv"
+    gyro.write_text(
+        "timestamp,gx_rad_s,gy_rad_s,gz_rad_s\n" + "".join(f"{int(v * 1e9)},0,0,0\n" for v in t_g)
+    )
+    acc.write_text("timestamp,ax_g,ay_g,az_g\n" + "".join(f"{int(v * 1e9)},0,0,1\n" for v in t_a))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        two = load_imu_csv(gyro, acc_path=acc)
+    assert len(two.t_s) > 290 and abs(two.t_s[0] - 5.0) < 1e-6

@@ -219,3 +219,14 @@ def test_the_first_10_s_of_a_real_set_align_to_its_whole_vicon(i):
         rest, rest_mask = _cut(imu, mask, t < 4.5)
         with pytest.raises(OrientrackError, match="unexplained"):
             align_truth_from_any_clock(rest, vicon, dropout_mask=rest_mask, estimate_bias=True)
+
+
+def test_a_stray_reference_stamp_does_not_blow_up_the_coarse_search(recording):
+    """A reference on the unix epoch whose first frame carries an unset stamp (0): gridding 1.6e9 s at 10 ms ran
+    out of memory; the coarse search keeps the reference's longest stretch and the fit recovers the offset."""
+    rec, imu, mask = recording
+    t = rec.truth.t_s + 1.6e9
+    t = np.r_[0.0, t[1:]]
+    truth = GroundTruth(t, rec.truth.R_world_body @ R_BODY_TRUTH, "mocap")
+    al = align_truth_from_any_clock(imu, truth, dropout_mask=mask)
+    assert al.clock_offset_s == pytest.approx(1.6e9, abs=1e-3)

@@ -325,6 +325,28 @@ def _normalised_correlation(b: Array, a: Array) -> Array:
     return r
 
 
+MAX_GRID_POINTS = 10_000_000
+"""The most resampling steps :func:`coarse_clock_offsets` gives one signal (28 h at 10 ms)."""
+
+
+def _within_grid(t: Array, x: Array, dt_s: float, what: str) -> tuple[Array, Array]:
+    """``(t, x)`` whole, or, when their span would take over :data:`MAX_GRID_POINTS` steps of ``dt_s`` (a stray
+    stamp: a message with an unset time, 0, among unix-epoch ones), their longest stretch without a gap of over a
+    minute; refused when even that is too long."""
+    if (t[-1] - t[0]) / dt_s < MAX_GRID_POINTS:
+        return t, x
+    cut = np.flatnonzero(np.diff(t) > 60.0) + 1
+    starts, ends = np.r_[0, cut], np.r_[cut, t.size]
+    k = int(np.argmax(t[ends - 1] - t[starts]))
+    t2, x2 = t[starts[k] : ends[k]], x[starts[k] : ends[k]]
+    if t2.size < 3 or (t2[-1] - t2[0]) / dt_s >= MAX_GRID_POINTS:
+        raise OrientrackError(
+            f"expected the {what} times to span under {MAX_GRID_POINTS * dt_s / 3600:.0f} h to align the clocks, "
+            f"got {t[0]:.6g}..{t[-1]:.6g} s"
+        )
+    return t2, x2
+
+
 def coarse_clock_offset(
     imu: ImuSamples, truth: GroundTruth, *, dropout_mask: ArrayLike | None = None, dt_s: float = 0.01
 ) -> float:
@@ -388,6 +410,8 @@ def coarse_clock_offsets(
     pair = ok[:-m] & ok[m:] & (span > 0.5 * m * frame_s)
     step[pair] = so3.angle(np.swapaxes(R[:-m][pair], -1, -2) @ R[m:][pair]) / span[pair]
     t_mid = 0.5 * (tv[:-m] + tv[m:])
+    t, rate_imu = _within_grid(t, rate_imu, dt_s, "IMU")
+    t_mid, step = _within_grid(t_mid, step, dt_s, "reference")
     n_imu = int((t[-1] - t[0]) / dt_s) + 1
     n_ref = int((t_mid[-1] - t_mid[0]) / dt_s) + 1
     a = _rate_norm_on_grid(t, rate_imu, t[0], n_imu, dt_s)

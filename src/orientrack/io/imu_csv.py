@@ -102,16 +102,25 @@ message's own stamp is in the file)."""
 _TIME_UNITS = ((1.0, "s"), (1e-3, "ms"), (1e-6, "µs"), (1e-9, "ns"))
 
 
-def _time_factor(t: NDArray, factor: float, name: str) -> float:
+IMU_STEP_S = (1e-4, 0.0999)
+"""Median sample steps (s) a bare ``timestamp`` of an IMU log may give in its unit: 10 Hz-10 kHz. Under a factor
+of 1000 wide, so at most one of s, ms, µs, ns fits."""
+
+REFERENCE_STEP_S = (1e-3, 0.999)
+"""The same for a reference (motion capture, a logged attitude): 1 Hz-1 kHz (PX4 logs its attitude at 10-50 Hz)."""
+
+
+def _time_factor(t: NDArray, factor: float, name: str, band_s: tuple[float, float] = IMU_STEP_S) -> float:
     """The factor of a time column to seconds: as named, or for a bare ``timestamp`` the unit (s, ms, µs, ns) that
-    puts the median step at 0.5-20 ms (50 Hz-2 kHz, disjoint ranges), said in a DataWarning; s if none does."""
+    puts the median step within ``band_s`` (:data:`IMU_STEP_S` or :data:`REFERENCE_STEP_S`; one unit at most),
+    said in a DataWarning; s if none does (the loader's rate check then warns)."""
     if factor != _GUESS:
         return factor
     d = np.diff(t)
     d = d[d > 0]
     step = float(np.median(d)) if d.size else 0.0
     for f, unit in _TIME_UNITS:
-        if 5e-4 <= step * f <= 2e-2:
+        if band_s[0] <= step * f <= band_s[1]:
             warn(
                 f"{name}: read the 'timestamp' column in {unit} (median step {step:.6g}, {1 / (step * f):.4g} Hz)"
             )
@@ -265,10 +274,16 @@ def _finite_rows(table: NDArray[np.float64], name: str, values: str, samples: st
 
 
 def _sensor_file(
-    path: PathLike, what: str, quantity: str, columns: tuple, max_bytes: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    path: PathLike,
+    what: str,
+    quantity: str,
+    columns: tuple,
+    max_bytes: int,
+    unit_of_bare: float | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """One sensor's CSV (time and one triple, as in the module docstring), in s and the triple's unit: (times (N,),
-    values (N, 3)), in time order."""
+    values (N, 3), the time column's factor to s), in time order. ``unit_of_bare``: the factor a bare
+    ``timestamp`` takes (the other file's, on the same clock) instead of a guess."""
     name = str(path)
     header, data, found = _read_columns(
         path, what, max_bytes, lambda h: _time_column(h, name), lambda h: _columns(h, name, quantity, columns)
@@ -277,13 +292,17 @@ def _sensor_file(
     _warn_ignored(header, [*time_col, *cols], name)
     table = _finite_rows(data[:, [*time_col, *cols]], name, "values", "samples")
     table = table[repair_time_order(table[:, 0], name, "times")]
-    return table[:, 0] * _time_factor(table[:, 0], time_factor, name), table[:, 1:] * factor
+    if time_factor == _GUESS and unit_of_bare is not None:
+        time_factor = unit_of_bare
+    time_factor = _time_factor(table[:, 0], time_factor, name)
+    return table[:, 0] * time_factor, table[:, 1:] * factor, time_factor
 
 
 def _load_two_files(gyro_path: PathLike, acc_path: PathLike, max_bytes: int) -> ImuSamples:
     """:func:`load_imu_csv` of a gyro file and an accelerometer file on one clock."""
-    t_g, omega = _sensor_file(gyro_path, "gyro CSV", "angular rate", GYRO_COLUMNS, max_bytes)
-    t_a, acc = _sensor_file(acc_path, "accelerometer CSV", "specific force", ACC_COLUMNS, max_bytes)
+    t_g, omega, unit = _sensor_file(gyro_path, "gyro CSV", "angular rate", GYRO_COLUMNS, max_bytes)
+    # One clock, one unit: a bare timestamp of the accelerometer's (often a lower rate) is read in the gyro's.
+    t_a, acc, _ = _sensor_file(acc_path, "accelerometer CSV", "specific force", ACC_COLUMNS, max_bytes, unit)
     g = np.column_stack([t_g, omega, np.full((len(t_g), 3), np.nan)])
     a = np.column_stack([t_a, np.full((len(t_a), 3), np.nan), acc])
     name = f"{gyro_path} + {acc_path}"
@@ -372,7 +391,8 @@ def load_truth_csv(path: PathLike, *, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -
     (time_col, time_factor), (quat_cols, _) = found
     _warn_ignored(header, [*time_col, *quat_cols], name)
     t_raw = data[:, time_col[0]]
-    t_s, q = t_raw * _time_factor(t_raw[np.isfinite(t_raw)], time_factor, name), data[:, quat_cols]
+    t_s = t_raw * _time_factor(t_raw[np.isfinite(t_raw)], time_factor, name, REFERENCE_STEP_S)
+    q = data[:, quat_cols]
     bad_t = np.flatnonzero(~np.isfinite(t_s))
     if bad_t.size:
         raise OrientrackError(

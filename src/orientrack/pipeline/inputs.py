@@ -154,7 +154,23 @@ def _load_csv(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> R
         imu, timing = rate_cal.apply(imu), rate_cal.gyro_timing
     truth = load_truth(Path(vicon_path)) if vicon_path is not None else None
     timing = timing or _options_timing(config)
-    return Recording(imu, truth, intervals, summary, "calibrated", timing, rate_calibration=rate_cal)
+    notes = []
+    if rate_cal is not None and truth is not None and not config.align_truth:
+        spread = float(np.ptp(rate_cal.clock_offsets_s)) if len(rate_cal.clock_offsets_s) else 0.0
+        if spread > CLOCK_SPREAD_NOTE_S:
+            notes.append(
+                f"the calibration's recordings had clock offsets {1e3 * spread:.0f} ms apart; this log is scored at "
+                f"their median, {1e3 * rate_cal.clock_offset_s:+.1f} ms: if its truth runs on its own clock, "
+                "--align-truth fits this recording's (a wrong offset shows as truth turning without the gyro)"
+            )
+    return Recording(
+        imu, truth, intervals, summary, "calibrated", timing, rate_calibration=rate_cal, notes=notes
+    )
+
+
+CLOCK_SPREAD_NOTE_S = 0.01
+"""A rate calibration whose recordings' clock offsets spread wider than this (s) gets a note when it scores a log:
+its median need not be this log's."""
 
 
 def _load_counts(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
