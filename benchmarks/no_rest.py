@@ -36,7 +36,7 @@ def _old_rule() -> Iterator[None]:
     """The rule before: no bias from a rest shorter than the minimal window, the tight prior throughout."""
     with (
         mock.patch.object(calibration, "MIN_START_REST_S", math.inf),
-        mock.patch.object(tracking, "unmeasured_bias_options", lambda options: options),
+        mock.patch.object(tracking, "unmeasured_bias_options", lambda options, user=None: options),
     ):
         yield
 

@@ -45,7 +45,7 @@ def _no_later_rest(widen: bool) -> Iterator[None]:
     ):
         if not widen:
             stack.enter_context(
-                mock.patch.object(tracking, "unmeasured_bias_options", lambda options: options)
+                mock.patch.object(tracking, "unmeasured_bias_options", lambda options, user=None: options)
             )
         yield
 
