@@ -50,6 +50,36 @@ def acc_unit_warning(imu: ImuSamples) -> str | None:
     return f"the specific force's median magnitude is {m:.3g} g, where gravity alone gives 1 g: {hint}?"
 
 
+def _window_misses(
+    imu: ImuSamples, window_s: float
+) -> tuple[Array, dict[str, Array], NDArray[np.bool_]] | None:
+    """Over windows of ``window_s``: the accelerometer's gravity direction's turn (deg), for each candidate unit of
+    :data:`GYRO_SCALES` the angle by which the gravity direction its start predicts through the integrated rates
+    misses the one measured at its end (deg), and which windows count (both ends within 10 % of the median specific
+    force: mostly gravity there, not translations or taps). None for a log of under 4 samples or 10 windows."""
+    t, omega, acc = check_imu_samples(imu)
+    n = len(t)
+    if n < 4:
+        return None
+    step = max(int(round(window_s / float(np.median(np.diff(t))))), 1)
+    a0 = np.arange(0, n - step, step)
+    if a0.size < 10:
+        return None
+    norm = np.linalg.norm(acc, axis=1)
+    g = acc / np.maximum(norm, 1e-12)[:, None]
+    ok = np.isfinite(g).all(axis=1) & (np.abs(norm / max(float(np.median(norm)), 1e-12) - 1.0) < 0.1)
+    turn = np.degrees(np.arccos(np.clip(np.sum(g[a0] * g[a0 + step], axis=1), -1.0, 1.0)))
+    w = np.where(np.isfinite(omega), omega, 0.0)
+    misses: dict[str, Array] = {}
+    for name, s in GYRO_SCALES.items():
+        q = integrate_gyro(t, s * w)
+        rel = quat.multiply(quat.conjugate(q[a0]), q[a0 + step])  # body at the end, in the body at the start
+        predicted = quat.rotate(quat.conjugate(rel), g[a0])  # the start's gravity seen from the end's body
+        cos = np.clip(np.sum(predicted * g[a0 + step], axis=1), -1.0, 1.0)
+        misses[name] = np.degrees(np.arccos(cos))
+    return turn, misses, ok[a0] & ok[a0 + step]
+
+
 def gyro_scale_errors_deg(imu: ImuSamples, window_s: float = 0.2) -> dict[str, float]:
     """For each candidate unit of :data:`GYRO_SCALES`, how far the gyro's turn over short windows misses the
     accelerometer's: the median angle between the gravity direction measured at a window's end and the one its
@@ -62,28 +92,11 @@ def gyro_scale_errors_deg(imu: ImuSamples, window_s: float = 0.2) -> dict[str, f
     Returns:
         {candidate: median miss, deg}; empty when the log is too short or never turns.
     """
-    t, omega, acc = check_imu_samples(imu)
-    n = len(t)
-    if n < 4:
+    found = _window_misses(imu, window_s)
+    if found is None:
         return {}
-    step = max(int(round(window_s / float(np.median(np.diff(t))))), 1)
-    a0 = np.arange(0, n - step, step)
-    if a0.size < 10:
-        return {}
-    norm = np.linalg.norm(acc, axis=1)
-    g = acc / np.maximum(norm, 1e-12)[:, None]
-    # Where the specific force is near its usual magnitude it is mostly gravity (translations and taps are not).
-    ok = np.isfinite(g).all(axis=1) & (np.abs(norm / max(float(np.median(norm)), 1e-12) - 1.0) < 0.1)
-    w = np.where(np.isfinite(omega), omega, 0.0)
-    out: dict[str, float] = {}
-    for name, s in GYRO_SCALES.items():
-        q = integrate_gyro(t, s * w)
-        rel = quat.multiply(quat.conjugate(q[a0]), q[a0 + step])  # body at the end, in the body at the start
-        predicted = quat.rotate(quat.conjugate(rel), g[a0])  # the start's gravity seen from the end's body
-        use = ok[a0] & ok[a0 + step]
-        cos = np.clip(np.sum(predicted[use] * g[a0 + step][use], axis=1), -1.0, 1.0)
-        out[name] = float(np.degrees(np.median(np.arccos(cos)))) if use.any() else float("nan")
-    return out
+    _, misses, use = found
+    return {name: float(np.median(miss[use])) if use.any() else float("nan") for name, miss in misses.items()}
 
 
 TURN_MIN_DEG = 3.0
@@ -103,28 +116,25 @@ def gyro_turn_relative_misses(imu: ImuSamples, window_s: float = 0.2) -> dict[st
     Returns:
         {candidate: median relative miss}; empty when fewer than 10 windows turn.
     """
-    t, omega, acc = check_imu_samples(imu)
-    n = len(t)
-    if n < 4:
+    found = _window_misses(imu, window_s)
+    if found is None:
         return {}
-    step = max(int(round(window_s / float(np.median(np.diff(t))))), 1)
-    a0 = np.arange(0, n - step, step)
-    norm = np.linalg.norm(acc, axis=1)
-    g = acc / np.maximum(norm, 1e-12)[:, None]
-    ok = np.isfinite(g).all(axis=1) & (np.abs(norm / max(float(np.median(norm)), 1e-12) - 1.0) < 0.1)
-    turn = np.degrees(np.arccos(np.clip(np.sum(g[a0] * g[a0 + step], axis=1), -1.0, 1.0)))
-    use = ok[a0] & ok[a0 + step] & (turn >= TURN_MIN_DEG)
+    turn, misses, use = found
+    use = use & (turn >= TURN_MIN_DEG)
     if use.sum() < 10:
         return {}
-    w = np.where(np.isfinite(omega), omega, 0.0)
-    out: dict[str, float] = {}
-    for name, s in GYRO_SCALES.items():
-        q = integrate_gyro(t, s * w)
-        rel = quat.multiply(quat.conjugate(q[a0[use]]), q[a0[use] + step])
-        predicted = quat.rotate(quat.conjugate(rel), g[a0[use]])
-        cos = np.clip(np.sum(predicted * g[a0[use] + step], axis=1), -1.0, 1.0)
-        out[name] = float(np.median(np.degrees(np.arccos(cos)) / turn[use]))
-    return out
+    return {name: float(np.median(miss[use] / turn[use])) for name, miss in misses.items()}
+
+
+def _better_unit(scores: dict[str, float], floor: float, ratio: float) -> tuple[float, str, float] | None:
+    """(the score as given, the best other unit, its score) when that unit scores under ``ratio`` times the given
+    unit's and the given one exceeds ``floor``; else None."""
+    given = scores.get("as given", float("nan"))
+    others = {k: v for k, v in scores.items() if k != "as given" and np.isfinite(v)}
+    if not others or not np.isfinite(given):
+        return None
+    best = min(others, key=lambda k: others[k])
+    return (given, best, others[best]) if given > floor and others[best] < ratio * given else None
 
 
 def gyro_unit_warning(imu: ImuSamples) -> str | None:
@@ -135,25 +145,19 @@ def gyro_unit_warning(imu: ImuSamples) -> str | None:
     Returns:
         The message, or None.
     """
-    errors = gyro_scale_errors_deg(imu)
-    given = errors.get("as given", float("nan"))
-    others = {k: v for k, v in errors.items() if k != "as given" and np.isfinite(v)}
-    if others and np.isfinite(given):
-        best = min(others, key=lambda k: others[k])
-        if given > 3.0 and others[best] < 0.3 * given:
-            return (
-                f"the rates turn the accelerometer's gravity direction with a median miss of {given:.1f} deg per "
-                f"{0.2:g} s, {others[best]:.1f} deg if they were {best.split(' read as ')[0]}: {best}?"
-            )
+    found = _better_unit(gyro_scale_errors_deg(imu), 3.0, 0.3)
+    if found is not None:
+        given, best, other = found
+        return (
+            f"the rates turn the accelerometer's gravity direction with a median miss of {given:.1f} deg per "
+            f"{0.2:g} s, {other:.1f} deg if they were {best.split(' read as ')[0]}: {best}?"
+        )
     # Rates too small by 57.3 miss nearly all of every turn, which the median over all windows can hide.
-    relative = gyro_turn_relative_misses(imu)
-    given = relative.get("as given", float("nan"))
-    others = {k: v for k, v in relative.items() if k != "as given" and np.isfinite(v)}
-    if others and np.isfinite(given):
-        best = min(others, key=lambda k: others[k])
-        if given > 0.6 and others[best] < 0.5 * given:
-            return (
-                f"where the accelerometer's gravity direction turns, the rates miss a median {100 * given:.0f} % of "
-                f"the turn, {100 * others[best]:.0f} % if they were {best.split(' read as ')[0]}: {best}?"
-            )
+    found = _better_unit(gyro_turn_relative_misses(imu), 0.6, 0.5)
+    if found is not None:
+        given, best, other = found
+        return (
+            f"where the accelerometer's gravity direction turns, the rates miss a median {100 * given:.0f} % of "
+            f"the turn, {100 * other:.0f} % if they were {best.split(' read as ')[0]}: {best}?"
+        )
     return None
