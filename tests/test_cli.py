@@ -132,6 +132,21 @@ def test_outputs_that_cannot_be_made_and_special_files_end_in_one_line(synthetic
         assert err.startswith("orientrack: error: ") and err.count("\n") == 1 and "internal" not in err, err
     with pytest.raises(OrientrackError, match="cannot create"):
         pipeline.prepare_out_dir(Path("/proc/orientrack_no_such_dir"), False, pipeline.TRACK_FILES)
+    # Every command checks its output place before the work: a directory the system will not make is refused at
+    # once (it was an internal error, or came after the work), and the probe leaves nothing behind.
+    bad = "/proc/orientrack_no_such_dir"
+    for argv in (
+        ["demo", "--out", bad],
+        ["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", f"{bad}/p.png"],
+        ["calibrate", "--imu", str(files["imu"]), "--vicon", str(files["vicon"]), "--out", f"{bad}/c.json"],
+        ["panorama", str(files["cam"]), "--imu", str(files["imu"]), "--out", str(blocker / "p.png")],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and ("cannot create" in err or "is a file" in err), err
+    fresh = tmp_path / "fresh" / "sub"
+    assert main(["track", str(tmp_path / "missing.p"), "--out", str(fresh)]) == 2
+    assert "no such file" in capsys.readouterr().err and not (tmp_path / "fresh").exists()
     fifo = tmp_path / "fifo.p"
     os.mkfifo(fifo)
     assert main(["track", str(fifo), "--out", str(tmp_path / "o")]) == 2
@@ -639,6 +654,7 @@ def test_panorama_from_the_imu_takes_the_gyro_timing(synthetic_files, tmp_path, 
         ("--fov-deg", "90 70 --intrinsics 100 100 80 60", "expected --fov-deg or --intrinsics"),
         ("--cam-every", "3", "expected --cam with --cam-every"),
         ("--time-offset-s", "auto", "expected --cam with --time-offset-s"),
+        ("--fov-deg", "50 40", "expected --cam with --fov-deg"),
     ],
 )
 def test_track_refuses_bad_numbers(synthetic_files, tmp_path, capsys, flag, value, message):

@@ -419,3 +419,22 @@ def test_bare_timestamps_at_the_rates_logs_are_kept_at(tmp_path):
         warnings.simplefilter("ignore", DataWarning)
         two = load_imu_csv(gyro, acc_path=acc)
     assert len(two.t_s) > 290 and abs(two.t_s[0] - 5.0) < 1e-6
+
+
+def test_a_bare_timestamp_at_the_edge_of_its_band_takes_the_coarser_unit(tmp_path):
+    """A reference at exactly 1 Hz and an IMU at exactly 10 Hz with bare timestamps in seconds: the step fits two
+    units' bands at their edges, and the coarser one, seconds, is taken (it was read as ms: 60 s squeezed to 0.06)."""
+    t = np.arange(60.0)
+    path = tmp_path / "ref.csv"
+    path.write_text("timestamp,qw,qx,qy,qz\n" + "".join(f"{v:.6f},1,0,0,0\n" for v in t))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        np.testing.assert_allclose(load_truth_csv(path).t_s, t)
+    t = np.arange(100) * 0.1
+    path = tmp_path / "imu.csv"
+    path.write_text(
+        "timestamp,gx_rad_s,gy_rad_s,gz_rad_s,ax_g,ay_g,az_g\n" + "".join(f"{v:.6f},0,0,0,0,0,1\n" for v in t)
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        np.testing.assert_allclose(load_imu_csv(path).t_s, t)

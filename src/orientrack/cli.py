@@ -616,9 +616,13 @@ def _cmd_track(args: argparse.Namespace, bar: ProgressBar) -> int:
             ("--cam-every", args.cam_every != 1),
             ("--cam-downscale", args.cam_downscale != 1),
             ("--cam-rate-hz", args.cam_rate_hz is not None),
+            ("--fov-deg", args.fov_deg is not None),
+            ("--intrinsics", args.intrinsics is not None),
+            ("--distortion", args.distortion is not None),
+            ("--camera-calibration", args.camera_calibration is not None),
         ):
             if given:
-                raise OrientrackError(f"expected --cam with {flag}: it sets how the camera frames are read")
+                raise OrientrackError(f"expected --cam with {flag}: it describes the camera frames")
     pipeline.prepare_out_dir(args.out, args.force, pipeline.TRACK_FILES, create=False)
     outputs = pipeline.track(args.imu, args.vicon, args.cam, config, progress=bar)
     bar.close()
@@ -633,6 +637,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
     io.image_format(args.out)  # a name the image can be written as, before any work
+    pipeline.check_out_dir(args.out.parent)
     for flag, value in (
         ("--calibration", args.calibration),
         ("--gyro-timing", args.gyro_timing),
@@ -676,7 +681,7 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
         refine_frames=args.refine,
     )
     bar.close()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    pipeline.prepare_out_dir(args.out.parent, True, ())
     io.atomic_save_image(args.out, result.image)
     hp, wp = result.image.shape[:2]
     outside = result.meta.get("frames_outside_trajectory", 0)
@@ -751,6 +756,7 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
     pipeline.calibration_input(args.imu, args.vicon, args.gyro_timing, args.acc_csv)
     if args.out.exists() and not args.force:
         raise OrientrackError(f"{args.out}: exists; pass --force to overwrite")
+    pipeline.check_out_dir(args.out.parent)
     cal = pipeline.calibrate(args.imu, args.vicon, args.gyro_timing, args.acc_csv)
     print(pipeline.save_calibration(args.out, cal))
     print(f"wrote {args.out}")
@@ -758,8 +764,10 @@ def _cmd_calibrate(args: argparse.Namespace, bar: ProgressBar) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
-    from orientrack import bench
+    from orientrack import bench, pipeline
 
+    if args.out is not None:
+        pipeline.check_out_dir(args.out)
     result = bench.run_bench(
         args.data,
         args.out,
@@ -776,8 +784,10 @@ def _cmd_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
 
 
 def _cmd_pano_bench(args: argparse.Namespace, bar: ProgressBar) -> int:
+    from orientrack import pipeline
     from orientrack.panorama import bench as pano_bench
 
+    pipeline.check_out_dir(args.out)
     result = pano_bench.run_pano_bench(args.data, args.out, quick=args.quick, progress=bar)
     bar.close()
     print(result.to_markdown())

@@ -6,8 +6,8 @@ in any order:
 * time: ``t_s`` (s), ``#timestamp [ns]`` (ns; the EuRoC / TUM-VI ``imu0/data.csv`` layout),
   ``field.header.stamp`` (ns; ROS 1 ``rostopic echo -p``, whose ``%time``, the bag's recording time, is used only
   without it), or ``timestamp`` (PX4 ``ulog2csv``'s µs; the unit of a bare ``timestamp`` is the one that puts its
-  median step at a usual IMU's 50 Hz-2 kHz: s, ms, µs or ns). Increasing; a repeated time drops the later row, with
-  a DataWarning.
+  median step at 10 Hz-10 kHz, a reference's at 1 Hz-1 kHz: s, ms, µs or ns). Increasing; a repeated time drops
+  the later row, with a DataWarning.
 * angular rate: ``gx_rad_s, gy_rad_s, gz_rad_s`` (rad/s), ``gx_deg_s, ...`` (deg/s),
   ``w_RS_S_x [rad s^-1], ...`` (EuRoC), ``field.angular_velocity.x, ...`` (ROS ``sensor_msgs/Imu``, rad/s) or
   ``gyro_rad[0], ...`` (PX4 ``sensor_combined``).
@@ -102,11 +102,11 @@ message's own stamp is in the file)."""
 _TIME_UNITS = ((1.0, "s"), (1e-3, "ms"), (1e-6, "µs"), (1e-9, "ns"))
 
 
-IMU_STEP_S = (1e-4, 0.0999)
-"""Median sample steps (s) a bare ``timestamp`` of an IMU log may give in its unit: 10 Hz-10 kHz. Under a factor
-of 1000 wide, so at most one of s, ms, µs, ns fits."""
+IMU_STEP_S = (1e-4, 0.1)
+"""Median sample steps (s) a bare ``timestamp`` of an IMU log may give in its unit: 10 Hz-10 kHz. A factor of 1000
+wide: two units fit only at an edge, where the coarser one (tried first) is taken."""
 
-REFERENCE_STEP_S = (1e-3, 0.999)
+REFERENCE_STEP_S = (1e-3, 1.0)
 """The same for a reference (motion capture, a logged attitude): 1 Hz-1 kHz (PX4 logs its attitude at 10-50 Hz)."""
 
 
@@ -120,7 +120,7 @@ def _time_factor(t: NDArray, factor: float, name: str, band_s: tuple[float, floa
     d = d[d > 0]
     step = float(np.median(d)) if d.size else 0.0
     for f, unit in _TIME_UNITS:
-        if band_s[0] <= step * f <= band_s[1]:
+        if band_s[0] * (1 - 1e-6) <= step * f <= band_s[1] * (1 + 1e-6):  # the edges, whatever rounding
             warn(
                 f"{name}: read the 'timestamp' column in {unit} (median step {step:.6g}, {1 / (step * f):.4g} Hz)"
             )

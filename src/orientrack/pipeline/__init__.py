@@ -22,7 +22,7 @@ from orientrack.pipeline.stitching import build_panorama, refine_note
 from orientrack.pipeline.synthetic_files import write_synthetic_files
 from orientrack.pipeline.table2 import report
 from orientrack.pipeline.tracking import track
-from orientrack.pipeline.writing import TRACK_FILES, prepare_out_dir, write_track_outputs
+from orientrack.pipeline.writing import TRACK_FILES, check_out_dir, prepare_out_dir, write_track_outputs
 
 __all__ = [
     "SOLVERS",
@@ -34,6 +34,7 @@ __all__ = [
     "build_panorama",
     "calibrate",
     "calibration_input",
+    "check_out_dir",
     "describe_clock",
     "load_frames",
     "load_recording",

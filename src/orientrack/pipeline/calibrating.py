@@ -14,6 +14,7 @@ from typing import Any
 from orientrack import calibration_fit, calibration_rates, dropouts, io
 from orientrack.errors import OrientrackError
 from orientrack.pipeline.inputs import load_truth
+from orientrack.pipeline.writing import prepare_out_dir
 
 CALIBRATION_INPUTS = ("counts", "csv", "broad")
 
@@ -119,7 +120,7 @@ def _csv_logs(
 
 def save_calibration(path: Path, cal: Any) -> str:
     """Write either kind of calibration as JSON (creating the folder); returns its printable summary."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    prepare_out_dir(path.parent, True, ())
     if isinstance(cal, calibration_rates.RateCalibration):
         calibration_rates.save_rate_calibration(path, cal)
         return calibration_rates.format_rate_calibration(cal)

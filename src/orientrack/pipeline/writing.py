@@ -38,6 +38,33 @@ def _json(obj: Any) -> str:
     return json.dumps(clean(json.loads(json.dumps(obj, default=default))), indent=2) + "\n"
 
 
+def check_out_dir(out_dir: Path) -> None:
+    """Refuse, before any work, an output directory that cannot be made: one under a file, or one the file system
+    will not create (it is made and removed again, so a run that then fails on its input leaves nothing).
+
+    Raises:
+        OrientrackError: naming the directory and why.
+    """
+    out_dir = Path(out_dir)
+    ancestor = next((a for a in (out_dir, *out_dir.parents) if a.exists()), Path("."))
+    if not ancestor.is_dir():
+        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, but {ancestor} is a file")
+    if out_dir.exists():
+        return
+    missing = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
+    try:
+        out_dir.mkdir(parents=True)
+    except OSError as exc:
+        raise OrientrackError(
+            f"{out_dir}: cannot create the output directory ({exc.strerror or exc})"
+        ) from None
+    for d in missing:  # innermost first
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
 def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create: bool = True) -> Path:
     """Create the output directory; refuse to overwrite earlier outputs without ``force``.
 
@@ -54,9 +81,7 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OrientrackError(f"{out_dir}: expected a directory for the outputs, got a file")
-    ancestor = next((a for a in (out_dir, *out_dir.parents) if a.exists()), Path("."))
-    if not ancestor.is_dir():
-        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, but {ancestor} is a file")
+    check_out_dir(out_dir)
     clash = [name for name in expected if (out_dir / name).exists()]
     if clash and not force:
         raise OrientrackError(
