@@ -661,14 +661,14 @@ def _cmd_panorama(args: argparse.Namespace, bar: ProgressBar) -> int:
     else:
         from orientrack.data import Trajectory
 
+        solver = args.solver or "gn"
         imu_config = pipeline.TrackConfig(
-            solver=args.solver or "gn",
+            solver=solver,
             calibration_path=args.calibration,
             gyro_timing=args.gyro_timing,
             acc_csv=args.acc_csv,
         )
         out = pipeline.track(args.imu, config=imu_config, progress=bar)
-        solver = args.solver or "gn"
         traj = Trajectory(out.imu.t_s, out.results[solver].q_world_body, solver)
     result = pipeline.build_panorama(
         frames,

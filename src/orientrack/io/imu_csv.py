@@ -189,14 +189,19 @@ IMU_RATE_HZ = (2.0, 1e5)
 """The sample rates (Hz) a log's median spacing may give; outside them its times are likely in another unit."""
 
 
+def median_rate_hz(t_s: NDArray) -> float:
+    """1 / the median of the positive steps of ``t_s`` (Hz); NaN when there is none."""
+    d = np.diff(np.asarray(t_s, dtype=float))
+    d = d[d > 0]
+    return 1.0 / float(np.median(d)) if d.size else float("nan")
+
+
 def _warn_implausible_rate(t_s: NDArray, name: str, what: str, plausible_hz: tuple[float, float]) -> None:
     """A DataWarning when the median sample rate lies outside ``plausible_hz``: times in ms or µs read as s (a
     1000x slower log integrates every rate a thousand times too long, silently)."""
-    d = np.diff(t_s)
-    d = d[d > 0]
-    if d.size == 0:
+    rate = median_rate_hz(t_s)
+    if not np.isfinite(rate):
         return
-    rate = 1.0 / float(np.median(d))
     low, high = plausible_hz
     if rate < low:
         hint = "in ms (t_s 1000x too large)?" if rate * 1e3 >= low else "in µs or ns?"

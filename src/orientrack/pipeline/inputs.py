@@ -3,7 +3,6 @@ solvers' gyro timing, for each kind of input (ECE276A/ESE650 ADC counts, a BROAD
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +14,7 @@ from numpy.typing import NDArray
 from orientrack import calibration, calibration_fit, calibration_rates, dropouts, io, trajectory, units_check
 from orientrack.data import GroundTruth, ImuSamples
 from orientrack.errors import OrientrackError
-from orientrack.io.imu_csv import IMU_RATE_HZ
+from orientrack.io.imu_csv import IMU_RATE_HZ, median_rate_hz
 from orientrack.io.json_file import load_json_as
 from orientrack.pipeline.config import TrackConfig
 
@@ -132,10 +131,7 @@ def _load_broad(imu_path: Path, vicon_path: Path | None, config: TrackConfig) ->
 def _load_csv(imu_path: Path, vicon_path: Path | None, config: TrackConfig) -> Recording:
     imu = io.load_imu_csv(imu_path, acc_path=config.acc_csv)
     # Times in another unit (the loader has warned) make every integrated rate wrong: no gyro hint on top of that.
-    spacing = np.diff(imu.t_s)
-    spacing = spacing[spacing > 0]
-    rate_hz = 1.0 / float(np.median(spacing)) if spacing.size else math.nan
-    times_ok = IMU_RATE_HZ[0] <= rate_hz <= IMU_RATE_HZ[1]
+    times_ok = IMU_RATE_HZ[0] <= median_rate_hz(imu.t_s) <= IMU_RATE_HZ[1]
     checks = (units_check.acc_unit_warning(imu), units_check.gyro_unit_warning(imu) if times_ok else None)
     for message in checks:
         if message is not None:  # a column in another unit than its name says runs, and gives nonsense

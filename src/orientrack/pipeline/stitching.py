@@ -14,6 +14,15 @@ from orientrack.pipeline.camera import body_cam_rotation, panorama_frames, pinho
 from orientrack.pipeline.config import Progress, TrackConfig
 
 
+def refine_counts(res: Any, inside: NDArray[np.bool_]) -> dict[str, Any]:
+    """A refinement's ``pairs_used`` (how many frame pairs entered it) and ``rejected_frames`` (indices into all the
+    camera's frames, of those ``inside`` the trajectory it was run on), as metrics.json reports them."""
+    return {
+        "pairs_used": int(len(res.pairs_used)),
+        "rejected_frames": [int(k) for k in np.flatnonzero(inside)[res.rejected_frames]],
+    }
+
+
 def refine_note(pairs_used: int, rejected_frames: list[int], frames: int) -> str | None:
     """What to tell of a refinement that could not use every frame (None when it did): no pair matched at all
     (the rotations are the IMU's, unchanged), or frames without a verified link to the others (theirs kept)."""
@@ -78,10 +87,7 @@ def build_panorama(
         q_body_cam = quat.from_matrix(R_body_cam)
         res = refine.refine_rotations(pin_images, quat.multiply(q_frames, q_body_cam), pin_cam.K)
         q_frames = quat.multiply(res.q_world_cam, quat.conjugate(q_body_cam))
-        refined_meta = {
-            "pairs_used": int(len(res.pairs_used)),
-            "rejected_frames": [int(k) for k in np.flatnonzero(inside)[res.rejected_frames]],
-        }
+        refined_meta = refine_counts(res, inside)
     images, cam, lens = panorama_frames(frames, config, used)
 
     def cb(done: int, total: int) -> None:

@@ -27,7 +27,7 @@ from orientrack.pipeline.camera import (
 from orientrack.pipeline.config import SOLVERS, Progress, TrackConfig, TrackOutputs
 from orientrack.pipeline.inputs import load_recording
 from orientrack.pipeline.scoring import score, score_truth
-from orientrack.pipeline.stitching import build_panorama, frames_inside, refine_note
+from orientrack.pipeline.stitching import build_panorama, frames_inside, refine_counts, refine_note
 from orientrack.pipeline.uncertainty import orientation_sigmas, uncertainty_metrics
 from orientrack.presets import preset_options, unmeasured_bias_options, user_set
 
@@ -322,10 +322,11 @@ def _refine(
         progress=_stage_progress(progress),
     )
     outputs.refined = q_refined
+    counts = refine_counts(res, inside)
     info: dict[str, Any] = {
-        "pairs_used": int(len(res.pairs_used)),
+        "pairs_used": counts["pairs_used"],
         "frames_outside_trajectory": int(np.sum(~inside)),
-        "rejected_frames": [int(k) for k in np.flatnonzero(inside)[res.rejected_frames]],
+        "rejected_frames": counts["rejected_frames"],
         "median_pair_rms_px": float(np.median(res.rms_px)) if len(res.rms_px) else math.nan,
         "seconds": float(res.seconds),
     }

@@ -38,6 +38,13 @@ def _json(obj: Any) -> str:
     return json.dumps(clean(json.loads(json.dumps(obj, default=default))), indent=2) + "\n"
 
 
+def _refuse_file_in_the_way(out_dir: Path) -> None:
+    """Refuse an output directory whose nearest existing ancestor (or itself) is a file."""
+    ancestor = next((a for a in (out_dir, *out_dir.parents) if a.exists()), Path("."))
+    if not ancestor.is_dir():
+        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, but {ancestor} is a file")
+
+
 def check_out_dir(out_dir: Path) -> None:
     """Refuse, before any work, an output directory that cannot be made: one under a file, or one the file system
     will not create (it is made and removed again, so a run that then fails on its input leaves nothing).
@@ -46,9 +53,7 @@ def check_out_dir(out_dir: Path) -> None:
         OrientrackError: naming the directory and why.
     """
     out_dir = Path(out_dir)
-    ancestor = next((a for a in (out_dir, *out_dir.parents) if a.exists()), Path("."))
-    if not ancestor.is_dir():
-        raise OrientrackError(f"{out_dir}: expected a directory for the outputs, but {ancestor} is a file")
+    _refuse_file_in_the_way(out_dir)
     if out_dir.exists():
         return
     missing = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
@@ -81,7 +86,10 @@ def prepare_out_dir(out_dir: Path, force: bool, expected: Sequence[str], create:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OrientrackError(f"{out_dir}: expected a directory for the outputs, got a file")
-    check_out_dir(out_dir)
+    if create:  # made below, with the same error if it cannot be
+        _refuse_file_in_the_way(out_dir)
+    else:
+        check_out_dir(out_dir)
     clash = [name for name in expected if (out_dir / name).exists()]
     if clash and not force:
         raise OrientrackError(
